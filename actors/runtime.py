@@ -1,0 +1,383 @@
+"""The actor runtime: a lockstep simulation clock, a supervisor, and per-actor statistics.
+
+Why lockstep: the simulator is an actor too, so the only way to make a run a pure function
+of its seed is to let sim time advance only after every actor due at that instant has
+stepped. The clock counts integer ticks of the physics period, so rates never drift by
+floating-point accumulation; each actor is due every ``round(physics_hz / rate_hz)`` ticks.
+Within one instant actors step in ``priority`` order (the driver first, the evaluator last).
+
+Each actor runs as its own asyncio task inside one task group: the clock hands it a tick
+and waits until it reports the step done. Nothing outlives the run.
+
+Hooks, and what happens when they fail:
+
+* ``setup(ctx)`` runs once before the first step, and again after each restart.
+* ``step(ctx)`` runs at the actor's rate. An exception is caught by the supervisor: it is
+  logged, an ``actor_failed`` event is posted, ``teardown`` runs, and the actor sleeps a
+  back-off (doubling, in sim time) before ``setup`` and stepping again. After
+  ``max_restarts`` crashes the run stops and is reported as failed, naming the actor.
+* ``teardown(ctx)`` runs once at the end of the run (and after a crash). It is shielded
+  from cancellation, so a driver can always send zero velocity. Its own errors are logged.
+
+Hooks may be plain functions or coroutines. Per-actor statistics (ticks, achieved rate in
+sim time, step time p50/p99 in wall time, overruns of the real-time period, restarts) are
+published on the blackboard under ``stats/actors``.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import inspect
+import time
+import zlib
+from collections.abc import Awaitable, Callable, Iterable, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import structlog
+
+from blackboard import Blackboard, Client
+
+log = structlog.get_logger("robocog.runtime")
+
+
+def actor_rng(seed: int, name: str) -> np.random.Generator:
+    """A Generator for one actor: independent streams, stable across runs and processes."""
+    return np.random.default_rng([seed, zlib.crc32(name.encode())])
+
+
+@dataclass
+class StopRequest:
+    success: bool
+    reason: str
+
+
+class ActorContext:
+    """What an actor's hooks receive: its blackboard client, sim time, RNG and log."""
+
+    def __init__(self, runtime: Runtime, actor: Actor, client: Client, rng: np.random.Generator):
+        self._runtime = runtime
+        self.actor = actor
+        self.bb = client
+        self.rng = rng
+        self.log = structlog.get_logger(f"robocog.{actor.name}").bind(actor=actor.name)
+        self.dt = 0.0  # sim seconds since this actor's previous step
+
+    @property
+    def now(self) -> float:
+        """Sim time, seconds."""
+        return self._runtime.now
+
+    @property
+    def ticks_elapsed(self) -> int:
+        """Clock ticks (physics periods) since this actor's previous step."""
+        return self._runtime._elapsed_ticks[self.actor.name]
+
+    def request_stop(self, success: bool, reason: str) -> None:
+        """Ask the runtime to end the run after the current instant."""
+        self._runtime.request_stop(success, reason, source=self.actor.name)
+
+
+class Actor:
+    """Base class: set ``name``, ``rate_hz``, ``priority``, and the keys it writes and reads."""
+
+    name: str = "actor"
+    rate_hz: float = 10.0
+    priority: int = 50  # lower steps first within one instant
+    writes: Sequence[str] = ()
+    reads: Sequence[str] = ()  # restricted keys (truth/...) this actor may read
+
+    def setup(self, ctx: ActorContext) -> None | Awaitable[None]:
+        return None
+
+    def step(self, ctx: ActorContext) -> None | Awaitable[None]:
+        return None
+
+    def teardown(self, ctx: ActorContext) -> None | Awaitable[None]:
+        return None
+
+
+@dataclass
+class ActorStats:
+    """Running statistics of one actor; step times are wall-clock milliseconds."""
+
+    ticks: int = 0
+    restarts: int = 0
+    overruns: int = 0
+    first_step_time: float | None = None
+    last_step_time: float | None = None
+    last_error: str | None = None
+    step_ms: list[float] = field(default_factory=list)
+
+    def summary(self, period_ticks_hz: float) -> dict[str, Any]:
+        samples = np.asarray(self.step_ms) if self.step_ms else np.zeros(1)
+        span = (self.last_step_time or 0.0) - (self.first_step_time or 0.0)
+        rate = (self.ticks - 1) / span if span > 0 and self.ticks > 1 else 0.0
+        return {
+            "ticks": self.ticks,
+            "rate_hz": round(rate, 3),
+            "target_hz": round(period_ticks_hz, 3),
+            "step_ms_p50": round(float(np.percentile(samples, 50)), 4),
+            "step_ms_p99": round(float(np.percentile(samples, 99)), 4),
+            "step_ms_max": round(float(samples.max()), 4),
+            "overruns": self.overruns,
+            "restarts": self.restarts,
+            "last_error": self.last_error,
+        }
+
+
+class SimClock:
+    """Integer-tick simulation clock with optional pacing to wall time.
+
+    ``speed`` is None for as fast as possible, else the ratio of sim time to wall time
+    (1.0 = real time, 2.0 = twice as fast).
+    """
+
+    def __init__(self, tick_hz: float, speed: float | None = None):
+        if tick_hz <= 0:
+            raise ValueError("tick_hz must be positive")
+        if speed is not None and speed <= 0:
+            raise ValueError("speed must be positive or None")
+        self.tick_hz = float(tick_hz)
+        self.speed = speed
+        self.tick = 0
+        self._wall_start: float | None = None
+        self._tick_start = 0
+
+    @property
+    def now(self) -> float:
+        return self.tick / self.tick_hz
+
+    def period_ticks(self, rate_hz: float) -> int:
+        return max(1, round(self.tick_hz / rate_hz))
+
+    def restart_pacing(self) -> None:
+        """Re-anchor wall-time pacing at the current tick (after a pause)."""
+        self._wall_start = None
+
+    async def advance_to(self, tick: int) -> None:
+        """Move to ``tick``; in paced mode sleep until wall time catches up with it."""
+        if self.speed is not None:
+            wall = time.perf_counter()
+            if self._wall_start is None:
+                self._wall_start, self._tick_start = wall, self.tick
+            target = self._wall_start + (tick - self._tick_start) / self.tick_hz / self.speed
+            if target > wall:
+                await asyncio.sleep(target - wall)
+        self.tick = tick
+
+
+@dataclass
+class RunResult:
+    success: bool
+    reason: str
+    sim_time_s: float
+    wall_time_s: float
+    stats: dict[str, dict[str, Any]]
+
+
+@dataclass
+class _Slot:
+    actor: Actor
+    ctx: ActorContext
+    period: int
+    next_tick: int = 0
+    last_tick: int | None = None
+    needs_setup: bool = True
+    backoff_ticks: int = 0
+    go: asyncio.Event = field(default_factory=asyncio.Event)
+    done: asyncio.Event = field(default_factory=asyncio.Event)
+    stats: ActorStats = field(default_factory=ActorStats)
+
+
+class Runtime:
+    """Runs actors on a SimClock under a supervisor until a stop is requested or time is up."""
+
+    def __init__(
+        self,
+        bb: Blackboard,
+        actors: Iterable[Actor],
+        clock: SimClock,
+        *,
+        seed: int = 0,
+        max_restarts: int = 5,
+        backoff_s: float = 0.1,
+        stats_period_s: float = 1.0,
+        progress: Callable[[Runtime], None] | None = None,
+        progress_period_s: float = 1.0,
+    ):
+        self.bb = bb
+        self.clock = clock
+        self.seed = seed
+        self.max_restarts = max_restarts
+        self.backoff_s = backoff_s
+        self.stats_period_s = stats_period_s
+        self._progress = progress
+        self._progress_period_s = progress_period_s
+        self._client = bb.client("runtime", writes=("stats/actors", "runtime/*"))
+        self._stop: StopRequest | None = None
+        self._crashed = False
+        self._elapsed_ticks: dict[str, int] = {}
+        self.paused = False
+        self._slots: list[_Slot] = []
+        names: set[str] = set()
+        for actor in sorted(actors, key=lambda a: a.priority):
+            if actor.name in names:
+                raise ValueError(f"two actors are named {actor.name!r}")
+            names.add(actor.name)
+            client = bb.client(actor.name, writes=actor.writes, reads=actor.reads)
+            ctx = ActorContext(self, actor, client, actor_rng(seed, actor.name))
+            self._slots.append(_Slot(actor, ctx, clock.period_ticks(actor.rate_hz)))
+            self._elapsed_ticks[actor.name] = 0
+
+    @property
+    def now(self) -> float:
+        return self.clock.now
+
+    def actor(self, name: str) -> Actor:
+        for slot in self._slots:
+            if slot.actor.name == name:
+                return slot.actor
+        raise KeyError(name)
+
+    def request_stop(self, success: bool, reason: str, source: str = "runtime") -> None:
+        if self._stop is None:
+            log.info("stop_requested", success=success, reason=reason, source=source)
+            self._stop = StopRequest(success, reason)
+
+    def stats(self) -> dict[str, dict[str, Any]]:
+        return {
+            slot.actor.name: slot.stats.summary(self.clock.tick_hz / slot.period)
+            for slot in self._slots
+        }
+
+    async def run(self, duration_s: float) -> RunResult:
+        """Run until an actor requests a stop, an actor exhausts its restarts, or time is up."""
+        wall_start = time.perf_counter()
+        end_tick = round(duration_s * self.clock.tick_hz)
+        next_stats_tick = 0
+        stats_period = max(1, round(self.stats_period_s * self.clock.tick_hz))
+        next_progress_wall = wall_start + self._progress_period_s
+        async with asyncio.TaskGroup() as group:
+            for slot in self._slots:
+                group.create_task(self._actor_task(slot), name=f"actor:{slot.actor.name}")
+            try:
+                while self._stop is None:
+                    tick = min(slot.next_tick for slot in self._slots)
+                    if tick > end_tick:
+                        self.request_stop(False, f"time limit of {duration_s:g} s reached")
+                        break
+                    await self.clock.advance_to(tick)
+                    self.bb.set_time(self.clock.now)
+                    for slot in self._slots:
+                        if slot.next_tick == tick:
+                            await self._step_once(slot, tick)
+                            if self._crashed:
+                                break
+                    if tick >= next_stats_tick:
+                        self._client.set("stats/actors", self.stats())
+                        next_stats_tick = tick + stats_period
+                    if self._progress is not None and time.perf_counter() >= next_progress_wall:
+                        self._progress(self)
+                        next_progress_wall = time.perf_counter() + self._progress_period_s
+                    while self.paused and self._stop is None:
+                        await asyncio.sleep(0.05)
+                        self.clock.restart_pacing()
+            finally:
+                for slot in self._slots:
+                    slot.next_tick = -1
+                    slot.go.set()  # release the tasks so they run teardown and exit
+        self._client.set("stats/actors", self.stats())
+        assert self._stop is not None
+        return RunResult(
+            success=self._stop.success,
+            reason=self._stop.reason,
+            sim_time_s=self.clock.now,
+            wall_time_s=time.perf_counter() - wall_start,
+            stats=self.stats(),
+        )
+
+    async def _step_once(self, slot: _Slot, tick: int) -> None:
+        slot.done.clear()
+        slot.go.set()
+        await slot.done.wait()
+        slot.next_tick = tick + (slot.backoff_ticks or slot.period)
+        slot.backoff_ticks = 0
+
+    async def _actor_task(self, slot: _Slot) -> None:
+        actor, ctx = slot.actor, slot.ctx
+        try:
+            while True:
+                await slot.go.wait()
+                slot.go.clear()
+                if slot.next_tick < 0:
+                    return
+                tick = self.clock.tick
+                try:
+                    if slot.needs_setup:
+                        await _call(actor.setup, ctx)
+                        slot.needs_setup = False
+                    self._elapsed_ticks[actor.name] = (
+                        tick - slot.last_tick if slot.last_tick is not None else 0
+                    )
+                    ctx.dt = self._elapsed_ticks[actor.name] / self.clock.tick_hz
+                    started = time.perf_counter()
+                    await _call(actor.step, ctx)
+                    self._record(slot, tick, time.perf_counter() - started)
+                except asyncio.CancelledError:
+                    raise
+                except Exception as exc:  # noqa: BLE001 - the supervisor's job
+                    await self._on_crash(slot, tick, exc)
+                finally:
+                    slot.done.set()
+        finally:
+            await asyncio.shield(_safe_teardown(actor, ctx))
+
+    def _record(self, slot: _Slot, tick: int, seconds: float) -> None:
+        stats = slot.stats
+        stats.ticks += 1
+        stats.step_ms.append(seconds * 1000.0)
+        if seconds > slot.period / self.clock.tick_hz:
+            stats.overruns += 1
+        now = tick / self.clock.tick_hz
+        if stats.first_step_time is None:
+            stats.first_step_time = now
+        stats.last_step_time = now
+        slot.last_tick = tick
+
+    async def _on_crash(self, slot: _Slot, tick: int, exc: Exception) -> None:
+        actor, ctx, stats = slot.actor, slot.ctx, slot.stats
+        stats.restarts += 1
+        stats.last_error = f"{type(exc).__name__}: {exc}"
+        ctx.log.error("actor_failed", error=stats.last_error, restarts=stats.restarts, exc_info=exc)
+        self._client.post(
+            "actor_failed",
+            {"actor": actor.name, "error": stats.last_error, "restarts": stats.restarts},
+        )
+        await _safe_teardown(actor, ctx)
+        slot.needs_setup = True
+        slot.last_tick = None
+        if stats.restarts > self.max_restarts:
+            self._crashed = True
+            self.request_stop(
+                False,
+                f"actor {actor.name!r} crashed {stats.restarts} times; last error: "
+                f"{stats.last_error}",
+            )
+            return
+        backoff = self.backoff_s * 2 ** (stats.restarts - 1)
+        slot.backoff_ticks = max(1, round(backoff * self.clock.tick_hz))
+
+
+async def _call(hook: Callable[[ActorContext], Any], ctx: ActorContext) -> None:
+    result = hook(ctx)
+    if inspect.isawaitable(result):
+        await result
+
+
+async def _safe_teardown(actor: Actor, ctx: ActorContext) -> None:
+    try:
+        await _call(actor.teardown, ctx)
+    except Exception as exc:  # noqa: BLE001 - teardown errors are reported, not raised
+        ctx.log.error("teardown_failed", error=f"{type(exc).__name__}: {exc}", exc_info=exc)

@@ -1,0 +1,165 @@
+"""Planar and spatial geometry on plain numpy arrays.
+
+Two layers, as in spatialmath: functions on arrays here, no pose classes. A planar pose is
+``(x, y, yaw)`` in metres and radians; a spatial pose is a 4x4 homogeneous matrix named by
+what it maps, ``world_T_base`` takes points in the base frame into the world frame. Angles
+are wrapped to (-pi, pi]. Everything is vectorised over leading axes where it says so.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import NDArray
+
+Array = NDArray[np.float64]
+Mat4 = Array  # (4, 4) homogeneous transform
+Pose2 = Array  # (3,) x, y, yaw
+Points2 = Array  # (N, 2) metres
+Points3 = Array  # (N, 3) metres
+Segments = Array  # (M, 4) x1, y1, x2, y2 metres
+
+
+def wrap_angle(angle: Array | float) -> Array | float:
+    """Wrap radians to (-pi, pi]; works elementwise on arrays."""
+    wrapped = np.pi - np.mod(np.pi - np.asarray(angle, dtype=float), 2.0 * np.pi)
+    return float(wrapped) if np.ndim(wrapped) == 0 else wrapped
+
+
+def rot_z(yaw: float) -> Array:
+    """3x3 rotation about z by ``yaw`` radians."""
+    c, s = np.cos(yaw), np.sin(yaw)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def rot_axis(axis: Array, angle: float) -> Array:
+    """3x3 rotation of ``angle`` radians about the unit ``axis`` (Rodrigues)."""
+    axis = np.asarray(axis, dtype=float)
+    axis = axis / np.linalg.norm(axis)
+    x, y, z = axis
+    k = np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
+    return np.eye(3) + np.sin(angle) * k + (1.0 - np.cos(angle)) * (k @ k)
+
+
+def rpy_to_matrix(roll: float, pitch: float, yaw: float) -> Array:
+    """3x3 rotation from URDF roll-pitch-yaw (fixed axes x, then y, then z)."""
+    cr, sr = np.cos(roll), np.sin(roll)
+    cp, sp = np.cos(pitch), np.sin(pitch)
+    cy, sy = np.cos(yaw), np.sin(yaw)
+    return np.array(
+        [
+            [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
+            [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
+            [-sp, cp * sr, cp * cr],
+        ]
+    )
+
+
+def matrix_to_rpy(rotation: Array) -> tuple[float, float, float]:
+    """Inverse of :func:`rpy_to_matrix` (away from pitch = +-pi/2)."""
+    pitch = float(np.arcsin(-np.clip(rotation[2, 0], -1.0, 1.0)))
+    roll = float(np.arctan2(rotation[2, 1], rotation[2, 2]))
+    yaw = float(np.arctan2(rotation[1, 0], rotation[0, 0]))
+    return roll, pitch, yaw
+
+
+def make_transform(rotation: Array | None = None, translation: Array | None = None) -> Mat4:
+    """4x4 transform from a 3x3 rotation and a 3-vector translation."""
+    transform = np.eye(4)
+    if rotation is not None:
+        transform[:3, :3] = rotation
+    if translation is not None:
+        transform[:3, 3] = translation
+    return transform
+
+
+def invert_transform(transform: Mat4) -> Mat4:
+    """Inverse of a rigid 4x4 transform, using R^T instead of a general inverse."""
+    inverse = np.eye(4)
+    rotation_t = transform[:3, :3].T
+    inverse[:3, :3] = rotation_t
+    inverse[:3, 3] = -rotation_t @ transform[:3, 3]
+    return inverse
+
+
+def apply_transform(transform: Mat4, points: Points3) -> Points3:
+    """Map (N, 3) points through a 4x4 transform."""
+    points = np.asarray(points, dtype=float)
+    return points @ transform[:3, :3].T + transform[:3, 3]
+
+
+def pose2_to_matrix(pose: Pose2, z: float = 0.0) -> Mat4:
+    """4x4 transform of a planar pose (x, y, yaw) lifted to height ``z``."""
+    return make_transform(rot_z(pose[2]), np.array([pose[0], pose[1], z]))
+
+
+def matrix_to_pose2(transform: Mat4) -> Pose2:
+    """Planar pose (x, y, yaw) of a 4x4 transform (its projection on the floor)."""
+    return np.array(
+        [transform[0, 3], transform[1, 3], np.arctan2(transform[1, 0], transform[0, 0])]
+    )
+
+
+def compose2(a: Pose2, b: Pose2) -> Pose2:
+    """Planar pose composition a ⊕ b (b expressed in a's frame)."""
+    c, s = np.cos(a[2]), np.sin(a[2])
+    return np.array(
+        [a[0] + c * b[0] - s * b[1], a[1] + s * b[0] + c * b[1], wrap_angle(a[2] + b[2])]
+    )
+
+
+def relative2(a: Pose2, b: Pose2) -> Pose2:
+    """Planar pose of b in a's frame, a ⊖ b, so that compose2(a, relative2(a, b)) == b."""
+    c, s = np.cos(a[2]), np.sin(a[2])
+    dx, dy = b[0] - a[0], b[1] - a[1]
+    return np.array([c * dx + s * dy, -s * dx + c * dy, wrap_angle(b[2] - a[2])])
+
+
+def point_segment_distance(points: Points2, segments: Segments) -> Array:
+    """Distances (N, M) from each of N points to each of M segments, metres."""
+    points = np.atleast_2d(np.asarray(points, dtype=float))
+    segments = np.atleast_2d(np.asarray(segments, dtype=float))
+    a = segments[None, :, 0:2]
+    ab = segments[None, :, 2:4] - segments[None, :, 0:2]
+    ap = points[:, None, :] - a
+    length2 = np.maximum(np.sum(ab * ab, axis=-1), 1e-18)
+    t = np.clip(np.sum(ap * ab, axis=-1) / length2, 0.0, 1.0)
+    closest = a + t[..., None] * ab
+    return np.linalg.norm(points[:, None, :] - closest, axis=-1)
+
+
+def segments_intersect(p: Segments, q: Segments) -> NDArray[np.bool_]:
+    """(N, M) boolean: does segment p[i] properly or touchingly cross segment q[j]."""
+    p = np.atleast_2d(np.asarray(p, dtype=float))[:, None, :]
+    q = np.atleast_2d(np.asarray(q, dtype=float))[None, :, :]
+
+    def orient(ax: Array, ay: Array, bx: Array, by: Array, cx: Array, cy: Array) -> Array:
+        return (bx - ax) * (cy - ay) - (by - ay) * (cx - ax)
+
+    d1 = orient(q[..., 0], q[..., 1], q[..., 2], q[..., 3], p[..., 0], p[..., 1])
+    d2 = orient(q[..., 0], q[..., 1], q[..., 2], q[..., 3], p[..., 2], p[..., 3])
+    d3 = orient(p[..., 0], p[..., 1], p[..., 2], p[..., 3], q[..., 0], q[..., 1])
+    d4 = orient(p[..., 0], p[..., 1], p[..., 2], p[..., 3], q[..., 2], q[..., 3])
+    return (d1 * d2 <= 0.0) & (d3 * d4 <= 0.0)
+
+
+def segment_segment_distance(p: Segments, q: Segments) -> Array:
+    """(N, M) minimum distance between segments p[i] and q[j], metres (0 if they cross)."""
+    p = np.atleast_2d(np.asarray(p, dtype=float))
+    q = np.atleast_2d(np.asarray(q, dtype=float))
+    d = np.minimum.reduce(
+        [
+            point_segment_distance(p[:, 0:2], q),
+            point_segment_distance(p[:, 2:4], q),
+            point_segment_distance(q[:, 0:2], p).T,
+            point_segment_distance(q[:, 2:4], p).T,
+        ]
+    )
+    return np.where(segments_intersect(p, q), 0.0, d)
+
+
+def box_segments(center: Array, size: Array, yaw: float) -> Segments:
+    """The four edges (4, 4) of a rectangle of ``size`` (length x, width y) at ``center``."""
+    hx, hy = 0.5 * size[0], 0.5 * size[1]
+    corners = np.array([[hx, hy], [-hx, hy], [-hx, -hy], [hx, -hy]]) @ rot_z(yaw)[:2, :2].T
+    corners += np.asarray(center, dtype=float)
+    return np.hstack([corners, np.roll(corners, -1, axis=0)])
