@@ -1,0 +1,165 @@
+"""Assemble one run: blackboard, InnerModel, actors, runtime; run it; build the report.
+
+This is what ``python -m robocog run`` calls. It is also the entry point tests use to run
+a whole scenario headless (:func:`run_scenario`), so the CLI and the tests share one path.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import sys
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import IO, Any
+
+import structlog
+
+from actors.controller import ControllerActor
+from actors.evaluator import EvaluatorActor
+from actors.localizer import LocalizerActor
+from actors.runtime import Actor, Runtime, SimClock
+from actors.sim import SimActor
+from actors.task import TaskActor
+from blackboard import Blackboard
+from robocog.innermodel import build_innermodel, load_robot_frames
+from robocog.report import build_report, write_json_atomic
+from robocog.scenario import Scenario, load_scenario, resolve_asset
+
+log = structlog.get_logger("robocog.app")
+
+
+@dataclass
+class RunOptions:
+    speed: float | None = None  # None = as fast as possible; 1.0 = real time
+    seed: int | None = None  # overrides the scenario's seed
+    report_path: Path | None = None
+    trace_path: Path | None = None
+    gui: bool = False
+    duration_s: float | None = None  # overrides the scenario's limit
+    progress: Callable[[Runtime], None] | None = None
+    extra_actors: list[Actor] = field(default_factory=list)
+    http: tuple[str, int] | None = None  # serve the status/control endpoint here
+    token: str | None = None  # bearer token for control requests
+
+
+@dataclass
+class RunHandle:
+    """What the web server sees of a live run."""
+
+    scenario: Scenario
+    blackboard: Blackboard
+    runtime: Runtime
+    evaluation: bool = True  # a simulation with ground truth: the page may show it
+
+
+@dataclass
+class RunOutput:
+    report: dict[str, Any]
+    blackboard: Blackboard
+    runtime: Runtime
+
+
+async def run_scenario(path: str | Path, options: RunOptions | None = None) -> RunOutput:
+    """Load, run and report one scenario; raises ScenarioError for a bad file."""
+    options = options or RunOptions()
+    scenario = load_scenario(path)
+    return await run_loaded(scenario, Path(path), options)
+
+
+async def run_loaded(scenario: Scenario, path: Path, options: RunOptions) -> RunOutput:
+    seed = scenario.seed if options.seed is None else options.seed
+    if seed != scenario.seed:
+        scenario = scenario.model_copy(update={"seed": seed})
+    bb = Blackboard()
+    frames = load_robot_frames(resolve_asset(path, scenario.robot.urdf))
+    build_innermodel(bb, scenario, frames)
+    async with contextlib.AsyncExitStack() as stack:
+        trace: IO[str] | None = None
+        if options.trace_path is not None:
+            trace = stack.enter_context(open(options.trace_path, "w", encoding="utf-8"))
+        sim = SimActor(scenario, path, frames, gui=options.gui)
+        stack.callback(sim.close)
+        task = TaskActor(scenario)
+        evaluator = EvaluatorActor(scenario, trace)
+        actors: list[Actor] = [
+            sim,
+            LocalizerActor(scenario),
+            ControllerActor(),
+            task,
+            evaluator,
+            *options.extra_actors,
+        ]
+        runtime = Runtime(
+            bb,
+            actors,
+            SimClock(scenario.sim.physics_hz, options.speed),
+            seed=seed,
+            progress=options.progress,
+        )
+        if options.http is not None:
+            from web.server import serve
+
+            handle = RunHandle(scenario, bb, runtime)
+            await stack.enter_async_context(serve(handle, *options.http, token=options.token))
+        log.info("run_started", scenario=scenario.name, seed=seed, speed=options.speed or "max")
+        result = await runtime.run(options.duration_s or scenario.duration_s)
+    report = build_report(
+        scenario,
+        seed,
+        evaluator.metrics,
+        run_success=result.success,
+        reason=result.reason,
+        sim_time_s=result.sim_time_s,
+        wall_time_s=result.wall_time_s,
+        actors=result.stats,
+        tasks=bb.get("task/outcomes", []),
+    )
+    log.info(
+        "run_finished",
+        success=report["success"],
+        reason=report["reason"],
+        sim_time_s=report["sim_time_s"],
+        wall_time_s=report["wall_time_s"],
+    )
+    if options.report_path is not None:
+        write_json_atomic(options.report_path, report)
+    return RunOutput(report, bb, runtime)
+
+
+class ProgressLine:
+    """Prints one status line about once per wall second: sim time, RTF, task, distance."""
+
+    def __init__(self, stream: IO[str] = sys.stderr):
+        self.stream = stream
+        self.tty = stream.isatty()
+        self._last: tuple[float, float] | None = None
+
+    def __call__(self, runtime: Runtime) -> None:
+        wall, sim = time.perf_counter(), runtime.now
+        rtf = 0.0
+        if self._last is not None and wall > self._last[0]:
+            rtf = (sim - self._last[1]) / (wall - self._last[0])
+        self._last = (wall, sim)
+        status = runtime.bb.get("task/status", None) or {}
+        summary = runtime.bb.get("eval/summary", None) or {}
+        task = (
+            f"{status.get('kind', '-')} {status.get('index', 0) + 1}/{status.get('count', 0)}"
+            f" {status.get('progress', '')}"
+        )
+        line = (
+            f"t={sim:8.1f}s  rtf={rtf:6.1f}  task={task.strip():28s}"
+            f"  dist={summary.get('distance_m', 0.0):6.1f}m"
+            f"  coll={summary.get('collisions', 0)}"
+        )
+        if self.tty:
+            self.stream.write("\r" + line)
+        else:
+            self.stream.write(line + "\n")
+        self.stream.flush()
+
+    def finish(self) -> None:
+        if self.tty and self._last is not None:
+            self.stream.write("\n")
+            self.stream.flush()

@@ -1,0 +1,79 @@
+"""The `evaluator` actor: the only reader of ground truth; it judges, it never steers.
+
+At its rate it compares the belief and the raw odometry with the true pose, integrates the
+true distance travelled, and keeps the collision count and the minimum clearance. The
+numbers accumulate in :class:`robocog.report.RunMetrics`; ``eval/summary`` carries a
+running summary for the web page. With a trace file it writes one JSON line per tick.
+"""
+
+from __future__ import annotations
+
+import json
+from typing import IO, Any
+
+import numpy as np
+
+from actors.runtime import Actor, ActorContext
+from robocog.geometry import compose2
+from robocog.messages import Twist
+from robocog.report import RunMetrics
+from robocog.scenario import Scenario
+
+
+class EvaluatorActor(Actor):
+    name = "evaluator"
+    priority = 90
+    reads = ("truth/*",)
+    writes = ("eval/summary",)
+
+    def __init__(self, scenario: Scenario, trace: IO[str] | None = None):
+        self.rate_hz = scenario.sim.evaluator_hz
+        self.start = np.asarray(scenario.robot.start, dtype=float)
+        self.metrics = RunMetrics()
+        self.trace = trace
+        self._events: Any = None
+        self._last_summary = -np.inf
+
+    def setup(self, ctx: ActorContext) -> None:
+        self._events = ctx.bb.queue(None)
+
+    def step(self, ctx: ActorContext) -> None:
+        bb = ctx.bb
+        truth = bb.get("truth/pose", None)
+        if truth is None:
+            return
+        belief = bb.get("belief/pose", None)
+        odom = bb.get("odom/pose", None)
+        odom_world = compose2(self.start, odom) if odom is not None else None
+        self.metrics.add(
+            truth=np.asarray(truth),
+            belief=belief.pose if belief is not None else None,
+            odometry=odom_world,
+            collisions=int(bb.get("truth/collisions", 0)),
+            clearance=bb.get("truth/clearance", None),
+        )
+        events = self._events.drain()
+        self.metrics.count_events(event.type for event in events)
+        if ctx.now - self._last_summary >= 0.5:
+            self._last_summary = ctx.now
+            bb.set("eval/summary", self.metrics.summary())
+        if self.trace is not None:
+            self._write_trace(ctx, truth, belief, events)
+
+    def teardown(self, ctx: ActorContext) -> None:
+        if self._events is not None:
+            self._events.close()
+
+    def _write_trace(self, ctx: ActorContext, truth: Any, belief: Any, events: list[Any]) -> None:
+        assert self.trace is not None
+        command = ctx.bb.get("cmd/base", Twist())
+        line = {
+            "t": round(ctx.now, 6),
+            "truth": [float(v) for v in truth],
+            "belief": None if belief is None else [float(v) for v in belief.pose],
+            "belief_cov": None if belief is None else np.asarray(belief.cov).tolist(),
+            "cmd": [command.vx, command.vy, command.wz],
+            "band_length": ctx.bb.get("band/length", None),
+            "events": [event.type for event in events],
+        }
+        self.trace.write(json.dumps(line) + "\n")

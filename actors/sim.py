@@ -1,0 +1,151 @@
+"""The `sim` actor: the door to the simulator, and the only actor that owns sensor keys.
+
+It steps pybullet (through :class:`actors.sim_world.SimWorld`) by exactly the ticks the
+clock advanced since its previous step, applies the latest base and joint commands, and
+publishes what a real robot's drivers would: odometry, laser scans, joint states, camera
+images on request. Ground truth goes under ``truth/`` keys, which only the evaluator may
+read (the blackboard refuses others).
+
+Keys written: ``odom/pose`` (x, y, yaw in the odometry frame, integrated from noisy wheel
+increments), ``laser/scan`` (:class:`robocog.messages.Scan`, at the laser's rate),
+``joints/state`` (name -> measured angle, rad), ``camera/image``, the transforms of the
+robot's movable joints in the InnerModel, and ``truth/*``.
+Keys read: ``cmd/base`` (:class:`Twist`), ``cmd/joints/*`` (name -> target angle).
+Events handled: ``camera_request`` (render the head camera at the next step).
+Events posted: ``collision`` (the robot started touching a body, as a bumper would tell).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from actors.runtime import Actor, ActorContext
+from robocog.geometry import compose2
+from robocog.innermodel import RobotFrames, joint_node_transforms
+from robocog.messages import CameraImage, Scan, Twist, frozen_array
+from robocog.scenario import Scenario
+
+
+class SimActor(Actor):
+    name = "sim"
+    priority = 0
+
+    def __init__(
+        self,
+        scenario: Scenario,
+        scenario_path: str | Path,
+        frames: RobotFrames,
+        *,
+        gui: bool = False,
+        asset_dir: Path | None = None,
+    ):
+        self.scenario = scenario
+        self.scenario_path = Path(scenario_path)
+        self.frames = frames
+        self.gui = gui
+        self.asset_dir = asset_dir
+        self.rate_hz = scenario.sim.driver_hz
+        self.writes = (
+            "odom/pose",
+            "laser/scan",
+            "joints/state",
+            "camera/image",
+            "truth/*",
+            *[f"tf/{node}" for node in frames.joint_nodes],
+        )
+        self._world: Any = None
+        self._odom = np.zeros(3)
+        self._scan_every = max(1, round(self.rate_hz / scenario.robot.laser.rate_hz))
+        self._steps = 0
+        self._camera_requests: Any = None
+        self._published_joints: dict[str, float] = {}
+
+    @property
+    def world(self) -> Any:
+        """The live SimWorld (for the evaluator's and tests' eyes only)."""
+        return self._world
+
+    def setup(self, ctx: ActorContext) -> None:
+        from actors.sim_world import SimWorld  # the only pybullet door
+
+        if self._world is None:
+            self._world = SimWorld(
+                self.scenario,
+                self.scenario_path,
+                gui=self.gui,
+                rng=ctx.rng,
+                asset_dir=self.asset_dir,
+            )
+        self._camera_requests = ctx.bb.queue(["camera_request"])
+        self._publish(ctx, scan=True)
+
+    def step(self, ctx: ActorContext) -> None:
+        world = self._world
+        command = ctx.bb.get("cmd/base", Twist())
+        world.set_base_command(command.vx, command.vy, command.wz)
+        targets: dict[str, float] = {}
+        for key in ("cmd/joints/head", "cmd/joints/arm"):
+            targets.update(ctx.bb.get(key, {}))
+        if targets:
+            world.set_joint_targets(targets)
+        world.step(max(1, ctx.ticks_elapsed))
+        self._steps += 1
+        self._publish(ctx, scan=self._steps % self._scan_every == 0)
+        requests = self._camera_requests.drain()
+        if requests:
+            self._render(ctx, requests[-1].data)
+
+    def teardown(self, ctx: ActorContext) -> None:
+        if self._world is not None:
+            self._world.set_base_command(0.0, 0.0, 0.0)
+        if self._camera_requests is not None:
+            self._camera_requests.close()
+
+    def close(self) -> None:
+        """Release the simulator; called by the application after the run."""
+        if self._world is not None:
+            self._world.close()
+            self._world = None
+
+    def _publish(self, ctx: ActorContext, *, scan: bool) -> None:
+        world = self._world
+        self._odom = compose2(self._odom, np.asarray(world.odometry_delta(), dtype=float))
+        joints = {name: position for name, (position, _velocity) in world.joint_states().items()}
+        values: dict[str, Any] = {
+            "odom/pose": frozen_array(self._odom),
+            "joints/state": joints,
+            "truth/pose": frozen_array(world.true_pose()),
+            "truth/collisions": world.collision_count,
+        }
+        moved = {
+            name: q for name, q in joints.items()
+            if abs(q - self._published_joints.get(name, np.inf)) > 1e-5
+        }
+        if moved:
+            self._published_joints.update(moved)
+            for node, transform in joint_node_transforms(self.frames, moved).items():
+                values[f"tf/{node}"] = transform
+        if scan:
+            ranges, angles = world.scan()
+            values["laser/scan"] = Scan(ctx.now, frozen_array(ranges), frozen_array(angles))
+            values["truth/people"] = frozen_array(world.people_positions())
+            values["truth/clearance"] = float(world.min_clearance())
+        ctx.bb.update(values)
+        for body in world.new_contacts():
+            ctx.bb.post("collision", {"with": body})
+
+    def _render(self, ctx: ActorContext, request: Any) -> None:
+        width = int(request.get("width", 640))
+        height = int(request.get("height", 480))
+        fov = float(request.get("fov_deg", 60.0))
+        rgb, depth = self._world.render_camera(width=width, height=height, fov_deg=fov)
+        K = self._world.camera_intrinsics(width, height, fov)
+        ctx.bb.update(
+            {
+                "camera/image": CameraImage(ctx.now, rgb, depth, frozen_array(K)),
+                "truth/hand": frozen_array(self._world.true_hand_pose()),
+            }
+        )

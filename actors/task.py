@@ -1,0 +1,140 @@
+"""The `task` actor: runs the scenario's task list in order and ends the run.
+
+Each task kind has a small runner with ``start`` and ``step``; ``step`` returns None while
+the task is running and a :class:`TaskOutcome` when it has ended. The actor writes
+``task/status`` (what runs now, for the progress line and the web page) and
+``task/outcomes``; when the last task ends it asks the runtime to stop, successful only if
+every task succeeded.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+from typing import Any, Protocol
+
+from actors.runtime import Actor, ActorContext
+from robocog.messages import Twist
+from robocog.scenario import DriveTask, Scenario
+
+
+@dataclass(frozen=True)
+class TaskOutcome:
+    kind: str
+    success: bool
+    reason: str
+    started_s: float
+    ended_s: float
+    details: dict[str, Any] = field(default_factory=dict)
+
+
+class TaskRunner(Protocol):
+    kind: str
+
+    def start(self, ctx: ActorContext) -> None: ...
+
+    def step(self, ctx: ActorContext) -> tuple[bool, str, dict[str, Any]] | None: ...
+
+    def progress(self) -> str: ...
+
+
+class DriveRunner:
+    """Hold each base velocity command for its duration (open loop, no planning)."""
+
+    kind = "drive"
+
+    def __init__(self, task: DriveTask):
+        self.task = task
+        self._ends: list[float] = []
+        self._index = 0
+
+    def start(self, ctx: ActorContext) -> None:
+        elapsed = ctx.now
+        self._ends = []
+        for command in self.task.commands:
+            elapsed += command.duration_s
+            self._ends.append(elapsed)
+        self._index = 0
+
+    def step(self, ctx: ActorContext) -> tuple[bool, str, dict[str, Any]] | None:
+        while self._index < len(self._ends) and ctx.now >= self._ends[self._index] - 1e-9:
+            self._index += 1
+        if self._index >= len(self._ends):
+            ctx.bb.set("task/teleop", None)
+            return True, "all drive commands sent", {"commands": len(self._ends)}
+        command = self.task.commands[self._index]
+        ctx.bb.set("task/teleop", Twist(command.vx, command.vy, command.wz))
+        return None
+
+    def progress(self) -> str:
+        return f"cmd {min(self._index + 1, len(self._ends))}/{len(self._ends)}"
+
+
+def make_runner(task: Any) -> TaskRunner:
+    if isinstance(task, DriveTask):
+        return DriveRunner(task)
+    raise ValueError(f"no runner for task kind {getattr(task, 'kind', task)!r}")
+
+
+class TaskActor(Actor):
+    name = "task"
+    priority = 10
+    rate_hz = 20.0
+    writes = ("task/status", "task/outcomes", "task/teleop")
+
+    def __init__(self, scenario: Scenario):
+        self.runners = [make_runner(task) for task in scenario.tasks]
+        self.outcomes: list[TaskOutcome] = []
+        self._index = -1
+        self._started = 0.0
+
+    def setup(self, ctx: ActorContext) -> None:
+        if self._index < 0:
+            self._begin(ctx, 0)
+
+    def step(self, ctx: ActorContext) -> None:
+        if self._index >= len(self.runners):
+            return
+        runner = self.runners[self._index]
+        result = runner.step(ctx)
+        if result is None:
+            self._write_status(ctx, "running")
+            return
+        success, reason, details = result
+        outcome = TaskOutcome(runner.kind, success, reason, self._started, ctx.now, details)
+        self.outcomes.append(outcome)
+        ctx.log.info("task_ended", index=self._index, **asdict(outcome))
+        ctx.bb.set("task/outcomes", [asdict(o) for o in self.outcomes])
+        ctx.bb.post("task_ended", {"index": self._index, **asdict(outcome)})
+        if not success:
+            self._index = len(self.runners)
+            self._write_status(ctx, "failed")
+            ctx.request_stop(False, f"task {len(self.outcomes)} ({runner.kind}) failed: {reason}")
+            return
+        self._begin(ctx, self._index + 1)
+
+    def teardown(self, ctx: ActorContext) -> None:
+        ctx.bb.set("task/teleop", None)
+
+    def _begin(self, ctx: ActorContext, index: int) -> None:
+        self._index = index
+        if index >= len(self.runners):
+            self._write_status(ctx, "done")
+            ctx.request_stop(True, f"all {len(self.runners)} tasks succeeded")
+            return
+        self._started = ctx.now
+        self.runners[index].start(ctx)
+        self._write_status(ctx, "running")
+
+    def _write_status(self, ctx: ActorContext, state: str) -> None:
+        index = min(self._index, len(self.runners) - 1)
+        runner = self.runners[index]
+        ctx.bb.set(
+            "task/status",
+            {
+                "index": index,
+                "count": len(self.runners),
+                "kind": runner.kind,
+                "state": state,
+                "progress": runner.progress(),
+            },
+        )

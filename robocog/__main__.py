@@ -1,0 +1,152 @@
+"""Command line: ``python -m robocog run SCENARIO [options]`` and ``python -m robocog bench``.
+
+A bad scenario prints one line naming the file, the key and what was expected, and exits
+with status 2; a run that fails its task or its bounds exits with status 1.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import logging
+import os
+import sys
+from pathlib import Path
+
+import structlog
+
+from robocog.scenario import ScenarioError
+
+EXIT_OK, EXIT_FAILED, EXIT_BAD_INPUT = 0, 1, 2
+
+
+def _speed(text: str) -> float | None:
+    if text == "max":
+        return None
+    if text == "realtime":
+        return 1.0
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"expected 'max', 'realtime' or a positive factor, got {text!r}"
+        ) from None
+    if not value > 0 or value == float("inf"):
+        raise argparse.ArgumentTypeError(f"speed factor must be positive and finite, got {text!r}")
+    return value
+
+
+def _host_port(text: str) -> tuple[str, int]:
+    host, sep, port = text.rpartition(":")
+    if not sep or not host or not port.isdigit() or not 0 < int(port) < 65536:
+        raise argparse.ArgumentTypeError(f"expected HOST:PORT, e.g. 127.0.0.1:8080, got {text!r}")
+    return host.strip("[]"), int(port)
+
+
+def _parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="robocog", description=__doc__.splitlines()[0])
+    commands = parser.add_subparsers(dest="command", required=True)
+
+    run = commands.add_parser("run", help="run a scenario headless in pybullet")
+    run.add_argument("scenario", type=Path, help="scenario TOML file")
+    run.add_argument("--speed", type=_speed, default=None, metavar="max|realtime|FACTOR",
+                     help="sim time per wall time (default: max)")
+    run.add_argument("--seed", type=int, default=None, help="override the scenario's seed")
+    run.add_argument("--report", type=Path, default=None, metavar="FILE",
+                     help="write the JSON report here")
+    run.add_argument("--trace", type=Path, default=None, metavar="FILE",
+                     help="write one JSON line per evaluator tick here")
+    run.add_argument("--duration", type=float, default=None, metavar="SECONDS",
+                     help="override the scenario's sim-time limit")
+    run.add_argument("--gui", action="store_true", help="open the pybullet GUI")
+    run.add_argument("--http", type=_host_port, default=None, metavar="HOST:PORT",
+                     help="serve the status/control endpoint and the live page here")
+    run.add_argument("--token", default=None,
+                     help="bearer token for control requests (default: $ROBOCOG_TOKEN, "
+                          "else generated and printed)")
+    run.add_argument("--quiet", action="store_true", help="no progress line, warnings only")
+    run.add_argument("--log-json", action="store_true", help="structured logs as JSON lines")
+
+    bench = commands.add_parser("bench", help="print benchmark numbers")
+    bench.add_argument("what", choices=["runtime", "transform"], help="which benchmark")
+    bench.add_argument("--scenario", type=Path, default=None)
+    bench.add_argument("--seconds", type=float, default=None,
+                       help="sim (runtime) or wall (realtime check) seconds to run")
+    return parser
+
+
+def configure_logging(*, json_logs: bool, quiet: bool) -> None:
+    level = logging.WARNING if quiet else logging.INFO
+    renderer = (
+        structlog.processors.JSONRenderer()
+        if json_logs
+        else structlog.dev.ConsoleRenderer(colors=sys.stderr.isatty())
+    )
+    structlog.configure(
+        processors=[
+            structlog.contextvars.merge_contextvars,
+            structlog.processors.add_log_level,
+            structlog.processors.TimeStamper(fmt="iso", utc=True),
+            structlog.processors.dict_tracebacks if json_logs else structlog.dev.set_exc_info,
+            renderer,
+        ],
+        wrapper_class=structlog.make_filtering_bound_logger(level),
+        logger_factory=structlog.PrintLoggerFactory(file=sys.stderr),
+        cache_logger_on_first_use=False,
+    )
+
+
+def _run(args: argparse.Namespace) -> int:
+    from actors.app import ProgressLine, RunOptions, run_scenario
+
+    progress = None if args.quiet else ProgressLine()
+    options = RunOptions(
+        speed=args.speed,
+        seed=args.seed,
+        report_path=args.report,
+        trace_path=args.trace,
+        gui=args.gui,
+        duration_s=args.duration,
+        progress=progress,
+        http=args.http,
+        token=args.token or os.environ.get("ROBOCOG_TOKEN"),
+    )
+    try:
+        output = asyncio.run(run_scenario(args.scenario, options))
+    except KeyboardInterrupt:
+        print("robocog: interrupted", file=sys.stderr)
+        return 130
+    finally:
+        if progress is not None:
+            progress.finish()
+    report = output.report
+    verdict = "succeeded" if report["success"] else "FAILED"
+    print(
+        f"robocog: {report['scenario']} {verdict}: {report['reason']} "
+        f"(sim {report['sim_time_s']:.1f} s, wall {report['wall_time_s']:.1f} s, "
+        f"distance {report['distance_m']:.2f} m, collisions {report['collisions']})",
+        file=sys.stderr,
+    )
+    return EXIT_OK if report["success"] else EXIT_FAILED
+
+
+def _bench(args: argparse.Namespace) -> int:
+    from robocog import bench
+
+    return bench.main(args)
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
+    configure_logging(json_logs=getattr(args, "log_json", False), quiet=getattr(args, "quiet", False))
+    try:
+        if args.command == "run":
+            return _run(args)
+        return _bench(args)
+    except ScenarioError as exc:
+        print(f"robocog: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+
+
+if __name__ == "__main__":
+    sys.exit(main())

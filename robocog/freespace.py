@@ -1,0 +1,592 @@
+"""Base free space G_B: collision checks on the segment map, the PRM roadmap, its file, learning.
+
+The paper (2.3) builds a PRM over the base's free space B_f in R^2 (orientation ignored), keeps
+it on disk so that the robot does not pay for it at every start, fills islands with RRT paths
+and learns the paths the robot actually drove. This module holds everything about that graph
+that is not a search:
+
+- :class:`MapCollision` answers "is this point / this straight motion free?" for a disc robot
+  against the map's 2D segments, vectorised over N queries, because every caller (PRM build,
+  RRT, planner, shortcut) asks in batches.
+- :func:`build_prm` samples the roadmap; nodes carry ``x, y`` (metres, world), edges ``length``.
+- :func:`save_graph` / :func:`load_graph` persist it as GraphML. The write is atomic (temp file
+  in the same directory, fsync, rename, fsync of the directory) so a killed writer never leaves a
+  half file behind; the graph carries the ``map_key`` of the map it was built for, and loading
+  it for another map is a typed error, never a silent rebuild that overwrites the file.
+- :func:`insert_path` / :func:`learn_path` add driven or RRT-found paths, which is how islands
+  disappear over time.
+- :func:`shortcut_path` prunes a polyline by line of sight, shared by the RRT and the planner.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import itertools
+import os
+import tempfile
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import NamedTuple
+from xml.etree import ElementTree
+
+import networkx as nx
+import numpy as np
+from numpy.typing import NDArray
+from scipy.sparse import csr_matrix
+from scipy.sparse.csgraph import shortest_path
+from scipy.spatial import cKDTree
+
+from robocog.geometry import Array, Points2, Segments, point_segment_distance
+
+Bools = NDArray[np.bool_]
+
+FORMAT_VERSION = 1
+"""GraphML layout version written by :func:`save_graph`; :func:`load_graph` reads only this."""
+
+GRAPH_KIND = "robocog.base_roadmap"
+
+_CHUNK = 2048  # queries per vectorised block: bounds the (chunk, M, 2) temporaries
+
+
+class RoadmapError(Exception):
+    """A roadmap file cannot be used; the message names the file and why."""
+
+
+class RoadmapMissing(RoadmapError, FileNotFoundError):
+    """The roadmap file does not exist."""
+
+
+class RoadmapCorrupt(RoadmapError):
+    """The file is not a readable roadmap (truncated, not GraphML, missing attributes)."""
+
+
+class RoadmapMismatch(RoadmapError):
+    """The file is a roadmap, but for another map, robot radius or file format."""
+
+
+def map_key(segments: Segments, robot_radius: float, margin: float = 0.0) -> str:
+    """Hash naming the free space a roadmap was built for: the map and the robot's clearance.
+
+    segments: (M, 4) metres, world. The hash ignores the order of segments and of each
+    segment's two endpoints, and rounds coordinates to the micrometre, so the same map read
+    from another file gives the same key. robot_radius and margin: metres.
+    """
+    segs = np.round(np.atleast_2d(np.asarray(segments, dtype=float)).reshape(-1, 4), 6) + 0.0
+    swap = (segs[:, 0] > segs[:, 2]) | ((segs[:, 0] == segs[:, 2]) & (segs[:, 1] > segs[:, 3]))
+    segs[swap] = segs[swap][:, [2, 3, 0, 1]]
+    segs = segs[np.lexsort(segs.T[::-1])]
+    digest = hashlib.sha256()
+    digest.update(segs.astype("<f8").tobytes())
+    digest.update(f"radius={robot_radius:.6f};margin={margin:.6f}".encode())
+    return digest.hexdigest()[:32]
+
+
+@dataclass(frozen=True, eq=False)
+class MapCollision:
+    """A disc robot against the map's segments.
+
+    A point is free when it lies inside the map's bounding box and its distance to every map
+    segment is at least ``clearance = robot_radius + margin``; a straight motion between two
+    points is free when the swept segment keeps that distance (segment-to-segment distance).
+
+    segments: (M, 4) x1, y1, x2, y2 metres, world. robot_radius, margin: metres.
+    """
+
+    segments: Segments
+    robot_radius: float
+    margin: float = 0.05
+    bounds: Array = field(init=False)
+    """(4,) xmin, ymin, xmax, ymax metres: the bounding box of the segments."""
+
+    def __post_init__(self) -> None:
+        segs = np.atleast_2d(np.asarray(self.segments, dtype=float)).reshape(-1, 4)
+        if segs.shape[0] == 0:
+            raise ValueError("MapCollision needs at least one map segment")
+        if not np.all(np.isfinite(segs)):
+            raise ValueError("map segments must be finite")
+        if self.robot_radius < 0.0 or self.margin < 0.0:
+            raise ValueError("robot_radius and margin must be >= 0")
+        segs.setflags(write=False)
+        object.__setattr__(self, "segments", segs)
+        xs, ys = segs[:, [0, 2]], segs[:, [1, 3]]
+        bounds = np.array([xs.min(), ys.min(), xs.max(), ys.max()])
+        bounds.setflags(write=False)
+        object.__setattr__(self, "bounds", bounds)
+
+    @property
+    def clearance(self) -> float:
+        """Minimum distance, metres, from the robot centre to any map segment."""
+        return self.robot_radius + self.margin
+
+    @property
+    def map_key(self) -> str:
+        """:func:`map_key` of this map and clearance, stored in the roadmap file."""
+        return map_key(self.segments, self.robot_radius, self.margin)
+
+    def inside(self, points: Points2) -> Bools:
+        """(N,) True where points (N, 2) metres lie inside the map's bounding box."""
+        p = _as_points(points)
+        b = self.bounds
+        return (p[:, 0] >= b[0]) & (p[:, 0] <= b[2]) & (p[:, 1] >= b[1]) & (p[:, 1] <= b[3])
+
+    def distance(self, points: Points2) -> Array:
+        """(N,) distance, metres, from each point (N, 2) world to the nearest map segment."""
+        p = _as_points(points)
+        out = np.empty(len(p))
+        for lo in range(0, len(p), _CHUNK):
+            out[lo : lo + _CHUNK] = point_segment_distance(p[lo : lo + _CHUNK], self.segments).min(
+                axis=1
+            )
+        return out
+
+    def points_free(self, points: Points2, clearance: float | None = None) -> Bools:
+        """(N,) True where the robot centred at points (N, 2) metres, world, is free.
+
+        clearance: metres, defaults to :attr:`clearance`; the planner passes the bare robot
+        radius for the robot's own start position, which may have drifted into the margin.
+        """
+        p = _as_points(points)
+        need = self.clearance if clearance is None else clearance
+        free = self.inside(p)
+        if np.any(free):
+            free[free] = self.distance(p[free]) >= need
+        return free
+
+    def edges_free(self, a: Points2, b: Points2, clearance: float | None = None) -> Bools:
+        """(N,) True where the straight motion a[i] -> b[i] (N, 2) metres, world, is free.
+
+        Both ends must be inside the bounding box and the swept segment must keep ``clearance``
+        (default :attr:`clearance`) from every map segment.
+        """
+        pa, pb = _as_points(a), _as_points(b)
+        if pa.shape != pb.shape:
+            raise ValueError(f"edges_free needs a and b of one shape, got {pa.shape}, {pb.shape}")
+        need = self.clearance if clearance is None else clearance
+        free = self.inside(pa) & self.inside(pb)
+        index = np.flatnonzero(free)
+        for lo in range(0, len(index), _CHUNK):
+            rows = index[lo : lo + _CHUNK]
+            free[rows] = self._sweep_distance(pa[rows], pb[rows]) >= need
+        return free
+
+    def _sweep_distance(self, a: Points2, b: Points2) -> Array:
+        """(N,) minimum distance from segments a[i]-b[i] to the map (0 where they cross it).
+
+        Only map segments whose bounding box comes within ``clearance`` of the edge's box are
+        measured; the others report +inf, which is all :meth:`edges_free` needs.
+        """
+        segs = self.segments
+        reach = self.clearance
+        lo = np.minimum(a, b) - reach
+        hi = np.maximum(a, b) + reach
+        seg_lo = np.minimum(segs[:, 0:2], segs[:, 2:4])
+        seg_hi = np.maximum(segs[:, 0:2], segs[:, 2:4])
+        near = (
+            (lo[:, None, 0] <= seg_hi[None, :, 0])
+            & (hi[:, None, 0] >= seg_lo[None, :, 0])
+            & (lo[:, None, 1] <= seg_hi[None, :, 1])
+            & (hi[:, None, 1] >= seg_lo[None, :, 1])
+        )
+        edge_row, seg_row = np.nonzero(near)
+        out = np.full(len(a), np.inf)
+        if len(edge_row) == 0:
+            return out
+        p0, p1 = a[edge_row], b[edge_row]
+        q0, q1 = segs[seg_row, 0:2], segs[seg_row, 2:4]
+        d2 = np.minimum.reduce(
+            [
+                _pair_distance2(p0, q0, q1),
+                _pair_distance2(p1, q0, q1),
+                _pair_distance2(q0, p0, p1),
+                _pair_distance2(q1, p0, p1),
+            ]
+        )
+        d2[_pair_cross(p0, p1, q0, q1)] = 0.0
+        np.minimum.at(out, edge_row, np.sqrt(d2))
+        return out
+
+    def sample_free(self, n: int, rng: np.random.Generator, max_batches: int = 1000) -> Points2:
+        """(n, 2) points drawn uniformly in the bounding box and kept where free."""
+        b = self.bounds
+        kept: list[Points2] = []
+        count = 0
+        for _ in range(max_batches):
+            batch = rng.uniform(b[:2], b[2:], size=(max(2 * (n - count), 64), 2))
+            batch = batch[self.points_free(batch)]
+            kept.append(batch)
+            count += len(batch)
+            if count >= n:
+                return np.vstack(kept)[:n]
+        raise ValueError(f"found only {count} of {n} free points: is the map all obstacle?")
+
+
+def _pair_distance2(points: Points2, a: Points2, b: Points2) -> Array:
+    """(P,) squared distance from points[i] to segment a[i]-b[i]."""
+    ab = b - a
+    length2 = np.maximum(np.einsum("ij,ij->i", ab, ab), 1e-18)
+    t = np.clip(np.einsum("ij,ij->i", points - a, ab) / length2, 0.0, 1.0)
+    delta = points - (a + t[:, None] * ab)
+    return np.einsum("ij,ij->i", delta, delta)
+
+
+def _pair_cross(p0: Points2, p1: Points2, q0: Points2, q1: Points2) -> Bools:
+    """(P,) True where segment p0[i]-p1[i] crosses or touches q0[i]-q1[i]."""
+
+    def orient(a: Points2, b: Points2, c: Points2) -> Array:
+        return (b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1]) - (b[:, 1] - a[:, 1]) * (c[:, 0] - a[:, 0])
+
+    d1, d2 = orient(q0, q1, p0), orient(q0, q1, p1)
+    d3, d4 = orient(p0, p1, q0), orient(p0, p1, q1)
+    # Collinear pairs (d1 = d2 = 0) are left to the endpoint distances, which are exact there.
+    return (d1 * d2 <= 0.0) & (d3 * d4 <= 0.0) & ~((d1 == 0.0) & (d2 == 0.0))
+
+
+def _as_points(points: Points2) -> Points2:
+    p = np.asarray(points, dtype=float)
+    if p.ndim == 1:
+        p = p.reshape(1, 2)
+    if p.ndim != 2 or p.shape[1] != 2:
+        raise ValueError(f"expected (N, 2) points, got shape {p.shape}")
+    return p
+
+
+# --- roadmap ------------------------------------------------------------------------------------
+
+
+def node_positions(graph: nx.Graph) -> tuple[list[int], Points2]:
+    """Node ids and their (N, 2) positions, metres, in the graph's node order."""
+    ids = list(graph.nodes)
+    xy = np.array([(graph.nodes[n]["x"], graph.nodes[n]["y"]) for n in ids], dtype=float)
+    return ids, xy.reshape(-1, 2)
+
+
+def count_components(graph: nx.Graph) -> int:
+    """Number of connected components (islands) of the roadmap; 0 for an empty graph."""
+    return nx.number_connected_components(graph) if graph.number_of_nodes() else 0
+
+
+def build_prm(
+    collision: MapCollision,
+    n_nodes: int,
+    rng: np.random.Generator,
+    k_neighbors: int | None = 10,
+    radius: float | None = None,
+) -> nx.Graph:
+    """PRM roadmap: n_nodes free samples joined to neighbours by collision-free straight edges.
+
+    Neighbours are the k_neighbors nearest samples, or, when radius (metres) is given, every
+    sample within radius. Nodes are ints 0..n_nodes-1 with attributes ``x, y`` (metres, world);
+    edges carry ``length`` (metres). Deterministic for a given rng.
+    """
+    if n_nodes < 1:
+        raise ValueError("build_prm needs n_nodes >= 1")
+    points = collision.sample_free(n_nodes, rng)
+    tree = cKDTree(points)
+    if radius is not None:
+        pairs = tree.query_pairs(radius, output_type="ndarray")
+    else:
+        k = min(int(k_neighbors or 10) + 1, n_nodes)
+        _, idx = tree.query(points, k=k)
+        idx = np.asarray(idx).reshape(n_nodes, -1)
+        i = np.repeat(np.arange(n_nodes), idx.shape[1] - 1)
+        j = idx[:, 1:].ravel()
+        pairs = np.unique(np.sort(np.column_stack([i, j]), axis=1), axis=0)
+    pairs = pairs.reshape(-1, 2)
+    free = collision.edges_free(points[pairs[:, 0]], points[pairs[:, 1]])
+    pairs = pairs[free]
+    lengths = np.linalg.norm(points[pairs[:, 0]] - points[pairs[:, 1]], axis=1)
+    graph: nx.Graph = nx.Graph()
+    graph.add_nodes_from((i, {"x": float(x), "y": float(y)}) for i, (x, y) in enumerate(points))
+    graph.add_edges_from(
+        (int(u), int(v), {"length": float(w)}) for (u, v), w in zip(pairs, lengths, strict=True)
+    )
+    return graph
+
+
+class Learned(NamedTuple):
+    """What :func:`insert_path` / :func:`learn_path` added to the graph."""
+
+    nodes: int
+    edges: int
+    path_nodes: list[int]
+    """Graph node of each kept path point, in path order (new or reused)."""
+
+
+def insert_path(
+    graph: nx.Graph,
+    collision: MapCollision,
+    points: Points2,
+    spacing: float = 0.5,
+    connect_radius: float | None = None,
+    reuse_distance: float | None = None,
+    thin: bool = True,
+) -> Learned:
+    """Add a polyline (N, 2) metres, world, to the roadmap as a chain of nodes and edges.
+
+    The polyline is resampled (:func:`resample_polyline`, every ``spacing`` metres; with
+    ``thin=False`` its own vertices are all kept, so every hop lies on the polyline). A sample
+    within ``reuse_distance`` (default spacing / 2) of an existing node reuses that node, so
+    driving the same route again does not grow the graph. Samples that are not free are
+    skipped. Consecutive samples are joined when their straight edge is free, and every new
+    node is joined to all nodes within ``connect_radius`` (default 2 * spacing) whose edge is
+    free.
+    """
+    samples = resample_polyline(_as_points(points), spacing, thin=thin)
+    samples = samples[collision.points_free(samples)] if len(samples) else samples
+    if len(samples) == 0:
+        return Learned(0, 0, [])
+    reuse = 0.5 * spacing if reuse_distance is None else reuse_distance
+    connect = 2.0 * spacing if connect_radius is None else connect_radius
+    ids, xy = node_positions(graph)
+    tree = cKDTree(xy) if len(ids) else None
+    next_id = max((int(n) for n in graph.nodes), default=-1) + 1
+
+    chain: list[int] = []
+    new_nodes: list[int] = []
+    for point in samples:
+        node = None
+        if tree is not None:
+            dist, row = tree.query(point)
+            if dist <= max(reuse, 1e-9):
+                node = ids[int(row)]
+        if node is None:
+            node = next_id
+            next_id += 1
+            graph.add_node(node, x=float(point[0]), y=float(point[1]))
+            new_nodes.append(node)
+        if not chain or chain[-1] != node:
+            chain.append(node)
+
+    candidates: list[tuple[int, int]] = list(itertools.pairwise(chain))
+    if new_nodes:
+        all_ids, all_xy = node_positions(graph)
+        row_of = {n: r for r, n in enumerate(all_ids)}
+        near_lists = cKDTree(all_xy).query_ball_point(
+            all_xy[[row_of[n] for n in new_nodes]], connect
+        )
+        rows_near: list[list[int]] = np.asarray(near_lists, dtype=object).tolist()
+        for node, near in zip(new_nodes, rows_near, strict=True):
+            candidates.extend((node, all_ids[row]) for row in near)
+    unique = {(min(u, v), max(u, v)) for u, v in candidates if u != v}
+    todo = sorted(edge for edge in unique if not graph.has_edge(*edge))
+    edges_added = _add_free_edges(graph, collision, todo)
+    return Learned(len(new_nodes), edges_added, chain)
+
+
+def learn_path(
+    graph: nx.Graph, collision: MapCollision, poses: Points2, spacing: float = 0.5
+) -> tuple[int, int]:
+    """Learn the robot's traversed poses (N, 2) metres, world, into the roadmap.
+
+    Returns (nodes added, edges added). See :func:`insert_path` for how poses become nodes.
+    """
+    learned = insert_path(graph, collision, poses, spacing=spacing)
+    return learned.nodes, learned.edges
+
+
+def _add_free_edges(
+    graph: nx.Graph, collision: MapCollision, candidates: list[tuple[int, int]]
+) -> int:
+    if not candidates:
+        return 0
+    a = np.array([[graph.nodes[u]["x"], graph.nodes[u]["y"]] for u, _ in candidates])
+    b = np.array([[graph.nodes[v]["x"], graph.nodes[v]["y"]] for _, v in candidates])
+    free = collision.edges_free(a, b)
+    lengths = np.linalg.norm(a - b, axis=1)
+    added = 0
+    for (u, v), ok, length in zip(candidates, free, lengths, strict=True):
+        if ok:
+            graph.add_edge(u, v, length=float(length))
+            added += 1
+    return added
+
+
+def resample_polyline(points: Points2, spacing: float, thin: bool = True) -> Points2:
+    """A polyline (N, 2) metres with no hop longer than ``spacing`` metres, ends kept.
+
+    With ``thin`` the points are evenly spaced along the arc length (dense odometry poses
+    become one point per spacing; corners are cut by at most a fraction of spacing). Without
+    it every vertex is kept and each segment is split evenly, so all hops lie on the polyline.
+    """
+    p = _as_points(points)
+    if len(p) < 2:
+        return p.copy()
+    seg = np.linalg.norm(np.diff(p, axis=0), axis=1)
+    keep = np.concatenate([[True], seg > 1e-9])
+    p, seg = p[keep], seg[seg > 1e-9]
+    if len(p) < 2:
+        return p.copy()
+    if thin:
+        arc = np.concatenate([[0.0], np.cumsum(seg)])
+        s = np.linspace(0.0, arc[-1], max(int(np.ceil(arc[-1] / spacing - 1e-9)), 1) + 1)
+        return np.column_stack([np.interp(s, arc, p[:, 0]), np.interp(s, arc, p[:, 1])])
+    pieces = np.maximum(np.ceil(seg / spacing - 1e-9).astype(int), 1)
+    out = [p[:1]]
+    for a, b, count in zip(p[:-1], p[1:], pieces, strict=True):
+        t = (np.arange(1, count + 1) / count)[:, None]
+        out.append(a + t * (b - a))
+    return np.vstack(out)
+
+
+# --- line-of-sight shortcut ---------------------------------------------------------------------
+
+
+def shortcut_path(
+    collision: MapCollision,
+    path: Points2,
+    start_clearance: float | None = None,
+    obstacles: Points2 | None = None,
+    obstacle_radius: float | Array = 0.0,
+    max_points: int = 200,
+) -> Points2:
+    """Shortest sub-polyline of ``path`` (N, 2) metres whose straight hops are all free.
+
+    Every pair of path vertices is tested for line of sight in one vectorised call and the
+    shortest chain through the visible pairs is taken (optimal among the path's own vertices,
+    unlike greedy pruning). Hops from the first vertex use ``start_clearance`` (the robot may
+    sit inside the margin); hops passing within ``obstacle_radius`` (metres, scalar or (K,)) of
+    any of ``obstacles`` (K, 2) are refused, so a detour around a blocked place is not cut
+    back through it. Paths longer than ``max_points`` are shortcut piecewise, then as a whole,
+    to bound the O(N^2) cost. The path's own hops are assumed free.
+    """
+    p = _as_points(path)
+    if len(p) <= 2:
+        return p.copy()
+    if len(p) > max_points:
+        pieces = []
+        for lo in range(0, len(p) - 1, max_points - 1):
+            clearance = start_clearance if lo == 0 else None
+            piece = p[lo : lo + max_points]
+            pieces.append(
+                shortcut_path(collision, piece, clearance, obstacles, obstacle_radius, max_points)
+            )
+        joined = np.vstack([pieces[0]] + [piece[1:] for piece in pieces[1:]])
+        if len(joined) < len(p):
+            return shortcut_path(
+                collision, joined, start_clearance, obstacles, obstacle_radius, max_points
+            )
+        return joined
+    n = len(p)
+    i, j = np.triu_indices(n, k=1)
+    visible = np.zeros(len(i), dtype=bool)
+    first = i == 0
+    visible[first] = collision.edges_free(p[i[first]], p[j[first]], start_clearance)
+    rest = ~first
+    visible[rest] = collision.edges_free(p[i[rest]], p[j[rest]])
+    adjacent = j == i + 1
+    visible |= adjacent  # the path's own hops stay usable, so a chain always exists
+    if obstacles is not None and len(obstacles):
+        check = np.flatnonzero(visible & ~adjacent)
+        if len(check):
+            hops = np.hstack([p[i[check]], p[j[check]]])
+            centres = _as_points(obstacles)
+            radii = np.broadcast_to(np.asarray(obstacle_radius, dtype=float), (len(centres),))
+            near = point_segment_distance(centres, hops) < radii[:, None]
+            visible[check[near.any(axis=0)]] = False
+    lengths = np.linalg.norm(p[i] - p[j], axis=1)
+    weights = csr_matrix((lengths[visible] + 1e-12, (i[visible], j[visible])), shape=(n, n))
+    _, predecessors = shortest_path(weights, directed=True, indices=0, return_predecessors=True)
+    order = [n - 1]
+    while order[-1] != 0:
+        order.append(int(predecessors[order[-1]]))
+    return p[order[::-1]]
+
+
+# --- persistence --------------------------------------------------------------------------------
+
+
+def save_graph(graph: nx.Graph, path: str | os.PathLike[str], map_key: str) -> None:
+    """Write the roadmap to ``path`` as GraphML, atomically.
+
+    The graph is written to a temporary file in the same directory, flushed and fsynced, then
+    renamed over ``path`` (os.replace) and the directory is fsynced, so a reader sees either
+    the old file or the complete new one, even if the writer is killed. The graph-level
+    attributes ``map_key``, ``format_version`` and ``kind`` are added to the file (the caller's
+    graph is not modified).
+    """
+    target = Path(path)
+    out: nx.Graph = nx.Graph()
+    out.graph.update(
+        {k: v for k, v in graph.graph.items() if isinstance(v, (str, int, float, bool))}
+    )
+    out.graph.update({"map_key": map_key, "format_version": FORMAT_VERSION, "kind": GRAPH_KIND})
+    out.add_nodes_from(
+        (int(n), {"x": float(d["x"]), "y": float(d["y"])}) for n, d in graph.nodes(data=True)
+    )
+    out.add_edges_from(
+        (int(u), int(v), {"length": float(d["length"])}) for u, v, d in graph.edges(data=True)
+    )
+    directory = target.parent if str(target.parent) else Path(".")
+    fd, temp_name = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=directory)
+    try:
+        with os.fdopen(fd, "wb") as handle:
+            nx.write_graphml(out, handle)
+            handle.flush()
+            os.fsync(handle.fileno())
+        os.replace(temp_name, target)
+    except BaseException:
+        try:
+            os.unlink(temp_name)
+        except FileNotFoundError:
+            pass
+        raise
+    _fsync_directory(directory)
+
+
+def _fsync_directory(directory: Path) -> None:
+    try:
+        fd = os.open(directory, os.O_RDONLY)
+    except OSError:  # pragma: no cover - platforms without directory fds
+        return
+    try:
+        os.fsync(fd)
+    except OSError:  # pragma: no cover - some filesystems refuse fsync on directories
+        pass
+    finally:
+        os.close(fd)
+
+
+def load_graph(path: str | os.PathLike[str], map_key: str) -> nx.Graph:
+    """Read a roadmap written by :func:`save_graph` and check it was built for ``map_key``.
+
+    Raises RoadmapMissing if there is no file, RoadmapCorrupt if it is not a complete
+    roadmap, RoadmapMismatch if it belongs to another map or format. The file is only read:
+    never deleted, repaired or overwritten; what to do with a bad file is the caller's choice.
+    """
+    source = Path(path)
+    if not source.exists():
+        raise RoadmapMissing(f"roadmap file {source} does not exist")
+    try:
+        graph = nx.read_graphml(source, node_type=int)
+    except (ElementTree.ParseError, nx.NetworkXError, ValueError, KeyError, TypeError) as error:
+        raise RoadmapCorrupt(f"roadmap file {source} is not readable GraphML: {error}") from error
+    if graph.is_directed() or graph.is_multigraph():
+        raise RoadmapCorrupt(f"roadmap file {source} holds a directed or multi graph")
+    kind = graph.graph.get("kind")
+    if kind != GRAPH_KIND:
+        raise RoadmapCorrupt(f"roadmap file {source} is not a robocog roadmap (kind={kind!r})")
+    version = graph.graph.get("format_version")
+    if version != FORMAT_VERSION:
+        raise RoadmapMismatch(
+            f"roadmap file {source} has format version {version!r}; this robocog reads "
+            f"version {FORMAT_VERSION}"
+        )
+    stored_key = graph.graph.get("map_key")
+    if stored_key != map_key:
+        raise RoadmapMismatch(
+            f"roadmap file {source} was built for map_key {stored_key!r}, not for the current "
+            f"map ({map_key!r}); rebuild it or point to another file"
+        )
+    _check_attributes(graph, source)
+    return nx.Graph(graph)
+
+
+def _check_attributes(graph: nx.Graph, source: Path) -> None:
+    for node, data in graph.nodes(data=True):
+        x, y = data.get("x"), data.get("y")
+        if not isinstance(x, float) or not isinstance(y, float) or not np.isfinite([x, y]).all():
+            raise RoadmapCorrupt(f"roadmap file {source}: node {node} lacks finite x, y")
+    for u, v, data in graph.edges(data=True):
+        length = data.get("length")
+        if not isinstance(length, float) or not np.isfinite(length) or length < 0.0:
+            raise RoadmapCorrupt(f"roadmap file {source}: edge {u}-{v} lacks a valid length")

@@ -1,0 +1,201 @@
+"""Run metrics and the JSON report (DESIGN §7).
+
+:class:`RunMetrics` accumulates what the evaluator measures tick by tick; :func:`build_report`
+turns it, the runtime's result and the task outcomes into the report dictionary. Fields that
+depend on the wall clock (``wall_time_s``, ``real_time_factor``, step times, overruns) are
+listed in :data:`WALL_CLOCK_FIELDS`, so two runs with the same seed can be compared without
+them (:func:`deterministic_view`).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import tempfile
+from collections import Counter
+from collections.abc import Iterable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from robocog.geometry import wrap_angle
+from robocog.scenario import Scenario
+
+REPORT_VERSION = 1
+WALL_CLOCK_FIELDS = ("wall_time_s", "real_time_factor")
+WALL_CLOCK_ACTOR_FIELDS = ("step_ms_p50", "step_ms_p99", "step_ms_max", "overruns")
+
+
+class RunMetrics:
+    """Belief and odometry errors against truth, distance, collisions, clearance, events."""
+
+    def __init__(self) -> None:
+        self.position_errors: list[float] = []
+        self.yaw_errors: list[float] = []
+        self.odometry_errors: list[float] = []
+        self.odometry_yaw_errors: list[float] = []
+        self.distance_m = 0.0
+        self.collisions = 0
+        self.min_clearance_m = math.inf
+        self.events: Counter[str] = Counter()
+        self._last_truth: np.ndarray | None = None
+
+    def add(
+        self,
+        truth: np.ndarray,
+        belief: np.ndarray | None,
+        odometry: np.ndarray | None,
+        collisions: int,
+        clearance: float | None,
+    ) -> None:
+        """One sample: planar poses (x, y, yaw) in the world frame."""
+        if self._last_truth is not None:
+            self.distance_m += float(np.hypot(*(truth[:2] - self._last_truth[:2])))
+        self._last_truth = truth.copy()
+        if belief is not None:
+            self.position_errors.append(float(np.hypot(*(belief[:2] - truth[:2]))))
+            self.yaw_errors.append(abs(float(wrap_angle(belief[2] - truth[2]))))
+        if odometry is not None:
+            self.odometry_errors.append(float(np.hypot(*(odometry[:2] - truth[:2]))))
+            self.odometry_yaw_errors.append(abs(float(wrap_angle(odometry[2] - truth[2]))))
+        self.collisions = collisions
+        if clearance is not None:
+            self.min_clearance_m = min(self.min_clearance_m, float(clearance))
+
+    def count_events(self, types: Iterable[str]) -> None:
+        self.events.update(types)
+
+    def localization(self) -> dict[str, Any]:
+        return _error_block(self.position_errors, self.yaw_errors)
+
+    def odometry(self) -> dict[str, Any]:
+        block = _error_block(self.odometry_errors, self.odometry_yaw_errors)
+        block["final_m"] = round(self.odometry_errors[-1], 6) if self.odometry_errors else None
+        per_metre = block["final_m"] / self.distance_m if block["final_m"] and self.distance_m > 0.5 else None
+        block["final_per_m"] = round(per_metre, 6) if per_metre is not None else None
+        return block
+
+    def summary(self) -> dict[str, Any]:
+        return {
+            "distance_m": round(self.distance_m, 4),
+            "collisions": self.collisions,
+            "min_clearance_m": _finite_or_none(self.min_clearance_m),
+            "localization": self.localization(),
+        }
+
+
+def _finite_or_none(value: float) -> float | None:
+    return round(value, 6) if math.isfinite(value) else None
+
+
+def _error_block(position: list[float], yaw: list[float]) -> dict[str, Any]:
+    if not position:
+        return {"samples": 0, "mean_m": None, "std_m": None, "max_m": None, "mean_yaw_rad": None,
+                "max_yaw_rad": None}
+    p, y = np.asarray(position), np.asarray(yaw)
+    return {
+        "samples": int(p.size),
+        "mean_m": round(float(p.mean()), 6),
+        "std_m": round(float(p.std()), 6),
+        "max_m": round(float(p.max()), 6),
+        "mean_yaw_rad": round(float(y.mean()), 6),
+        "max_yaw_rad": round(float(y.max()), 6),
+    }
+
+
+def evaluate_checks(scenario: Scenario, metrics: RunMetrics) -> list[dict[str, Any]]:
+    """The scenario's acceptance bounds, each with its measured value and verdict."""
+    expect = scenario.expect
+    loc = metrics.localization()
+    checks = [("collisions", metrics.collisions, expect.max_collisions)]
+    for name, bound in (
+        ("localization.mean_m", expect.localization_mean_m),
+        ("localization.max_m", expect.localization_max_m),
+        ("localization.mean_yaw_rad", expect.localization_mean_yaw_rad),
+    ):
+        if bound is not None:
+            checks.append((name, loc[name.split(".")[1]], bound))
+    result = [
+        {"name": name, "value": value, "max": bound, "ok": value is not None and value <= bound}
+        for name, value, bound in checks
+    ]
+    if expect.min_distance_m is not None:
+        result.append(
+            {
+                "name": "distance_m",
+                "value": round(metrics.distance_m, 4),
+                "min": expect.min_distance_m,
+                "ok": metrics.distance_m >= expect.min_distance_m,
+            }
+        )
+    return result
+
+
+def build_report(
+    scenario: Scenario,
+    seed: int,
+    metrics: RunMetrics,
+    *,
+    run_success: bool,
+    reason: str,
+    sim_time_s: float,
+    wall_time_s: float,
+    actors: dict[str, dict[str, Any]],
+    tasks: list[dict[str, Any]],
+    extra: dict[str, Any] | None = None,
+) -> dict[str, Any]:
+    checks = evaluate_checks(scenario, metrics)
+    failed = [check["name"] for check in checks if not check["ok"]]
+    success = run_success and not failed
+    if run_success and failed:
+        reason = "bounds not met: " + ", ".join(failed)
+    report: dict[str, Any] = {
+        "report_version": REPORT_VERSION,
+        "scenario": scenario.name,
+        "seed": seed,
+        "success": success,
+        "reason": reason,
+        "sim_time_s": round(sim_time_s, 6),
+        "wall_time_s": round(wall_time_s, 3),
+        "real_time_factor": round(sim_time_s / wall_time_s, 3) if wall_time_s > 0 else None,
+        "distance_m": round(metrics.distance_m, 4),
+        "collisions": metrics.collisions,
+        "min_clearance_m": _finite_or_none(metrics.min_clearance_m),
+        "localization": metrics.localization(),
+        "odometry": metrics.odometry(),
+        "events": dict(sorted(metrics.events.items())),
+        "checks": checks,
+        "tasks": tasks,
+        "actors": actors,
+    }
+    report.update(extra or {})
+    return report
+
+
+def deterministic_view(report: dict[str, Any]) -> dict[str, Any]:
+    """The report without wall-clock fields: equal for equal scenario and seed."""
+    view = {k: v for k, v in report.items() if k not in WALL_CLOCK_FIELDS}
+    view["actors"] = {
+        name: {k: v for k, v in stats.items() if k not in WALL_CLOCK_ACTOR_FIELDS}
+        for name, stats in report.get("actors", {}).items()
+    }
+    return view
+
+
+def write_json_atomic(path: str | Path, data: Any) -> None:
+    """Write JSON through a temp file and rename, so a reader never sees half a file."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8") as handle:
+            json.dump(data, handle, indent=2, sort_keys=False)
+            handle.write("\n")
+            handle.flush()
+            os.fsync(handle.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
