@@ -134,14 +134,14 @@ class ProgressLine:
     def __init__(self, stream: IO[str] = sys.stderr):
         self.stream = stream
         self.tty = stream.isatty()
-        self._last: tuple[float, float] | None = None
+        self._last = (time.perf_counter(), 0.0)  # (wall, sim) of the previous line
+        self._printed = False
 
     def __call__(self, runtime: Runtime) -> None:
         wall, sim = time.perf_counter(), runtime.now
-        rtf = 0.0
-        if self._last is not None and wall > self._last[0]:
-            rtf = (sim - self._last[1]) / (wall - self._last[0])
+        rtf = (sim - self._last[1]) / max(wall - self._last[0], 1e-9)
         self._last = (wall, sim)
+        self._printed = True
         status = runtime.bb.get("task/status", None) or {}
         summary = runtime.bb.get("eval/summary", None) or {}
         task = (
@@ -160,6 +160,6 @@ class ProgressLine:
         self.stream.flush()
 
     def finish(self) -> None:
-        if self.tty and self._last is not None:
+        if self.tty and self._printed:
             self.stream.write("\n")
             self.stream.flush()

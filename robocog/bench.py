@@ -34,12 +34,17 @@ def bench_transform() -> None:
 
 
 def bench_runtime(scenario_path: Path | None, seconds: float | None) -> None:
-    from actors.app import RunOptions, run_scenario
+    from actors.app import RunOptions, run_loaded, run_scenario
+    from robocog.scenario import DriveCommand, DriveTask, ExpectSpec, load_scenario
 
     path = scenario_path or bundled_scenarios_dir() / "smoke.toml"
     output = asyncio.run(run_scenario(path, RunOptions(speed=None)))
     report = output.report
-    print(f"scenario {report['scenario']}: --speed max")
+    scenario = load_scenario(path)
+    laser = scenario.robot.laser
+    beams = round(laser.fov_deg / laser.resolution_deg) + 1
+    print(f"scenario {report['scenario']}: --speed max, physics {scenario.sim.physics_hz:g} Hz, "
+          f"laser {laser.rate_hz:g} Hz x {beams} beams, {len(report['actors'])} actors")
     print(f"  sim time {report['sim_time_s']:.1f} s, wall time {report['wall_time_s']:.2f} s, "
           f"real-time factor {report['real_time_factor']:.1f}")
     print(f"  {'actor':12s} {'ticks':>7s} {'rate_hz':>8s} {'p50_ms':>8s} {'p99_ms':>8s} {'overruns':>8s}")
@@ -47,7 +52,11 @@ def bench_runtime(scenario_path: Path | None, seconds: float | None) -> None:
         print(f"  {name:12s} {stats['ticks']:7d} {stats['rate_hz']:8.2f} {stats['step_ms_p50']:8.3f}"
               f" {stats['step_ms_p99']:8.3f} {stats['overruns']:8d}")
     duration = seconds or 60.0
-    output = asyncio.run(run_scenario(path, RunOptions(speed=1.0, duration_s=duration)))
+    hold = DriveTask(kind="drive", commands=[DriveCommand(vx=0.0, duration_s=duration)])
+    scenario = scenario.model_copy(
+        update={"tasks": [hold], "duration_s": duration + 5.0, "expect": ExpectSpec()}
+    )
+    output = asyncio.run(run_loaded(scenario, path, RunOptions(speed=1.0)))
     report = output.report
     drift = (report["wall_time_s"] - report["sim_time_s"]) / max(report["sim_time_s"], 1e-9)
     print(f"scenario {report['scenario']}: --speed realtime for up to {duration:g} s")
