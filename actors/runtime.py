@@ -327,7 +327,7 @@ class Runtime:
                     self._record(slot, tick, time.perf_counter() - started)
                 except asyncio.CancelledError:
                     raise
-                except Exception as exc:  # noqa: BLE001 - the supervisor's job
+                except Exception as exc:  # the supervisor's job
                     await self._on_crash(slot, tick, exc)
                 finally:
                     slot.done.set()
@@ -379,5 +379,5 @@ async def _call(hook: Callable[[ActorContext], Any], ctx: ActorContext) -> None:
 async def _safe_teardown(actor: Actor, ctx: ActorContext) -> None:
     try:
         await _call(actor.teardown, ctx)
-    except Exception as exc:  # noqa: BLE001 - teardown errors are reported, not raised
+    except Exception as exc:  # teardown errors are reported, not raised
         ctx.log.error("teardown_failed", error=f"{type(exc).__name__}: {exc}", exc_info=exc)

@@ -29,7 +29,9 @@ def bench_transform() -> None:
     for target, source in (("world", "laser_link"), ("world", "camera_optical_frame")):
         bb.transform(target, source, points)
         number = 2000
-        seconds = timeit.timeit(lambda: bb.transform(target, source, points), number=number)
+        seconds = timeit.timeit(
+            lambda t=target, s=source: bb.transform(t, s, points), number=number
+        )
         print(f"transform({target!r}, {source!r}) of 1000 points: {seconds / number * 1e6:7.1f} µs")
 
 

@@ -97,7 +97,7 @@ def test_the_command_line_prints_one_line_and_no_traceback(tmp_path: Path) -> No
     path = write(tmp_path, GOOD.replace("[robot]", "[robot]\nstrat = 1"))
     result = subprocess.run(
         [sys.executable, "-m", "robocog", "run", str(path), "--quiet"],
-        capture_output=True, text=True, timeout=60,
+        check=False, capture_output=True, text=True, timeout=60,
     )
     assert result.returncode == 2
     assert "Traceback" not in result.stderr
@@ -108,7 +108,7 @@ def test_the_command_line_prints_one_line_and_no_traceback(tmp_path: Path) -> No
 def test_the_command_line_says_when_the_file_is_missing(tmp_path: Path) -> None:
     result = subprocess.run(
         [sys.executable, "-m", "robocog", "run", str(tmp_path / "missing.toml"), "--quiet"],
-        capture_output=True, text=True, timeout=60,
+        check=False, capture_output=True, text=True, timeout=60,
     )
     assert result.returncode == 2
     assert "scenario file not found" in result.stderr and "Traceback" not in result.stderr
