@@ -1,0 +1,193 @@
+"""The visual servo state machine on synthetic plants: convergence, learning, frames, give-up."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import numpy as np
+import pytest
+
+from robocog.geometry import invert_transform, make_transform, rot_axis
+from robocog.kinematics import pose_error
+from robocog.servo import ServoConfig, ServoStep, VisualServo
+
+Plant = Callable[[np.ndarray], np.ndarray]
+
+TARGET = make_transform(rot_axis(np.array([0.2, 1.0, 0.1]), 0.4), np.array([0.5, -0.3, 0.9]))
+# a fixed rigid error of 2 cm and 5 degrees
+ERROR = make_transform(
+    rot_axis(np.array([1.0, -0.5, 0.3]), np.deg2rad(5.0)), 0.02 * np.array([0.6, 0.8, 0.0])
+)
+
+
+def small_noise(
+    rng: np.random.Generator, std_m: float = 0.0005, std_rad: float = 0.005
+) -> np.ndarray:
+    return make_transform(
+        rot_axis(rng.normal(size=3), rng.normal(0.0, std_rad)), rng.normal(0.0, std_m, 3)
+    )
+
+
+def tool_plant(rng: np.random.Generator | None = None) -> Plant:
+    """v = k E (+ measurement noise)."""
+    return lambda k: k @ ERROR @ (small_noise(rng) if rng is not None else np.eye(4))
+
+
+def run(
+    servo: VisualServo, plant: Plant, target: np.ndarray = TARGET, correction=None
+) -> ServoStep:
+    k = servo.start(target, correction)
+    while True:
+        step = servo.update(plant(k))
+        if step.done:
+            return step
+        assert step.next_k is not None
+        k = step.next_k
+
+
+def test_start_sends_the_target_itself():
+    np.testing.assert_array_equal(VisualServo().start(TARGET), TARGET)
+
+
+def test_converges_on_a_biased_noisy_plant_within_five_iterations():
+    plant = tool_plant(np.random.default_rng(0))
+    assert pose_error(plant(TARGET), TARGET)[0] > 0.015  # open loop misses by about 2 cm
+    step = run(VisualServo(), plant)
+    assert step.success and step.iteration <= 5
+    assert step.trans_err < 0.005 and step.rot_err < 0.1
+
+
+def test_a_remembered_correction_needs_fewer_iterations():
+    first = VisualServo()
+    without = run(first, tool_plant(np.random.default_rng(1)))
+    learned = first.correction
+    again = run(VisualServo(), tool_plant(np.random.default_rng(2)), correction=learned)
+    assert again.success and again.iteration < without.iteration
+    assert again.iteration == 1
+
+
+def test_first_correction_is_the_papers_t_v_inverse_t():
+    servo = VisualServo()
+    servo.start(TARGET)
+    v = TARGET @ ERROR
+    step = servo.update(v)
+    expected = TARGET @ invert_transform(v) @ TARGET  # k_t_t = -v_t_t, k_R_t = v_R_t^-1
+    assert step.next_k is not None
+    np.testing.assert_allclose(step.next_k, expected, atol=1e-12)
+
+
+def test_constant_tool_error_is_cancelled_in_one_correction():
+    step = run(VisualServo(), tool_plant())
+    assert step.success and step.iteration == 2
+    assert step.trans_err < 1e-9
+
+
+def test_base_frame_variant_cancels_a_constant_base_error_in_one_correction():
+    step = run(VisualServo(ServoConfig(error_frame="base")), lambda k: ERROR @ k)
+    assert step.success and step.iteration == 2 and step.trans_err < 1e-9
+
+
+def test_iterations_keep_the_correction_instead_of_oscillating():
+    """The paper's formula taken literally would send t again at the third step."""
+    servo = VisualServo(ServoConfig(tol_m=1e-6, tol_rad=1e-6, max_iterations=4))
+    k = servo.start(TARGET)
+    for _ in range(3):
+        step = servo.update(k @ ERROR)
+        if step.done:
+            break
+        assert step.next_k is not None
+        k = step.next_k
+        np.testing.assert_allclose(k, TARGET @ invert_transform(ERROR), atol=1e-12)
+
+
+def test_the_loop_is_the_same_in_camera_and_base_frames():
+    base_T_camera = make_transform(
+        rot_axis(np.array([0.0, 1.0, 0.0]), 0.7), np.array([0.1, 0.0, 1.4])
+    )
+    camera_T_base = invert_transform(base_T_camera)
+
+    def base_plant(k: np.ndarray) -> np.ndarray:
+        # an error that depends on where the hand is, so no single correction cancels it
+        return k @ ERROR @ make_transform(translation=0.05 * k[:3, 3])
+
+    in_base = VisualServo(ServoConfig(tol_m=1e-9, tol_rad=1e-9, max_iterations=3))
+    in_camera = VisualServo(ServoConfig(tol_m=1e-9, tol_rad=1e-9, max_iterations=3))
+    k_base = in_base.start(TARGET)
+    k_camera = in_camera.start(camera_T_base @ TARGET)
+    for _ in range(2):
+        step_base = in_base.update(base_plant(k_base))
+        step_camera = in_camera.update(camera_T_base @ base_plant(base_T_camera @ k_camera))
+        assert step_base.next_k is not None and step_camera.next_k is not None
+        k_base, k_camera = step_base.next_k, step_camera.next_k
+        np.testing.assert_allclose(base_T_camera @ k_camera, k_base, atol=1e-12)
+    np.testing.assert_allclose(in_camera.correction, in_base.correction, atol=1e-12)
+
+
+def test_gain_below_one_still_converges_with_more_iterations():
+    full = run(VisualServo(), tool_plant(np.random.default_rng(3)))
+    half = run(VisualServo(ServoConfig(gain=0.5)), tool_plant(np.random.default_rng(3)))
+    assert half.success and half.iteration > full.iteration
+
+
+def test_gives_up_after_max_iterations_when_the_hand_never_gets_there():
+    stuck = make_transform(translation=TARGET[:3, 3] + [0.0, 0.0, 0.05])  # an obstacle holds it
+    step = run(VisualServo(ServoConfig(max_iterations=6)), lambda k: stuck)
+    assert step.done and not step.success and step.iteration == 6 and step.next_k is None
+    assert step.trans_err == pytest.approx(0.05)
+
+
+def test_commanded_pose_keeps_an_ik_miss_from_winding_the_target_out():
+    """An arm that cannot go 1 cm as far in x as the right IK target: IK clips the pose."""
+    x_max = (TARGET @ invert_transform(ERROR))[0, 3] - 0.01
+
+    def reachable(k: np.ndarray) -> np.ndarray:
+        sent = k.copy()
+        sent[0, 3] = min(sent[0, 3], x_max)
+        return sent
+
+    def drift(use_commanded: bool) -> list[float]:
+        servo = VisualServo(ServoConfig(max_iterations=8))
+        k = servo.start(TARGET)
+        distances = []
+        for _ in range(6):
+            sent = reachable(k)
+            step = servo.update(sent @ ERROR, commanded=sent if use_commanded else None)
+            assert step.next_k is not None
+            k = step.next_k
+            distances.append(float(np.linalg.norm(k[:3, 3] - TARGET[:3, 3])))
+        return distances
+
+    winding = drift(use_commanded=False)
+    assert winding[-1] > 2 * winding[0]  # each miss is read as more arm error
+    bounded = drift(use_commanded=True)
+    assert max(bounded) < 0.03 and bounded[-1] == pytest.approx(bounded[0], abs=1e-9)
+
+
+def test_success_stops_without_a_next_target():
+    servo = VisualServo()
+    servo.start(TARGET)
+    step = servo.update(TARGET @ make_transform(translation=np.array([0.001, 0.0, 0.0])))
+    assert step == ServoStep(True, True, None, pytest.approx(0.001), pytest.approx(0.0), 1)
+    assert servo.done and servo.success
+
+
+def test_correction_maps_the_target_to_the_current_ik_target():
+    servo = VisualServo()
+    servo.start(TARGET)
+    step = servo.update(TARGET @ ERROR)
+    assert step.next_k is not None
+    np.testing.assert_allclose(TARGET @ servo.correction, step.next_k, atol=1e-12)
+
+
+def test_misuse_is_a_clear_error():
+    with pytest.raises(RuntimeError, match="before start"):
+        VisualServo().update(TARGET)
+    servo = VisualServo()
+    servo.start(TARGET)
+    servo.update(TARGET)
+    with pytest.raises(RuntimeError, match="after the loop ended"):
+        servo.update(TARGET)
+    with pytest.raises(ValueError, match="4x4"):
+        VisualServo().start(np.eye(3))
+    with pytest.raises(ValueError, match="gain"):
+        ServoConfig(gain=1.5)
