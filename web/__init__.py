@@ -1,1 +1,1 @@
-"""robocog package."""
+"""The status/control endpoint and the live page of a run (``--http``): see ``web.server``."""
