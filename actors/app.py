@@ -16,15 +16,19 @@ from typing import IO, Any
 
 import structlog
 
+from actors.apriltag_loc import AprilLocActor
+from actors.arm_tasks import arm_actors, arm_report, with_trials
 from actors.controller import ControllerActor
 from actors.evaluator import EvaluatorActor
 from actors.localizer import LocalizerActor
+from actors.navigation import navigation_actors, navigation_report
 from actors.runtime import Actor, Runtime, SimClock
 from actors.sim import SimActor
 from actors.task import TaskActor
 from blackboard import Blackboard
 from robocog.innermodel import build_innermodel, load_robot_frames
 from robocog.report import build_report, write_json_atomic
+from robocog.roadmap_store import default_data_dir
 from robocog.scenario import Scenario, load_scenario, resolve_asset
 
 log = structlog.get_logger("robocog.app")
@@ -42,6 +46,8 @@ class RunOptions:
     extra_actors: list[Actor] = field(default_factory=list)
     http: tuple[str, int] | None = None  # serve the status/control endpoint here
     token: str | None = None  # bearer token for control requests
+    data_dir: Path | None = None  # where roadmaps live; None: the user's data directory
+    trials: int | None = None  # arm_experiment: trials per level (--trials), for short runs
 
 
 @dataclass
@@ -72,6 +78,8 @@ async def run_loaded(scenario: Scenario, path: Path, options: RunOptions) -> Run
     seed = scenario.seed if options.seed is None else options.seed
     if seed != scenario.seed:
         scenario = scenario.model_copy(update={"seed": seed})
+    if options.trials is not None:
+        scenario = with_trials(scenario, options.trials)
     bb = Blackboard()
     frames = load_robot_frames(resolve_asset(path, scenario.robot.urdf))
     build_innermodel(bb, scenario, frames)
@@ -83,14 +91,30 @@ async def run_loaded(scenario: Scenario, path: Path, options: RunOptions) -> Run
         stack.callback(sim.close)
         task = TaskActor(scenario)
         evaluator = EvaluatorActor(scenario, trace)
+        localizer = LocalizerActor(scenario)
         actors: list[Actor] = [
             sim,
-            LocalizerActor(scenario),
-            ControllerActor(),
+            localizer,
+            ControllerActor(scenario),
             task,
             evaluator,
             *options.extra_actors,
         ]
+        apriltag: AprilLocActor | None = None
+        if scenario.world.tags and scenario.apriltag_loc.enabled:
+            apriltag = AprilLocActor(scenario, align_hz=[localizer.rate_hz])
+            actors.append(apriltag)
+        planner, band = navigation_actors(
+            scenario, options.data_dir, serve_goals=options.http is not None
+        )
+        actors.extend(actor for actor in (planner, band) if actor is not None)
+        arm = arm_actors(
+            scenario,
+            frames.urdf_path,
+            options.data_dir or default_data_dir(),
+            serve=options.http is not None,
+        )
+        actors.extend(arm.actors)
         runtime = Runtime(
             bb,
             actors,
@@ -105,6 +129,7 @@ async def run_loaded(scenario: Scenario, path: Path, options: RunOptions) -> Run
             await stack.enter_async_context(serve(handle, *options.http, token=options.token))
         log.info("run_started", scenario=scenario.name, seed=seed, speed=options.speed or "max")
         result = await runtime.run(options.duration_s or scenario.duration_s)
+    arm_block, arm_checks = arm_report(arm, options.report_path, log)
     report = build_report(
         scenario,
         seed,
@@ -115,6 +140,13 @@ async def run_loaded(scenario: Scenario, path: Path, options: RunOptions) -> Run
         wall_time_s=result.wall_time_s,
         actors=result.stats,
         tasks=bb.get("task/outcomes", []),
+        extra={
+            "localizer": localizer.report(),
+            **({"apriltag": apriltag.report()} if apriltag is not None else {}),
+            **navigation_report(planner, band),
+            **arm_block,
+        },
+        extra_checks=arm_checks,
     )
     log.info(
         "run_finished",

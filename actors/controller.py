@@ -1,41 +1,302 @@
 """The `controller` actor: the single writer of the base velocity command ``cmd/base``.
 
-Today it forwards the task's tele-operation command (``task/teleop``); a ``stop`` event
-halts the base until ``resume``. Path following (paper eq. 1) plugs in here, so whatever
-drives the base goes through one place that can stop it.
+Whatever drives the base goes through here, so one place can stop it. In order of
+precedence each tick:
+
+1. a ``stop`` event halts the base until ``resume``;
+2. the task's tele-operation command (``task/teleop``, open-loop drive tasks) is forwarded;
+3. otherwise a path is followed with the paper's eq. 1 (:class:`robocog.controller.
+   PathController`) on the belief (``belief/pose``). The path is the elastic band
+   (``band/nodes``, (N, 2) world, written by the band actor) when it is present, newer
+   than the task's route and fresh; else the task's route (``task/route``, a
+   :class:`RouteRequest`), consumed monotonically by :class:`robocog.route.RouteProgress`
+   so that a route looping through the same rooms is followed pass by pass.
+
+While the localizer is not confident (``belief/status``: converging, or lost) the base is
+held still: driving on an unconverged belief would be driving blind. The advance speed is
+scaled down, and stopped, by what the laser sees ahead (free travel of the robot's disc,
+:func:`robocog.controller.front_distance`). Returns the map does not explain (people,
+unmodeled boxes: farther than ``UNMODELED_M`` from every wall face, placed by the belief)
+get a wider berth, a corridor ``PERSON_MARGIN_M`` wider each side and earlier stopping,
+so the robot stops before it stands in a crossing person's way. People here are polite:
+one whose next step would touch the robot waits. A robot stopped within that reach would
+wait for the person forever; so after ``BACKOFF_AFTER_S`` blocked, the robot backs off a
+little along its heading (if the laser shows the sides behind it clear), then resumes.
+
+Keys written: ``cmd/base`` (:class:`Twist`), ``controller/state`` (mode string: idle,
+stopped, teleop, holding, following, blocked, backing_off, arrived) and
+``controller/status`` (which path, progress, whether its goal is reached, back-offs).
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass, replace
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
 from actors.runtime import Actor, ActorContext
-from robocog.messages import Twist
+from robocog.cgr import wall_faces
+from robocog.controller import ControllerConfig, PathController, front_distance
+from robocog.geometry import apply_transform, point_segment_distance, pose2_to_matrix
+from robocog.messages import Scan, Twist
+from robocog.route import RouteProgress
+from robocog.scenario import Scenario
+
+BAND_FRESH_S = 1.0  # band nodes older than this (sim seconds) are not followed
+SCAN_FRESH_S = 0.5  # without a scan this recent, the way ahead counts as blocked
+UNMODELED_M = 0.12  # a laser return farther than this from the map is an unmodeled obstacle
+PERSON_MARGIN_M = 0.15  # extra corridor half-width for unmodeled obstacles
+PERSON_STOP_M, PERSON_SLOW_M = 0.25, 0.9  # their stop and slow-down free-travel distances
+LOOKOUT_M = 1.6  # only returns this close are classified
+BACKOFF_AFTER_S = 2.0  # blocked this long: back off
+BACKOFF_SPEED = 0.15  # m/s, straight back
+BACKOFF_S = 1.5  # for at most this long
+BACKOFF_REAR_CLEAR_M = 0.35  # backing off needs this much free travel straight back
+
+
+@dataclass(frozen=True)
+class RouteRequest:
+    """A route for the controller to follow: what the task actor writes to ``task/route``.
+
+    id: distinguishes successive routes. waypoints: (N >= 2, 2) metres, world, read-only.
+    max_speed: advance speed cap, m/s. goal_tolerance: metres from the last waypoint.
+    """
+
+    id: int
+    waypoints: NDArray[np.float64]
+    max_speed: float
+    goal_tolerance: float = 0.1
 
 
 class ControllerActor(Actor):
     name = "controller"
     priority = 30
     rate_hz = 20.0
-    writes = ("cmd/base", "controller/state")
+    writes = ("cmd/base", "controller/*")
 
-    def __init__(self) -> None:
+    def __init__(self, scenario: Scenario | None = None) -> None:
+        robot = scenario.robot if scenario is not None else None
+        base = ControllerConfig()
+        if robot is not None:
+            base = replace(
+                base,
+                max_speed=robot.max_speed,
+                max_angular_speed=min(base.max_angular_speed, robot.max_turn),
+                max_linear_acceleration=min(base.max_linear_acceleration, robot.max_accel),
+                max_linear_deceleration=min(base.max_linear_deceleration, robot.max_accel),
+                max_angular_acceleration=min(
+                    base.max_angular_acceleration, robot.max_angular_accel
+                ),
+                # Stop well before a person's keep-out distance so nobody waits for anybody.
+                safety_stop_distance=0.15,
+                safety_slow_distance=0.6,
+            )
+        self.base_config = base
+        self.radius = robot.radius if robot is not None else 0.3
         self._stopped = False
-        self._events = None
+        self._events: Any = None
+        self._controller = PathController(base)
+        self._route: RouteRequest | None = None
+        self._progress: RouteProgress | None = None
+        self._source = ""
+        self._base_T_laser: np.ndarray | None = None
+        self._faces = np.zeros((0, 4))
+        self._blocked_since: float | None = None
+        self._backoff_until: float | None = None
+        self._safety_cache: tuple[int, tuple[float, float, bool]] | None = None
+        self.backoffs = 0
 
     def setup(self, ctx: ActorContext) -> None:
-        self._events = ctx.bb.queue(["stop", "resume"])
+        bb = ctx.bb
+        self._events = bb.queue(["stop", "resume"])
+        self._controller.reset()
+        self._base_T_laser = np.asarray(bb.transform("base_link", "laser_link"))
+        if bb.has("attr/map/segments"):
+            self._faces = wall_faces(
+                np.asarray(bb.get("attr/map/segments")), float(bb.get("attr/map/wall_thickness"))
+            )
+        self._blocked_since = self._backoff_until = None
 
     def step(self, ctx: ActorContext) -> None:
         assert self._events is not None
         for event in self._events.drain():
             self._stopped = event.type == "stop"
-        teleop = ctx.bb.get("task/teleop", None)
-        if self._stopped or teleop is None:
-            command, mode = Twist(), "stopped" if self._stopped else "idle"
-        else:
+        bb = ctx.bb
+        teleop = bb.get("task/teleop", None)
+        status: dict[str, Any] = {}
+        if self._stopped:
+            command, mode = Twist(), "stopped"
+            self._controller.reset()
+        elif teleop is not None:
             command, mode = teleop, "teleop"
-        ctx.bb.update({"cmd/base": command, "controller/state": mode})
+        else:
+            command, mode, status = self._follow(ctx)
+        bb.update({"cmd/base": command, "controller/state": mode, "controller/status": status})
 
     def teardown(self, ctx: ActorContext) -> None:
         ctx.bb.set("cmd/base", Twist())
         if self._events is not None:
             self._events.close()
+
+    # -- path following ---------------------------------------------------------------
+
+    def _follow(self, ctx: ActorContext) -> tuple[Twist, str, dict[str, Any]]:
+        bb = ctx.bb
+        path, source, status = self._current_path(ctx)
+        if path is None:
+            self._controller.reset()
+            return Twist(), "idle", {}
+        belief = bb.get("belief/pose", None)
+        localization = bb.get("belief/status", None) or {}
+        if belief is None or not localization.get("confident", True):
+            self._controller.reset()
+            return Twist(), "holding", {**status, "waiting_for": "localization"}
+        pose = np.asarray(belief.pose, dtype=float)
+        if self._progress is not None and source == "route":
+            self._progress.update(pose)
+            path = self._progress.remaining()
+            status["progress_m"] = round(self._progress.s, 4)
+            status["left_m"] = round(self._progress.left, 4)
+        clearance, scale, rear_clear = self._safety_now(ctx, pose)
+        status["front_m"] = _rounded(clearance)
+        status["backoffs"] = self.backoffs
+        if self._backing_off(ctx.now, scale, rear_clear):
+            self._controller.reset()
+            status["goal_reached"] = False
+            return Twist(-BACKOFF_SPEED, 0.0, 0.0), "backing_off", status
+        twist = self._controller.command(pose, path, ctx.dt, speed_scale=scale)
+        progress = self._progress if source == "route" else None
+        if self._controller.goal_reached and progress is not None and not progress.reaches_end():
+            progress.pass_window_end()  # at a reversal of the route: on to the next leg
+            self._controller.goal_reached = False
+            twist = self._controller.command(pose, progress.remaining(), ctx.dt, speed_scale=scale)
+        reached = self._controller.goal_reached and (
+            source != "route" or (self._progress is not None and self._progress.reaches_end())
+        )
+        status["goal_reached"] = bool(reached)
+        if reached:
+            mode = "arrived"
+        elif scale == 0.0:
+            mode = "blocked"
+        else:
+            mode = "following"
+        return Twist(twist.vx, twist.vy, twist.wz), mode, status
+
+    def _current_path(
+        self, ctx: ActorContext
+    ) -> tuple[NDArray[np.float64] | None, str, dict[str, Any]]:
+        """The path to follow now, which source it is, and the status fields naming it."""
+        bb = ctx.bb
+        route: RouteRequest | None = bb.get("task/route", None)
+        if route is not self._route:
+            self._start_route(route)
+        if bb.has("band/nodes"):
+            band = bb.entry("band/nodes")
+            newer = band.version > bb.key_version("task/route")
+            nodes = np.asarray(band.value, dtype=float).reshape(-1, 2)
+            if newer and ctx.now - band.stamp <= BAND_FRESH_S and nodes.shape[0] >= 1:
+                self._use_source("band")
+                return nodes, "band", {"source": "band", "version": band.version}
+        if route is None:
+            return None, "", {}
+        self._use_source("route")
+        return self._progress.remaining() if self._progress else None, "route", {
+            "source": "route",
+            "route_id": route.id,
+        }
+
+    def _start_route(self, route: RouteRequest | None) -> None:
+        self._route = route
+        self._progress = None if route is None else RouteProgress(route.waypoints)
+        config = self.base_config
+        if route is not None:
+            config = replace(
+                config,
+                max_speed=min(route.max_speed, config.max_speed),
+                goal_tolerance=route.goal_tolerance,
+            )
+        self._controller = PathController(config)
+
+    def _use_source(self, source: str) -> None:
+        if source != self._source:
+            self._source = source
+            self._controller.goal_reached = False
+
+    def _safety_now(
+        self, ctx: ActorContext, pose: NDArray[np.float64]
+    ) -> tuple[float, float, bool]:
+        """:meth:`_safety` on the latest scan, computed once per scan (the laser is slower).
+
+        No scan, or none for ``SCAN_FRESH_S``: the way counts as blocked, both ways.
+        """
+        scan: Scan | None = ctx.bb.get("laser/scan", None)
+        if scan is None or ctx.now - scan.stamp > SCAN_FRESH_S:
+            return 0.0, 0.0, False
+        version = ctx.bb.key_version("laser/scan")
+        if self._safety_cache is not None and self._safety_cache[0] == version:
+            return self._safety_cache[1]
+        assert self._base_T_laser is not None
+        points = apply_transform(self._base_T_laser, scan.points())[:, :2]
+        result = self._safety(points, pose)
+        self._safety_cache = (version, result)
+        return result
+
+    def _safety(
+        self, points: NDArray[np.float64], pose: NDArray[np.float64]
+    ) -> tuple[float, float, bool]:
+        """Free travel ahead (m), the speed scale, and whether backing off is safe.
+
+        points: (K, 2) laser returns in the base frame; pose: the belief (3,), world.
+        """
+        clearance = front_distance(points, self.radius)
+        scale = self._controller.safety_scale(clearance)
+        wide = self.radius + PERSON_MARGIN_M
+        candidates = points[
+            (points[:, 0] > 0.0) & (np.abs(points[:, 1]) < wide) & (points[:, 0] < LOOKOUT_M)
+        ]
+        if candidates.shape[0] and self._faces.shape[0]:
+            world = apply_transform(
+                pose2_to_matrix(pose), np.column_stack([candidates, np.zeros(len(candidates))])
+            )[:, :2]
+            faces = self._faces_near(pose)
+            explained = (
+                point_segment_distance(world, faces).min(axis=1) <= UNMODELED_M
+                if faces.shape[0]
+                else np.zeros(len(world), dtype=bool)
+            )
+            travel = front_distance(candidates[~explained], wide)
+            person_scale = (travel - PERSON_STOP_M) / (PERSON_SLOW_M - PERSON_STOP_M)
+            scale = min(scale, float(np.clip(person_scale, 0.0, 1.0)))
+            clearance = min(clearance, travel)
+        # Backing off sweeps the disc straight back: mirror the scan and look ahead.
+        rear = front_distance(points * np.array([-1.0, 1.0]), self.radius)
+        return clearance, scale, rear > BACKOFF_REAR_CLEAR_M
+
+    def _faces_near(self, pose: NDArray[np.float64]) -> NDArray[np.float64]:
+        """The wall faces within reach of the lookout (those that can explain a return)."""
+        distance = point_segment_distance(pose[:2], self._faces)[0]
+        return self._faces[distance < LOOKOUT_M + 0.2]
+
+    def _backing_off(self, now: float, scale: float, rear_clear: bool) -> bool:
+        """Whether to back off now: blocked for a while, with the sides behind clear."""
+        if self._backoff_until is not None:
+            if now < self._backoff_until and rear_clear:
+                return True
+            self._backoff_until = None
+            self._blocked_since = None
+        if scale > 0.0:
+            self._blocked_since = None
+            return False
+        if self._blocked_since is None:
+            self._blocked_since = now
+        if now - self._blocked_since >= BACKOFF_AFTER_S and rear_clear:
+            self._backoff_until = now + BACKOFF_S
+            self.backoffs += 1
+            return True
+        return False
+
+
+def _rounded(value: float) -> float | None:
+    return round(value, 4) if np.isfinite(value) else None

@@ -1,8 +1,11 @@
 """The `evaluator` actor: the only reader of ground truth; it judges, it never steers.
 
 At its rate it compares the belief and the raw odometry with the true pose, integrates the
-true distance travelled, and keeps the collision count and the minimum clearance. The
-numbers accumulate in :class:`robocog.report.RunMetrics`; ``eval/summary`` carries a
+true distance travelled, and keeps the collision count and the minimum clearance. When
+AprilLoc has an estimate of this very instant (``apriltag/estimate``, stamped with its
+image's time, which AprilLoc puts on this actor's grid) it also scores AprilLoc against
+the truth and the belief against AprilLoc: the paper's evaluation without ground truth.
+The numbers accumulate in :class:`robocog.report.RunMetrics`; ``eval/summary`` carries a
 running summary for the web page. With a trace file it writes one JSON line per tick.
 """
 
@@ -33,6 +36,7 @@ class EvaluatorActor(Actor):
         self.trace = trace
         self._events: Any = None
         self._last_summary = -np.inf
+        self._apriltag_version = 0
 
     def setup(self, ctx: ActorContext) -> None:
         self._events = ctx.bb.queue(None)
@@ -51,7 +55,9 @@ class EvaluatorActor(Actor):
             odometry=odom_world,
             collisions=int(bb.get("truth/collisions", 0)),
             clearance=bb.get("truth/clearance", None),
+            time=ctx.now,
         )
+        self._score_apriltag(ctx, np.asarray(truth), belief)
         events = self._events.drain()
         self.metrics.count_events(event.type for event in events)
         if ctx.now - self._last_summary >= 0.5:
@@ -59,6 +65,20 @@ class EvaluatorActor(Actor):
             bb.set("eval/summary", self.metrics.summary())
         if self.trace is not None:
             self._write_trace(ctx, truth, belief, events)
+
+    def _score_apriltag(self, ctx: ActorContext, truth: np.ndarray, belief: Any) -> None:
+        version = ctx.bb.key_version("apriltag/estimate")
+        if version == self._apriltag_version:
+            return
+        self._apriltag_version = version
+        estimate = ctx.bb.get("apriltag/estimate")
+        if abs(estimate.stamp - ctx.now) > 1e-9:
+            self.metrics.apriltag_unaligned += 1
+            return
+        same_instant = belief is not None and abs(belief.stamp - ctx.now) <= 1e-9
+        self.metrics.add_apriltag(
+            truth, np.asarray(estimate.pose), np.asarray(belief.pose) if same_instant else None
+        )
 
     def teardown(self, ctx: ActorContext) -> None:
         if self._events is not None:

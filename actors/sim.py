@@ -11,7 +11,12 @@ increments), ``laser/scan`` (:class:`robocog.messages.Scan`, at the laser's rate
 ``joints/state`` (name -> measured angle, rad), ``camera/image``, the transforms of the
 robot's movable joints in the InnerModel, and ``truth/*``.
 Keys read: ``cmd/base`` (:class:`Twist`), ``cmd/joints/*`` (name -> target angle).
-Events handled: ``camera_request`` (render the head camera at the next step).
+Events handled: ``camera_request`` (render the head camera at the next step);
+``arm_calibration`` ``{level, backlash_rad?}`` (inject that level's calibration errors into
+the simulated arm, :meth:`SimWorld.set_arm_calibration`; answered by ``arm_calibrated``
+``{level}``); ``target_marker`` ``{x, y, z, roll, pitch, yaw, frame: "base_link"}`` (world
+set-up of the arm experiment: draw the target's two visual-only marker tags for that hand pose, and
+publish it as ``truth/target``; ``{"hide": true}`` removes it).
 Events posted: ``collision`` (the robot started touching a body, as a bumper would tell).
 """
 
@@ -23,6 +28,7 @@ from typing import Any
 import numpy as np
 
 from actors.runtime import Actor, ActorContext
+from robocog.arm_experiment import event_to_pose, target_T_markers
 from robocog.geometry import compose2
 from robocog.innermodel import RobotFrames, joint_node_transforms
 from robocog.messages import CameraImage, Scan, Twist, frozen_array
@@ -61,6 +67,8 @@ class SimActor(Actor):
         self._scan_every = max(1, round(self.rate_hz / scenario.robot.laser.rate_hz))
         self._steps = 0
         self._camera_requests: Any = None
+        self._arm_events: Any = None
+        self._target_T_markers: dict[int, np.ndarray] | None = None
         self._published_joints: dict[str, float] = {}
 
     @property
@@ -80,10 +88,14 @@ class SimActor(Actor):
                 asset_dir=self.asset_dir,
             )
         self._camera_requests = ctx.bb.queue(["camera_request"])
+        self._arm_events = ctx.bb.queue(["arm_calibration", "target_marker"])
+        ctx.bb.set("truth/arm_calibration", self._world.arm_calibration.as_dict())
         self._publish(ctx, scan=True)
 
     def step(self, ctx: ActorContext) -> None:
         world = self._world
+        for event in self._arm_events.drain():
+            self._on_arm_event(ctx, event)
         command = ctx.bb.get("cmd/base", Twist())
         world.set_base_command(command.vx, command.vy, command.wz)
         targets: dict[str, float] = {}
@@ -103,6 +115,8 @@ class SimActor(Actor):
             self._world.set_base_command(0.0, 0.0, 0.0)
         if self._camera_requests is not None:
             self._camera_requests.close()
+        if self._arm_events is not None:
+            self._arm_events.close()
 
     def close(self) -> None:
         """Release the simulator; called by the application after the run."""
@@ -136,6 +150,33 @@ class SimActor(Actor):
         ctx.bb.update(values)
         for body in world.new_contacts():
             ctx.bb.post("collision", {"with": body})
+
+    def _on_arm_event(self, ctx: ActorContext, event: Any) -> None:
+        """World set-up for arm work: calibration errors, the target marker."""
+        world = self._world
+        if event.type == "arm_calibration":
+            level = int(event.data.get("level", 0))
+            backlash = event.data.get("backlash_rad")
+            world.set_arm_calibration(level, None if backlash is None else float(backlash))
+            ctx.bb.set("truth/arm_calibration", world.arm_calibration.as_dict())
+            ctx.bb.post("arm_calibrated", {"level": level}, parent=event)
+            return
+        if event.data.get("hide") or event.data.get("frame", "base_link") != "base_link":
+            world.show_target_markers(None)
+            ctx.bb.set("truth/target", None)
+            return
+        if self._target_T_markers is None:
+            self._target_T_markers = target_T_markers(self.frames.urdf_path)
+        try:
+            base_T_target = event_to_pose(event.data)
+        except ValueError as error:
+            ctx.log.warning("target_marker_refused", error=str(error))
+            return
+        world_T_target = world.true_base_transform() @ base_T_target
+        world.show_target_markers(
+            {tag: world_T_target @ pose for tag, pose in self._target_T_markers.items()}
+        )
+        ctx.bb.set("truth/target", frozen_array(world_T_target))
 
     def _render(self, ctx: ActorContext, request: Any) -> None:
         width = int(request.get("width", 640))

@@ -40,11 +40,18 @@ import numpy as np
 import pybullet as pb
 from numpy.typing import NDArray
 
+from robocog.arm_experiment import (
+    TARGET_PLATE_M,
+    TARGET_TAG_IDS,
+    ArmCalibration,
+    perturbed_urdf_text,
+)
 from robocog.geometry import (
     Mat4,
     invert_transform,
     make_transform,
     relative2,
+    rot_z,
     wrap_angle,
 )
 from robocog.scenario import PersonSpec, Scenario, resolve_asset
@@ -83,6 +90,8 @@ CAMERA_OPTICAL_FRAME = "camera_optical_frame"
 GRASP_FRAME = "grasp_frame"
 HAND_TAG_LINK = "hand_tag_link"
 HAND_TAG_PLATE = 0.08  # m, side of the hand's tag plate in the URDF
+JOINT_POSITION_GAIN = 1.0  # bullet's position-motor gain: a joint settles in a few steps
+HIDDEN = (0.0, 0.0, -50.0)  # where the target marker waits, out of every view
 
 Colour = tuple[float, float, float, float]
 WALL_COLOUR: Colour = (0.80, 0.78, 0.72, 1.0)
@@ -230,6 +239,9 @@ class SimWorld:
         self._contacts = _ContactTracker()
         self._blocking_normals: list[tuple[float, float]] = []  # world xy, unit, last step
         self._textures: dict[int, int] = {}
+        self._commands: dict[str, float] = {}  # joint -> last target, as its encoder reads
+        self._direction: dict[str, float] = {}  # arm joint -> sign of its last move (backlash)
+        self._markers: dict[int, int] = {}  # target marker tag id -> body
         try:
             self._call(pb.setGravity, 0.0, 0.0, -GRAVITY)
             self._call(pb.setTimeStep, self.physics_dt)
@@ -240,7 +252,15 @@ class SimWorld:
             self._build_boxes()
             self._build_people()
             self._build_wall_tags()
-            self._build_robot(resolve_asset(scenario_path, self.robot_spec.urdf))
+            self._urdf = resolve_asset(scenario_path, self.robot_spec.urdf)
+            arm = scenario.arm
+            self._calibration_seed = (
+                scenario.seed if arm.calibration_seed is None else arm.calibration_seed
+            )
+            self.arm_calibration = ArmCalibration.draw(
+                arm.level, self._calibration_seed, arm.backlash_rad
+            )
+            self._build_robot(self._robot_urdf(), self._start_pose())
         except Exception:
             self.close()
             raise
@@ -405,16 +425,20 @@ class SimWorld:
             )
             self._call(pb.changeVisualShape, body, -1, textureUniqueId=self._texture(tag.id))
 
-    def _build_robot(self, urdf: Path) -> None:
-        """Load the URDF at robot.start: frictionless heavy base, joints held at zero."""
+    def _start_pose(self) -> Mat4:
+        x, y, yaw = self.robot_spec.start
+        # z: where the base rests on bullet's contact margin
+        return make_transform(rot_z(yaw), np.array([x, y, 0.001]))
+
+    def _build_robot(self, urdf: Path, world_T_base: Mat4) -> None:
+        """Load the URDF at ``world_T_base``: frictionless heavy base, joints held at zero."""
         if not urdf.is_file():
             raise FileNotFoundError(f"robot URDF not found: {urdf}")
-        x, y, yaw = self.robot_spec.start
         self.robot = self._call(
             pb.loadURDF,
             str(urdf),
-            basePosition=[x, y, 0.001],  # where the base rests on bullet's contact margin
-            baseOrientation=_quaternion_yaw(yaw),
+            basePosition=world_T_base[:3, 3].tolist(),
+            baseOrientation=_matrix_to_quaternion(world_T_base[:3, :3]),
             flags=pb.URDF_USE_INERTIA_FROM_FILE,
         )
         self._body_names[self.robot] = "robot"
@@ -448,6 +472,8 @@ class SimWorld:
         )
         base_info = self._call(pb.getDynamicsInfo, self.robot, -1)
         self._base_T_com = _pose_matrix(base_info[3], base_info[4])
+        self._commands = {}
+        self._direction = {name: 0.0 for name in self.arm_calibration.joints}
         self.set_joint_targets({name: 0.0 for name in self.joint_names})
         self._call(
             pb.changeVisualShape,
@@ -550,34 +576,137 @@ class SimWorld:
     # ---- arm and head -----------------------------------------------------------------
 
     def set_joint_targets(self, targets: dict[str, float]) -> None:
-        """Position targets (rad) for movable joints by name; clipped to the URDF limits.
+        """Position targets (rad) for movable joints by name, as their encoders read.
 
         Each joint moves toward its target at no more than its URDF velocity limit and with
-        no more than its effort limit; targets persist until replaced.
+        no more than its effort limit; targets persist until replaced. An arm joint with a
+        calibration error (:attr:`arm_calibration`) really goes to ``target + offset``, and
+        with backlash its link stops half the dead band short in the direction it moved
+        (its encoder, on the motor side, still reads ``target``). The true target is clipped
+        to the URDF limits.
         """
+        calibration = self.arm_calibration
+        half_band = 0.5 * calibration.backlash_rad
         for name, target in targets.items():
             if name not in self._joint_index:
                 raise KeyError(f"unknown joint {name!r}; movable joints are {self.joint_names}")
+            target = float(target)
+            previous = self._commands.get(name)
+            if previous == target:
+                continue  # held: nothing changes (a driver repeats its command every tick)
+            self._commands[name] = target
+            true_target = target
+            if name in self._direction:
+                if previous is not None and abs(target - previous) > 1e-12:
+                    self._direction[name] = math.copysign(1.0, target - previous)
+                true_target += calibration.offset_of(name) - self._direction[name] * half_band
             lower, upper, effort, velocity = self._joint_limits[name]
             if lower < upper:
-                target = float(np.clip(target, lower, upper))
+                true_target = float(np.clip(true_target, lower, upper))
             self._call(
                 pb.setJointMotorControl2,
                 self.robot,
                 self._joint_index[name],
                 pb.POSITION_CONTROL,
-                targetPosition=float(target),
+                targetPosition=true_target,
                 force=effort,
                 maxVelocity=velocity,
+                positionGain=JOINT_POSITION_GAIN,
             )
 
     def joint_states(self) -> dict[str, tuple[float, float]]:
-        """Movable joints' (position rad, velocity rad/s) by name."""
+        """Movable joints' (position rad, velocity rad/s) by name, as the encoders read them
+        (an arm joint's reading is its true angle minus its calibration offset, plus half the
+        backlash band in the direction it last moved)."""
         indices = [self._joint_index[name] for name in self.joint_names]
         states = self._call(pb.getJointStates, self.robot, indices)
-        return {
-            name: (state[0], state[1]) for name, state in zip(self.joint_names, states, strict=True)
-        }
+        result = {}
+        for name, state in zip(self.joint_names, states, strict=True):
+            position = state[0]
+            if name in self._direction:
+                position += (
+                    self._direction[name] * 0.5 * self.arm_calibration.backlash_rad
+                    - self.arm_calibration.offset_of(name)
+                )
+            result[name] = (position, state[1])
+        return result
+
+    def true_joint_positions(self) -> dict[str, float]:
+        """The joints' true angles (rad) by name: what the links do, not what encoders say."""
+        indices = [self._joint_index[name] for name in self.joint_names]
+        states = self._call(pb.getJointStates, self.robot, indices)
+        return {name: state[0] for name, state in zip(self.joint_names, states, strict=True)}
+
+    # ---- arm calibration errors (issue #5, paper 3.2) -----------------------------------
+
+    def _robot_urdf(self) -> Path:
+        """The URDF bullet loads: the scenario's, or a copy with displaced arm joint origins
+        (written to the asset folder) when the calibration has any. pinocchio, and so the
+        arm's planning model, always reads the scenario's nominal file."""
+        if not np.any(self.arm_calibration.displacements):
+            return self._urdf
+        path = self.asset_dir / f"robot-arm-level{self.arm_calibration.level}.urdf"
+        path.write_text(perturbed_urdf_text(self._urdf, self.arm_calibration), encoding="utf-8")
+        return path
+
+    def set_arm_calibration(self, level: int, backlash_rad: float | None = None) -> None:
+        """Inject the calibration errors of ``level`` (and ``backlash_rad``, default unchanged).
+
+        The robot is reloaded from a re-perturbed URDF where it stands: the base keeps its
+        pose and velocity, every joint keeps its encoder reading and its command, the arm
+        jumps to where the new errors put it. Deterministic: the errors of a level are drawn
+        from the scenario's calibration seed (:meth:`ArmCalibration.draw`).
+        """
+        readings = {name: position for name, (position, _) in self.joint_states().items()}
+        commands = {name: self._commands.get(name, readings[name]) for name in self.joint_names}
+        world_T_base = self._world_T_base()
+        linear, angular = self._call(pb.getBaseVelocity, self.robot)
+        self._body_names.pop(self.robot, None)
+        self._call(pb.removeBody, self.robot)
+        backlash = self.arm_calibration.backlash_rad if backlash_rad is None else backlash_rad
+        self.arm_calibration = ArmCalibration.draw(level, self._calibration_seed, backlash)
+        self._build_robot(self._robot_urdf(), world_T_base)
+        for name, reading in readings.items():
+            true = reading + self.arm_calibration.offset_of(name)
+            self._call(pb.resetJointState, self.robot, self._joint_index[name], true, 0.0)
+        self._commands = {}
+        self.set_joint_targets(commands)
+        self._call(pb.resetBaseVelocity, self.robot, linear, angular)
+        self._contacts.touching = set()
+
+    # ---- the target marker (world set-up for the arm experiment) ------------------------
+
+    def show_target_markers(self, world_T_markers: dict[int, Mat4] | None) -> None:
+        """Draw the target's marker tags (tag id -> pose of its tag frame, world), each a
+        TARGET_PLATE_M plate, visual only: nothing collides with them. None hides them."""
+        for tag_id in TARGET_TAG_IDS:
+            if tag_id not in self._markers:
+                visual = self._call(
+                    pb.createVisualShape,
+                    pb.GEOM_MESH,
+                    fileName=str(TAG_QUAD),
+                    meshScale=[TARGET_PLATE_M, TARGET_PLATE_M, 1.0],
+                    rgbaColor=[1.0, 1.0, 1.0, 1.0],
+                )
+                body = self._add_static(f"target_{tag_id}", -1, visual, HIDDEN, obstacle=False)
+                self._call(pb.changeVisualShape, body, -1, textureUniqueId=self._texture(tag_id))
+                self._markers[tag_id] = body
+            pose = None if world_T_markers is None else world_T_markers.get(tag_id)
+            if pose is None:
+                self._call(pb.resetBasePositionAndOrientation, self._markers[tag_id], HIDDEN,
+                           (0.0, 0.0, 0.0, 1.0))
+                continue
+            self._call(
+                pb.resetBasePositionAndOrientation,
+                self._markers[tag_id],
+                np.asarray(pose)[:3, 3].tolist(),
+                _matrix_to_quaternion(np.asarray(pose)[:3, :3]),
+            )
+
+    @property
+    def target_tag_size(self) -> float:
+        """Side of a target marker's black square, metres."""
+        return TARGET_PLATE_M * BLACK_FRACTION
 
     # ---- odometry ---------------------------------------------------------------------
 

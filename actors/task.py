@@ -12,9 +12,14 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass, field
 from typing import Any, Protocol
 
+import numpy as np
+
+from actors.arm_tasks import make_arm_runner
+from actors.controller import RouteRequest
+from actors.navigation import make_navigation_runner
 from actors.runtime import Actor, ActorContext
-from robocog.messages import Twist
-from robocog.scenario import DriveTask, Scenario
+from robocog.messages import Twist, frozen_array
+from robocog.scenario import DriveTask, RouteTask, Scenario
 
 
 @dataclass(frozen=True)
@@ -69,9 +74,65 @@ class DriveRunner:
         return f"cmd {min(self._index + 1, len(self._ends))}/{len(self._ends)}"
 
 
-def make_runner(task: Any) -> TaskRunner:
+class RouteRunner:
+    """Hand a route to the controller (``task/route``) and wait until it reports arrival.
+
+    The controller follows the route with eq. 1 on the belief; the task succeeds when the
+    controller's status says this route's goal is reached, and fails at ``timeout_s``.
+    """
+
+    kind = "route"
+
+    def __init__(self, task: RouteTask, route_id: int, max_speed: float, default_timeout_s: float):
+        self.task = task
+        self.route_id = route_id
+        self.max_speed = task.speed or max_speed
+        self.timeout_s = task.timeout_s or default_timeout_s
+        self._request: RouteRequest | None = None
+        self._deadline = 0.0
+        self._progress = 0.0
+
+    def start(self, ctx: ActorContext) -> None:
+        self._request = RouteRequest(
+            id=self.route_id,
+            waypoints=frozen_array(np.asarray(self.task.waypoints, dtype=float)),
+            max_speed=self.max_speed,
+            goal_tolerance=self.task.goal_tolerance_m,
+        )
+        self._deadline = ctx.now + self.timeout_s
+        self._progress = 0.0
+        ctx.bb.set("task/route", self._request)
+
+    def step(self, ctx: ActorContext) -> tuple[bool, str, dict[str, Any]] | None:
+        assert self._request is not None
+        status = ctx.bb.get("controller/status", None) or {}
+        mine = status.get("route_id") == self._request.id
+        if mine:
+            self._progress = float(status.get("progress_m", self._progress))
+        details = {"length_m": round(self.task.length_m(), 3), "progress_m": self._progress}
+        if mine and status.get("goal_reached"):
+            ctx.bb.set("task/route", None)
+            return True, "route completed", details
+        if ctx.now >= self._deadline - 1e-9:
+            ctx.bb.set("task/route", None)
+            return False, f"route not completed within {self.timeout_s:g} s", details
+        return None
+
+    def progress(self) -> str:
+        return f"{self._progress:.1f}/{self.task.length_m():.1f} m"
+
+
+def make_runner(task: Any, scenario: Scenario, index: int = 0) -> TaskRunner:
     if isinstance(task, DriveTask):
         return DriveRunner(task)
+    if isinstance(task, RouteTask):
+        return RouteRunner(task, index + 1, scenario.robot.max_speed, scenario.duration_s)
+    navigation = make_navigation_runner(task)  # navigate, tour (actors/navigation.py)
+    if navigation is not None:
+        return navigation
+    arm = make_arm_runner(task, scenario)  # reach, arm_experiment (actors/arm_tasks.py)
+    if arm is not None:
+        return arm
     raise ValueError(f"no runner for task kind {getattr(task, 'kind', task)!r}")
 
 
@@ -79,10 +140,12 @@ class TaskActor(Actor):
     name = "task"
     priority = 10
     rate_hz = 20.0
-    writes = ("task/status", "task/outcomes", "task/teleop")
+    writes = ("task/status", "task/outcomes", "task/teleop", "task/route")
 
     def __init__(self, scenario: Scenario):
-        self.runners = [make_runner(task) for task in scenario.tasks]
+        self.runners = [
+            make_runner(task, scenario, index) for index, task in enumerate(scenario.tasks)
+        ]
         self.outcomes: list[TaskOutcome] = []
         self._index = -1
         self._started = 0.0
@@ -113,7 +176,7 @@ class TaskActor(Actor):
         self._begin(ctx, self._index + 1)
 
     def teardown(self, ctx: ActorContext) -> None:
-        ctx.bb.set("task/teleop", None)
+        ctx.bb.update({"task/teleop": None, "task/route": None})
 
     def _begin(self, ctx: ActorContext, index: int) -> None:
         self._index = index

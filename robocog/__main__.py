@@ -66,13 +66,51 @@ def _parser() -> argparse.ArgumentParser:
                           "else generated and printed)")
     run.add_argument("--quiet", action="store_true", help="no progress line, warnings only")
     run.add_argument("--log-json", action="store_true", help="structured logs as JSON lines")
+    run.add_argument("--data-dir", type=Path, default=None, metavar="DIR",
+                     help="where the base roadmap (one file per map) and the arm grid are kept "
+                          "(default: $XDG_DATA_HOME/robocog or ~/.local/share/robocog)")
+    run.add_argument("--trials", type=_positive_int, default=None, metavar="N",
+                     help="arm_experiment: N trials per level instead of the scenario's")
 
     bench = commands.add_parser("bench", help="print benchmark numbers")
-    bench.add_argument("what", choices=["runtime", "transform"], help="which benchmark")
+    bench.add_argument("what", choices=["runtime", "transform", "planning", "localization"],
+                       help="which benchmark")
     bench.add_argument("--scenario", type=Path, default=None)
     bench.add_argument("--seconds", type=float, default=None,
                        help="sim (runtime) or wall (realtime check) seconds to run")
+
+    armgrid = commands.add_parser("armgrid", help="the arm's free-space grid G_A")
+    armgrid.add_argument("action", choices=["build"], help="build the grid and save it")
+    armgrid.add_argument("--data-dir", type=Path, default=None, metavar="DIR",
+                         help="where to keep it (default: $XDG_DATA_HOME/robocog or "
+                              "~/.local/share/robocog)")
+    armgrid.add_argument("--resolution", type=float, default=None, metavar="METRES",
+                         help="cell size (default: the scenario's, else 0.05)")
+    armgrid.add_argument("--scenario", type=Path, default=None,
+                         help="take the robot and the [arm.grid] box from this scenario")
     return parser
+
+
+def _positive_int(text: str) -> int:
+    if not text.isdigit() or int(text) < 1:
+        raise argparse.ArgumentTypeError(f"expected a positive whole number, got {text!r}")
+    return int(text)
+
+
+class _StderrLogger:
+    """Writes each rendered event to whatever ``sys.stderr`` is at that moment.
+
+    structlog's PrintLogger keeps the stream it was made with; under test runners that swap
+    and close stderr, that stream goes stale.
+    """
+
+    def __init__(self, *args: object) -> None:
+        pass
+
+    def msg(self, message: str) -> None:
+        print(message, file=sys.stderr, flush=True)
+
+    log = debug = info = warn = warning = error = err = critical = exception = fatal = msg
 
 
 def configure_logging(*, json_logs: bool, quiet: bool) -> None:
@@ -91,7 +129,7 @@ def configure_logging(*, json_logs: bool, quiet: bool) -> None:
             renderer,
         ],
         wrapper_class=structlog.make_filtering_bound_logger(level),
-        logger_factory=structlog.PrintLoggerFactory(file=sys.stderr),
+        logger_factory=_StderrLogger,
         cache_logger_on_first_use=False,
     )
 
@@ -110,6 +148,8 @@ def _run(args: argparse.Namespace) -> int:
         progress=progress,
         http=args.http,
         token=args.token or os.environ.get("ROBOCOG_TOKEN"),
+        data_dir=args.data_dir,
+        trials=args.trials,
     )
     try:
         output = asyncio.run(run_scenario(args.scenario, options))
@@ -130,6 +170,26 @@ def _run(args: argparse.Namespace) -> int:
     return EXIT_OK if report["success"] else EXIT_FAILED
 
 
+def _armgrid(args: argparse.Namespace) -> int:
+    from robocog.armgrid_store import build_command, grid_config
+    from robocog.roadmap_store import default_data_dir
+    from robocog.scenario import ArmGridSpec, bundled_scenarios_dir, load_scenario, resolve_asset
+
+    spec, urdf = ArmGridSpec(), bundled_scenarios_dir() / "robots" / "ursus.urdf"
+    if args.scenario is not None:
+        scenario = load_scenario(args.scenario)
+        spec, urdf = scenario.arm.grid, resolve_asset(args.scenario, scenario.robot.urdf)
+    if args.resolution is not None:
+        try:
+            spec = ArmGridSpec.model_validate({**spec.model_dump(), "resolution": args.resolution})
+        except ValueError:
+            print(f"robocog: --resolution must be 0.01..0.5 m, got {args.resolution:g}",
+                  file=sys.stderr)
+            return EXIT_BAD_INPUT
+    build_command(urdf, grid_config(spec), args.data_dir or default_data_dir(), sys.stderr)
+    return EXIT_OK
+
+
 def _bench(args: argparse.Namespace) -> int:
     from robocog import bench
 
@@ -142,10 +202,19 @@ def main(argv: list[str] | None = None) -> int:
     try:
         if args.command == "run":
             return _run(args)
+        if args.command == "armgrid":
+            return _armgrid(args)
         return _bench(args)
     except ScenarioError as exc:
         print(f"robocog: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
+    except Exception as exc:
+        from web.server import ServeError
+
+        if isinstance(exc, ServeError):
+            print(f"robocog: {exc}", file=sys.stderr)
+            return EXIT_BAD_INPUT
+        raise
 
 
 if __name__ == "__main__":

@@ -1,4 +1,6 @@
-"""Benchmarks that print numbers: ``python -m robocog bench runtime|transform``.
+"""Benchmarks that print numbers: ``python -m robocog bench WHAT``.
+
+WHAT is runtime, transform, planning or localization.
 
 They measure on this machine and judge nothing; timing targets are checked by reading
 these numbers, never by timed unit tests (shared machines are noisy).
@@ -8,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import time
 import timeit
 from pathlib import Path
 
@@ -66,9 +69,210 @@ def bench_runtime(scenario_path: Path | None, seconds: float | None) -> None:
           f"wall lags sim by {drift * 100:+.2f} %")
 
 
+def bench_planning(scenario_path: Path | None) -> None:
+    """Roadmap against RRT on the apartment map, then a blocked door run for the replan."""
+    import tempfile
+
+    from actors.app import RunOptions, run_scenario
+    from actors.planner import planning_collision
+    from robocog.planning_bench import run_planning_benchmark
+    from robocog.scenario import load_scenario
+
+    path = scenario_path or bundled_scenarios_dir() / "apartment_tour.toml"
+    scenario = load_scenario(path)
+    collision = planning_collision(scenario)
+    print(f"map of {scenario.name} ({path.name}): {len(collision.segments)} segments, bounds "
+          f"{collision.bounds.tolist()} m, robot clearance {collision.clearance:.3f} m")
+    result = run_planning_benchmark(collision, nodes=2000, pairs=100, seed=0)
+    print(f"roadmap build: {result.nodes} nodes, {result.edges} edges, "
+          f"{result.components_built} components, {result.build_s * 1e3:.0f} ms")
+    print(f"reference shortest paths (dense grid + line-of-sight pruning): "
+          f"{result.reference_s:.1f} s")
+    print(f"100 random start/goal pairs; roadmap reused after {result.warmup_rrt_joins} RRT joins "
+          f"in 10 warm-up queries ({result.query_used_rrt} timed queries used RRT; "
+          f"{result.components_after} components after)")
+    for row in result.table():
+        print("  " + row)
+    print(result.verdict())
+
+    with tempfile.TemporaryDirectory(prefix="robocog-bench-") as folder:
+        blocked = bundled_scenarios_dir() / "blocked_door.toml"
+        report = asyncio.run(run_scenario(blocked, RunOptions(data_dir=Path(folder)))).report
+    planner, band = report["planner"], report["actors"]["band"]
+    print(f"scenario {report['scenario']}: success {report['success']}, "
+          f"{planner['replans']} replans after {report['events'].get('path_blocked', 0)} "
+          f"path_blocked; replan latency {planner['replan_latency_s_max']} s sim "
+          f"({planner['replan_wall_ms_max']} ms wall, incl. RRT detour and save)")
+    print(f"  band actor at {band['rate_hz']:.1f} Hz: step p50 {band['step_ms_p50']:.2f} ms, "
+          f"p99 {band['step_ms_p99']:.2f} ms (target p99 <= 20 ms)")
+
+
+LOCALIZATION_START_ERROR = np.array([0.25, -0.2, 0.1])  # initial belief minus truth, m and rad
+LOCALIZATION_START_STD = np.array([0.3, 0.3, 0.15])  # the spread the filters are seeded with
+LOCALIZATION_SETTLE_S = 2.0  # "tracking" errors are counted after this
+
+
+def record_drive(scenario_path: Path, seconds: float) -> dict[str, np.ndarray]:
+    """Run the scenario headless for ``seconds`` of sim time (the whole agent drives its
+    route) and record, at every laser scan, the ranges, the odometry and the true pose.
+
+    Returns arrays: ``ranges`` (T, K) m, ``angles`` (K,) rad, ``odometry`` (T, 3) and
+    ``truth`` (T, 3) (x, y, yaw), ``base_T_laser`` (3,), ``faces`` (M, 4) the map's wall
+    faces, ``stamps`` (T,) s. The recorder reads ground truth: a benchmark may, an actor may not.
+    """
+    from actors.app import RunOptions, run_scenario
+    from actors.runtime import Actor, ActorContext
+    from robocog.cgr import wall_faces
+    from robocog.geometry import matrix_to_pose2
+
+    rows: list[tuple[float, np.ndarray, np.ndarray, np.ndarray]] = []
+    meta: dict[str, np.ndarray] = {}
+
+    class Recorder(Actor):
+        name = "bench_recorder"
+        priority = 5  # right after the driver: scan, odometry and truth of the same instant
+        reads = ("truth/*",)
+
+        def __init__(self, rate_hz: float) -> None:
+            self.rate_hz = rate_hz
+            self._version = 0
+
+        def step(self, ctx: ActorContext) -> None:
+            bb = ctx.bb
+            version = bb.key_version("laser/scan")
+            if version == self._version:
+                return
+            self._version = version
+            scan = bb.get("laser/scan")
+            if not meta:
+                meta["angles"] = np.array(scan.angles)
+                meta["base_T_laser"] = matrix_to_pose2(bb.transform("base_link", "laser_link"))
+                meta["faces"] = wall_faces(
+                    np.asarray(bb.get("attr/map/segments")),
+                    float(bb.get("attr/map/wall_thickness")),
+                )
+            rows.append(
+                (scan.stamp, np.array(scan.ranges), np.array(bb.get("odom/pose")),
+                 np.array(bb.get("truth/pose")))
+            )
+
+    from robocog.scenario import load_scenario
+
+    driver_hz = load_scenario(scenario_path).sim.driver_hz
+    options = RunOptions(duration_s=seconds, extra_actors=[Recorder(driver_hz)])
+    asyncio.run(run_scenario(scenario_path, options))
+    return {
+        **meta,
+        "stamps": np.array([row[0] for row in rows]),
+        "ranges": np.vstack([row[1] for row in rows]),
+        "odometry": np.vstack([row[2] for row in rows]),
+        "truth": np.vstack([row[3] for row in rows]),
+    }
+
+
+def replay_localization(
+    drive: dict[str, np.ndarray], particles: int, refine: bool, seed: int
+) -> dict[str, float]:
+    """Run one CGR filter (refinement on) or plain MCL (off) over a recorded drive.
+
+    Same observation and motion model either way (the localizer's defaults); only the
+    particle count and the refinement differ. Errors in metres and radians against the
+    recorded truth after every update; CPU time of predict + update in milliseconds.
+    """
+    from dataclasses import replace
+
+    from robocog.cgr import CGRConfig, CGRFilter
+    from robocog.geometry import relative2
+    from robocog.scenario import LocalizationSpec
+
+    spec = LocalizationSpec()
+    config = replace(
+        CGRConfig(),
+        particles=particles,
+        refine=refine,
+        ray_stride=spec.ray_stride,
+        refine_iterations=spec.refine_iterations,
+    )
+    cgr = CGRFilter(drive["faces"], drive["base_T_laser"], config, np.random.default_rng(seed))
+    truth, odometry, angles = drive["truth"], drive["odometry"], drive["angles"]
+    cgr.reset(truth[0] + LOCALIZATION_START_ERROR, np.diag(LOCALIZATION_START_STD**2))
+    errors, yaw_errors, cpu_ms = [], [], []
+    for index in range(1, len(truth)):
+        started = time.process_time()
+        cgr.predict(relative2(odometry[index - 1], odometry[index]))
+        result = cgr.update(drive["ranges"][index], angles)
+        cpu_ms.append(1e3 * (time.process_time() - started))
+        error = relative2(truth[index], result.mean)
+        errors.append(float(np.hypot(error[0], error[1])))
+        yaw_errors.append(abs(float(error[2])))
+    settled = drive["stamps"][1:] - drive["stamps"][0] >= LOCALIZATION_SETTLE_S
+    tracking = np.asarray(errors)[settled]
+    return {
+        "mean_m": float(np.mean(errors)),
+        "max_m": float(np.max(errors)),
+        "tracking_mean_m": float(tracking.mean()),
+        "tracking_max_m": float(tracking.max()),
+        "mean_yaw_rad": float(np.mean(yaw_errors)),
+        "cpu_ms_p50": float(np.percentile(cpu_ms, 50)),
+        "cpu_ms_p99": float(np.percentile(cpu_ms, 99)),
+    }
+
+
+def bench_localization(
+    scenario_path: Path | None, seconds: float | None, particle_counts: tuple[int, ...]
+) -> None:
+    """CGR (refinement on) against plain MCL (off) on one recorded drive, side by side."""
+    from robocog.raycast import raycast
+
+    path = scenario_path or bundled_scenarios_dir() / "apartment_tour.toml"
+    duration = seconds or 120.0
+    drive = record_drive(path, duration)
+    truth = drive["truth"]
+    travelled = float(np.sum(np.hypot(*np.diff(truth[:, :2], axis=0).T)))
+    unmodeled = []
+    lx, ly, lyaw = drive["base_T_laser"]
+    for pose, ranges in zip(truth[::5], drive["ranges"][::5], strict=True):
+        c, s = np.cos(pose[2]), np.sin(pose[2])
+        origin = pose[:2] + np.array([c * lx - s * ly, s * lx + c * ly])
+        expected = raycast(origin, pose[2] + lyaw + drive["angles"], drive["faces"], 10.0)
+        unmodeled.append(float(np.mean(ranges < expected - 0.1)))
+    print(f"recorded drive: {path.name}, {duration:g} s of sim time with the whole agent, "
+          f"{len(truth)} scans of {drive['ranges'].shape[1]} rays, {travelled:.1f} m; rays on "
+          f"people and unmodeled boxes: mean {100 * np.mean(unmodeled):.0f} %, "
+          f"max {100 * np.max(unmodeled):.0f} %")
+    print(f"filters start {np.hypot(*LOCALIZATION_START_ERROR[:2]):.2f} m and "
+          f"{LOCALIZATION_START_ERROR[2]:.2f} rad off, seeded with std "
+          f"{LOCALIZATION_START_STD.tolist()}; tracking = after {LOCALIZATION_SETTLE_S:g} s; "
+          f"CGR = refinement on, MCL = off, same model otherwise")
+    header = ("particles", "mode", "mean_m", "max_m", "trk_mean_m", "trk_max_m", "yaw_rad",
+              "cpu_ms_p50", "cpu_ms_p99")
+    print("  ".join(f"{h:>10}" for h in header))
+    scores: dict[tuple[int, bool], dict[str, float]] = {}
+    for particles in particle_counts:
+        for refine in (True, False):
+            score = replay_localization(drive, particles, refine, seed=0)
+            scores[(particles, refine)] = score
+            print(f"{particles:>10}  {'CGR' if refine else 'MCL':>10}  " + "  ".join(
+                f"{score[k]:10.4f}" for k in ("mean_m", "max_m", "tracking_mean_m",
+                                               "tracking_max_m", "mean_yaw_rad",
+                                               "cpu_ms_p50", "cpu_ms_p99")))
+    few, many = min(particle_counts, key=lambda n: abs(n - 30)), max(particle_counts)
+    cgr, mcl = scores[(few, True)], scores[(many, False)]
+    verdict = "at least as accurate as" if cgr["tracking_mean_m"] <= mcl["tracking_mean_m"] else (
+        "LESS accurate than")
+    print(f"CGR with {few} particles is {verdict} plain MCL with {many}: tracking mean "
+          f"{cgr['tracking_mean_m']:.4f} m vs {mcl['tracking_mean_m']:.4f} m, max "
+          f"{cgr['tracking_max_m']:.4f} vs {mcl['tracking_max_m']:.4f} m, "
+          f"at {cgr['cpu_ms_p50']:.2f} vs {mcl['cpu_ms_p50']:.2f} ms CPU per update (p50)")
+
+
 def main(args: argparse.Namespace) -> int:
     if args.what == "transform":
         bench_transform()
     elif args.what == "runtime":
         bench_runtime(args.scenario, args.seconds)
+    elif args.what == "planning":
+        bench_planning(args.scenario)
+    elif args.what == "localization":
+        bench_localization(args.scenario, args.seconds, (10, 30, 100))
     return 0

@@ -519,6 +519,7 @@ def save_graph(graph: nx.Graph, path: str | os.PathLike[str], map_key: str) -> N
     directory = target.parent if str(target.parent) else Path(".")
     fd, temp_name = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=directory)
     try:
+        os.fchmod(fd, 0o666 & ~_umask())  # mkstemp's 0600 would hide it from other tools
         with os.fdopen(fd, "wb") as handle:
             nx.write_graphml(out, handle)
             handle.flush()
@@ -531,6 +532,12 @@ def save_graph(graph: nx.Graph, path: str | os.PathLike[str], map_key: str) -> N
             pass
         raise
     _fsync_directory(directory)
+
+
+def _umask() -> int:
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
 
 
 def _fsync_directory(directory: Path) -> None:

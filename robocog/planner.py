@@ -13,8 +13,13 @@ The interface is Nav2's ``plan(start, goal) -> path`` with typed failures (Start
 GoalOccupied, GoalOutsideMap, NoPathFound). Blocked places (the band's ``path_blocked``) are
 remembered with an expiry time: edges near them cost ``blocked_penalty`` metres extra until
 then, and the line-of-sight pruning will not cut through them. Blocking penalises instead of
-removing, so a door that is the only way stays usable (``PlanResult.through_blocked`` says so)
-and a blocked door never triggers RRT, which knows only the static map.
+removing, so a door that is the only way stays usable (``PlanResult.through_blocked`` says so).
+When every roadmap path crosses a blocked place, the roadmap may just not know the other way
+(no PRM edge happened to pass a second door): RRT-Connect then searches the map with the
+blocked places as point obstacles, and a detour it finds is inserted into the graph like an
+island bridge (``detour_with_rrt``; a failed search is not repeated for the same blocks).
+Likewise, a roadmap path much longer than the straight distance suggests a door the roadmap
+missed: a small RRT search looks for a shorter way and inserts it (``refine_ratio``).
 
 Pure and synchronous; the graph is mutated in place (RRT insertion, learning), which is the
 point. Lookup structures (KD-tree, components) are cached and rebuilt when the node count
@@ -90,6 +95,10 @@ class PlannerStats:
     failures: int = 0
     nodes_added: int = 0
     nodes_learned: int = 0
+    detours: int = 0
+    """RRT searches around blocked places (counted in rrt_calls too)."""
+    refinements: int = 0
+    """RRT searches for a shorter way than the roadmap's detour (counted in rrt_calls too)."""
 
 
 @dataclass
@@ -132,6 +141,12 @@ class GraphPlanner:
     built for. rng: the only source of randomness (RRT). rrt_budget: iterations and step.
     k_nearest: candidates per point for the nearest reachable node. blocked_penalty: metres
     added to a blocked edge's cost. insert_spacing: metres between nodes of inserted paths.
+    detour_with_rrt: when every roadmap path crosses a blocked place, search around it with
+    RRT (the blocked places as obstacles, ``detour_budget``) before settling for the blocked
+    way; after a failure not again for ``detour_retry_s`` seconds (see :meth:`_detour`).
+    refine_ratio, refine_slack, refine_budget: when the roadmap path is longer than
+    refine_ratio x the straight distance + refine_slack metres, try RRT for a shorter way
+    (None: never); see :meth:`_refine`.
     """
 
     def __init__(
@@ -143,6 +158,12 @@ class GraphPlanner:
         k_nearest: int = 12,
         blocked_penalty: float = 100.0,
         insert_spacing: float = 0.5,
+        detour_with_rrt: bool = True,
+        detour_budget: RRTBudget | None = None,
+        detour_retry_s: float = 5.0,
+        refine_ratio: float | None = 1.5,
+        refine_slack: float = 0.5,
+        refine_budget: RRTBudget | None = None,
     ) -> None:
         self.graph = graph
         self.collision = collision
@@ -152,8 +173,17 @@ class GraphPlanner:
         self.blocked_penalty = blocked_penalty
         self.insert_spacing = insert_spacing
         self.stats = PlannerStats()
+        self.detour_with_rrt = detour_with_rrt
+        self.refine_ratio = refine_ratio
+        self.refine_slack = refine_slack
+        self.refine_budget = refine_budget or RRTBudget(max_iterations=1500, max_time_s=0.25)
+        self._refined: set[tuple[int, int]] = set()
         self._index: _Index | None = None
         self._blocks = _Blocks()
+        self.detour_budget = detour_budget or RRTBudget(max_iterations=2000, max_time_s=0.5)
+        self.detour_retry_s = detour_retry_s
+        self._failed_detour: tuple[tuple[int, float, float], ...] | None = None
+        self._detour_after = -math.inf
 
     # --- queries --------------------------------------------------------------------------
 
@@ -218,11 +248,20 @@ class GraphPlanner:
         through_blocked = any(
             _key(u, v) in self._blocks.edges for u, v in itertools.pairwise(node_path)
         )
+        if through_blocked and self.detour_with_rrt:
+            detour = self._detour(start, goal, places, now)
+            if detour is not None:
+                return detour
         index = self._get_index()
         points = np.vstack([start, [index.position[n] for n in node_path], goal])
         points = _drop_repeats(points)
         path = shortcut_path(collision, points, start_clearance, places, radii)
-        return PlanResult(path, used_rrt, nodes_added, through_blocked)
+        result = PlanResult(path, used_rrt, nodes_added, through_blocked)
+        if not through_blocked:
+            better = self._refine(start, goal, start_clearance, result, pair, places, radii)
+            if better is not None:
+                return better
+        return result
 
     def reachable_node(self, point: Array, clearance: float | None = None) -> int | None:
         """Nearest node whose straight edge to point (2,) metres is free, or None."""
@@ -392,6 +431,111 @@ class GraphPlanner:
         self.invalidate()
         self.stats.nodes_added += learned.nodes
         return learned.nodes
+
+    def _detour(
+        self, start: Array, goal: Array, places: Points2, now: float
+    ) -> PlanResult | None:
+        """RRT-Connect around the blocked places, when every roadmap path crosses them.
+
+        The roadmap may simply not know the other way (no PRM edge through a second door):
+        the blocked places become point obstacles (they are laser returns of something the
+        map lacks) and RRT searches the map with them. A path found is inserted into the
+        graph (it is free in the map, so it is valid roadmap knowledge) and returned. After a
+        failed search (there may be no other way: a person in the only door) none is tried
+        for ``detour_retry_s`` seconds, nor for the same blocked places.
+        """
+        signature = tuple((len(c), r, until) for c, r, until in self._blocks.places)
+        if signature == self._failed_detour or now < self._detour_after:
+            return None
+        collision = self.collision
+        obstacles = MapCollision(
+            np.vstack([collision.segments, np.hstack([places, places])]),
+            collision.robot_radius,
+            collision.margin,
+        )
+        # The robot may stand closer to the obstacle than the planning radius; let it leave.
+        room = float(point_segment_distance(start, obstacles.segments).min())
+        first = min(collision.robot_radius, 0.95 * room)
+        if first < 0.5 * collision.robot_radius:
+            self._failed_detour = signature
+            return None
+        budget = self.detour_budget
+        self.stats.rrt_calls += 1
+        self.stats.detours += 1
+        path = rrt_connect(
+            obstacles,
+            start,
+            goal,
+            self.rng,
+            max_iterations=budget.max_iterations,
+            max_time_s=budget.max_time_s,
+            step=budget.step,
+            goal_bias=budget.goal_bias,
+            start_clearance=first,
+        )
+        if path is None:
+            self.stats.rrt_failures += 1
+            self._failed_detour = signature
+            self._detour_after = now + self.detour_retry_s
+            return None
+        learned = insert_path(
+            self.graph, collision, path, spacing=self.insert_spacing, reuse_distance=0.0,
+            thin=False,
+        )
+        self.invalidate()
+        self.stats.nodes_added += learned.nodes
+        return PlanResult(path, used_rrt=True, nodes_added=learned.nodes, through_blocked=False)
+
+    def _refine(
+        self,
+        start: Array,
+        goal: Array,
+        start_clearance: float | None,
+        result: PlanResult,
+        pair: tuple[int, int],
+        places: Points2,
+        radii: Array,
+    ) -> PlanResult | None:
+        """RRT-Connect straight from start to goal when the roadmap's way is a long detour.
+
+        A roadmap can be connected and still miss a door (no sampled edge passed its neck),
+        so its path goes round through another one. When the roadmap path is longer than
+        ``refine_ratio`` x the straight distance + ``refine_slack`` metres, a small RRT search
+        runs; a path at least 10 % shorter is inserted into the graph (so the door is known
+        from now on) and returned. Each pair of roadmap nodes is tried once.
+        """
+        if self.refine_ratio is None or pair in self._refined:
+            return None
+        direct = float(np.linalg.norm(goal - start))
+        if result.length <= self.refine_ratio * direct + self.refine_slack:
+            return None
+        self._refined.add(pair)
+        budget = self.refine_budget
+        self.stats.rrt_calls += 1
+        self.stats.refinements += 1
+        path = rrt_connect(
+            self.collision,
+            start,
+            goal,
+            self.rng,
+            max_iterations=budget.max_iterations,
+            max_time_s=budget.max_time_s,
+            step=budget.step,
+            goal_bias=budget.goal_bias,
+            start_clearance=start_clearance,
+        )
+        if path is None or self._crosses(path, places, radii):
+            return None
+        length = float(np.linalg.norm(np.diff(path, axis=0), axis=1).sum())
+        if length > 0.9 * result.length:
+            return None
+        learned = insert_path(
+            self.graph, self.collision, path, spacing=self.insert_spacing, reuse_distance=0.0,
+            thin=False,
+        )
+        self.invalidate()
+        self.stats.nodes_added += learned.nodes
+        return PlanResult(path, True, result.nodes_added + learned.nodes, False)
 
     def _astar(self, source: int, target: int) -> list[int]:
         position = self._get_index().position

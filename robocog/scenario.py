@@ -12,7 +12,7 @@ from __future__ import annotations
 import math
 import tomllib
 from pathlib import Path
-from typing import Annotated, Any, Literal, Union
+from typing import Annotated, Any, Literal
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
@@ -142,6 +142,131 @@ class DriveTask(Strict):
     commands: list[DriveCommand] = Field(min_length=1)
 
 
+class RouteTask(Strict):
+    """Follow a polyline of waypoints (world frame, metres) with the path controller.
+
+    No planning: the route is driven as given, on the belief, and the task succeeds when
+    the robot is within ``goal_tolerance_m`` of the last waypoint (having passed the others
+    in order). ``speed`` caps the advance speed (m/s, default ``robot.max_speed``).
+    """
+
+    kind: Literal["route"]
+    waypoints: list[Point] = Field(min_length=2)
+    speed: Positive | None = None
+    goal_tolerance_m: Positive = 0.1
+    timeout_s: Positive | None = None  # sim seconds; default: the scenario's duration
+
+    @field_validator("waypoints")
+    @classmethod
+    def _no_repeated_waypoint(cls, waypoints: list[Point]) -> list[Point]:
+        for index in range(1, len(waypoints)):
+            (x1, y1), (x2, y2) = waypoints[index - 1], waypoints[index]
+            if math.hypot(x2 - x1, y2 - y1) < 1e-3:
+                raise ValueError(f"waypoint {index} repeats waypoint {index - 1}")
+        return waypoints
+
+    def length_m(self) -> float:
+        points = np.asarray(self.waypoints, dtype=float)
+        return float(np.linalg.norm(np.diff(points, axis=0), axis=1).sum())
+
+
+class LocalizationSpec(Strict):
+    """The localizer: CGR on the map's wall faces, fused with odometry (DESIGN §5).
+
+    ``initial_std`` is how uncertain the initial belief is (x, y metres, yaw radians): the
+    particles are seeded from it, and the belief counts as converged only once the laser
+    has confirmed it. The lost detector re-seeds around the last good estimate.
+    """
+
+    particles: Annotated[int, Field(ge=1, le=2000)] = 30
+    refine: bool = True  # CGR's gradient refinement; false is plain Monte Carlo localization
+    refine_iterations: Annotated[int, Field(ge=0, le=50)] = 3
+    ray_stride: Annotated[int, Field(ge=1)] = 8  # CGR uses every n-th laser ray
+    rate_hz: Positive | None = None  # odometry integration; default twice the laser's rate
+    initial_std: tuple[NonNegative, NonNegative, NonNegative] = (0.05, 0.05, 0.03)
+    min_std: tuple[Positive, Positive] = (0.01, 0.005)  # floor of CGR's std (m, rad) in fusion
+    max_fusion_std_m: Positive = 0.3  # CGR's estimate is not fused while its spread is larger
+    converged_innovation_m: Positive = 0.02  # ... and converged once corrections stay this small
+    lost_inlier_fraction: Annotated[float, Field(ge=0.0, le=1.0)] = 0.25
+    lost_after_s: Positive = 1.5  # a collapse must last this long to count as lost
+    recovery_std: tuple[Positive, Positive, Positive] = (0.3, 0.3, 0.2)  # first re-seed spread
+
+
+class AprilLocSpec(Strict):
+    """AprilLoc: pose from the wall tags in the head camera, for evaluation only."""
+
+    enabled: bool = True  # runs when the world has tags
+    rate_hz: Positive = 1.0  # camera renders per sim second
+    width: Annotated[int, Field(ge=16, le=4096)] = 320
+    height: Annotated[int, Field(ge=16, le=4096)] = 240
+    fov_deg: Annotated[float, Field(gt=1.0, lt=179.0)] = 60.0  # vertical
+    max_distance_m: Positive = 4.0  # tags farther than this are ignored
+    min_tag_pixels: Positive = 14.0  # tags smaller than this (side, pixels) are ignored
+    max_reprojection_px: Positive = 2.0
+
+
+class NavigateTask(Strict):
+    """Go to each goal in turn (world frame, metres), planned on the roadmap G_B.
+
+    Each goal is posted as a ``goal`` event for the planner; the task fails when a goal is
+    refused (outside the map, inside an obstacle) or unreachable, or takes longer than
+    ``goal_timeout_s`` sim seconds (default: no limit but the scenario's duration).
+    """
+
+    kind: Literal["navigate"]
+    goals: list[Point] = Field(min_length=1)
+    goal_timeout_s: Positive | None = None
+
+
+class TourTask(Strict):
+    """Random reachable goals, one after another, until ``distance_m`` has been travelled.
+
+    Goals are drawn from the roadmap's nodes at least ``min_goal_distance_m`` from the
+    robot and ``goal_clearance_m`` clear of the map (beyond the robot's own clearance); a
+    refused or unreachable goal is replaced, and the task fails after ``max_failures`` in a
+    row. The distance is the belief's (the task never sees the truth).
+    """
+
+    kind: Literal["tour"]
+    distance_m: Positive
+    min_goal_distance_m: NonNegative = 2.0
+    goal_clearance_m: NonNegative = 0.2
+    max_failures: Annotated[int, Field(ge=1)] = 5
+    goal_timeout_s: Positive | None = 120.0
+
+
+class PlannerSpec(Strict):
+    """The base planner (paper 2.3, 2.5): PRM roadmap G_B, RRT for islands, learning.
+
+    Distances in metres, times in sim seconds (except ``rrt_max_time_s``, a wall-clock cap).
+    The robot's planning clearance from a wall's centre line is ``robot.radius`` + half the
+    wall thickness + ``margin_m``.
+    """
+
+    rate_hz: Positive = 20.0
+    prm_nodes: Annotated[int, Field(ge=1, le=50000)] = 800
+    k_neighbors: Annotated[int, Field(ge=1, le=100)] = 10
+    margin_m: NonNegative = 0.05
+    rrt_max_iterations: Annotated[int, Field(ge=1)] = 5000
+    rrt_max_time_s: Positive = 2.0
+    rrt_step_m: Positive = 0.3
+    block_s: Positive = 20.0  # a blocked place stays penalised this long
+    block_radius_m: Positive = 0.45  # edges passing this close to a blocked point are penalised
+    learn_spacing_m: Positive = 0.5
+    learn_period_s: Positive = 30.0  # learn the driven poses at least this often
+    goal_tolerance_m: Positive = 0.15  # the goal is reached when the belief is this close
+
+
+class BandSpec(Strict):
+    """The elastic band under the laser (paper 2.5, Quinlan & Khatib)."""
+
+    rate_hz: Annotated[float, Field(ge=10.0, allow_inf_nan=False)] = 20.0
+    influence_distance_m: Positive = 0.8
+    max_deformation_m: Positive = 1.2  # pushed further off the plan: the band is broken
+    deformed_event_m: Positive = 0.25  # a ``band_deformed`` event when deformed beyond this
+    blocked_holdoff_s: NonNegative = 1.0  # at most one ``path_blocked`` per this long
+
+
 class ExpectSpec(Strict):
     """Acceptance bounds the run is judged by; omitted bounds are not checked."""
 
@@ -150,9 +275,166 @@ class ExpectSpec(Strict):
     localization_max_m: Positive | None = None
     localization_mean_yaw_rad: Positive | None = None
     min_distance_m: NonNegative | None = None
+    max_convergence_s: Positive | None = None  # belief within 0.05 m of truth by then, for good
 
 
-Task = Annotated[Union[DriveTask], Field(discriminator="kind")]
+# ---- arm (issue #5): the [arm] block and the reach / arm_experiment tasks ----------------
+# Kept together and apart from the navigation models: the arm actor, the head actor, the
+# simulated arm's calibration errors and the arm task runners read only these.
+
+Vector3 = tuple[Finite, Finite, Finite]
+
+
+class ArmGridSpec(Strict):
+    """The arm free-space grid G_A (paper 2.4): a box in ``base_link`` (metres), its cell size.
+
+    The grid is built once (``python -m robocog armgrid build``, or at the first run that
+    needs it) and kept in the data directory, one file per robot and grid layout.
+    """
+
+    resolution: Annotated[float, Field(ge=0.01, le=0.5, allow_inf_nan=False)] = 0.05
+    lower: Vector3 = (0.30, -0.55, 0.70)
+    upper: Vector3 = (0.65, 0.10, 1.20)
+
+    @model_validator(mode="after")
+    def _box_not_empty(self) -> ArmGridSpec:
+        if any(high <= low for low, high in zip(self.lower, self.upper, strict=True)):
+            raise ValueError(f"upper {self.upper} must exceed lower {self.lower} on every axis")
+        return self
+
+
+class ArmServoSpec(Strict):
+    """The visual servo (paper 2.6): stop when the hand *as seen* is within ``tol_m`` metres
+    and ``tol_rad`` radians of the target, or give up after ``max_iterations`` measurements
+    or ``timeout_s`` sim seconds per reach. ``gain`` in (0, 1] (1: the paper's update)."""
+
+    tol_m: Positive = 0.005
+    tol_rad: Positive = 0.1
+    max_iterations: Annotated[int, Field(ge=1, le=100)] = 15
+    gain: Annotated[float, Field(gt=0.0, le=1.0)] = 1.0
+    timeout_s: Positive = 30.0
+
+
+class ArmSpec(Strict):
+    """The arm, the head and the simulated arm's calibration errors.
+
+    ``level`` (0 = none) and ``backlash_rad`` are injected into the *simulated* arm only
+    (paper 3.2): each encoder off by level x 1.5 deg (random sign), each joint origin moved by
+    level x 5 mm (random direction), drawn from ``calibration_seed`` (default: the scenario's
+    seed); backlash is a dead band of that width on every direction reversal. The model the
+    arm plans with stays nominal. ``enabled``: None runs the arm and head actors when a task
+    needs them or the web page is served. Camera: the head camera image the servo measures
+    (vertical ``camera_fov_deg``). ``max_joint_speed``: rad/s of the fastest joint along a path.
+    """
+
+    enabled: bool | None = None
+    level: Annotated[int, Field(ge=0, le=10)] = 0
+    backlash_rad: Annotated[float, Field(ge=0.0, le=0.1, allow_inf_nan=False)] = 0.0
+    calibration_seed: Annotated[int, Field(ge=0)] | None = None
+    rate_hz: Positive = 30.0
+    head_rate_hz: Positive = 20.0
+    max_joint_speed: Positive = 1.0
+    learn: bool = True  # remember the servo's corrections per grid cell (saved with the grid)
+    settle_rad: Positive = 0.002  # joints count as arrived within this of their command...
+    settle_velocity: Positive = 0.02  # ... and slower than this (rad/s)
+    settle_timeout_s: Positive = 2.0
+    camera_width: Annotated[int, Field(ge=64, le=4096)] = 640
+    camera_height: Annotated[int, Field(ge=48, le=4096)] = 480
+    camera_fov_deg: Annotated[float, Field(gt=5.0, lt=170.0)] = 60.0
+    grid: ArmGridSpec = ArmGridSpec()
+    servo: ArmServoSpec = ArmServoSpec()
+
+
+class ReachTarget(Strict):
+    """A hand pose in ``base_link``: position (m) and roll, pitch, yaw (rad, fixed axes)."""
+
+    x: Finite
+    y: Finite
+    z: Finite
+    roll: Finite = 0.0
+    pitch: Finite = 0.0
+    yaw: Finite = 0.0
+
+
+class ReachTask(Strict):
+    """Reach each target in turn (grid path, then the visual servo unless ``servo`` is false).
+
+    ``marker``: show a visual-only target tag plate at each target (world setup in the
+    simulator), so the servo sees the target too; without it the servo uses the target
+    mapped into the camera through the InnerModel. Fails on the first target not reached
+    within the servo's tolerance or ``timeout_s`` sim seconds (default ``arm.servo.timeout_s``).
+    """
+
+    kind: Literal["reach"]
+    targets: list[ReachTarget] = Field(min_length=1)
+    servo: bool = True
+    marker: bool = True
+    timeout_s: Positive | None = None
+
+
+class ArmExperimentTask(Strict):
+    """The paper's arm experiment (3.2): ``trials`` random target poses at each calibration
+    ``level``, closed loop, with the open-loop result of each reach as the baseline.
+
+    Targets: positions uniform in the box ``box_lower``..``box_upper`` (``base_link``, m),
+    orientation ``orientation`` (roll, pitch, yaw, rad) tilted about a random axis by up to
+    ``tilt_rad``; the same seeded targets at every level. Learning is off in the main trials
+    (the paper's loop); afterwards ``learning_targets`` of them are reached twice at
+    ``learning_level`` (default: the last level) with learning on, from an empty memory.
+    The run is judged on the *true* errors: at least ``min_success_rate`` of the trials of a
+    level (one value, or one per level) within ``success_m`` and ``success_rad``, a median of
+    at most ``max_median_iterations``, and a second learning pass needing at most
+    ``max_learning_ratio`` of the first pass's iterations. ``plots``: one PNG per level next
+    to the report (needs matplotlib).
+    """
+
+    kind: Literal["arm_experiment"]
+    levels: list[Annotated[int, Field(ge=0, le=10)]] = Field(default=[1, 2, 3, 4, 5, 6], min_length=1)
+    trials: Annotated[int, Field(ge=1, le=10000)] = 100
+    box_lower: Vector3 = (0.40, -0.32, 0.82)
+    box_upper: Vector3 = (0.52, -0.14, 0.98)
+    orientation: Vector3 = (0.0, 1.5708, 0.0)
+    tilt_rad: Annotated[float, Field(ge=0.0, le=1.0)] = 0.2
+    learning_targets: Annotated[int, Field(ge=0, le=1000)] = 20
+    learning_level: Annotated[int, Field(ge=0, le=10)] | None = None
+    success_m: Positive = 0.005
+    success_rad: Positive = 0.1
+    min_success_rate: Annotated[float, Field(ge=0.0, le=1.0)] | list[
+        Annotated[float, Field(ge=0.0, le=1.0)]
+    ] | None = None
+    max_median_iterations: Positive | None = None
+    max_learning_ratio: Positive | None = None
+    plots: bool = True
+
+    @model_validator(mode="after")
+    def _consistent(self) -> ArmExperimentTask:
+        if any(high < low for low, high in zip(self.box_lower, self.box_upper, strict=True)):
+            raise ValueError(f"box_upper {self.box_upper} must not be below box_lower")
+        if isinstance(self.min_success_rate, list) and len(self.min_success_rate) != len(
+            self.levels
+        ):
+            raise ValueError(
+                f"min_success_rate has {len(self.min_success_rate)} values for "
+                f"{len(self.levels)} levels"
+            )
+        return self
+
+    def success_rate_for(self, index: int) -> float | None:
+        """The minimum success rate of the ``index``-th level, None if not judged."""
+        if isinstance(self.min_success_rate, list):
+            return self.min_success_rate[index]
+        return self.min_success_rate
+
+
+ARM_TASK_KINDS = ("reach", "arm_experiment")
+
+# ---- end of the arm section ----------------------------------------------------------------
+
+
+Task = Annotated[
+    DriveTask | RouteTask | NavigateTask | TourTask | ReachTask | ArmExperimentTask,
+    Field(discriminator="kind"),
+]
 
 
 class Scenario(Strict):
@@ -163,8 +445,24 @@ class Scenario(Strict):
     world: WorldSpec = WorldSpec()
     robot: RobotSpec
     sim: SimSpec = SimSpec()
+    localization: LocalizationSpec = LocalizationSpec()
+    apriltag_loc: AprilLocSpec = AprilLocSpec()
+    planner: PlannerSpec = PlannerSpec()
+    band: BandSpec = BandSpec()
     expect: ExpectSpec = ExpectSpec()
+    arm: ArmSpec = ArmSpec()
     tasks: list[Task] = Field(min_length=1)
+
+    @model_validator(mode="after")
+    def _route_speed_within_robot_limit(self) -> Scenario:
+        for index, task in enumerate(self.tasks):
+            speed = task.speed if isinstance(task, RouteTask) else None
+            if speed is not None and speed > self.robot.max_speed:
+                raise ValueError(
+                    f"tasks[{index}].speed {speed:g} m/s exceeds robot.max_speed "
+                    f"{self.robot.max_speed:g} m/s"
+                )
+        return self
 
     @model_validator(mode="after")
     def _robot_starts_in_free_space(self) -> Scenario:
@@ -187,7 +485,7 @@ def _key_path(location: tuple[Any, ...]) -> str:
     for item in location:
         if isinstance(item, int):
             parts[-1:] = [f"{parts[-1] if parts else ''}[{item}]"]
-        elif item in ("drive",):  # discriminator tags of the task union
+        elif item in ("drive", "route", "navigate", "tour", *ARM_TASK_KINDS):  # discriminator tags of the task union
             continue
         else:
             parts.append(str(item))

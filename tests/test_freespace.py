@@ -461,3 +461,60 @@ def test_planner_learns_driven_paths_into_its_graph() -> None:
     assert nodes > 0 and edges > 0
     assert planner.components() == 1
     assert not planner.plan(np.array([1.0, 0.6]), np.array([7.0, 0.8])).used_rrt
+
+
+def two_doors() -> MapCollision:
+    """Rooms [0, 4] x [0, 6] and [4, 8] x [0, 6]; doors at y 0.9..2.1 (south), 3.9..5.1 (north)."""
+    segments = room(8.0, 6.0) + [[4.0, 0.0, 4.0, 0.9], [4.0, 2.1, 4.0, 3.9], [4.0, 5.1, 4.0, 6.0]]
+    return MapCollision(np.array(segments), RADIUS, MARGIN)
+
+
+def without_edges_through(graph: nx.Graph, low: float, high: float) -> nx.Graph:
+    """The roadmap with every edge crossing x = 4 between y = low and high removed."""
+    cut = graph.copy()
+    for u, v in list(cut.edges):
+        (x1, y1), (x2, y2) = ((cut.nodes[n]["x"], cut.nodes[n]["y"]) for n in (u, v))
+        if (x1 - 4.0) * (x2 - 4.0) < 0 and low <= y1 + (y2 - y1) * (4.0 - x1) / (x2 - x1) <= high:
+            cut.remove_edge(u, v)
+    return cut
+
+
+def test_a_blocked_door_the_roadmap_cannot_avoid_is_bypassed_by_rrt_and_the_detour_learned() -> None:
+    collision = two_doors()
+    graph = without_edges_through(build_prm(collision, 500, np.random.default_rng(2)), 3.0, 6.0)
+    planner = GraphPlanner(graph, collision, np.random.default_rng(2), refine_ratio=None)
+    start, goal = np.array([2.0, 1.5]), np.array([6.0, 1.5])
+    box = np.column_stack([np.full(7, 3.7), np.linspace(0.9, 2.1, 7)])
+    planner.block_edges_near(box, radius=0.45, until_time=10.0)
+    nodes_before = graph.number_of_nodes()
+    result = planner.plan(start, goal, now=1.0)
+    assert result.used_rrt and not result.through_blocked
+    assert result.path[:, 1].max() > 3.9  # round through the north door
+    assert path_is_free(collision, result.path)
+    assert graph.number_of_nodes() > nodes_before and planner.stats.detours == 1
+
+
+def test_a_failed_detour_is_not_repeated_for_the_same_blocks() -> None:
+    collision = two_rooms(door=1.2)
+    planner = GraphPlanner(build_prm(collision, 300, np.random.default_rng(5)), collision,
+                           np.random.default_rng(5), rrt_budget=RRTBudget(max_iterations=300))
+    planner.block_edges_near(np.array([[4.0, 1.5]]), radius=0.7, until_time=10.0)
+    for _ in range(3):
+        assert planner.plan(np.array([1.0, 1.5]), np.array([7.0, 1.5]), now=1.0).through_blocked
+    assert planner.stats.detours == 1
+
+
+def test_a_long_roadmap_detour_is_refined_by_rrt_and_the_short_way_learned() -> None:
+    collision = two_doors()
+    graph: nx.Graph = nx.Graph()  # a roadmap that only knows the way over the north door
+    corners = [(1.0, 3.0), (1.0, 4.5), (4.0, 4.5), (7.0, 4.5), (7.0, 3.0)]
+    graph.add_nodes_from((i, {"x": x, "y": y}) for i, (x, y) in enumerate(corners))
+    for i in range(len(corners) - 1):
+        graph.add_edge(i, i + 1, length=math.dist(corners[i], corners[i + 1]))
+    planner = GraphPlanner(graph, collision, np.random.default_rng(3))
+    start, goal = np.array([3.0, 0.5]), np.array([5.0, 0.5])  # the wall between them
+    refined = planner.plan(start, goal)
+    assert refined.used_rrt and planner.stats.refinements == 1
+    assert refined.length < 5.0 and path_is_free(collision, refined.path)  # north: > 9 m
+    again = planner.plan(start - [0.2, 0.0], goal)
+    assert not again.used_rrt and again.length < 5.5

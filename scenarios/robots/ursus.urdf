@@ -9,8 +9,10 @@
   shoulder (arm_base_link) at 0.06 -0.22 1.05 m; at zero angles the arm hangs straight down
   beside the torso. Reach from the shoulder pitch joint to grasp_frame 0.65 m.
   Head camera: camera_link (x forward) and camera_optical_frame (z forward, x right, y down).
-  Hand tag: tag36h11 plate 0.08 m square on the back of the hand (hand_tag_link frame
-  is the tag frame: z out of the face, x right, y toward the fingertips = tag 'up').
+  Hand tag: tag36h11 plate 0.08 m square on the back of the hand, on an 18 mm mount so that
+  its face is above the wrist (radius 35 mm) and the wrist does not hide its near edge from
+  the head camera (hand_tag_link frame is the tag frame: z out of the face, x right, y toward
+  the fingertips = tag 'up').
 -->
 <robot name="ursus">
   <material name="base_grey"><color rgba="0.25 0.27 0.30 1"/></material>
@@ -233,8 +235,11 @@
       <material name="joint_dark"/>
     </visual>
     <collision>
-      <origin xyz="0 0 0.07" rpy="0 0 0"/>
-      <geometry><cylinder radius="0.045" length="0.14"/></geometry>
+      <!-- shortened at the shoulder end so that the upper arm can swing +-96 deg past the
+           shoulder yoke: the visual cylinder overlaps arm_link_1 there, the collision
+           shape does not need to (grid coverage 54 % -> 76 %) -->
+      <origin xyz="0 0 0.10" rpy="0 0 0"/>
+      <geometry><cylinder radius="0.045" length="0.08"/></geometry>
     </collision>
   </link>
   <joint name="arm_joint_3" type="revolute">
@@ -374,14 +379,14 @@
   <joint name="hand_tag_joint" type="fixed">
     <parent link="hand_link"/>
     <child link="hand_tag_link"/>
-    <origin xyz="0.024 0 0.05" rpy="1.570796327 0 1.570796327"/>
+    <origin xyz="0.038 0 0.06" rpy="1.570796327 0 1.570796327"/>
   </joint>
-  <!-- tag plate; its frame is the tag frame, the face is its z = 0 plane -->
+  <!-- tag plate on its mount; its frame is the tag frame, the face is its z = 0 plane -->
   <link name="hand_tag_link">
     <inertial>
-      <origin xyz="0 0 -0.002" rpy="0 0 0"/>
-      <mass value="0.02"/>
-      <inertia ixx="1.06933e-05" ixy="0" ixz="0" iyy="1.06933e-05" iyz="0" izz="2.13333e-05"/>
+      <origin xyz="0 0 -0.009" rpy="0 0 0"/>
+      <mass value="0.03"/>
+      <inertia ixx="1.681e-05" ixy="0" ixz="0" iyy="1.681e-05" iyz="0" izz="3.2e-05"/>
     </inertial>
     <visual>
       <origin xyz="0 0 0" rpy="0 0 0"/>
@@ -389,8 +394,8 @@
       <material name="tag_white"/>
     </visual>
     <collision>
-      <origin xyz="0 0 -0.002" rpy="0 0 0"/>
-      <geometry><box size="0.08 0.08 0.004"/></geometry>
+      <origin xyz="0 0 -0.009" rpy="0 0 0"/>
+      <geometry><box size="0.08 0.08 0.018"/></geometry>
     </collision>
   </link>
 </robot>

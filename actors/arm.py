@@ -1,0 +1,659 @@
+"""The `arm` actor: grid path on joint feedback, then the visual servo (paper 2.4-2.6).
+
+It adapts the arm algorithms of :mod:`robocog` (kinematics, the grid G_A, the servo) to the
+blackboard, and is the only writer of ``cmd/joints/arm`` and ``arm/*``. It never reads
+ground truth: what it knows of the hand comes from the joint encoders and the head camera.
+
+- **Setup** loads the grid of this arm and layout from the data directory, or builds and
+  saves one (:class:`robocog.armgrid_store.ArmGridStore`, the same as ``python -m robocog
+  armgrid build``); a corrupt or mismatched file stops the run as failed, naming the file.
+  The grid is published as the InnerModel's second FreeSpace node, ``freespace_arm``
+  (under ``base_link``; attributes ``nodes`` (N, 3) metres, the centres of the cells holding
+  a configuration, ``edges`` (E, 2) pairs of rows of ``nodes`` whose configurations are
+  joined, and the grid's numbers). ``arm/state["ready"]`` then says the arm takes targets.
+- **Targets** arrive as ``arm_target`` events ``{x, y, z, roll, pitch, yaw, frame}`` (metres,
+  rad, ``base_link``; from task runners and the web page), with optional ``servo`` (default
+  true), ``learn`` and ``use_correction`` (default ``arm.learn``) and ``timeout_s``. A new
+  target replaces the current one. ``arm_home`` sends the arm back to its hanging pose,
+  ``arm_cancel`` stops, ``arm_forget`` clears the learned corrections.
+- **Step 1, the move**: a path through G_A (nearest cell to the hand, nearest to the target,
+  Dijkstra, a final collision-free IK step), timed so that the fastest joint moves at
+  ``arm.max_joint_speed`` and sampled at this actor's rate into ``cmd/joints/arm``. Meanwhile
+  ``arm/state["look_at"]`` tells the head actor where to look: the centroid of the hand (by
+  joint feedback), the target and the target's marker.
+- **Step 2, the servo**: once the joints and the head have settled, a ``camera_request``;
+  on the image (checked by stamp) the hand tag (tag36h11 586) and, when present, the target
+  marker (585) are detected and their poses solved (:func:`robocog.tags.detect_tags`), then
+  mapped into ``base_link`` through the InnerModel (``transform("base_link",
+  "camera_optical_frame")``, from the head's joint feedback). Hand and target are both seen
+  by the camera, so the loop closes in camera space; without a marker the given target is
+  used. :class:`robocog.servo.VisualServo` decides: done, or the next IK target, which is
+  solved near the current configuration (collision-free, more restarts on a miss) and sent;
+  ``commanded`` is the FK of what was sent, so an IK miss is not read as arm error.
+- **Learning**: a successful reach remembers its correction for the target's grid cell
+  (:meth:`robocog.armgrid.ArmGrid.remember_correction`); the next reach near it starts from
+  it. The grid, with its corrections, is saved at teardown when they changed.
+
+Answers: ``arm_measured`` per camera measurement ``{target_id, iteration, seen_m, seen_rad,
+stamp}`` and, when a reach ends, ``arm_result`` (also ``arm/result``) ``{target_id, success,
+reason, iterations, seen_m, seen_rad, open_seen_m, open_seen_rad, time_s, target_markers, ...}``,
+``target_id`` being the id of the ``arm_target`` event, which is also each answer's parent.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from actors.runtime import Actor, ActorContext
+from blackboard import Event
+from blackboard.innermodel import NodeType
+from robocog.arm_experiment import (
+    TARGET_PLATE_M,
+    TARGET_TAG_IDS,
+    event_to_pose,
+    grasp_T_hand_tag,
+    hand_tag_size,
+    target_from_markers,
+    target_T_markers,
+)
+from robocog.armgrid import ArmGrid, ArmPlanningError
+from robocog.armgrid_store import ArmGridRefused, ArmGridStore, grid_config
+from robocog.geometry import Array, Mat4, invert_transform
+from robocog.kinematics import ARM_JOINTS, ArmKinematics, IKResult, pose_error
+from robocog.scenario import Scenario
+from robocog.servo import ServoConfig, VisualServo
+from robocog.tag_depth import refine_with_depth
+from robocog.tags import BLACK_FRACTION, HAND_TAG_ID, detect_tags
+
+FREESPACE_NODE = "freespace_arm"
+ARM_EVENTS = ("arm_target", "arm_home", "arm_cancel", "arm_forget")
+CAMERA_FRAME = "camera_optical_frame"
+BASE_FRAME = "base_link"
+HEAD_JOINTS = ("head_pan_joint", "head_tilt_joint")
+IMAGE_WAIT_S = 0.5  # re-request a camera image not delivered within this (sim seconds)
+MAX_MISSES = 3  # images in a row without the hand tag before the reach gives up
+IK_SPREAD_RAD = (0.15, 0.4)  # spreads of the restarts seeded around the current configuration
+
+
+@dataclass(frozen=True)
+class JointTrajectory:
+    """Straight joint-space segments through ``configs`` (N, 7) rad, timed from ``start_s``
+    (sim seconds) so that on each segment the joint that moves most goes at ``speed``."""
+
+    configs: Array
+    times: Array  # (N,) seconds from start_s at each configuration
+
+    @classmethod
+    def through(cls, configs: Array, speed: float) -> JointTrajectory:
+        configs = np.atleast_2d(np.asarray(configs, dtype=float))
+        steps = np.abs(np.diff(configs, axis=0)).max(axis=1) if len(configs) > 1 else np.zeros(0)
+        return cls(configs, np.concatenate([[0.0], np.cumsum(steps / speed)]))
+
+    @property
+    def duration_s(self) -> float:
+        return float(self.times[-1])
+
+    def at(self, elapsed_s: float) -> Array:
+        """The configuration ``elapsed_s`` seconds after the start (the last one after the end)."""
+        if elapsed_s >= self.times[-1]:
+            return self.configs[-1].copy()
+        index = int(np.searchsorted(self.times, elapsed_s, side="right")) - 1
+        span = self.times[index + 1] - self.times[index]
+        fraction = 0.0 if span <= 0.0 else (elapsed_s - self.times[index]) / span
+        return self.configs[index] + fraction * (self.configs[index + 1] - self.configs[index])
+
+
+@dataclass
+class _Reach:
+    """One reach in progress (see the module docstring for its phases)."""
+
+    event: Event
+    target: Mat4  # base_T_target as asked
+    servo_on: bool
+    learn: bool
+    started_s: float
+    deadline_s: float
+    phase: str = "moving"  # moving -> settling -> measuring -> (moving ...) -> ended
+    trajectory: JointTrajectory | None = None
+    motion_start_s: float = 0.0
+    goal_q: Array | None = None  # encoder targets of the current motion's end
+    ik_q: Array | None = None  # the IK solution last sent
+    correction: Mat4 | None = None
+    servo: VisualServo | None = None
+    target_markers: int = 0  # target markers the servo's target was seen with
+    request_s: float | None = None
+    settle_start_s: float = 0.0
+    still_steps: int = 0
+    misses: int = 0
+    iterations: int = 0
+    first_seen: tuple[float, float] | None = None
+    last_seen: tuple[float, float] | None = None
+    look_at: list[float] = field(default_factory=list)
+    home: bool = False  # an arm_home: no servo, no measurement
+
+    @property
+    def id(self) -> str:
+        return self.event.id
+
+
+def freespace_attributes(grid: ArmGrid, path: Path) -> dict[str, Any]:
+    """The ``freespace_arm`` node's attributes: covered cell centres and the cell graph."""
+    cells = grid.covered_cells
+    row = np.full(len(grid.centers), -1, dtype=np.int64)
+    row[cells] = np.arange(len(cells))
+    pairs = row[grid.config_cell[grid.edges]] if len(grid.edges) else np.zeros((0, 2), np.int64)
+    pairs = np.sort(pairs.reshape(-1, 2), axis=1)
+    pairs = np.unique(pairs[pairs[:, 0] != pairs[:, 1]], axis=0)
+    stats = grid.stats()
+    return {
+        "nodes": grid.centers[cells],
+        "edges": pairs.astype(np.int64),
+        "resolution": grid.config.resolution,
+        "coverage": round(float(stats["coverage"]), 4),
+        "cells": int(stats["cells"]),
+        "configurations": int(stats["configurations"]),
+        "corrections": len(grid.corrections),
+        "build_time_s": round(float(stats["build_time_s"]), 3),
+        "file": str(path),
+    }
+
+
+class ArmActor(Actor):
+    name = "arm"
+    priority = 30  # after the task (10) that posts targets, before the head (35)
+    writes = ("cmd/joints/arm", "arm/*")
+
+    def __init__(self, scenario: Scenario, urdf_path: str | Path, data_dir: str | Path):
+        self.spec = scenario.arm
+        self.rate_hz = self.spec.rate_hz
+        self.urdf_path = Path(urdf_path)
+        self.kin = ArmKinematics(self.urdf_path)
+        self.store = ArmGridStore(self.kin, grid_config(self.spec.grid), data_dir)
+        self.servo_config = ServoConfig(
+            tol_m=self.spec.servo.tol_m,
+            tol_rad=self.spec.servo.tol_rad,
+            max_iterations=self.spec.servo.max_iterations,
+            gain=self.spec.servo.gain,
+        )
+        self.tag_T_grasp = invert_transform(grasp_T_hand_tag(self.urdf_path))
+        self.target_T_markers = target_T_markers(self.urdf_path)
+        self.tag_sizes = {
+            HAND_TAG_ID: hand_tag_size(self.urdf_path),
+            **{tag: TARGET_PLATE_M * BLACK_FRACTION for tag in TARGET_TAG_IDS},
+        }
+        self.grid: ArmGrid | None = None
+        self.grid_origin: str | None = None
+        self.grid_load_s = 0.0
+        self.refused: str | None = None
+        self.counters = {"reaches": 0, "succeeded": 0, "failed": 0, "ik_misses": 0,
+                         "hand_not_seen": 0, "target_not_seen": 0, "images": 0,
+                         "depth_refusals": 0}
+        self.detect_ms: list[float] = []
+        self.plan_ms: list[float] = []
+        self._reach: _Reach | None = None
+        self._events: Any = None
+        self._dirty = False
+        self._last_q: Array | None = None
+
+    # --- hooks ------------------------------------------------------------------------------
+
+    def setup(self, ctx: ActorContext) -> None:
+        self._events = ctx.bb.queue(ARM_EVENTS)
+        if self.grid is None and self.refused is None:
+            self._load_grid(ctx)
+        if self.grid is not None:
+            self._publish_grid(ctx)
+        self._publish_state(ctx, None)
+
+    def step(self, ctx: ActorContext) -> None:
+        for event in self._events.drain():
+            self._on_event(ctx, event)
+        reach = self._reach
+        if reach is None or self.grid is None:
+            return
+        joints = ctx.bb.get("joints/state", None)
+        if joints is None:
+            return
+        q = np.array([joints[name] for name in ARM_JOINTS])
+        if ctx.now > reach.deadline_s:
+            self._finish(ctx, False, f"not reached within {reach.deadline_s - reach.started_s:g} s")
+        elif reach.phase == "moving":
+            self._move(ctx, reach, q)
+        elif reach.phase == "settling":
+            self._settle(ctx, reach, q, joints)
+        elif reach.phase == "measuring":
+            self._measure(ctx, reach, q)
+        self._last_q = q
+
+    def teardown(self, ctx: ActorContext) -> None:
+        if self._events is not None:
+            self._events.close()
+        if self._dirty and self.grid is not None:
+            try:
+                self.store.save(self.grid)
+                self._dirty = False
+            except OSError as error:
+                ctx.log.error("arm_grid_save_failed", file=str(self.store.path), error=str(error))
+
+    # --- the grid ---------------------------------------------------------------------------
+
+    def _load_grid(self, ctx: ActorContext) -> None:
+        began = time.perf_counter()
+        last = [-1]
+
+        def progress(stage: str, done: int, total: int) -> None:
+            tenth = 10 * done // max(total, 1)
+            if tenth != last[0]:
+                last[0] = tenth
+                ctx.log.info("arm_grid_building", stage=stage, done=done, total=total)
+
+        try:
+            loaded = self.store.load_or_build(progress)
+        except ArmGridRefused as error:
+            self.refused = str(error)
+            ctx.log.error("arm_grid_refused", file=str(self.store.path), error=self.refused)
+            ctx.bb.set("arm/state", {"ready": False, "phase": "refused", "message": self.refused})
+            ctx.request_stop(False, self.refused)
+            return
+        self.grid = loaded.grid
+        self.grid_origin = loaded.origin
+        self.grid_load_s = time.perf_counter() - began
+        ctx.log.info("arm_grid_" + loaded.origin, message=loaded.message)
+
+    def _publish_grid(self, ctx: ActorContext) -> None:
+        assert self.grid is not None
+        attributes = freespace_attributes(self.grid, self.store.path)
+        if ctx.bb.has(f"node/{FREESPACE_NODE}"):
+            ctx.bb.set_attributes(FREESPACE_NODE, attributes)
+        else:
+            ctx.bb.add_node(FREESPACE_NODE, NodeType.FREESPACE, BASE_FRAME, None, attributes)
+
+    # --- events -----------------------------------------------------------------------------
+
+    def _on_event(self, ctx: ActorContext, event: Event) -> None:
+        if event.type == "arm_forget":
+            if self.grid is not None and self.grid.corrections:
+                self.grid.corrections.clear()
+                self._dirty = True
+                ctx.bb.set_attribute(FREESPACE_NODE, "corrections", 0)
+            return
+        if self._reach is not None and event.type in ("arm_target", "arm_home", "arm_cancel"):
+            self._finish(ctx, False, f"replaced by {event.type} {event.id}")
+        if event.type == "arm_cancel":
+            return
+        if self.grid is None:
+            self._answer(ctx, event, {"success": False, "reason": "the arm has no grid"})
+            return
+        if event.type == "arm_home":
+            self._start_home(ctx, event)
+            return
+        try:
+            if event.data.get("frame", BASE_FRAME) != BASE_FRAME:
+                raise ValueError(f"frame must be {BASE_FRAME!r}, got {event.data.get('frame')!r}")
+            target = event_to_pose(event.data)
+        except ValueError as error:
+            self._answer(ctx, event, {"success": False, "reason": f"bad arm_target: {error}"})
+            return
+        self._start_reach(ctx, event, target)
+
+    def _start_reach(self, ctx: ActorContext, event: Event, target: Mat4) -> None:
+        data = event.data
+        learn = bool(data.get("learn", self.spec.learn)) and self.spec.learn
+        use_correction = bool(data.get("use_correction", learn)) and self.spec.learn
+        timeout = float(data.get("timeout_s", self.spec.servo.timeout_s))
+        reach = _Reach(
+            event=event,
+            target=target,
+            servo_on=bool(data.get("servo", True)),
+            learn=learn,
+            started_s=ctx.now,
+            deadline_s=ctx.now + timeout,
+        )
+        self._reach = reach
+        self.counters["reaches"] += 1
+        assert self.grid is not None
+        reach.correction = self.grid.correction_for(target) if use_correction else None
+        first_k = target if reach.correction is None else target @ reach.correction
+        q_now = self._joint_reading(ctx)
+        began = time.perf_counter()
+        path = self._plan(q_now, first_k)
+        self.plan_ms.append((time.perf_counter() - began) * 1e3)
+        if path is None:
+            self._finish(ctx, False, "no collision-free path to the target")
+            return
+        configs, final = path
+        if not final.success:
+            self.counters["ik_misses"] += 1
+        reach.ik_q = final.q
+        self._start_motion(ctx, reach, configs)
+
+    def _start_home(self, ctx: ActorContext, event: Event) -> None:
+        reach = _Reach(event, self.kin.fk(self.kin.home), False, False, ctx.now, ctx.now + 30.0)
+        reach.home = True
+        self._reach = reach
+        q_now = self._joint_reading(ctx)
+        reach.ik_q = self.kin.home.copy()
+        self._start_motion(ctx, reach, np.vstack([q_now, self.kin.home]))
+
+    # --- phases -----------------------------------------------------------------------------
+
+    def _start_motion(self, ctx: ActorContext, reach: _Reach, configs: Array) -> None:
+        reach.trajectory = JointTrajectory.through(configs, self.spec.max_joint_speed)
+        reach.motion_start_s = ctx.now
+        reach.goal_q = np.asarray(configs[-1], dtype=float).copy()
+        reach.phase = "moving"
+        self._move(ctx, reach, configs[0])
+
+    def _move(self, ctx: ActorContext, reach: _Reach, q: Array) -> None:
+        assert reach.trajectory is not None
+        elapsed = ctx.now - reach.motion_start_s
+        command = reach.trajectory.at(elapsed)
+        self._command(ctx, command)
+        if elapsed >= reach.trajectory.duration_s:
+            reach.phase = "settling"
+            reach.settle_start_s = ctx.now
+            reach.still_steps = 0
+        self._publish_state(ctx, reach, q)
+
+    def _settle(self, ctx: ActorContext, reach: _Reach, q: Array, joints: dict[str, float]) -> None:
+        assert reach.goal_q is not None
+        spec = self.spec
+        arrived = np.max(np.abs(q - reach.goal_q)) <= spec.settle_rad
+        moving = self._last_q is not None and (
+            np.max(np.abs(q - self._last_q)) > spec.settle_velocity * ctx.dt
+        )
+        reach.still_steps = reach.still_steps + 1 if arrived and not moving else 0
+        settled = reach.still_steps >= 2 and (reach.home or self._head_settled(ctx, reach, joints))
+        if not settled and ctx.now - reach.settle_start_s < spec.settle_timeout_s:
+            return
+        if not settled:
+            ctx.log.warning("arm_settle_timeout", target_id=reach.id,
+                            error_rad=round(float(np.max(np.abs(q - reach.goal_q))), 5))
+        if reach.home:
+            self._finish(ctx, True, "at home")
+            return
+        self._request_image(ctx, reach)
+
+    def _head_settled(self, ctx: ActorContext, reach: _Reach, joints: dict[str, float]) -> bool:
+        """The head has taken up this reach's look-at point and stands still on it."""
+        status = ctx.bb.get("head/status", None)
+        if status is None:
+            return True  # no head actor: nothing to wait for
+        if [round(v, 6) for v in status["look_at"]] != [round(v, 6) for v in reach.look_at]:
+            return False
+        return (
+            abs(joints["head_pan_joint"] - status["pan"]) <= self.spec.settle_rad
+            and abs(joints["head_tilt_joint"] - status["tilt"]) <= self.spec.settle_rad
+        )
+
+    def _request_image(self, ctx: ActorContext, reach: _Reach) -> None:
+        spec = self.spec
+        ctx.bb.post(
+            "camera_request",
+            {"width": spec.camera_width, "height": spec.camera_height, "fov_deg": spec.camera_fov_deg},
+            parent=reach.event,
+        )
+        reach.request_s = ctx.now
+        reach.phase = "measuring"
+        self._publish_state(ctx, reach)
+
+    def _measure(self, ctx: ActorContext, reach: _Reach, q: Array) -> None:
+        assert reach.request_s is not None
+        image = ctx.bb.get("camera/image", None)
+        spec = self.spec
+        fresh = (
+            image is not None
+            and image.stamp > reach.request_s
+            and image.rgb.shape[:2] == (spec.camera_height, spec.camera_width)
+        )
+        if not fresh:
+            if ctx.now - reach.request_s > IMAGE_WAIT_S:
+                self._request_image(ctx, reach)
+            return
+        self.counters["images"] += 1
+        began = time.perf_counter()
+        found = self._see(image)
+        self.detect_ms.append((time.perf_counter() - began) * 1e3)
+        base_T_camera = ctx.bb.transform(BASE_FRAME, CAMERA_FRAME)
+        hand = found.get(HAND_TAG_ID)
+        if hand is None:
+            reach.misses += 1
+            self.counters["hand_not_seen"] += 1
+            if reach.misses >= MAX_MISSES:
+                self._finish(ctx, False, "hand tag not seen")
+            else:
+                self._request_image(ctx, reach)
+            return
+        reach.misses = 0
+        seen_hand = base_T_camera @ hand @ self.tag_T_grasp
+        markers = {i: base_T_camera @ found[i] for i in TARGET_TAG_IDS if i in found}
+        if reach.servo is None or len(markers) > reach.target_markers:
+            self._start_servo(reach, markers)
+        assert reach.servo is not None and reach.ik_q is not None
+        commanded = self.kin.fk(reach.ik_q)
+        if not reach.servo_on:
+            errors = pose_error(reach.servo.target, seen_hand)
+            reach.iterations = 1
+            reach.first_seen = reach.last_seen = errors
+            self._post_measured(ctx, reach, errors, image.stamp)
+            within = errors[0] <= self.servo_config.tol_m and errors[1] <= self.servo_config.tol_rad
+            self._finish(ctx, within, "open loop" if within else "open loop: not within tolerance")
+            return
+        result = reach.servo.update(seen_hand, commanded=commanded)
+        reach.iterations += 1
+        reach.last_seen = (result.trans_err, result.rot_err)
+        if reach.first_seen is None:
+            reach.first_seen = reach.last_seen
+        self._post_measured(ctx, reach, reach.last_seen, image.stamp)
+        if result.done:
+            self._finish(ctx, result.success, "reached" if result.success else
+                         f"servo gave up after {reach.iterations} measurements")
+            return
+        assert result.next_k is not None
+        self._servo_motion(ctx, reach, q, result.next_k)
+
+    def _see(self, image: Any) -> dict[int, Mat4]:
+        """camera_T_tag of each tag found: corners by ``detect_tags`` (solvePnP), range and
+        plane from the depth image (:func:`robocog.tag_depth.refine_with_depth`) when it
+        agrees, else the PnP pose."""
+        poses: dict[int, Mat4] = {}
+        for detection in detect_tags(image.rgb, image.K, None, self.tag_sizes):
+            refined = refine_with_depth(
+                detection.corners, image.depth_m, image.K, detection.camera_T_tag
+            )
+            if refined is None:
+                self.counters["depth_refusals"] += 1
+            poses[detection.id] = detection.camera_T_tag if refined is None else refined
+        return poses
+
+    def _start_servo(self, reach: _Reach, markers: dict[int, Mat4]) -> None:
+        """(Re)start the servo on the target as seen: from its markers when they are in view
+        (both: their midpoint and baseline; one: its pose), else the target as given (mapped
+        through the InnerModel, like the hand).
+
+        More markers seen after the first measurement (the hand, still far off, covered one)
+        restart the servo on the better estimate, keeping the correction reached so far and
+        the measurements left; with gain 1 that is the same loop continued on the new target.
+        """
+        target = target_from_markers(markers, self.target_T_markers)
+        reach.target_markers = len(markers)
+        if target is None:
+            self.counters["target_not_seen"] += 1
+            target = reach.target
+        correction = reach.correction if reach.servo is None else reach.servo.correction
+        left = max(1, self.servo_config.max_iterations - reach.iterations)
+        reach.servo = VisualServo(replace(self.servo_config, max_iterations=left))
+        reach.servo.start(target, correction)
+
+    def _servo_motion(self, ctx: ActorContext, reach: _Reach, q: Array, k: Mat4) -> None:
+        """Send the servo's next IK target: solved near the current configuration."""
+        assert reach.ik_q is not None and reach.goal_q is not None
+        solution = self._ik_near(k, reach.ik_q)
+        if solution is None:
+            self._finish(ctx, False, "no collision-free IK solution for the corrected target")
+            return
+        if not solution.success:
+            self.counters["ik_misses"] += 1
+        configs = np.vstack([reach.goal_q, solution.q])
+        if not self.kin.motion_free(q, solution.q, self.store.config.check_step_rad):
+            path = self._plan(q, k)
+            if path is None:
+                self._finish(ctx, False, "the corrected target is blocked")
+                return
+            configs, solution = path
+        reach.ik_q = solution.q
+        self._start_motion(ctx, reach, configs)
+
+    # --- planning helpers ---------------------------------------------------------------------
+
+    def _plan(self, q: Array, target: Mat4) -> tuple[Array, IKResult] | None:
+        """Configurations from ``q`` to ``target`` through the grid, or by a straight motion
+        to an IK solution near ``q`` when the grid has none; None when neither exists."""
+        assert self.grid is not None
+        try:
+            path = self.grid.plan(q, target)
+            return path.configs, path.final
+        except ArmPlanningError:
+            pass
+        solution = self._ik_near(target, q)
+        if solution is None or not self.kin.motion_free(
+            q, solution.q, self.store.config.check_step_rad
+        ):
+            return None
+        return np.vstack([q, solution.q]), solution
+
+    def _ik_near(self, target: Mat4, q_seed: Array) -> IKResult | None:
+        """Collision-free IK for ``target`` from ``q_seed``; on a miss, restarts seeded around
+        ``q_seed`` (so the arm does not jump to another IK branch), then anywhere. The best
+        collision-free answer (possibly a near miss, flagged by ``success``); None if every
+        answer collides."""
+        kin = self.kin
+        result = kin.ik(target, q_init=q_seed, random_restarts=0, collision_free=True)
+        if result.success:
+            return result
+        rng = np.random.default_rng(0)
+        seeds = [kin.clip(q_seed + rng.normal(0.0, spread, kin.n_joints))
+                 for spread in IK_SPREAD_RAD for _ in range(4)]
+        retry = kin.ik(target, seeds=seeds, random_restarts=8, collision_free=True, rng=rng)
+        if retry.success:
+            return retry
+        misses = [r for r in (result, retry) if not kin.in_collision(r.q)]
+        return min(misses, key=_score) if misses else None
+
+    # --- output -----------------------------------------------------------------------------
+
+    def _joint_reading(self, ctx: ActorContext) -> Array:
+        joints = ctx.bb.get("joints/state", None) or {}
+        return self.kin.clip(np.array([joints.get(name, 0.0) for name in ARM_JOINTS]))
+
+    def _command(self, ctx: ActorContext, q: Array) -> None:
+        ctx.bb.set("cmd/joints/arm", {name: float(v) for name, v in zip(ARM_JOINTS, q, strict=True)})
+
+    def _look_at(self, reach: _Reach, hand: Array) -> list[float]:
+        """Midway between the hand and the target, whose markers lie either side of it."""
+        point = 0.5 * (hand + reach.target[:3, 3])  # the markers are either side of the target
+        return [round(float(v), 6) for v in point]
+
+    def _publish_state(self, ctx: ActorContext, reach: _Reach | None, q: Array | None = None) -> None:
+        if reach is None:
+            ctx.bb.set("arm/state", {"ready": self.grid is not None, "phase": "idle",
+                                     "target_id": None, "look_at": None})
+            return
+        if reach.phase == "moving" and q is not None and not reach.home:
+            reach.look_at = self._look_at(reach, self.kin.fk(q)[:3, 3])
+        elif not reach.look_at or reach.phase != "moving":
+            reach.look_at = self._look_at(reach, reach.target[:3, 3])
+        ctx.bb.set(
+            "arm/state",
+            {
+                "ready": True,
+                "phase": reach.phase,
+                "target_id": reach.id,
+                "look_at": None if reach.home else reach.look_at,
+                "target": [round(float(v), 6) for v in reach.target[:3, 3]],
+                "iterations": reach.iterations,
+            },
+        )
+
+    def _post_measured(
+        self, ctx: ActorContext, reach: _Reach, errors: tuple[float, float], stamp: float
+    ) -> None:
+        ctx.bb.post(
+            "arm_measured",
+            {"target_id": reach.id, "iteration": reach.iterations, "seen_m": errors[0],
+             "seen_rad": errors[1], "stamp": stamp},
+            parent=reach.event,
+        )
+
+    def _finish(self, ctx: ActorContext, success: bool, reason: str) -> None:
+        reach = self._reach
+        assert reach is not None
+        self._reach = None
+        self.counters["succeeded" if success else "failed"] += 1
+        learned = False
+        if success and reach.learn and reach.servo is not None and self.grid is not None:
+            cell = self.grid.nearest_cell(reach.target[:3, 3])
+            if cell is not None:
+                self.grid.remember_correction(cell, reach.servo.correction)
+                self._dirty = learned = True
+                ctx.bb.set_attribute(FREESPACE_NODE, "corrections", len(self.grid.corrections))
+        result = {
+            "success": success,
+            "reason": reason,
+            "iterations": reach.iterations,
+            "seen_m": None if reach.last_seen is None else reach.last_seen[0],
+            "seen_rad": None if reach.last_seen is None else reach.last_seen[1],
+            "open_seen_m": None if reach.first_seen is None else reach.first_seen[0],
+            "open_seen_rad": None if reach.first_seen is None else reach.first_seen[1],
+            "time_s": round(ctx.now - reach.started_s, 6),
+            "target_markers": reach.target_markers,
+            "correction_used": reach.correction is not None,
+            "learned": learned,
+        }
+        self._answer(ctx, reach.event, result)
+        self._publish_state(ctx, None)
+
+    def _answer(self, ctx: ActorContext, event: Event, result: dict[str, Any]) -> None:
+        answer = {"target_id": event.id, **result}
+        ctx.bb.set("arm/result", answer)
+        ctx.bb.post("arm_result", answer, parent=event)
+
+    # --- the report ---------------------------------------------------------------------------
+
+    def report(self) -> dict[str, Any]:
+        """The report's ``arm`` block, actor side: the grid and the arm's counters."""
+        grid: dict[str, Any] = {"file": str(self.store.path), "origin": self.grid_origin,
+                                "refused": self.refused}
+        if self.grid is not None:
+            stats = self.grid.stats()
+            grid.update(
+                {
+                    "resolution_m": self.grid.config.resolution,
+                    "cells": int(stats["cells"]),
+                    "covered_cells": int(stats["covered_cells"]),
+                    "coverage": round(float(stats["coverage"]), 4),
+                    "configurations": int(stats["configurations"]),
+                    "edges": int(stats["edges"]),
+                    "components": int(stats["components"]),
+                    "build_time_s": round(float(stats["build_time_s"]), 3),
+                    "corrections": len(self.grid.corrections),
+                }
+            )
+        plan = np.asarray(self.plan_ms) if self.plan_ms else None
+        return {
+            "grid": grid,
+            **self.counters,
+            "plan_ms_p50": None if plan is None else round(float(np.percentile(plan, 50)), 3),
+            "detect_ms_p50": (
+                round(float(np.percentile(self.detect_ms, 50)), 3) if self.detect_ms else None
+            ),
+        }
+
+
+def _score(result: IKResult) -> float:
+    return result.pos_err + 0.1 * result.rot_err

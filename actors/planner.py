@@ -1,0 +1,526 @@
+"""The `planner` actor: goals in, paths out, on the persistent roadmap G_B (paper 2.3, 2.5).
+
+It adapts :class:`robocog.planner.GraphPlanner` to the blackboard:
+
+- **Setup** loads the roadmap of this map from the data directory, or builds and saves one
+  (:class:`robocog.roadmap_store.RoadmapStore`). A corrupt or mismatched file is refused: the
+  run stops at once as failed, with the store's message (the file is left in place). The
+  graph is published as the InnerModel node ``freespace_base`` (type FreeSpace, attributes
+  ``nodes`` (N, 2) metres world, ``edges`` (E, 2) row indices into ``nodes``, ``components``,
+  ``clearance``), refreshed whenever the graph changes. ``planner/status`` says ``ready``:
+  task runners wait for it before posting goals (a readiness handshake).
+- **Goals** arrive as ``goal`` events ``{x, y}`` (task runners, the web page). A goal outside
+  the map or too close to a map obstacle is answered by ``goal_refused`` with a reason; else a
+  path is planned from the *belief* (``belief/pose``, never the truth) and written as
+  ``path/points`` (N, 2) metres world, ``path/goal``, ``path/id``; ``path_planned`` follows.
+  When no path exists within the RRT budget, ``goal_unreachable``. A new goal replaces the
+  current one (``goal_aborted``); ``goal_cancel`` drops it. Every answer carries ``goal_id``,
+  the id of the ``goal`` event, and is posted with that event as parent.
+- **Blocked paths**: on ``path_blocked`` (from the band, with the blocking ``points``) the
+  edges near those points are penalised until ``now + block_s`` (sim time; they reopen) and
+  the path is replanned from the current belief in the same instant. The latency from the
+  ``path_blocked`` stamp to the new ``path_planned`` is recorded in sim time. An obstacle the
+  map lacks that still sits on the goal itself ``GOAL_OCCUPIED_S`` after it was first
+  reported there makes the goal unreachable (a person passing by does not).
+- **Goal reached** when the belief is within ``goal_tolerance_m`` of the goal: ``goal_reached``,
+  the path is cleared.
+- **Learning**: belief positions are recorded as the robot moves and learned into G_B when a
+  goal ends and at least every ``learn_period_s``; the file is rewritten atomically after
+  learning or an RRT insertion, and at teardown.
+
+Statistics for the report's ``planner`` block are written to ``planner/stats``.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from actors.runtime import Actor, ActorContext
+from blackboard import Event
+from blackboard.innermodel import NodeType
+from robocog.freespace import MapCollision, node_positions
+from robocog.geometry import Array, Points2
+from robocog.planner import (
+    GoalOccupied,
+    GoalOutsideMap,
+    GraphPlanner,
+    PlanningError,
+    PlanResult,
+    StartOccupied,
+)
+from robocog.roadmap_store import RoadmapRefused, RoadmapStore
+from robocog.rrt import RRTBudget
+from robocog.scenario import Scenario
+
+FREESPACE_NODE = "freespace_base"
+GOAL_EVENTS = ("goal", "goal_cancel", "path_blocked")
+TRAIL_STEP_M = 0.1  # a belief position is recorded once the robot moved this far
+GOAL_OCCUPIED_S = 8.0  # an unmapped obstacle on the goal this long makes it unreachable
+
+
+def planning_collision(scenario: Scenario) -> MapCollision:
+    """The disc robot against the map as the planner sees it.
+
+    Map segments are wall centre lines, so the robot radius grows by half the wall
+    thickness; ``planner.margin_m`` is the extra clearance paths keep.
+    """
+    return MapCollision(
+        scenario.map.array(),
+        scenario.robot.radius + 0.5 * scenario.map.wall_thickness,
+        scenario.planner.margin_m,
+    )
+
+
+@dataclass
+class _Goal:
+    id: str
+    xy: Array
+    event: Event
+    started: float
+    occupied_since: float | None = None  # sim time an unmapped obstacle was first on it
+
+
+@dataclass
+class _Counters:
+    goals: int = 0
+    reached: int = 0
+    refused: int = 0
+    unreachable: int = 0
+    aborted: int = 0
+    replans: int = 0
+    blocked_events: int = 0
+    saves: int = 0
+    save_errors: int = 0
+    edges_learned: int = 0
+
+
+class PlannerActor(Actor):
+    name = "planner"
+    priority = 27  # after the band (which posts path_blocked), before the controller
+    writes = ("path/*", "planner/*", "goal/current")
+
+    def __init__(self, scenario: Scenario, data_dir: str | Path):
+        self.spec = scenario.planner
+        self.rate_hz = self.spec.rate_hz
+        self.collision = planning_collision(scenario)
+        self.store = RoadmapStore(self.collision, data_dir)
+        self.planner: GraphPlanner | None = None
+        self.roadmap_origin: str | None = None
+        self.refused: str | None = None
+        self.counters = _Counters()
+        self.replan_latency_s: list[float] = []
+        self.replan_wall_ms: list[float] = []
+        self._goal: _Goal | None = None
+        self._path_id = 0
+        self._trail: list[Array] = []
+        self._last_learn = 0.0
+        self._dirty = False
+        self._events: Any = None
+
+    # --- hooks ----------------------------------------------------------------------------
+
+    def setup(self, ctx: ActorContext) -> None:
+        self._events = ctx.bb.queue(GOAL_EVENTS)
+        if self.planner is None and self.refused is None:
+            self._load(ctx)
+        if self.planner is not None:
+            self._publish_graph(ctx)
+            self._publish_stats(ctx)
+
+    def step(self, ctx: ActorContext) -> None:
+        if self.planner is None:
+            self._events.drain()
+            return
+        belief = self._belief(ctx)
+        if belief is not None:
+            self._record(belief)
+        for event in self._events.drain():
+            if event.type == "goal":
+                self._on_goal(ctx, event, belief)
+            elif event.type == "goal_cancel":
+                self._on_cancel(ctx, event)
+            elif event.type == "path_blocked":
+                self._on_blocked(ctx, event, belief)
+        goal = self._goal
+        if (
+            goal is not None
+            and belief is not None
+            and (np.linalg.norm(belief - goal.xy) <= self.spec.goal_tolerance_m)
+        ):
+            self._end_goal(ctx, "goal_reached", "goal reached", belief)
+        if ctx.now - self._last_learn >= self.spec.learn_period_s:
+            self._learn(ctx)
+
+    def teardown(self, ctx: ActorContext) -> None:
+        if self._events is not None:
+            self._events.close()
+        if self.planner is None:
+            return
+        self._learn(ctx)
+        if self._dirty:
+            self._save(ctx)
+
+    # --- setup ----------------------------------------------------------------------------
+
+    def _load(self, ctx: ActorContext) -> None:
+        try:
+            loaded = self.store.load_or_build(
+                self.spec.prm_nodes, ctx.rng, k_neighbors=self.spec.k_neighbors
+            )
+        except RoadmapRefused as error:
+            self.refused = str(error)
+            ctx.log.error("roadmap_refused", file=str(self.store.path), error=self.refused)
+            ctx.bb.set("planner/status", {"state": "refused", "message": self.refused})
+            ctx.request_stop(False, self.refused)
+            return
+        ctx.log.info(
+            "roadmap_" + loaded.origin,
+            file=str(loaded.path),
+            nodes=loaded.graph.number_of_nodes(),
+            edges=loaded.graph.number_of_edges(),
+            message=loaded.message,
+        )
+        budget = RRTBudget(
+            max_iterations=self.spec.rrt_max_iterations,
+            max_time_s=self.spec.rrt_max_time_s,
+            step=self.spec.rrt_step_m,
+        )
+        self.planner = GraphPlanner(
+            loaded.graph,
+            self.collision,
+            ctx.rng,
+            rrt_budget=budget,
+            insert_spacing=self.spec.learn_spacing_m,
+        )
+        self.roadmap_origin = loaded.origin
+        ctx.bb.set(
+            "planner/status",
+            {
+                "state": "ready",
+                "roadmap": str(loaded.path),
+                "origin": loaded.origin,
+                "message": loaded.message,
+            },
+        )
+
+    # --- events ---------------------------------------------------------------------------
+
+    def _on_goal(self, ctx: ActorContext, event: Event, belief: Array | None) -> None:
+        self.counters.goals += 1
+        if self._goal is not None:
+            self._end_goal(ctx, "goal_aborted", "replaced by a new goal", belief)
+        try:
+            goal = np.array([float(event.data["x"]), float(event.data["y"])])
+        except (KeyError, TypeError, ValueError):
+            self._answer(ctx, event, "goal_refused", "a goal needs numbers x and y, metres")
+            self.counters.refused += 1
+            return
+        reason = self.refusal(goal)
+        if reason is not None:
+            self.counters.refused += 1
+            ctx.log.warning("goal_refused", x=float(goal[0]), y=float(goal[1]), reason=reason)
+            self._answer(ctx, event, "goal_refused", reason)
+            return
+        self._goal = _Goal(event.id, goal, event, ctx.now)
+        ctx.log.info(
+            "goal_accepted",
+            x=round(float(goal[0]), 3),
+            y=round(float(goal[1]), 3),
+            goal_id=event.id,
+        )
+        self._plan(ctx, belief, parent=event)
+
+    def _on_cancel(self, ctx: ActorContext, event: Event) -> None:
+        goal = self._goal
+        wanted = event.data.get("goal_id")
+        if goal is not None and (wanted is None or wanted == goal.id):
+            self._end_goal(ctx, "goal_aborted", "cancelled", self._belief(ctx))
+
+    def _on_blocked(self, ctx: ActorContext, event: Event, belief: Array | None) -> None:
+        self.counters.blocked_events += 1
+        goal = self._goal
+        if goal is None or event.data.get("path_id", self._path_id) != self._path_id:
+            return  # no goal any more, or about a path already replaced
+        assert self.planner is not None
+        points = np.asarray(event.data.get("points", []), dtype=float).reshape(-1, 2)
+        if len(points) == 0:
+            return
+        near_goal = np.linalg.norm(points - goal.xy, axis=1) < self.collision.clearance
+        if near_goal.any():
+            # A person may just be passing; something still there after a while stays.
+            goal.occupied_since = ctx.now if goal.occupied_since is None else goal.occupied_since
+            if ctx.now - goal.occupied_since >= GOAL_OCCUPIED_S:
+                self._end_goal(
+                    ctx,
+                    "goal_unreachable",
+                    f"an obstacle that is not in the map has sat on the goal for "
+                    f"{ctx.now - goal.occupied_since:.1f} s",
+                    belief,
+                    parent=event,
+                )
+                return
+        until = ctx.now + self.spec.block_s
+        blocked = self.planner.block_edges_near(points, self.spec.block_radius_m, until)
+        ctx.log.info("path_blocked", points=len(points), edges=blocked, until=round(until, 3))
+        self.counters.replans += 1
+        began = time.perf_counter()
+        if self._plan(ctx, belief, parent=event, replan=True):
+            self.replan_latency_s.append(ctx.now - event.stamp)
+            self.replan_wall_ms.append((time.perf_counter() - began) * 1e3)
+
+    # --- planning -------------------------------------------------------------------------
+
+    def refusal(self, goal: Array) -> str | None:
+        """Why a goal (2,) metres, world, is refused, or None if it may be planned to."""
+        collision = self.collision
+        if not np.all(np.isfinite(goal)):
+            return "goal coordinates must be finite"
+        if not collision.inside(goal)[0]:
+            b = collision.bounds
+            return (
+                f"goal ({goal[0]:.3f}, {goal[1]:.3f}) m is outside the map "
+                f"[{b[0]:.2f}, {b[2]:.2f}] x [{b[1]:.2f}, {b[3]:.2f}] m"
+            )
+        if not collision.points_free(goal)[0]:
+            distance = float(collision.distance(goal)[0])
+            return (
+                f"goal ({goal[0]:.3f}, {goal[1]:.3f}) m is {distance:.3f} m from a map "
+                f"obstacle; the robot needs {collision.clearance:.3f} m"
+            )
+        return None
+
+    def _plan(
+        self, ctx: ActorContext, belief: Array | None, parent: Event, replan: bool = False
+    ) -> bool:
+        """Plan from the belief to the current goal; write the path or end the goal."""
+        assert self.planner is not None and self._goal is not None
+        goal = self._goal
+        if belief is None:
+            self._end_goal(
+                ctx, "goal_unreachable", "no belief of the robot's pose yet", None, parent=parent
+            )
+            return False
+        nodes_before = self.planner.graph.number_of_nodes()
+        try:
+            result = self._plan_from(belief, goal.xy, ctx.now)
+        except (GoalOutsideMap, GoalOccupied) as error:  # pragma: no cover - refused earlier
+            self._end_goal(ctx, "goal_refused", str(error), belief, parent=parent)
+            return False
+        except PlanningError as error:
+            self._end_goal(ctx, "goal_unreachable", str(error), belief, parent=parent)
+            self._publish_stats(ctx)
+            return False
+        if result.used_rrt or self.planner.graph.number_of_nodes() != nodes_before:
+            self._graph_changed(ctx)
+        self._path_id += 1
+        path = np.asarray(result.path, dtype=float)
+        ctx.bb.update(
+            {
+                "path/points": path,
+                "path/goal": goal.xy.copy(),
+                "path/id": self._path_id,
+                "goal/current": goal.xy.copy(),
+            }
+        )
+        ctx.bb.post(
+            "path_planned",
+            {
+                "goal_id": goal.id,
+                "path_id": self._path_id,
+                "goal": goal.xy.tolist(),
+                "length_m": round(result.length, 4),
+                "points": len(path),
+                "used_rrt": result.used_rrt,
+                "replan": replan,
+                "through_blocked": result.through_blocked,
+            },
+            parent=parent,
+        )
+        ctx.log.info(
+            "path_planned",
+            path_id=self._path_id,
+            length_m=round(result.length, 3),
+            used_rrt=result.used_rrt,
+            replan=replan,
+            through_blocked=result.through_blocked,
+        )
+        self._publish_stats(ctx)
+        return True
+
+    def _plan_from(self, start: Array, goal: Array, now: float) -> PlanResult:
+        """GraphPlanner.plan; a start that drifted into a wall's clearance plans from the
+        nearest roadmap node in sight and prepends the start."""
+        assert self.planner is not None
+        try:
+            return self.planner.plan(start, goal, now)
+        except StartOccupied:
+            node = self.planner.reachable_node(start, clearance=0.0)
+            if node is None:
+                raise
+            data = self.planner.graph.nodes[node]
+            escape = np.array([data["x"], data["y"]])
+            result = self.planner.plan(escape, goal, now)
+            return PlanResult(
+                np.vstack([start, result.path]),
+                result.used_rrt,
+                result.nodes_added,
+                result.through_blocked,
+            )
+
+    def _end_goal(
+        self,
+        ctx: ActorContext,
+        kind: str,
+        reason: str,
+        belief: Array | None,
+        parent: Event | None = None,
+    ) -> None:
+        goal = self._goal
+        assert goal is not None
+        self._goal = None
+        counter = {
+            "goal_reached": "reached",
+            "goal_unreachable": "unreachable",
+            "goal_refused": "refused",
+            "goal_aborted": "aborted",
+        }[kind]
+        setattr(self.counters, counter, getattr(self.counters, counter) + 1)
+        ctx.bb.update({"path/points": np.empty((0, 2)), "path/goal": None, "goal/current": None})
+        data: dict[str, Any] = {"reason": reason, "duration_s": round(ctx.now - goal.started, 4)}
+        if belief is not None:
+            data["belief"] = [round(float(v), 4) for v in belief]
+        self._answer(ctx, goal.event, kind, reason, data, parent=parent)
+        log = ctx.log.info if kind in ("goal_reached", "goal_aborted") else ctx.log.warning
+        log(kind, goal_id=goal.id, reason=reason)
+        self._learn(ctx)
+
+    def _answer(
+        self,
+        ctx: ActorContext,
+        goal_event: Event,
+        kind: str,
+        reason: str,
+        data: dict[str, Any] | None = None,
+        parent: Event | None = None,
+    ) -> None:
+        payload = {
+            "goal_id": goal_event.id,
+            "x": goal_event.data.get("x"),
+            "y": goal_event.data.get("y"),
+            "reason": reason,
+            **(data or {}),
+        }
+        ctx.bb.post(kind, payload, parent=parent or goal_event)
+
+    # --- learning and the graph -----------------------------------------------------------
+
+    def _belief(self, ctx: ActorContext) -> Array | None:
+        estimate = ctx.bb.get("belief/pose", None)
+        return None if estimate is None else np.asarray(estimate.pose[:2], dtype=float)
+
+    def _record(self, belief: Array) -> None:
+        if not self._trail or np.linalg.norm(belief - self._trail[-1]) >= TRAIL_STEP_M:
+            self._trail.append(belief.copy())
+
+    def _learn(self, ctx: ActorContext) -> None:
+        """Learn the recorded belief positions into G_B and save it if it grew."""
+        self._last_learn = ctx.now
+        if self.planner is None or len(self._trail) < 2:
+            return
+        trail: Points2 = np.vstack(self._trail)
+        self._trail = [self._trail[-1]]  # the next stretch continues from here
+        nodes, edges = self.planner.learn(trail, self.spec.learn_spacing_m)
+        self.counters.edges_learned += edges
+        if nodes or edges:
+            ctx.log.info(
+                "path_learned",
+                poses=len(trail),
+                nodes=nodes,
+                edges=edges,
+                components=self.planner.components(),
+            )
+            self._graph_changed(ctx)
+            self._publish_stats(ctx)
+
+    def _graph_changed(self, ctx: ActorContext) -> None:
+        self._dirty = True
+        self._save(ctx)
+        self._publish_graph(ctx)
+
+    def _save(self, ctx: ActorContext) -> None:
+        assert self.planner is not None
+        try:
+            self.store.save(self.planner.graph)
+        except OSError as error:
+            self.counters.save_errors += 1
+            ctx.log.error("roadmap_save_failed", file=str(self.store.path), error=str(error))
+            return
+        self._dirty = False
+        self.counters.saves += 1
+
+    def _publish_graph(self, ctx: ActorContext) -> None:
+        assert self.planner is not None
+        graph = self.planner.graph
+        ids, xy = node_positions(graph)
+        row = {node: index for index, node in enumerate(ids)}
+        edges = np.array([(row[u], row[v]) for u, v in graph.edges], dtype=np.int64).reshape(-1, 2)
+        attributes = {
+            "nodes": xy,
+            "edges": edges,
+            "components": self.planner.components(),
+            "clearance": self.collision.clearance,
+            "map_key": self.store.key,
+            "file": str(self.store.path),
+        }
+        if ctx.bb.has(f"node/{FREESPACE_NODE}"):
+            ctx.bb.set_attributes(FREESPACE_NODE, attributes)
+        else:
+            ctx.bb.add_node(FREESPACE_NODE, NodeType.FREESPACE, "world", None, attributes)
+
+    def stats(self) -> dict[str, Any]:
+        """The report's ``planner`` block (without the band's counters)."""
+        planner = self.planner
+        latency = self.replan_latency_s
+        counters = self.counters
+        block: dict[str, Any] = {
+            "roadmap": str(self.store.path),
+            "roadmap_origin": self.roadmap_origin,
+            "refused": self.refused,
+            "goals": counters.goals,
+            "goals_reached": counters.reached,
+            "goals_refused": counters.refused,
+            "goals_unreachable": counters.unreachable,
+            "goals_aborted": counters.aborted,
+            "path_blocked_events": counters.blocked_events,
+            "replans": counters.replans,
+            "replan_latency_s_max": round(max(latency), 6) if latency else None,
+            "replan_latency_s_mean": round(float(np.mean(latency)), 6) if latency else None,
+            "replan_wall_ms_max": (
+                round(max(self.replan_wall_ms), 3) if self.replan_wall_ms else None
+            ),
+        }
+        if planner is not None:
+            block.update(
+                {
+                    "queries": planner.stats.queries,
+                    "rrt_calls": planner.stats.rrt_calls,
+                    "rrt_failures": planner.stats.rrt_failures,
+                    "nodes_added_by_rrt": planner.stats.nodes_added,
+                    "nodes_learned": planner.stats.nodes_learned,
+                    "edges_learned": self.counters.edges_learned,
+                    "rrt_detours": planner.stats.detours,
+                    "rrt_refinements": planner.stats.refinements,
+                    "graph_nodes": planner.graph.number_of_nodes(),
+                    "graph_edges": planner.graph.number_of_edges(),
+                    "graph_components": planner.components(),
+                }
+            )
+        return block
+
+    def _publish_stats(self, ctx: ActorContext) -> None:
+        ctx.bb.set("planner/stats", self.stats())

@@ -1,0 +1,337 @@
+"""Navigation end to end: the navigate and tour runners, and whole planning scenarios headless."""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import subprocess
+import sys
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+from actors.app import RunOptions, RunOutput, run_loaded, run_scenario
+from actors.navigation import NavigateRunner, TourRunner
+from actors.planner import planning_collision
+from actors.runtime import ActorContext
+from blackboard import Blackboard, Event
+from robocog.messages import PoseEstimate, frozen_array
+from robocog.roadmap_store import roadmap_path
+from robocog.scenario import NavigateTask, TourTask, bundled_scenarios_dir, load_scenario
+
+SCENARIOS = bundled_scenarios_dir()
+
+
+# --- runners on a bare blackboard ---------------------------------------------------------
+
+
+class FakeRuntime:
+    def __init__(self) -> None:
+        self.now = 0.0
+        self._elapsed_ticks: dict[str, int] = {}
+
+    def request_stop(self, success: bool, reason: str, source: str = "") -> None:
+        pass
+
+
+class TaskHarness:
+    """The task actor's context, a stand-in planner that answers goals, and a belief."""
+
+    def __init__(self) -> None:
+        self.bb = Blackboard()
+        self.runtime = FakeRuntime()
+        actor: Any = type("TaskStub", (), {"name": "task"})()
+        client = self.bb.client("task", writes=["task/*"])
+        runtime: Any = self.runtime  # a stand-in for Runtime
+        self.ctx = ActorContext(runtime, actor, client, np.random.default_rng(0))
+        self.planner = self.bb.client("planner", writes=["planner/*"])
+        self.localizer = self.bb.client("localizer", writes=["belief/*"])
+        self.map = self.bb.client("world", writes=["map/*"])
+        self.goals: list[Event] = []
+        self.bb.subscribe(["goal", "goal_cancel"], self.goals.append)
+        self.belief(1.0, 1.0)
+
+    def ready(self) -> None:
+        self.planner.set("planner/status", {"state": "ready"})
+
+    def belief(self, x: float, y: float) -> None:
+        self.localizer.set(
+            "belief/pose",
+            PoseEstimate(self.runtime.now, frozen_array([x, y, 0.0]), frozen_array(np.eye(3))),
+        )
+
+    def answer(self, kind: str, **data: Any) -> None:
+        goal = [g for g in self.goals if g.type == "goal"][-1]
+        self.planner.post(kind, {"goal_id": goal.id, **data}, parent=goal)
+
+
+def test_navigate_waits_for_the_planner_then_visits_each_goal_in_turn() -> None:
+    h = TaskHarness()
+    runner = NavigateRunner(NavigateTask(kind="navigate", goals=[(2.0, 1.0), (3.0, 2.0)]))
+    runner.start(h.ctx)
+    assert runner.step(h.ctx) is None and not h.goals  # planner not ready yet
+    h.ready()
+    assert runner.step(h.ctx) is None
+    assert dict(h.goals[-1].data) == {"x": 2.0, "y": 1.0}
+    h.answer("goal_reached")
+    assert runner.step(h.ctx) is None
+    assert dict(h.goals[-1].data) == {"x": 3.0, "y": 2.0} and runner.progress() == "goal 2/2"
+    h.answer("goal_reached")
+    success, reason, details = runner.step(h.ctx)  # type: ignore[misc]
+    assert success and "2 goals reached" in reason and len(details["reached"]) == 2
+
+
+def test_navigate_fails_cleanly_on_a_refused_goal_with_the_planners_reason() -> None:
+    h = TaskHarness()
+    h.ready()
+    runner = NavigateRunner(NavigateTask(kind="navigate", goals=[(20.0, 1.0)]))
+    runner.start(h.ctx)
+    runner.step(h.ctx)
+    h.answer("goal_refused", reason="goal (20.000, 1.000) m is outside the map")
+    success, reason, _ = runner.step(h.ctx)  # type: ignore[misc]
+    assert not success and "refused" in reason and "outside the map" in reason
+
+
+def test_navigate_ignores_answers_about_other_goals() -> None:
+    h = TaskHarness()
+    h.ready()
+    runner = NavigateRunner(NavigateTask(kind="navigate", goals=[(2.0, 1.0)]))
+    runner.start(h.ctx)
+    runner.step(h.ctx)
+    h.planner.post("goal_unreachable", {"goal_id": "ev999", "reason": "someone else's"})
+    assert runner.step(h.ctx) is None
+
+
+def test_navigate_gives_up_on_a_goal_after_its_timeout_and_cancels_it() -> None:
+    h = TaskHarness()
+    h.ready()
+    runner = NavigateRunner(NavigateTask(kind="navigate", goals=[(2.0, 1.0)], goal_timeout_s=5.0))
+    runner.start(h.ctx)
+    runner.step(h.ctx)
+    h.runtime.now = 6.0
+    success, reason, _ = runner.step(h.ctx)  # type: ignore[misc]
+    assert not success and "within 5 s" in reason
+    assert h.goals[-1].type == "goal_cancel"
+
+
+def tour_harness() -> TaskHarness:
+    h = TaskHarness()
+    h.ready()
+    h.map.add_node(
+        "map",
+        "Object",
+        None,
+        None,
+        {"segments": np.array([[0, 0, 10, 0], [10, 0, 10, 4], [10, 4, 0, 4], [0, 4, 0, 0]])},
+    )
+    nodes = np.array([[1.0, 1.0], [2.0, 2.0], [5.0, 2.0], [8.0, 2.0], [9.0, 0.2]])
+    h.planner.add_node(
+        "freespace_base",
+        "FreeSpace",
+        None,
+        None,
+        {"nodes": nodes, "edges": np.array([[0, 1], [1, 2], [2, 3]]), "clearance": 0.4},
+    )
+    return h
+
+
+def test_a_tour_picks_far_clear_goals_of_the_main_component_until_the_distance_is_travelled() -> (
+    None
+):
+    h = tour_harness()
+    runner = TourRunner(TourTask(kind="tour", distance_m=5.0, min_goal_distance_m=3.0))
+    runner.start(h.ctx)
+    picked = set()
+    for _ in range(6):
+        runner.step(h.ctx)
+        goal = h.goals[-1]
+        picked.add((goal.data["x"], goal.data["y"]))
+        h.answer("goal_reached")
+    assert picked <= {(5.0, 2.0), (8.0, 2.0)}  # far enough, not the isolated node by the wall
+    h.belief(4.0, 1.0)
+    runner.step(h.ctx)
+    h.belief(7.0, 1.0)
+    success, _, details = runner.step(h.ctx)  # type: ignore[misc]
+    assert success and details["distance_m"] == pytest.approx(6.0)
+    assert h.goals[-1].type == "goal_cancel"
+
+
+def test_a_tour_replaces_unreachable_goals_and_fails_after_too_many_in_a_row() -> None:
+    h = tour_harness()
+    runner = TourRunner(TourTask(kind="tour", distance_m=50.0, max_failures=3))
+    runner.start(h.ctx)
+    runner.step(h.ctx)
+    result = None
+    for _ in range(3):
+        h.answer("goal_unreachable", reason="no path")
+        result = runner.step(h.ctx)
+    assert result is not None and not result[0] and "3 tour goals in a row failed" in result[1]
+
+
+# --- whole scenarios ----------------------------------------------------------------------
+
+
+def run(name: str, data_dir: Path, **options: Any) -> RunOutput:
+    return asyncio.run(
+        run_scenario(SCENARIOS / f"{name}.toml", RunOptions(data_dir=data_dir, **options))
+    )
+
+
+@pytest.fixture(scope="module")
+def island_runs(
+    tmp_path_factory: pytest.TempPathFactory,
+) -> tuple[dict[str, Any], dict[str, Any], Path]:
+    data_dir = tmp_path_factory.mktemp("roadmaps")
+    first = run("prm_island", data_dir).report
+    second = run("prm_island", data_dir).report
+    return first, second, data_dir
+
+
+def test_prm_island_first_run_bridges_the_island_with_rrt_and_ends_with_one_component(
+    island_runs: tuple[dict[str, Any], dict[str, Any], Path],
+) -> None:
+    first, _, _ = island_runs
+    assert first["success"], first["reason"]
+    assert first["collisions"] == 0
+    planner = first["planner"]
+    assert planner["roadmap_origin"] == "built"
+    assert planner["rrt_calls"] >= 1 and planner["graph_components"] == 1
+    assert planner["nodes_added_by_rrt"] > 0
+
+
+def test_prm_island_second_run_loads_the_stored_roadmap_and_needs_no_rrt(
+    island_runs: tuple[dict[str, Any], dict[str, Any], Path],
+) -> None:
+    first, second, _ = island_runs
+    assert second["success"], second["reason"]
+    assert second["planner"]["roadmap_origin"] == "loaded"
+    assert second["planner"]["rrt_calls"] == 0
+    assert second["planner"]["graph_nodes"] >= first["planner"]["graph_nodes"]
+    assert second["collisions"] == 0
+
+
+def test_a_corrupt_roadmap_stops_the_run_with_a_clear_message_and_stays_in_place(
+    island_runs: tuple[dict[str, Any], dict[str, Any], Path],
+    tmp_path: Path,
+) -> None:
+    _, _, stored = island_runs
+    scenario = load_scenario(SCENARIOS / "prm_island.toml")
+    source = roadmap_path(stored, planning_collision(scenario).map_key)
+    broken = roadmap_path(tmp_path, planning_collision(scenario).map_key)
+    broken.write_bytes(source.read_bytes()[: len(source.read_bytes()) // 2])
+    before = broken.read_bytes()
+    report_file = tmp_path / "report.json"
+    result = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "robocog",
+            "run",
+            str(SCENARIOS / "prm_island.toml"),
+            "--data-dir",
+            str(tmp_path),
+            "--quiet",
+            "--report",
+            str(report_file),
+        ],
+        check=False,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert result.returncode == 1
+    err = result.stderr
+    assert "refusing the stored roadmap" in err and str(broken) in err and "Traceback" not in err
+    assert broken.read_bytes() == before
+    report = json.loads(report_file.read_text())
+    assert not report["success"] and "delete it" in report["reason"]
+    assert report["planner"]["refused"]
+
+
+@pytest.fixture(scope="module")
+def person_crossing(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
+    return run("person_crossing", tmp_path_factory.mktemp("roadmaps")).report
+
+
+def test_person_crossing_reaches_the_goal_without_touching_anyone(
+    person_crossing: dict[str, Any],
+) -> None:
+    assert person_crossing["success"], person_crossing["reason"]
+    assert person_crossing["collisions"] == 0
+
+
+def test_person_crossing_deforms_or_breaks_the_band(person_crossing: dict[str, Any]) -> None:
+    planner = person_crossing["planner"]
+    assert planner["band_deformations"] + planner["band_blocked"] >= 1
+    assert person_crossing["events"].get("band_deformed", 0) == planner["band_deformations"]
+
+
+def test_the_band_keeps_its_rate_and_step_budget(person_crossing: dict[str, Any]) -> None:
+    band = person_crossing["actors"]["band"]
+    assert band["rate_hz"] >= 10.0 and band["restarts"] == 0
+
+
+@pytest.fixture(scope="module")
+def blocked_door(tmp_path_factory: pytest.TempPathFactory) -> tuple[dict[str, Any], list[Any]]:
+    folder = tmp_path_factory.mktemp("blocked_door")
+    trace = folder / "trace.jsonl"
+    report = run("blocked_door", folder / "roadmaps", trace_path=trace).report
+    lines = [json.loads(line) for line in trace.read_text().splitlines()]
+    return report, lines
+
+
+def test_blocked_door_posts_path_blocked_and_replans(
+    blocked_door: tuple[dict[str, Any], list[Any]],
+) -> None:
+    report, _ = blocked_door
+    planner = report["planner"]
+    assert report["events"].get("path_blocked", 0) >= 1
+    assert planner["replans"] >= 1
+    assert planner["replan_latency_s_max"] is not None and planner["replan_latency_s_max"] <= 0.1
+
+
+def test_blocked_door_reaches_the_goal_through_the_other_door(
+    blocked_door: tuple[dict[str, Any], list[Any]],
+) -> None:
+    report, trace = blocked_door
+    assert report["success"], report["reason"]
+    assert report["collisions"] == 0
+    truth = np.array([line["truth"][:2] for line in trace])
+    crossing = truth[np.argmin(np.abs(truth[:, 0] - 5.0))]
+    assert crossing[1] > 4.8  # through the north door; the south one is shut
+
+
+def test_a_drive_only_scenario_runs_without_planner_or_band() -> None:
+    scenario = load_scenario(SCENARIOS / "smoke.toml")
+    output = asyncio.run(
+        run_loaded(
+            scenario.model_copy(update={"duration_s": 1.0}), SCENARIOS / "smoke.toml", RunOptions()
+        )
+    )
+    assert "planner" not in output.report["actors"] and "planner" not in output.report
+
+
+def test_a_short_tour_visits_random_goals_until_its_distance(tmp_path: Path) -> None:
+    path = SCENARIOS / "blocked_door.toml"
+    scenario = load_scenario(path)
+    tour = TourTask(kind="tour", distance_m=12.0, min_goal_distance_m=3.0)
+    scenario = scenario.model_copy(update={"tasks": [tour], "duration_s": 90.0})
+    report = asyncio.run(run_loaded(scenario, path, RunOptions(data_dir=tmp_path))).report
+    assert report["success"], report["reason"]
+    assert report["collisions"] == 0 and report["distance_m"] >= 11.0
+    (outcome,) = report["tasks"]
+    assert outcome["kind"] == "tour" and outcome["details"]["goals_reached"] >= 1
+    assert report["events"]["goal_cancel"] == 1  # the last goal, when the distance was done
+
+
+def test_the_apartment_tour_nav_is_the_tour_apartment_driven_by_a_90_m_tour() -> None:
+    route, tour = (
+        load_scenario(SCENARIOS / name)
+        for name in ("apartment_tour.toml", "apartment_tour_nav.toml")
+    )
+    assert tour.map == route.map and tour.world == route.world and tour.robot == route.robot
+    assert tour.expect == route.expect and tour.expect.min_distance_m == 90.0
+    (task,) = tour.tasks
+    assert isinstance(task, TourTask) and task.distance_m >= 90.0
