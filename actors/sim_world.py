@@ -472,6 +472,7 @@ class SimWorld:
         )
         base_info = self._call(pb.getDynamicsInfo, self.robot, -1)
         self._base_T_com = _pose_matrix(base_info[3], base_info[4])
+        self._com_T_base = invert_transform(self._base_T_com)
         self._commands = {}
         self._direction = {name: 0.0 for name in self.arm_calibration.joints}
         self.set_joint_targets({name: 0.0 for name in self.joint_names})
@@ -907,7 +908,7 @@ class SimWorld:
     def _world_T_base(self) -> Mat4:
         position, orientation = self._call(pb.getBasePositionAndOrientation, self.robot)
         # pybullet reports the base's centre-of-mass frame; base_link is offset from it
-        return _pose_matrix(position, orientation) @ invert_transform(self._base_T_com)
+        return _pose_matrix(position, orientation) @ self._com_T_base
 
     def true_pose(self) -> Array:
         """(x, y, yaw) of base_link in the world: metres, radians in (-pi, pi]."""

@@ -19,7 +19,7 @@ from actors.controller import RouteRequest
 from actors.navigation import make_navigation_runner
 from actors.runtime import Actor, ActorContext
 from robocog.messages import Twist, frozen_array
-from robocog.scenario import DriveTask, RouteTask, Scenario
+from robocog.scenario import DriveTask, IdleTask, RouteTask, Scenario
 
 
 @dataclass(frozen=True)
@@ -40,6 +40,27 @@ class TaskRunner(Protocol):
     def step(self, ctx: ActorContext) -> tuple[bool, str, dict[str, Any]] | None: ...
 
     def progress(self) -> str: ...
+
+
+class IdleRunner:
+    """Hold still for a duration: the base is left to goals from HTTP (the live page)."""
+
+    kind = "idle"
+
+    def __init__(self, task: IdleTask):
+        self.task = task
+        self._end = 0.0
+
+    def start(self, ctx: ActorContext) -> None:
+        self._end = ctx.now + self.task.duration_s
+
+    def step(self, ctx: ActorContext) -> tuple[bool, str, dict[str, Any]] | None:
+        if ctx.now >= self._end - 1e-9:
+            return True, f"idled {self.task.duration_s:g} s", {}
+        return None
+
+    def progress(self) -> str:
+        return f"until t={self._end:.0f} s"
 
 
 class DriveRunner:
@@ -125,6 +146,8 @@ class RouteRunner:
 def make_runner(task: Any, scenario: Scenario, index: int = 0) -> TaskRunner:
     if isinstance(task, DriveTask):
         return DriveRunner(task)
+    if isinstance(task, IdleTask):
+        return IdleRunner(task)
     if isinstance(task, RouteTask):
         return RouteRunner(task, index + 1, scenario.robot.max_speed, scenario.duration_s)
     navigation = make_navigation_runner(task)  # navigate, tour (actors/navigation.py)

@@ -266,6 +266,15 @@ def bench_localization(
           f"at {cgr['cpu_ms_p50']:.2f} vs {mcl['cpu_ms_p50']:.2f} ms CPU per update (p50)")
 
 
+def bench_http(seconds: float | None) -> int:
+    """50 WebSocket clients and 200 status requests/s against a running scenario."""
+    import runpy
+
+    script = Path(__file__).resolve().parent.parent / "benchmarks" / "bench_http.py"
+    result: int = runpy.run_path(str(script))["main"](["--seconds", str(seconds or 60.0)])
+    return result
+
+
 def main(args: argparse.Namespace) -> int:
     if args.what == "transform":
         bench_transform()
@@ -273,6 +282,8 @@ def main(args: argparse.Namespace) -> int:
         bench_runtime(args.scenario, args.seconds)
     elif args.what == "planning":
         bench_planning(args.scenario)
+    elif args.what == "http":
+        return bench_http(args.seconds)
     elif args.what == "localization":
         bench_localization(args.scenario, args.seconds, (10, 30, 100))
     return 0

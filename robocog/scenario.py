@@ -12,7 +12,7 @@ from __future__ import annotations
 import math
 import tomllib
 from pathlib import Path
-from typing import Annotated, Any, Literal
+from typing import Annotated, Any, Literal, get_args
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
@@ -140,6 +140,13 @@ class DriveCommand(Strict):
 class DriveTask(Strict):
     kind: Literal["drive"]
     commands: list[DriveCommand] = Field(min_length=1)
+
+
+class IdleTask(Strict):
+    """Hold still for a duration; goals sent over HTTP (the live page) are served meanwhile."""
+
+    kind: Literal["idle"]
+    duration_s: Positive
 
 
 class RouteTask(Strict):
@@ -432,7 +439,7 @@ ARM_TASK_KINDS = ("reach", "arm_experiment")
 
 
 Task = Annotated[
-    DriveTask | RouteTask | NavigateTask | TourTask | ReachTask | ArmExperimentTask,
+    DriveTask | IdleTask | RouteTask | NavigateTask | TourTask | ReachTask | ArmExperimentTask,
     Field(discriminator="kind"),
 ]
 
@@ -480,12 +487,17 @@ class Scenario(Strict):
         return self
 
 
+def _task_kinds() -> frozenset[str]:
+    models = get_args(get_args(Task)[0])
+    return frozenset(get_args(model.model_fields["kind"].annotation)[0] for model in models)
+
+
 def _key_path(location: tuple[Any, ...]) -> str:
     parts: list[str] = []
     for item in location:
         if isinstance(item, int):
             parts[-1:] = [f"{parts[-1] if parts else ''}[{item}]"]
-        elif item in ("drive", "route", "navigate", "tour", *ARM_TASK_KINDS):  # discriminator tags of the task union
+        elif isinstance(item, str) and item in _task_kinds():  # tags of the task union
             continue
         else:
             parts.append(str(item))

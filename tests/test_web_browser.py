@@ -12,6 +12,7 @@ import socket
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pytest
 
 from actors.app import RunOptions, run_scenario
@@ -92,7 +93,7 @@ async def test_the_page_shows_the_robot_and_a_click_on_the_map_posts_a_goal() ->
     port = free_port()
     probe = Probe()
     options = RunOptions(speed=1.0, http=("127.0.0.1", port), token=TOKEN, extra_actors=[probe])
-    run = asyncio.create_task(run_scenario(bundled_scenarios_dir() / "smoke.toml", options))
+    run = asyncio.create_task(run_scenario(bundled_scenarios_dir() / "web_demo.toml", options))
     dialogs: list[str] = []
     try:
         await wait_for(lambda: probe.bb is not None or run.done(), 30.0, "the run started")
@@ -133,10 +134,15 @@ async def test_the_page_shows_the_robot_and_a_click_on_the_map_posts_a_goal() ->
             # the planner took the goal and planned a path to it
             answer = await wait_for(lambda: probe.answer_to(goal), 5.0, "the planner answered")
             assert answer.type == "path_planned", dict(answer.data)
-            # The "robot starts moving there" assertion goes here, once a scenario leaves the
-            # base to web goals (in smoke the drive task's tele-operation has precedence in
-            # the controller): the distance from probe.bb.get("belief/pose").pose[:2] to GOAL
-            # shrinks over the next seconds and controller/state becomes "following".
+            # and the robot starts moving there
+            def gap() -> float:
+                pose = probe.bb.get("belief/pose").pose
+                return float(np.hypot(pose[0] - GOAL[0], pose[1] - GOAL[1]))
+
+            start_gap = gap()
+            await wait_for(lambda: probe.bb.get("controller/state") == "following", 10.0,
+                           "the controller following the path")
+            await wait_for(lambda: gap() < start_gap - 0.3, 15.0, "the robot closing on the goal")
 
             await page.mouse.click(x + 40, y)  # a second goal: no second token prompt
             await wait_for(lambda: len(probe.goals) == 2, 5.0, "a second goal posted")
