@@ -23,7 +23,6 @@ from __future__ import annotations
 import hashlib
 import itertools
 import os
-import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import NamedTuple
@@ -36,6 +35,7 @@ from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import shortest_path
 from scipy.spatial import cKDTree
 
+from robocog.atomic import atomic_open
 from robocog.geometry import Array, Points2, Segments, point_segment_distance
 
 Bools = NDArray[np.bool_]
@@ -516,41 +516,8 @@ def save_graph(graph: nx.Graph, path: str | os.PathLike[str], map_key: str) -> N
     out.add_edges_from(
         (int(u), int(v), {"length": float(d["length"])}) for u, v, d in graph.edges(data=True)
     )
-    directory = target.parent if str(target.parent) else Path(".")
-    fd, temp_name = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=directory)
-    try:
-        os.fchmod(fd, 0o666 & ~_umask())  # mkstemp's 0600 would hide it from other tools
-        with os.fdopen(fd, "wb") as handle:
-            nx.write_graphml(out, handle)
-            handle.flush()
-            os.fsync(handle.fileno())
-        os.replace(temp_name, target)
-    except BaseException:
-        try:
-            os.unlink(temp_name)
-        except FileNotFoundError:
-            pass
-        raise
-    _fsync_directory(directory)
-
-
-def _umask() -> int:
-    mask = os.umask(0o022)
-    os.umask(mask)
-    return mask
-
-
-def _fsync_directory(directory: Path) -> None:
-    try:
-        fd = os.open(directory, os.O_RDONLY)
-    except OSError:  # pragma: no cover - platforms without directory fds
-        return
-    try:
-        os.fsync(fd)
-    except OSError:  # pragma: no cover - some filesystems refuse fsync on directories
-        pass
-    finally:
-        os.close(fd)
+    with atomic_open(target) as handle:
+        nx.write_graphml(out, handle)
 
 
 def load_graph(path: str | os.PathLike[str], map_key: str) -> nx.Graph:

@@ -237,7 +237,7 @@ def test_the_apartment_tour_is_the_issue_s_apartment() -> None:
     assert clearance > scenario.robot.radius + 0.08
     expect = scenario.expect
     assert (expect.localization_mean_m, expect.localization_max_m) == (0.04, 0.15)
-    assert (expect.localization_mean_yaw_rad, expect.min_distance_m) == (0.02, 90.0)
+    assert expect.localization_mean_yaw_rad == 0.02 and expect.min_distance_m >= 90.0
 
 
 def test_the_apartment_doors_are_about_0_9_m() -> None:

@@ -326,12 +326,9 @@ def test_a_short_tour_visits_random_goals_until_its_distance(tmp_path: Path) -> 
     assert report["events"]["goal_cancel"] == 1  # the last goal, when the distance was done
 
 
-def test_the_apartment_tour_nav_is_the_tour_apartment_driven_by_a_90_m_tour() -> None:
-    route, tour = (
-        load_scenario(SCENARIOS / name)
-        for name in ("apartment_tour.toml", "apartment_tour_nav.toml")
-    )
-    assert tour.map == route.map and tour.world == route.world and tour.robot == route.robot
-    assert tour.expect == route.expect and tour.expect.min_distance_m == 90.0
-    (task,) = tour.tasks
-    assert isinstance(task, TourTask) and task.distance_m >= 90.0
+def test_the_apartment_tour_follows_its_route_then_tours_90_m_by_itself() -> None:
+    scenario = load_scenario(SCENARIOS / "apartment_tour.toml")
+    route, tour = scenario.tasks
+    assert route.kind == "route"
+    assert isinstance(tour, TourTask) and tour.distance_m >= 90.0
+    assert scenario.expect.min_distance_m >= 180.0
