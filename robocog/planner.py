@@ -352,6 +352,27 @@ class GraphPlanner:
         )
         return self._index
 
+    def _rrt(
+        self,
+        collision: MapCollision,
+        start: Array,
+        goal: Array,
+        budget: RRTBudget,
+        start_clearance: float | None,
+    ) -> Array | None:
+        """One RRT-Connect search within ``budget`` (iterations bound it, so runs repeat)."""
+        return rrt_connect(
+            collision,
+            start,
+            goal,
+            self.rng,
+            max_iterations=budget.max_iterations,
+            max_time_s=budget.max_time_s,
+            step=budget.step,
+            goal_bias=budget.goal_bias,
+            start_clearance=start_clearance,
+        )
+
     def _reachable(self, point: Array, clearance: float | None) -> list[tuple[int, float]]:
         """(node, distance) of reachable nodes among the nearest, nearest first."""
         index = self._get_index()
@@ -398,17 +419,8 @@ class GraphPlanner:
         target = np.array(index.position[goals[0][0]]) if goals else goal
         budget = self.rrt_budget
         self.stats.rrt_calls += 1
-        path = rrt_connect(
-            self.collision,
-            origin,
-            target,
-            self.rng,
-            max_iterations=budget.max_iterations,
-            max_time_s=budget.max_time_s,
-            step=budget.step,
-            goal_bias=budget.goal_bias,
-            start_clearance=None if starts else start_clearance,
-        )
+        clearance = None if starts else start_clearance
+        path = self._rrt(self.collision, origin, target, budget, clearance)
         if path is None:
             self.stats.rrt_failures += 1
             raise NoPathFound(
@@ -462,17 +474,7 @@ class GraphPlanner:
         budget = self.detour_budget
         self.stats.rrt_calls += 1
         self.stats.detours += 1
-        path = rrt_connect(
-            obstacles,
-            start,
-            goal,
-            self.rng,
-            max_iterations=budget.max_iterations,
-            max_time_s=budget.max_time_s,
-            step=budget.step,
-            goal_bias=budget.goal_bias,
-            start_clearance=first,
-        )
+        path = self._rrt(obstacles, start, goal, budget, first)
         if path is None:
             self.stats.rrt_failures += 1
             self._failed_detour = signature
@@ -513,17 +515,7 @@ class GraphPlanner:
         budget = self.refine_budget
         self.stats.rrt_calls += 1
         self.stats.refinements += 1
-        path = rrt_connect(
-            self.collision,
-            start,
-            goal,
-            self.rng,
-            max_iterations=budget.max_iterations,
-            max_time_s=budget.max_time_s,
-            step=budget.step,
-            goal_bias=budget.goal_bias,
-            start_clearance=start_clearance,
-        )
+        path = self._rrt(self.collision, start, goal, budget, start_clearance)
         if path is None or self._crosses(path, places, radii):
             return None
         length = float(np.linalg.norm(np.diff(path, axis=0), axis=1).sum())
