@@ -7,6 +7,9 @@ ground truth: what it knows of the hand comes from the joint encoders and the he
 - **Setup** loads the grid of this arm and layout from the data directory, or builds and
   saves one (:class:`robocog.armgrid_store.ArmGridStore`, the same as ``python -m robocog
   armgrid build``); a corrupt or mismatched file stops the run as failed, naming the file.
+  Without ``build_missing`` (a run that only serves the web page, which should start at
+  once) a missing grid is not built: targets are refused with a message saying how to build
+  it.
   The grid is published as the InnerModel's second FreeSpace node, ``freespace_arm``
   (under ``base_link``; attributes ``nodes`` (N, 3) metres, the centres of the cells holding
   a configuration, ``edges`` (E, 2) pairs of rows of ``nodes`` whose configurations are
@@ -19,20 +22,24 @@ ground truth: what it knows of the hand comes from the joint encoders and the he
 - **Step 1, the move**: a path through G_A (nearest cell to the hand, nearest to the target,
   Dijkstra, a final collision-free IK step), timed so that the fastest joint moves at
   ``arm.max_joint_speed`` and sampled at this actor's rate into ``cmd/joints/arm``. Meanwhile
-  ``arm/state["look_at"]`` tells the head actor where to look: the centroid of the hand (by
-  joint feedback), the target and the target's marker.
+  ``arm/state["look_at"]`` tells the head actor where to look: midway between the hand (by
+  joint feedback) and the target, whose markers lie either side of it.
 - **Step 2, the servo**: once the joints and the head have settled, a ``camera_request``;
-  on the image (checked by stamp) the hand tag (tag36h11 586) and, when present, the target
-  marker (585) are detected and their poses solved (:func:`robocog.tags.detect_tags`), then
-  mapped into ``base_link`` through the InnerModel (``transform("base_link",
-  "camera_optical_frame")``, from the head's joint feedback). Hand and target are both seen
-  by the camera, so the loop closes in camera space; without a marker the given target is
-  used. :class:`robocog.servo.VisualServo` decides: done, or the next IK target, which is
-  solved near the current configuration (collision-free, more restarts on a miss) and sent;
-  ``commanded`` is the FK of what was sent, so an IK miss is not read as arm error.
+  on the image (checked by stamp) the hand tag (tag36h11 586) and, when present, the target's
+  markers (584, 585) are detected and their poses solved (:func:`robocog.tags.detect_tags`),
+  refined with the depth image (:func:`robocog.tag_depth.refine_with_depth`) and mapped into
+  ``base_link`` through the InnerModel (``transform("base_link", "camera_optical_frame")``,
+  from the head's joint feedback). Hand and target are both seen by the camera, so the loop
+  closes in camera space; without markers the given target is used.
+  :class:`robocog.servo.VisualServo` decides: done, or the next IK target, which is solved
+  near the current configuration (collision-free, never a jump to another IK branch) and
+  sent; ``commanded`` is the FK of what was sent, so an IK miss is not read as arm error. A
+  hand tag missing from the image is looked for once more with the hand turned to face the
+  camera (:meth:`ArmActor._peek`).
 - **Learning**: a successful reach remembers its correction for the target's grid cell
-  (:meth:`robocog.armgrid.ArmGrid.remember_correction`); the next reach near it starts from
-  it. The grid, with its corrections, is saved at teardown when they changed.
+  (:meth:`robocog.armgrid.ArmGrid.remember_correction`), and for this run the configuration
+  it ended on; the next reach near it starts from both. The grid, with its corrections, is
+  saved at teardown when they changed.
 
 Answers: ``arm_measured`` per camera measurement ``{target_id, iteration, seen_m, seen_rad,
 stamp}`` and, when a reach ends, ``arm_result`` (also ``arm/result``) ``{target_id, success,
@@ -42,6 +49,7 @@ reason, iterations, seen_m, seen_rad, open_seen_m, open_seen_rad, time_s, target
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -61,9 +69,9 @@ from robocog.arm_experiment import (
     target_from_markers,
     target_T_markers,
 )
-from robocog.armgrid import ArmGrid, ArmPlanningError
-from robocog.armgrid_store import ArmGridRefused, ArmGridStore, grid_config
-from robocog.geometry import Array, Mat4, invert_transform
+from robocog.armgrid import ArmGrid, ArmGridMissing, ArmPlanningError
+from robocog.armgrid_store import ArmGridRefused, ArmGridStore, LoadedArmGrid, grid_config
+from robocog.geometry import Array, Mat4, invert_transform, make_transform, rot_axis
 from robocog.kinematics import ARM_JOINTS, ArmKinematics, IKResult, pose_error
 from robocog.scenario import Scenario
 from robocog.servo import ServoConfig, VisualServo
@@ -76,8 +84,8 @@ CAMERA_FRAME = "camera_optical_frame"
 BASE_FRAME = "base_link"
 HEAD_JOINTS = ("head_pan_joint", "head_tilt_joint")
 IMAGE_WAIT_S = 0.5  # re-request a camera image not delivered within this (sim seconds)
-MAX_MISSES = 3  # images in a row without the hand tag before the reach gives up
-IK_SPREAD_RAD = (0.15, 0.4)  # spreads of the restarts seeded around the current configuration
+IK_SPREAD_RAD = (0.15, 0.4)
+MAX_IK_JUMP_RAD = 1.0  # a servo correction never moves a joint further than this (rad)  # spreads of the restarts seeded around the current configuration
 
 
 @dataclass(frozen=True)
@@ -129,7 +137,8 @@ class _Reach:
     request_s: float | None = None
     settle_start_s: float = 0.0
     still_steps: int = 0
-    misses: int = 0
+    k: Mat4 | None = None  # the IK target last sent (base_link)
+    peeking: bool = False  # the motion under way turns the hand tag to the camera
     iterations: int = 0
     first_seen: tuple[float, float] | None = None
     last_seen: tuple[float, float] | None = None
@@ -165,11 +174,20 @@ def freespace_attributes(grid: ArmGrid, path: Path) -> dict[str, Any]:
 
 class ArmActor(Actor):
     name = "arm"
-    priority = 30  # after the task (10) that posts targets, before the head (35)
+    priority = 32  # after the task (10) that posts targets and the controller, before the head
     writes = ("cmd/joints/arm", "arm/*")
 
-    def __init__(self, scenario: Scenario, urdf_path: str | Path, data_dir: str | Path):
+    def __init__(
+        self,
+        scenario: Scenario,
+        urdf_path: str | Path,
+        data_dir: str | Path,
+        *,
+        build_missing: bool = True,
+    ):
         self.spec = scenario.arm
+        self.build_missing = build_missing
+        self.missing: str | None = None  # why there is no grid, when none was built
         self.rate_hz = self.spec.rate_hz
         self.urdf_path = Path(urdf_path)
         self.kin = ArmKinematics(self.urdf_path)
@@ -180,7 +198,8 @@ class ArmActor(Actor):
             max_iterations=self.spec.servo.max_iterations,
             gain=self.spec.servo.gain,
         )
-        self.tag_T_grasp = invert_transform(grasp_T_hand_tag(self.urdf_path))
+        self.grasp_T_tag = grasp_T_hand_tag(self.urdf_path)
+        self.tag_T_grasp = invert_transform(self.grasp_T_tag)
         self.target_T_markers = target_T_markers(self.urdf_path)
         self.tag_sizes = {
             HAND_TAG_ID: hand_tag_size(self.urdf_path),
@@ -192,13 +211,14 @@ class ArmActor(Actor):
         self.refused: str | None = None
         self.counters = {"reaches": 0, "succeeded": 0, "failed": 0, "ik_misses": 0,
                          "hand_not_seen": 0, "target_not_seen": 0, "images": 0,
-                         "depth_refusals": 0}
+                         "depth_refusals": 0, "peeks": 0}
         self.detect_ms: list[float] = []
         self.plan_ms: list[float] = []
         self._reach: _Reach | None = None
         self._events: Any = None
         self._dirty = False
         self._last_q: Array | None = None
+        self._learned_q: dict[int, Array] = {}  # grid cell -> where its correction ended
 
     # --- hooks ------------------------------------------------------------------------------
 
@@ -253,17 +273,30 @@ class ArmActor(Actor):
                 ctx.log.info("arm_grid_building", stage=stage, done=done, total=total)
 
         try:
-            loaded = self.store.load_or_build(progress)
+            if self.build_missing:
+                loaded = self.store.load_or_build(progress)
+            else:
+                loaded = LoadedArmGrid(self.store.load(), self.store.path, "loaded", "")
+        except ArmGridMissing:
+            self.missing = (
+                f"no arm grid at {self.store.path}: arm targets are refused; build it with "
+                f"'python -m robocog armgrid build' (or run a scenario with an arm task)"
+            )
+            ctx.log.warning("arm_grid_missing", message=self.missing)
+            return
         except ArmGridRefused as error:
-            self.refused = str(error)
-            ctx.log.error("arm_grid_refused", file=str(self.store.path), error=self.refused)
-            ctx.bb.set("arm/state", {"ready": False, "phase": "refused", "message": self.refused})
-            ctx.request_stop(False, self.refused)
+            self._refuse(ctx, error)
             return
         self.grid = loaded.grid
         self.grid_origin = loaded.origin
         self.grid_load_s = time.perf_counter() - began
-        ctx.log.info("arm_grid_" + loaded.origin, message=loaded.message)
+        ctx.log.info("arm_grid_" + loaded.origin, message=loaded.message or str(self.store.path))
+
+    def _refuse(self, ctx: ActorContext, error: ArmGridRefused) -> None:
+        self.refused = str(error)
+        ctx.log.error("arm_grid_refused", file=str(self.store.path), error=self.refused)
+        ctx.bb.set("arm/state", {"ready": False, "phase": "refused", "message": self.refused})
+        ctx.request_stop(False, self.refused)
 
     def _publish_grid(self, ctx: ActorContext) -> None:
         assert self.grid is not None
@@ -277,6 +310,7 @@ class ArmActor(Actor):
 
     def _on_event(self, ctx: ActorContext, event: Event) -> None:
         if event.type == "arm_forget":
+            self._learned_q.clear()
             if self.grid is not None and self.grid.corrections:
                 self.grid.corrections.clear()
                 self._dirty = True
@@ -287,7 +321,8 @@ class ArmActor(Actor):
         if event.type == "arm_cancel":
             return
         if self.grid is None:
-            self._answer(ctx, event, {"success": False, "reason": "the arm has no grid"})
+            reason = self.missing or self.refused or "the arm has no grid"
+            self._answer(ctx, event, {"success": False, "reason": reason})
             return
         if event.type == "arm_home":
             self._start_home(ctx, event)
@@ -327,10 +362,36 @@ class ArmActor(Actor):
             self._finish(ctx, False, "no collision-free path to the target")
             return
         configs, final = path
+        if reach.correction is not None:
+            configs, final = self._repeat_branch(target, first_k, configs, final)
         if not final.success:
             self.counters["ik_misses"] += 1
         reach.ik_q = final.q
+        reach.k = first_k
         self._start_motion(ctx, reach, configs)
+
+    def _repeat_branch(
+        self, target: Mat4, first_k: Mat4, configs: Array, final: IKResult
+    ) -> tuple[Array, IKResult]:
+        """End a repeated reach on the IK branch its correction was learned on.
+
+        The arm is redundant: the grid's last IK step may put the elbow elsewhere than last
+        time, and there the arm's error, hence the right correction, is another. When the
+        configuration a remembered correction ended on is known (this run only), the last
+        IK step starts from it instead, if that is a free motion from the grid path.
+        """
+        assert self.grid is not None
+        cell = self.grid.nearest_cell(target[:3, 3])
+        seed = self._learned_q.get(cell) if cell is not None else None
+        if seed is None:
+            return configs, final
+        again = self.kin.ik(first_k, q_init=seed, random_restarts=0, collision_free=True)
+        start = configs[-2] if len(configs) > 1 else configs[-1]
+        if not again.success or not self.kin.motion_free(
+            start, again.q, self.store.config.check_step_rad
+        ):
+            return configs, final
+        return np.vstack([configs[:-1], again.q]), again
 
     def _start_home(self, ctx: ActorContext, event: Event) -> None:
         reach = _Reach(event, self.kin.fk(self.kin.home), False, False, ctx.now, ctx.now + 30.0)
@@ -422,14 +483,12 @@ class ArmActor(Actor):
         base_T_camera = ctx.bb.transform(BASE_FRAME, CAMERA_FRAME)
         hand = found.get(HAND_TAG_ID)
         if hand is None:
-            reach.misses += 1
             self.counters["hand_not_seen"] += 1
-            if reach.misses >= MAX_MISSES:
-                self._finish(ctx, False, "hand tag not seen")
-            else:
-                self._request_image(ctx, reach)
+            if not reach.peeking and self._peek(ctx, reach, q, base_T_camera):
+                return
+            self._finish(ctx, False, "hand tag not seen")
             return
-        reach.misses = 0
+        peeked, reach.peeking = reach.peeking, False
         seen_hand = base_T_camera @ hand @ self.tag_T_grasp
         markers = {i: base_T_camera @ found[i] for i in TARGET_TAG_IDS if i in found}
         if reach.servo is None or len(markers) > reach.target_markers:
@@ -440,16 +499,16 @@ class ArmActor(Actor):
             errors = pose_error(reach.servo.target, seen_hand)
             reach.iterations = 1
             reach.first_seen = reach.last_seen = errors
-            self._post_measured(ctx, reach, errors, image.stamp)
+            self._post_measured(ctx, reach, errors, image.stamp, peeked)
             within = errors[0] <= self.servo_config.tol_m and errors[1] <= self.servo_config.tol_rad
             self._finish(ctx, within, "open loop" if within else "open loop: not within tolerance")
             return
         result = reach.servo.update(seen_hand, commanded=commanded)
         reach.iterations += 1
         reach.last_seen = (result.trans_err, result.rot_err)
-        if reach.first_seen is None:
-            reach.first_seen = reach.last_seen
-        self._post_measured(ctx, reach, reach.last_seen, image.stamp)
+        if reach.iterations == 1 and not peeked:
+            reach.first_seen = reach.last_seen  # the open-loop result of the grid move
+        self._post_measured(ctx, reach, reach.last_seen, image.stamp, peeked)
         if result.done:
             self._finish(ctx, result.success, "reached" if result.success else
                          f"servo gave up after {reach.iterations} measurements")
@@ -490,6 +549,35 @@ class ArmActor(Actor):
         reach.servo = VisualServo(replace(self.servo_config, max_iterations=left))
         reach.servo.start(target, correction)
 
+    def _peek(self, ctx: ActorContext, reach: _Reach, q: Array, base_T_camera: Mat4) -> bool:
+        """The hand tag is not in the image (turned away, or hidden): turn the hand, about
+        its grasp point, so that the IK target's tag faces the camera, and measure there.
+
+        Any pose the arm was sent to serves the servo, which measures the error against what
+        was commanded; the next correction then heads for the target again. False when no
+        collision-free motion there exists.
+        """
+        assert reach.k is not None and reach.ik_q is not None and reach.goal_q is not None
+        tag = reach.k @ self.grasp_T_tag
+        to_camera = base_T_camera[:3, 3] - tag[:3, 3]
+        to_camera /= np.linalg.norm(to_camera)
+        axis = np.cross(tag[:3, 2], to_camera)
+        sine = float(np.linalg.norm(axis))
+        if sine < 1e-6:
+            return False
+        turn = rot_axis(axis / sine, math.atan2(sine, float(tag[:3, 2] @ to_camera)))
+        k = make_transform(turn @ reach.k[:3, :3], reach.k[:3, 3])
+        solution = self._ik_near(k, reach.ik_q)
+        if solution is None or not self.kin.motion_free(
+            q, solution.q, self.store.config.check_step_rad
+        ):
+            return False
+        self.counters["peeks"] += 1
+        reach.peeking = True
+        reach.ik_q = solution.q
+        self._start_motion(ctx, reach, np.vstack([reach.goal_q, solution.q]))
+        return True
+
     def _servo_motion(self, ctx: ActorContext, reach: _Reach, q: Array, k: Mat4) -> None:
         """Send the servo's next IK target: solved near the current configuration."""
         assert reach.ik_q is not None and reach.goal_q is not None
@@ -507,6 +595,7 @@ class ArmActor(Actor):
                 return
             configs, solution = path
         reach.ik_q = solution.q
+        reach.k = k
         self._start_motion(ctx, reach, configs)
 
     # --- planning helpers ---------------------------------------------------------------------
@@ -520,30 +609,51 @@ class ArmActor(Actor):
             return path.configs, path.final
         except ArmPlanningError:
             pass
-        solution = self._ik_near(target, q)
+        solution = self._ik_near(target, q, anywhere=True)
         if solution is None or not self.kin.motion_free(
             q, solution.q, self.store.config.check_step_rad
         ):
             return None
         return np.vstack([q, solution.q]), solution
 
-    def _ik_near(self, target: Mat4, q_seed: Array) -> IKResult | None:
-        """Collision-free IK for ``target`` from ``q_seed``; on a miss, restarts seeded around
-        ``q_seed`` (so the arm does not jump to another IK branch), then anywhere. The best
-        collision-free answer (possibly a near miss, flagged by ``success``); None if every
-        answer collides."""
+    def _ik_near(self, target: Mat4, q_seed: Array, *, anywhere: bool = False) -> IKResult | None:
+        """Collision-free IK for ``target`` near ``q_seed``, or None if every answer collides.
+
+        From ``q_seed`` first; on a miss, from restarts seeded around it (and, when
+        ``anywhere``, from random ones). The arm is redundant and its calibration error is
+        another on another IK branch, where the servo would start over: so the answer is the
+        success that moves no joint more than MAX_IK_JUMP_RAD, else the best near miss
+        (flagged by ``success``; the servo measures against what was sent), and only when
+        nothing is near, the answer that moves least. ``anywhere`` (a new reach) takes the
+        first success.
+        """
         kin = self.kin
         result = kin.ik(target, q_init=q_seed, random_restarts=0, collision_free=True)
         if result.success:
             return result
         rng = np.random.default_rng(0)
-        seeds = [kin.clip(q_seed + rng.normal(0.0, spread, kin.n_joints))
-                 for spread in IK_SPREAD_RAD for _ in range(4)]
-        retry = kin.ik(target, seeds=seeds, random_restarts=8, collision_free=True, rng=rng)
-        if retry.success:
-            return retry
-        misses = [r for r in (result, retry) if not kin.in_collision(r.q)]
-        return min(misses, key=_score) if misses else None
+        tries = [result]
+        for spread in IK_SPREAD_RAD:
+            for _ in range(4):
+                seed = kin.clip(q_seed + rng.normal(0.0, spread, kin.n_joints))
+                tries.append(kin.ik(target, q_init=seed, random_restarts=0, collision_free=True))
+        if anywhere:
+            tries.append(kin.ik(target, random_restarts=10, collision_free=True, rng=rng))
+        free = [r for r in tries if not kin.in_collision(r.q)]
+        successes = [r for r in free if r.success]
+        if anywhere and successes:
+            return successes[0]
+
+        def jump(r: IKResult) -> float:
+            return float(np.max(np.abs(r.q - q_seed)))
+
+        near = [r for r in successes if jump(r) <= MAX_IK_JUMP_RAD]
+        if near:
+            return min(near, key=jump)
+        near_misses = [r for r in free if jump(r) <= MAX_IK_JUMP_RAD]
+        if near_misses:
+            return min(near_misses, key=_score)
+        return min(successes or free, key=jump) if free else None
 
     # --- output -----------------------------------------------------------------------------
 
@@ -561,8 +671,11 @@ class ArmActor(Actor):
 
     def _publish_state(self, ctx: ActorContext, reach: _Reach | None, q: Array | None = None) -> None:
         if reach is None:
-            ctx.bb.set("arm/state", {"ready": self.grid is not None, "phase": "idle",
-                                     "target_id": None, "look_at": None})
+            state: dict[str, Any] = {"ready": self.grid is not None, "phase": "idle",
+                                     "target_id": None, "look_at": None}
+            if self.missing is not None:
+                state.update(phase="no_grid", message=self.missing)
+            ctx.bb.set("arm/state", state)
             return
         if reach.phase == "moving" and q is not None and not reach.home:
             reach.look_at = self._look_at(reach, self.kin.fk(q)[:3, 3])
@@ -581,12 +694,17 @@ class ArmActor(Actor):
         )
 
     def _post_measured(
-        self, ctx: ActorContext, reach: _Reach, errors: tuple[float, float], stamp: float
+        self,
+        ctx: ActorContext,
+        reach: _Reach,
+        errors: tuple[float, float],
+        stamp: float,
+        peek: bool,
     ) -> None:
         ctx.bb.post(
             "arm_measured",
             {"target_id": reach.id, "iteration": reach.iterations, "seen_m": errors[0],
-             "seen_rad": errors[1], "stamp": stamp},
+             "seen_rad": errors[1], "stamp": stamp, "peek": peek},
             parent=reach.event,
         )
 
@@ -600,6 +718,8 @@ class ArmActor(Actor):
             cell = self.grid.nearest_cell(reach.target[:3, 3])
             if cell is not None:
                 self.grid.remember_correction(cell, reach.servo.correction)
+                if reach.ik_q is not None:
+                    self._learned_q[cell] = reach.ik_q.copy()
                 self._dirty = learned = True
                 ctx.bb.set_attribute(FREESPACE_NODE, "corrections", len(self.grid.corrections))
         result = {
@@ -652,6 +772,7 @@ class ArmActor(Actor):
             "detect_ms_p50": (
                 round(float(np.percentile(self.detect_ms, 50)), 3) if self.detect_ms else None
             ),
+            "grid_load_s": round(self.grid_load_s, 3),
         }
 
 

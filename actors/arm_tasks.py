@@ -342,7 +342,8 @@ class ArmRecorderActor(Actor):
             return
         if event.type == "arm_measured":
             row = {"iteration": data["iteration"], "seen_m": data["seen_m"],
-                   "seen_rad": data["seen_rad"], "stamp": data["stamp"]}
+                   "seen_rad": data["seen_rad"], "stamp": data["stamp"],
+                   "peek": bool(data.get("peek"))}
             hand = self._client.get("truth/hand", None)
             target = self._client.get("truth/target", None)
             if hand is not None and target is not None:
@@ -354,7 +355,10 @@ class ArmRecorderActor(Actor):
 
     def _record(self, pending: _Pending, data: Any) -> TrialRecord:
         rows = pending.measurements
-        first, last = (rows[0], rows[-1]) if rows else ({}, {})
+        last = rows[-1] if rows else {}
+        # the open-loop baseline is the first measurement, unless it was taken with the hand
+        # turned to the camera (a peek) rather than at the target
+        first = rows[0] if rows and not rows[0].get("peek") else {}
         return TrialRecord(
             phase=pending.phase,
             level=pending.level,
@@ -406,8 +410,10 @@ def arm_actors(
     if enabled is False or (enabled is None and not (needs_arm(scenario) or serve)):
         return ArmActors()
     experiment = next((t for t in scenario.tasks if isinstance(t, ArmExperimentTask)), None)
+    # only the web page may ask: load a stored grid, but do not hold the start to build one
+    build_missing = enabled is True or needs_arm(scenario)
     return ArmActors(
-        ArmActor(scenario, urdf_path, data_dir),
+        ArmActor(scenario, urdf_path, data_dir, build_missing=build_missing),
         HeadActor(urdf_path, scenario.arm.head_rate_hz),
         ArmRecorderActor(),
         experiment,
@@ -425,7 +431,7 @@ def arm_report(
     if parts.arm is None:
         return {}, []
     block: dict[str, Any] = parts.arm.report()
-    timing = {key: block.pop(key) for key in ("plan_ms_p50", "detect_ms_p50")}
+    timing = {key: block.pop(key) for key in ("plan_ms_p50", "detect_ms_p50", "grid_load_s")}
     timing["grid_origin"] = block["grid"].pop("origin")
     block["timing"] = timing
     records = parts.recorder.records if parts.recorder is not None else []

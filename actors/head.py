@@ -33,24 +33,27 @@ CAMERA_FRAME = "camera_optical_frame"
 def look_at_angles(
     model: UrdfModel,
     point: Sequence[float] | Array,
-    start: tuple[float, float] = (0.0, 0.0),
-    iterations: int = 5,
+    start_tilt: float = 0.0,
+    iterations: int = 6,
 ) -> tuple[float, float]:
     """(pan, tilt) rad that put ``point`` (3,) metres, base_link, on the camera's optical axis.
 
-    A fixed-point iteration on the URDF's own head chain: each step turns the pan by the
-    point's azimuth and the tilt by its elevation as the camera at the current angles sees
-    them. The camera sits off both axes by a few centimetres only, so it converges to far
-    below a milliradian in a handful of steps. Angles are clipped to the joint limits.
+    The head's camera sits in the vertical plane through the pan axis, so the pan is the
+    point's azimuth about that axis. The tilt is a fixed-point iteration on the URDF's own
+    head chain (each step turns it by the point's elevation as the camera sees it), which
+    converges fast because the camera is only centimetres off the tilt axis. Angles are
+    clipped to the joint limits.
     """
     target = np.append(np.asarray(point, dtype=float), 1.0)
-    pan, tilt = start
     limits = {name: (model.joints[name].limits.lower, model.joints[name].limits.upper)
               for name in (PAN_JOINT, TILT_JOINT)}
+    pan_frame = model.link_pose(model.joints[PAN_JOINT].parent) @ model.joints[PAN_JOINT].origin
+    x, y, _ = (invert_transform(pan_frame) @ target)[:3]
+    pan = float(np.clip(math.atan2(y, x), *limits[PAN_JOINT]))
+    tilt = start_tilt
     for _ in range(iterations):
         base_T_camera = model.link_pose(CAMERA_FRAME, {PAN_JOINT: pan, TILT_JOINT: tilt})
         x, y, z = (invert_transform(base_T_camera) @ target)[:3]  # optical: x right, y down
-        pan = float(np.clip(pan - math.atan2(x, z), *limits[PAN_JOINT]))
         tilt = float(np.clip(tilt + math.atan2(y, math.hypot(x, z)), *limits[TILT_JOINT]))
     return pan, tilt
 
@@ -59,7 +62,7 @@ class HeadActor(Actor):
     """Commands the head to look at the arm's ``look_at`` point (see the module docstring)."""
 
     name = "head"
-    priority = 35  # after the arm (30), so a new point is taken up in the same instant
+    priority = 35  # after the arm (32), so a new point is taken up in the same instant
     writes = ("cmd/joints/head", "head/*")
 
     def __init__(self, urdf_path: str | Path, rate_hz: float = 20.0):
@@ -77,7 +80,7 @@ class HeadActor(Actor):
         if point == self._point:
             return
         self._point = point
-        self._angles = look_at_angles(self.model, point, start=self._angles)
+        self._angles = look_at_angles(self.model, point, start_tilt=self._angles[1])
         pan, tilt = self._angles
         ctx.bb.update(
             {

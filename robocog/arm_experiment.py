@@ -50,16 +50,17 @@ TARGET_TAG_IDS = (584, 585)
 TARGET_PLATE_M = 0.10
 """Side of a target marker's plate, metres (its black square is 0.8 of it)."""
 
-MARKER_SIDE_M = 0.17
-"""The two markers lie either side of where the hand tag belongs with the hand on the
-target, this far along the tag's x (the hand's y), 584 on the -x side, 585 on the +x side:
-their midpoint is on the target's axis, so the target's position does not depend on the
-markers' in-plane rotation (a long lever for a small tag), and the line between them gives
-the in-plane rotation over a 0.34 m baseline."""
-
-MARKER_DROP_M = 0.08
-"""... and this far below the hand tag's plane (along the tag's -z, away from the camera that
-looks at the back of the hand): the hand may hide a marker, a marker never hides the hand."""
+MARKER_OFFSETS_M = {
+    584: (0.041, 0.213, -0.157),
+    585: (0.261, -0.031, -0.069),
+}
+"""Where each marker's tag frame sits relative to the hand tag's frame with the hand on the
+target (metres, in that frame; the markers face the way the hand tag does). Chosen for how
+the head sees a target at the middle of the experiment's box: 0.17 m to either side across
+the image (a 0.34 m baseline, which pins the target's rotation about the view axis, and
+clear of the hand), 0.2 m beyond the hand tag along the line of sight (the hand may hide a
+marker, a marker never hides the hand) and 5 cm up the image (away from the forearm, which
+comes up from the bottom of the image)."""
 
 
 # --- what is injected into the simulated arm ------------------------------------------------
@@ -143,17 +144,24 @@ def grasp_T_hand_tag(urdf_path: str | Path) -> Mat4:
     model = parse_urdf(urdf_path)
     base_T_grasp = model.link_pose(GRASP_FRAME)
     base_T_tag = model.link_pose(HAND_TAG_LINK)
-    return np.linalg.solve(base_T_grasp, base_T_tag)
+    return np.asarray(np.linalg.solve(base_T_grasp, base_T_tag), dtype=np.float64)
 
 
 def target_T_markers(urdf_path: str | Path) -> dict[int, Mat4]:
-    """Each marker's tag frame in the target's frame (see :data:`MARKER_SIDE_M`)."""
+    """Each marker's tag frame in the target's frame (see :data:`MARKER_OFFSETS_M`)."""
     grasp_T_tag = grasp_T_hand_tag(urdf_path)
     return {
-        tag_id: grasp_T_tag
-        @ make_transform(translation=np.array([side * MARKER_SIDE_M, 0.0, -MARKER_DROP_M]))
-        for tag_id, side in zip(TARGET_TAG_IDS, (-1.0, 1.0), strict=True)
+        tag_id: grasp_T_tag @ make_transform(translation=np.asarray(offset, dtype=float))
+        for tag_id, offset in MARKER_OFFSETS_M.items()
     }
+
+
+def _frame(first: Array, second: Array) -> Array:
+    """Orthonormal 3x3 with x along ``first`` and y along ``second``'s part orthogonal to it."""
+    x_axis = first / np.linalg.norm(first)
+    y_axis = second - (second @ x_axis) * x_axis
+    y_axis /= np.linalg.norm(y_axis)
+    return np.column_stack([x_axis, y_axis, np.cross(x_axis, y_axis)])
 
 
 def target_from_markers(
@@ -161,27 +169,24 @@ def target_from_markers(
 ) -> Mat4 | None:
     """The target pose from the markers seen (``frame_T_marker`` by id, any one frame).
 
-    Both: the frame at their midpoint, x along the line from 584 to 585, z their mean normal,
-    then back to the target frame. One: that marker's pose alone. None: neither.
+    Both: the rotation that maps the layout's baseline (marker to marker) and the markers'
+    normal onto the seen ones, the position that puts the layout's midpoint on the seen
+    midpoint; neither relies on a single small tag's in-plane rotation, a long lever from a
+    marker to the target. One: that marker's pose alone. None: neither.
     """
-    first, second = TARGET_TAG_IDS
-    if first in seen and second in seen:
-        a, b = np.asarray(seen[first]), np.asarray(seen[second])
-        x_axis = b[:3, 3] - a[:3, 3]
-        z_axis = a[:3, 2] + b[:3, 2]
-        z_axis /= np.linalg.norm(z_axis)
-        x_axis -= (x_axis @ z_axis) * z_axis
-        x_axis /= np.linalg.norm(x_axis)
-        midpoint = make_transform(
-            np.column_stack([x_axis, np.cross(z_axis, x_axis), z_axis]), 0.5 * (a[:3, 3] + b[:3, 3])
+    ids = [tag for tag in target_T_marker if tag in seen]
+    if len(ids) >= 2:
+        a, b = (np.asarray(seen[tag]) for tag in ids[:2])
+        layout_a, layout_b = (np.asarray(target_T_marker[tag]) for tag in ids[:2])
+        seen_frame = _frame(b[:3, 3] - a[:3, 3], a[:3, 2] + b[:3, 2])
+        layout_frame = _frame(layout_b[:3, 3] - layout_a[:3, 3], layout_a[:3, 2] + layout_b[:3, 2])
+        rotation = seen_frame @ layout_frame.T
+        position = 0.5 * (a[:3, 3] + b[:3, 3]) - rotation @ (
+            0.5 * (layout_a[:3, 3] + layout_b[:3, 3])
         )
-        target_T_midpoint = target_T_marker[first] @ make_transform(
-            translation=np.array([MARKER_SIDE_M, 0.0, 0.0])
-        )
-        return midpoint @ np.linalg.inv(target_T_midpoint)
-    for tag_id in TARGET_TAG_IDS:
-        if tag_id in seen:
-            return np.asarray(seen[tag_id]) @ np.linalg.inv(target_T_marker[tag_id])
+        return make_transform(rotation, position)
+    if ids:
+        return np.asarray(seen[ids[0]]) @ np.linalg.inv(target_T_marker[ids[0]])
     return None
 
 

@@ -42,9 +42,7 @@ KEY_CHARS = 16  # of the hex key, in the file name
 
 def grid_config(spec: ArmGridSpec) -> ArmGridConfig:
     """The grid layout a scenario's ``[arm.grid]`` asks for (the rest at its defaults)."""
-    return ArmGridConfig(
-        lower=tuple(spec.lower), upper=tuple(spec.upper), resolution=spec.resolution
-    )
+    return ArmGridConfig(lower=spec.lower, upper=spec.upper, resolution=spec.resolution)
 
 
 class ArmGridRefused(ArmGridError):
@@ -164,7 +162,7 @@ def build_command(
 ) -> Path:
     """``python -m robocog armgrid build``: build the grid with a progress bar, save it, and
     print its numbers (coverage, build time, file); returns the file."""
-    kinematics = ArmKinematics(urdf_path)
+    kinematics = ArmKinematics(Path(urdf_path))
     store = ArmGridStore(kinematics, config, data_dir)
     shape = config.shape()
     stream.write(

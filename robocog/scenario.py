@@ -398,9 +398,9 @@ class ArmExperimentTask(Strict):
     kind: Literal["arm_experiment"]
     levels: list[Annotated[int, Field(ge=0, le=10)]] = Field(default=[1, 2, 3, 4, 5, 6], min_length=1)
     trials: Annotated[int, Field(ge=1, le=10000)] = 100
-    box_lower: Vector3 = (0.40, -0.32, 0.82)
-    box_upper: Vector3 = (0.52, -0.14, 0.98)
-    orientation: Vector3 = (0.0, 1.5708, 0.0)
+    box_lower: Vector3 = (0.50, -0.30, 0.82)
+    box_upper: Vector3 = (0.60, -0.12, 0.98)
+    orientation: Vector3 = (0.0, -1.2208, -2.6416)  # palm down, turned in, tag to the head
     tilt_rad: Annotated[float, Field(ge=0.0, le=1.0)] = 0.2
     learning_targets: Annotated[int, Field(ge=0, le=1000)] = 20
     learning_level: Annotated[int, Field(ge=0, le=10)] | None = None
@@ -432,8 +432,6 @@ class ArmExperimentTask(Strict):
             return self.min_success_rate[index]
         return self.min_success_rate
 
-
-ARM_TASK_KINDS = ("reach", "arm_experiment")
 
 # ---- end of the arm section ----------------------------------------------------------------
 

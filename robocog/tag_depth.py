@@ -114,3 +114,4 @@ def refine_with_depth(
     if agreement > max_disagreement_rad:
         return None
     return make_transform(rotation, centre)
+
