@@ -55,7 +55,6 @@ import dataclasses
 import hashlib
 import json
 import os
-import tempfile
 import time
 import zipfile
 from collections import deque
@@ -71,6 +70,7 @@ from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import connected_components, dijkstra
 from scipy.spatial import cKDTree
 
+from robocog.atomic import atomic_open
 from robocog.geometry import Array, Mat4, Points3, make_transform
 from robocog.kinematics import ArmKinematics, Box, IKResult
 
@@ -524,21 +524,8 @@ class ArmGrid:
                 [self.corrections[int(c)][1] for c in cells], dtype=np.int64
             ),
         }
-        directory = target.parent if str(target.parent) else Path(".")
-        fd, temp_name = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=directory)
-        try:
-            with os.fdopen(fd, "wb") as handle:
-                np.savez(handle, allow_pickle=False, **arrays)
-                handle.flush()
-                os.fsync(handle.fileno())
-            os.replace(temp_name, target)
-        except BaseException:
-            try:
-                os.unlink(temp_name)
-            except FileNotFoundError:
-                pass
-            raise
-        _fsync_directory(directory)
+        with atomic_open(target) as handle:
+            np.savez(handle, allow_pickle=False, **arrays)
 
     @classmethod
     def load(
@@ -646,19 +633,6 @@ def _walk_back(predecessors: Array, start: int, node: int) -> Ints:
     while nodes[-1] != start:
         nodes.append(int(predecessors[nodes[-1]]))
     return np.array(nodes[::-1], dtype=np.int64)
-
-
-def _fsync_directory(directory: Path) -> None:
-    try:
-        fd = os.open(directory, os.O_RDONLY)
-    except OSError:  # pragma: no cover - platforms without directory fds
-        return
-    try:
-        os.fsync(fd)
-    except OSError:  # pragma: no cover - some filesystems refuse fsync on directories
-        pass
-    finally:
-        os.close(fd)
 
 
 # --- building -----------------------------------------------------------------------------------
