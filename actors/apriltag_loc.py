@@ -4,7 +4,7 @@ A few times per sim second it asks the driver for a head-camera image (``camera_
 event), detects the wall tags in it (``cv2.aruco``, tag36h11) and solves the base's
 planar pose from their surveyed world poses and the camera's pose in the robot (the
 InnerModel's ``base_link -> camera_optical_frame``, head joints included); see
-:mod:`robocog.aprilloc`. The estimate goes to ``apriltag/estimate`` and nowhere else:
+:mod:`robocog.perception.aprilloc`. The estimate goes to ``apriltag/estimate`` and nowhere else:
 like the paper's, it is never fed back into the belief. The evaluator compares the belief
 with it.
 
@@ -30,10 +30,10 @@ from typing import Any
 import numpy as np
 
 from actors.runtime import Actor, ActorContext
-from robocog.aprilloc import AprilLocConfig, TagMap, estimate_base_pose
+from robocog.perception.aprilloc import AprilLocConfig, TagMap, estimate_base_pose
 from robocog.messages import CameraImage, PoseEstimate, frozen_array
 from robocog.scenario import Scenario
-from robocog.tags import detect_tags
+from robocog.perception.tags import detect_tags
 
 
 class AprilLocActor(Actor):

@@ -5,7 +5,7 @@ blackboard, and is the only writer of ``cmd/joints/arm`` and ``arm/*``. It never
 ground truth: what it knows of the hand comes from the joint encoders and the head camera.
 
 - **Setup** loads the grid of this arm and layout from the data directory, or builds and
-  saves one (:class:`robocog.armgrid_store.ArmGridStore`, the same as ``python -m robocog
+  saves one (:class:`robocog.arm.grid_store.ArmGridStore`, the same as ``python -m robocog
   armgrid build``); a corrupt or mismatched file stops the run as failed, naming the file.
   Without ``build_missing`` (a run that only serves the web page, which should start at
   once) a missing grid is not built: targets are refused with a message saying how to build
@@ -26,18 +26,18 @@ ground truth: what it knows of the hand comes from the joint encoders and the he
   joint feedback) and the target, whose markers lie either side of it.
 - **Step 2, the servo**: once the joints and the head have settled, a ``camera_request``;
   on the image (checked by stamp) the hand tag (tag36h11 586) and, when present, the target's
-  markers (584, 585) are detected and their poses solved (:func:`robocog.tags.detect_tags`),
-  refined with the depth image (:func:`robocog.tag_depth.refine_with_depth`) and mapped into
+  markers (584, 585) are detected and their poses solved (:func:`robocog.perception.tags.detect_tags`),
+  refined with the depth image (:func:`robocog.perception.tag_depth.refine_with_depth`) and mapped into
   ``base_link`` through the InnerModel (``transform("base_link", "camera_optical_frame")``,
   from the head's joint feedback). Hand and target are both seen by the camera, so the loop
   closes in camera space; without markers the given target is used.
-  :class:`robocog.servo.VisualServo` decides: done, or the next IK target, which is solved
+  :class:`robocog.arm.servo.VisualServo` decides: done, or the next IK target, which is solved
   near the current configuration (collision-free, never a jump to another IK branch) and
   sent; ``commanded`` is the FK of what was sent, so an IK miss is not read as arm error. A
   hand tag missing from the image is looked for once more with the hand turned to face the
   camera (:meth:`ArmActor._peek`).
 - **Learning**: a successful reach remembers its correction for the target's grid cell
-  (:meth:`robocog.armgrid.ArmGrid.remember_correction`), and for this run the configuration
+  (:meth:`robocog.arm.grid.ArmGrid.remember_correction`), and for this run the configuration
   it ended on; the next reach near it starts from both. The grid, with its corrections, is
   saved at teardown when they changed.
 
@@ -60,7 +60,7 @@ import numpy as np
 from actors.runtime import Actor, ActorContext
 from blackboard import Event
 from blackboard.innermodel import NodeType
-from robocog.arm_experiment import (
+from robocog.arm.experiment import (
     TARGET_PLATE_M,
     TARGET_TAG_IDS,
     event_to_pose,
@@ -69,14 +69,14 @@ from robocog.arm_experiment import (
     target_from_markers,
     target_T_markers,
 )
-from robocog.armgrid import ArmGrid, ArmGridMissing, ArmPlanningError
-from robocog.armgrid_store import ArmGridRefused, ArmGridStore, LoadedArmGrid, grid_config
+from robocog.arm.grid import ArmGrid, ArmGridMissing, ArmPlanningError
+from robocog.arm.grid_store import ArmGridRefused, ArmGridStore, LoadedArmGrid, grid_config
 from robocog.geometry import Array, Mat4, invert_transform, make_transform, rot_axis
-from robocog.kinematics import ARM_JOINTS, ArmKinematics, IKResult, pose_error
+from robocog.arm.kinematics import ARM_JOINTS, ArmKinematics, IKResult, pose_error
 from robocog.scenario import Scenario
-from robocog.servo import ServoConfig, VisualServo
-from robocog.tag_depth import refine_with_depth
-from robocog.tags import BLACK_FRACTION, HAND_TAG_ID, detect_tags
+from robocog.arm.servo import ServoConfig, VisualServo
+from robocog.perception.tag_depth import refine_with_depth
+from robocog.perception.tags import BLACK_FRACTION, HAND_TAG_ID, detect_tags
 
 FREESPACE_NODE = "freespace_arm"
 ARM_EVENTS = ("arm_target", "arm_home", "arm_cancel", "arm_forget")
@@ -518,7 +518,7 @@ class ArmActor(Actor):
 
     def _see(self, image: Any) -> dict[int, Mat4]:
         """camera_T_tag of each tag found: corners by ``detect_tags`` (solvePnP), range and
-        plane from the depth image (:func:`robocog.tag_depth.refine_with_depth`) when it
+        plane from the depth image (:func:`robocog.perception.tag_depth.refine_with_depth`) when it
         agrees, else the PnP pose."""
         poses: dict[int, Mat4] = {}
         for detection in detect_tags(image.rgb, image.K, None, self.tag_sizes):

@@ -29,7 +29,7 @@ from actors.arm import ArmActor
 from actors.head import HeadActor
 from actors.runtime import Actor, ActorContext
 from blackboard import Event
-from robocog.arm_experiment import (
+from robocog.arm.experiment import (
     TrialRecord,
     event_to_pose,
     experiment_checks,

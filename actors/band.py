@@ -3,7 +3,7 @@
 At its rate (>= 10 Hz) it takes the planner's ``path/points`` (a new version of it or of
 ``path/id`` restarts the band along it), the robot's belief and the latest ``laser/scan``,
 whose returns are taken into the world through the InnerModel (``transform("world",
-"laser_link", ...)``) once per scan, and relaxes :class:`robocog.band.ElasticBand`. The map's wall faces are passed
+"laser_link", ...)``) once per scan, and relaxes :class:`robocog.navigation.band.ElasticBand`. The map's wall faces are passed
 too, so the band keeps off walls the laser does not see at the moment (behind the robot).
 
 Keys written: ``band/nodes`` (N, 2) metres world, ``nodes[0]`` the robot (empty when there is
@@ -32,8 +32,8 @@ from typing import Any
 import numpy as np
 
 from actors.runtime import Actor, ActorContext
-from robocog.band import BandConfig, BandState, ElasticBand
-from robocog.cgr import wall_faces
+from robocog.navigation.band import BandConfig, BandState, ElasticBand
+from robocog.localization.cgr import wall_faces
 from robocog.geometry import Array, Points2, point_segment_distance
 from robocog.scenario import Scenario
 

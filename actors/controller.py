@@ -5,17 +5,17 @@ precedence each tick:
 
 1. a ``stop`` event halts the base until ``resume``;
 2. the task's tele-operation command (``task/teleop``, open-loop drive tasks) is forwarded;
-3. otherwise a path is followed with the paper's eq. 1 (:class:`robocog.controller.
+3. otherwise a path is followed with the paper's eq. 1 (:class:`robocog.navigation.controller.
    PathController`) on the belief (``belief/pose``). The path is the elastic band
    (``band/nodes``, (N, 2) world, written by the band actor) when it is present, newer
    than the task's route and fresh; else the task's route (``task/route``, a
-   :class:`RouteRequest`), consumed monotonically by :class:`robocog.route.RouteProgress`
+   :class:`RouteRequest`), consumed monotonically by :class:`robocog.navigation.route.RouteProgress`
    so that a route looping through the same rooms is followed pass by pass.
 
 While the localizer is not confident (``belief/status``: converging, or lost) the base is
 held still: driving on an unconverged belief would be driving blind. The advance speed is
 scaled down, and stopped, by what the laser sees ahead (free travel of the robot's disc,
-:func:`robocog.controller.front_distance`). Returns the map does not explain (people,
+:func:`robocog.navigation.controller.front_distance`). Returns the map does not explain (people,
 unmodeled boxes: farther than ``UNMODELED_M`` from every wall face, placed by the belief)
 get a wider berth, a corridor ``PERSON_MARGIN_M`` wider each side and earlier stopping,
 so the robot stops before it stands in a crossing person's way. People here are polite:
@@ -37,11 +37,11 @@ import numpy as np
 from numpy.typing import NDArray
 
 from actors.runtime import Actor, ActorContext
-from robocog.cgr import wall_faces
-from robocog.controller import ControllerConfig, PathController, front_distance
+from robocog.localization.cgr import wall_faces
+from robocog.navigation.controller import ControllerConfig, PathController, front_distance
 from robocog.geometry import apply_transform, point_segment_distance, pose2_to_matrix
 from robocog.messages import Scan, Twist
-from robocog.route import RouteProgress
+from robocog.navigation.route import RouteProgress
 from robocog.scenario import Scenario
 
 BAND_FRESH_S = 1.0  # band nodes older than this (sim seconds) are not followed

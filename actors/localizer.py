@@ -1,17 +1,17 @@
 """The `localizer` actor: the robot's belief of where it is, from odometry and the laser.
 
 Shaped after the paper's Localizer (Fig. 2): odometry and CGR each give a pose with its
-uncertainty, and the belief combines them (see :mod:`robocog.localization`).
+uncertainty, and the belief combines them (see :mod:`robocog.localization.fusion`).
 
 * **Odometry at the actor's rate.** Each step composes the increment of ``odom/pose``
   since the previous step onto the belief and grows its covariance.
 * **CGR at the laser's rate.** When ``laser/scan`` is new, the particle filter
-  (:class:`robocog.cgr.CGRFilter` on the wall faces of the map in the InnerModel) is
+  (:class:`robocog.localization.cgr.CGRFilter` on the wall faces of the map in the InnerModel) is
   predicted with the odometry increment up to the scan's stamp and updated with the scan.
   Its estimate is fused into the belief *at the scan's stamp*, and the belief is then
   carried to the present with the odometry since, so a scan older than the latest
   odometry is not applied late.
-* **Lost and found.** :class:`robocog.localization.LocalizationMonitor` watches CGR's
+* **Lost and found.** :class:`robocog.localization.fusion.LocalizationMonitor` watches CGR's
   quality. On a sustained collapse it posts ``localization_lost`` and the particles are
   re-seeded around the belief (the last good estimate carried on by odometry), more widely
   on each attempt that fails; ``localization_recovered`` follows once the laser agrees
@@ -36,9 +36,9 @@ from typing import Any
 import numpy as np
 
 from actors.runtime import Actor, ActorContext
-from robocog.cgr import CGRConfig, CGRFilter, UpdateResult, wall_faces
+from robocog.localization.cgr import CGRConfig, CGRFilter, UpdateResult, wall_faces
 from robocog.geometry import matrix_to_pose2, pose2_to_matrix, relative2
-from robocog.localization import (
+from robocog.localization.fusion import (
     CONVERGING,
     LOST,
     TRACKING,

@@ -33,7 +33,7 @@ from actors.planner import PlannerActor
 from actors.runtime import ActorContext
 from blackboard import Event
 from robocog.geometry import Array, point_segment_distance
-from robocog.roadmap_store import default_data_dir
+from robocog.navigation.roadmap_store import default_data_dir
 from robocog.scenario import NavigateTask, Scenario, TourTask
 
 GOAL_ANSWERS = ("goal_reached", "goal_refused", "goal_unreachable", "goal_aborted")
@@ -298,7 +298,7 @@ def navigation_actors(
 
     They run when a task sends goals (navigate, tour) or when goals may come from the web
     page (``serve_goals``). data_dir: where the roadmap lives (None: the user's data
-    directory, :func:`robocog.roadmap_store.default_data_dir`).
+    directory, :func:`robocog.navigation.roadmap_store.default_data_dir`).
     """
     if not (needs_navigation(list(scenario.tasks)) or serve_goals):
         return None, None

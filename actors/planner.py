@@ -1,9 +1,9 @@
 """The `planner` actor: goals in, paths out, on the persistent roadmap G_B (paper 2.3, 2.5).
 
-It adapts :class:`robocog.planner.GraphPlanner` to the blackboard:
+It adapts :class:`robocog.navigation.planner.GraphPlanner` to the blackboard:
 
 - **Setup** loads the roadmap of this map from the data directory, or builds and saves one
-  (:class:`robocog.roadmap_store.RoadmapStore`). A corrupt or mismatched file is refused: the
+  (:class:`robocog.navigation.roadmap_store.RoadmapStore`). A corrupt or mismatched file is refused: the
   run stops at once as failed, with the store's message (the file is left in place). The
   graph is published as the InnerModel node ``freespace_base`` (type FreeSpace, attributes
   ``nodes`` (N, 2) metres world, ``edges`` (E, 2) row indices into ``nodes``, ``components``,
@@ -43,9 +43,9 @@ import numpy as np
 from actors.runtime import Actor, ActorContext
 from blackboard import Event
 from blackboard.innermodel import NodeType
-from robocog.freespace import MapCollision, node_positions
+from robocog.navigation.freespace import MapCollision, node_positions
 from robocog.geometry import Array, Points2
-from robocog.planner import (
+from robocog.navigation.planner import (
     GoalOccupied,
     GoalOutsideMap,
     GraphPlanner,
@@ -53,8 +53,8 @@ from robocog.planner import (
     PlanResult,
     StartOccupied,
 )
-from robocog.roadmap_store import RoadmapRefused, RoadmapStore
-from robocog.rrt import RRTBudget
+from robocog.navigation.roadmap_store import RoadmapRefused, RoadmapStore
+from robocog.navigation.rrt import RRTBudget
 from robocog.scenario import Scenario
 
 FREESPACE_NODE = "freespace_base"

@@ -27,16 +27,16 @@ from dataclasses import replace
 
 import numpy as np
 
-from robocog.armgrid import ArmGrid, ArmGridConfig, ArmPlanningError, build_grid
+from robocog.arm.grid import ArmGrid, ArmGridConfig, ArmPlanningError, build_grid
 from robocog.geometry import Array, Mat4, make_transform, rot_axis
-from robocog.kinematics import (
+from robocog.arm.kinematics import (
     ArmKinematics,
     encoder_offsets,
     origin_displacements,
     pose_error,
 )
 from robocog.scenario import bundled_scenarios_dir
-from robocog.servo import ServoConfig, ServoStep, VisualServo
+from robocog.arm.servo import ServoConfig, ServoStep, VisualServo
 
 TILT_RAD = 0.3  # targets: grasp orientation tilted by up to this much
 

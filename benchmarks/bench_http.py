@@ -40,7 +40,7 @@ CONTROL_ACTOR = "controller"
 
 def serve_scenario(port: int, seconds: float, report: Path, flag: Path) -> int:
     """Run the smoke room at real time with the endpoint on ``port`` until ``flag`` exists."""
-    from actors.app import RunOptions, run_loaded
+    from robocog.app import RunOptions, run_loaded
     from actors.runtime import Actor, ActorContext
     from robocog.scenario import (
         DriveCommand,

@@ -21,9 +21,9 @@ from typing import Any
 
 import numpy as np
 
-from robocog.cgr import CGRConfig, CGRFilter, wall_faces
+from robocog.localization.cgr import CGRConfig, CGRFilter, wall_faces
 from robocog.geometry import Array, Segments, box_segments, compose2, relative2, wrap_angle
-from robocog.raycast import raycast, raycast_circles
+from robocog.localization.raycast import raycast, raycast_circles
 
 BASE_T_LASER = np.array([0.22, 0.0, 0.0])
 SCAN_ANGLES = np.linspace(-0.75 * np.pi, 0.75 * np.pi, 541)

@@ -15,7 +15,7 @@ import argparse
 
 import numpy as np
 
-from robocog.freespace import MapCollision
+from robocog.navigation.freespace import MapCollision
 from robocog.geometry import Segments, box_segments
 from robocog.planning_bench import run_planning_benchmark
 

@@ -135,7 +135,7 @@ def configure_logging(*, json_logs: bool, quiet: bool) -> None:
 
 
 def _run(args: argparse.Namespace) -> int:
-    from actors.app import ProgressLine, RunOptions, run_scenario
+    from robocog.app import ProgressLine, RunOptions, run_scenario
 
     progress = None if args.quiet else ProgressLine()
     options = RunOptions(
@@ -171,8 +171,8 @@ def _run(args: argparse.Namespace) -> int:
 
 
 def _armgrid(args: argparse.Namespace) -> int:
-    from robocog.armgrid_store import build_command, grid_config
-    from robocog.roadmap_store import default_data_dir
+    from robocog.arm.grid_store import build_command, grid_config
+    from robocog.navigation.roadmap_store import default_data_dir
     from robocog.scenario import ArmGridSpec, bundled_scenarios_dir, load_scenario, resolve_asset
 
     spec, urdf = ArmGridSpec(), bundled_scenarios_dir() / "robots" / "ursus.urdf"

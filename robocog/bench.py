@@ -39,7 +39,7 @@ def bench_transform() -> None:
 
 
 def bench_runtime(scenario_path: Path | None, seconds: float | None) -> None:
-    from actors.app import RunOptions, run_loaded, run_scenario
+    from robocog.app import RunOptions, run_loaded, run_scenario
     from robocog.scenario import DriveCommand, DriveTask, ExpectSpec, load_scenario
 
     path = scenario_path or bundled_scenarios_dir() / "smoke.toml"
@@ -73,7 +73,7 @@ def bench_planning(scenario_path: Path | None) -> None:
     """Roadmap against RRT on the apartment map, then a blocked door run for the replan."""
     import tempfile
 
-    from actors.app import RunOptions, run_scenario
+    from robocog.app import RunOptions, run_scenario
     from actors.planner import planning_collision
     from robocog.planning_bench import run_planning_benchmark
     from robocog.scenario import load_scenario
@@ -120,9 +120,9 @@ def record_drive(scenario_path: Path, seconds: float) -> dict[str, np.ndarray]:
     ``truth`` (T, 3) (x, y, yaw), ``base_T_laser`` (3,), ``faces`` (M, 4) the map's wall
     faces, ``stamps`` (T,) s. The recorder reads ground truth: a benchmark may, an actor may not.
     """
-    from actors.app import RunOptions, run_scenario
+    from robocog.app import RunOptions, run_scenario
     from actors.runtime import Actor, ActorContext
-    from robocog.cgr import wall_faces
+    from robocog.localization.cgr import wall_faces
     from robocog.geometry import matrix_to_pose2
 
     rows: list[tuple[float, np.ndarray, np.ndarray, np.ndarray]] = []
@@ -181,7 +181,7 @@ def replay_localization(
     """
     from dataclasses import replace
 
-    from robocog.cgr import CGRConfig, CGRFilter
+    from robocog.localization.cgr import CGRConfig, CGRFilter
     from robocog.geometry import relative2
     from robocog.scenario import LocalizationSpec
 
@@ -222,7 +222,7 @@ def bench_localization(
     scenario_path: Path | None, seconds: float | None, particle_counts: tuple[int, ...]
 ) -> None:
     """CGR (refinement on) against plain MCL (off) on one recorded drive, side by side."""
-    from robocog.raycast import raycast
+    from robocog.localization.raycast import raycast
 
     path = scenario_path or bundled_scenarios_dir() / "apartment_tour.toml"
     duration = seconds or 120.0

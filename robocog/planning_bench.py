@@ -2,7 +2,7 @@
 
 Used by ``python -m robocog bench planning`` (on a scenario's map, the apartment by default)
 and by ``benchmarks/bench_planning_synthetic.py`` (on a made-up map). It measures the roadmap
-build time, the query time of :class:`robocog.planner.GraphPlanner` reusing the roadmap for
+build time, the query time of :class:`robocog.navigation.planner.GraphPlanner` reusing the roadmap for
 random start/goal pairs, the same pairs planned from scratch by RRT-Connect, and the path
 length of each relative to a near-true shortest path. The reference is a dense grid graph
 (0.1 m, every free edge up to 0.32 m, so 16 headings) searched by Dijkstra and then pruned by
@@ -19,10 +19,10 @@ from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import connected_components, dijkstra
 from scipy.spatial import cKDTree
 
-from robocog.freespace import MapCollision, build_prm, count_components, shortcut_path
+from robocog.navigation.freespace import MapCollision, build_prm, count_components, shortcut_path
 from robocog.geometry import Array, Points2
-from robocog.planner import GraphPlanner, PlanningError
-from robocog.rrt import RRTBudget, rrt_connect
+from robocog.navigation.planner import GraphPlanner, PlanningError
+from robocog.navigation.rrt import RRTBudget, rrt_connect
 
 
 def reference_lengths(

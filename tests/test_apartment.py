@@ -14,14 +14,14 @@ from typing import Any
 import numpy as np
 import pytest
 
-from actors.app import RunOptions, run_scenario
+from robocog.app import RunOptions, run_scenario
 from actors.controller import ControllerActor, RouteRequest
 from actors.runtime import Actor, ActorContext, Runtime, SimClock
 from blackboard import Blackboard
 from robocog.geometry import point_segment_distance, segment_segment_distance
 from robocog.innermodel import build_innermodel, load_robot_frames
 from robocog.messages import PoseEstimate, Scan, Twist, frozen_array
-from robocog.route import RouteProgress
+from robocog.navigation.route import RouteProgress
 from robocog.scenario import (
     RouteTask,
     Scenario,

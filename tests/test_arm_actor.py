@@ -11,21 +11,21 @@ from typing import Any
 import numpy as np
 import pytest
 
-from actors.app import RunOptions, run_loaded
+from robocog.app import RunOptions, run_loaded
 from actors.arm import JointTrajectory, freespace_attributes
 from actors.arm_tasks import arm_actors
 from actors.head import HeadActor, look_at_angles
-from actors.sim_world import SimWorld, camera_intrinsics
+from sim.world import SimWorld, camera_intrinsics
 from blackboard import Blackboard
 from robocog.__main__ import main
-from robocog.arm_experiment import grasp_T_hand_tag, hand_tag_size
-from robocog.armgrid import ArmGridConfig, build_grid
-from robocog.armgrid_store import ArmGridStore, grid_config
+from robocog.arm.experiment import grasp_T_hand_tag, hand_tag_size
+from robocog.arm.grid import ArmGridConfig, build_grid
+from robocog.arm.grid_store import ArmGridStore, grid_config
 from robocog.geometry import invert_transform, make_transform, rpy_to_matrix
-from robocog.kinematics import ARM_JOINTS, ArmKinematics, pose_error
+from robocog.arm.kinematics import ARM_JOINTS, ArmKinematics, pose_error
 from robocog.scenario import ArmGridSpec, bundled_scenarios_dir, parse_scenario
-from robocog.tag_depth import refine_with_depth
-from robocog.tags import HAND_TAG_ID, detect_tags
+from robocog.perception.tag_depth import refine_with_depth
+from robocog.perception.tags import HAND_TAG_ID, detect_tags
 from robocog.urdf import parse_urdf
 
 URDF = bundled_scenarios_dir() / "robots" / "ursus.urdf"

@@ -11,9 +11,9 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from actors.app import RunOptions, run_loaded
+from robocog.app import RunOptions, run_loaded
 from actors.arm_tasks import with_trials
-from robocog.arm_experiment import (
+from robocog.arm.experiment import (
     ArmCalibration,
     TrialRecord,
     event_to_pose,
@@ -30,7 +30,7 @@ from robocog.arm_experiment import (
     target_T_markers,
 )
 from robocog.geometry import make_transform, rot_axis, rpy_to_matrix
-from robocog.kinematics import (
+from robocog.arm.kinematics import (
     ARM_JOINTS,
     ENCODER_STEP_RAD,
     ORIGIN_STEP_M,

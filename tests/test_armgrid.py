@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from robocog.armgrid import (
+from robocog.arm.grid import (
     ArmGrid,
     ArmGridConfig,
     ArmGridCorrupt,
@@ -22,7 +22,7 @@ from robocog.armgrid import (
     build_grid,
 )
 from robocog.geometry import make_transform, rot_axis
-from robocog.kinematics import ArmKinematics, pose_error
+from robocog.arm.kinematics import ArmKinematics, pose_error
 
 URDF = Path(__file__).resolve().parent.parent / "scenarios" / "robots" / "ursus.urdf"
 SMALL = ArmGridConfig(lower=(0.40, -0.35, 0.85), upper=(0.50, -0.15, 0.95), resolution=0.05)

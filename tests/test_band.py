@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from robocog.band import BandConfig, ElasticBand
+from robocog.navigation.band import BandConfig, ElasticBand
 from robocog.geometry import point_segment_distance
 
 ROBOT = np.array([0.0, 0.0])

@@ -1,4 +1,4 @@
-"""Tests for the analytic ray cast and the CGR particle filter (robocog.cgr, robocog.raycast)."""
+"""Tests for the analytic ray cast and the CGR particle filter (robocog.localization.cgr, robocog.localization.raycast)."""
 
 from __future__ import annotations
 
@@ -7,9 +7,9 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from robocog.cgr import CGRConfig, CGRFilter
+from robocog.localization.cgr import CGRConfig, CGRFilter
 from robocog.geometry import Array, box_segments, compose2, point_segment_distance, relative2
-from robocog.raycast import raycast, raycast_circles, raycast_with_index
+from robocog.localization.raycast import raycast, raycast_circles, raycast_with_index
 
 BASE_T_LASER = np.array([0.22, 0.0, 0.0])
 SCAN_ANGLES = np.linspace(-0.75 * np.pi, 0.75 * np.pi, 541)

@@ -4,17 +4,17 @@ from __future__ import annotations
 
 import numpy as np
 
-from robocog.band import ElasticBand
-from robocog.controller import (
+from robocog.navigation.band import ElasticBand
+from robocog.navigation.controller import (
     ControllerConfig,
     PathController,
     Twist,
     front_distance,
     path_geometry,
 )
-from robocog.freespace import MapCollision, build_prm
+from robocog.navigation.freespace import MapCollision, build_prm
 from robocog.geometry import point_segment_distance
-from robocog.planner import GraphPlanner
+from robocog.navigation.planner import GraphPlanner
 
 STRAIGHT = np.array([[0.0, 0.0], [6.0, 0.0]])
 

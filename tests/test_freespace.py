@@ -13,7 +13,7 @@ import networkx as nx
 import numpy as np
 import pytest
 
-from robocog.freespace import (
+from robocog.navigation.freespace import (
     MapCollision,
     RoadmapCorrupt,
     RoadmapError,
@@ -28,7 +28,7 @@ from robocog.freespace import (
     shortcut_path,
 )
 from robocog.geometry import box_segments, segment_segment_distance
-from robocog.planner import (
+from robocog.navigation.planner import (
     GoalOccupied,
     GoalOutsideMap,
     GraphPlanner,
@@ -36,7 +36,7 @@ from robocog.planner import (
     PlanningError,
     StartOccupied,
 )
-from robocog.rrt import RRTBudget, rrt_connect
+from robocog.navigation.rrt import RRTBudget, rrt_connect
 
 RADIUS = 0.3
 MARGIN = 0.05
@@ -202,7 +202,7 @@ def test_writer_killed_mid_save_leaves_the_old_file_loadable(tmp_path: Path) -> 
         f"""
         import os, signal
         import numpy as np
-        from robocog.freespace import MapCollision, build_prm, save_graph
+        from robocog.navigation.freespace import MapCollision, build_prm, save_graph
         segments = np.array({collision.segments.tolist()!r})
         collision = MapCollision(segments, {RADIUS}, {MARGIN})
         graph = build_prm(collision, 150, np.random.default_rng(4))

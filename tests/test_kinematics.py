@@ -12,7 +12,7 @@ import pinocchio as pin
 import pytest
 
 from robocog.geometry import make_transform
-from robocog.kinematics import (
+from robocog.arm.kinematics import (
     ARM_JOINTS,
     ENCODER_STEP_RAD,
     ORIGIN_STEP_M,

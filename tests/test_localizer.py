@@ -17,11 +17,11 @@ from actors.controller import ControllerActor
 from actors.localizer import LocalizerActor
 from actors.runtime import Actor, ActorContext, Runtime, SimClock
 from blackboard import AccessError, Blackboard
-from robocog.aprilloc import AprilLocConfig, TagMap, estimate_base_pose, project, wall_tag_pose
-from robocog.cgr import wall_faces
+from robocog.perception.aprilloc import AprilLocConfig, TagMap, estimate_base_pose, project, wall_tag_pose
+from robocog.localization.cgr import wall_faces
 from robocog.geometry import box_segments, compose2, pose2_to_matrix, relative2, wrap_angle
 from robocog.innermodel import build_innermodel, load_robot_frames
-from robocog.localization import (
+from robocog.localization.fusion import (
     LOST,
     TRACKING,
     Gaussian2,
@@ -33,9 +33,9 @@ from robocog.localization import (
     propagate,
 )
 from robocog.messages import Scan, Twist, frozen_array
-from robocog.raycast import raycast
+from robocog.localization.raycast import raycast
 from robocog.scenario import Scenario, bundled_scenarios_dir, parse_scenario
-from robocog.tags import Detection
+from robocog.perception.tags import Detection
 
 SMOKE = bundled_scenarios_dir() / "smoke.toml"
 ROOM = [
@@ -363,7 +363,7 @@ def test_a_lone_far_tag_seen_head_on_is_refused_as_ambiguous() -> None:
 
 
 def test_the_tag_map_places_tags_as_the_simulator_draws_them() -> None:
-    from actors.sim_world import wall_tag_pose as simulator_pose
+    from sim.world import wall_tag_pose as simulator_pose
 
     placements = (((4.95, 0.9, 1.2), np.pi), ((0.05, 5.3, 1.2), 0.0), ((6.3, 3.4, 1.2), -1.2))
     for position, yaw in placements:
@@ -374,10 +374,10 @@ def test_the_tag_map_places_tags_as_the_simulator_draws_them() -> None:
 def test_apriltag_pose_from_a_rendered_image_is_within_a_centimetre() -> None:
     import pybullet as pb
 
-    from actors.sim_world import SimWorld
+    from sim.world import SimWorld
     from robocog.geometry import invert_transform
     from robocog.scenario import load_scenario
-    from robocog.tags import detect_tags
+    from robocog.perception.tags import detect_tags
 
     path = bundled_scenarios_dir() / "apartment_tour.toml"
     scenario = load_scenario(path)

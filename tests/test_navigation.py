@@ -12,13 +12,13 @@ from typing import Any
 import numpy as np
 import pytest
 
-from actors.app import RunOptions, RunOutput, run_loaded, run_scenario
+from robocog.app import RunOptions, RunOutput, run_loaded, run_scenario
 from actors.navigation import NavigateRunner, TourRunner
 from actors.planner import planning_collision
 from actors.runtime import ActorContext
 from blackboard import Blackboard, Event
 from robocog.messages import PoseEstimate, frozen_array
-from robocog.roadmap_store import roadmap_path
+from robocog.navigation.roadmap_store import roadmap_path
 from robocog.scenario import NavigateTask, TourTask, bundled_scenarios_dir, load_scenario
 
 SCENARIOS = bundled_scenarios_dir()

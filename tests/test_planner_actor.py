@@ -11,9 +11,9 @@ import pytest
 from actors.planner import FREESPACE_NODE, PlannerActor, planning_collision
 from actors.runtime import ActorContext
 from blackboard import Blackboard, Event, NodeType
-from robocog.freespace import load_graph, save_graph
+from robocog.navigation.freespace import load_graph, save_graph
 from robocog.messages import PoseEstimate, frozen_array
-from robocog.roadmap_store import RoadmapStore, default_data_dir, roadmap_path
+from robocog.navigation.roadmap_store import RoadmapStore, default_data_dir, roadmap_path
 from robocog.scenario import Scenario, parse_scenario
 
 # Two rooms joined by a door (x = 4, y 1.0 .. 2.2) and a closet sealed on all sides.

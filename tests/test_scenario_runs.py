@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from actors.app import RunOptions, run_loaded, run_scenario
+from robocog.app import RunOptions, run_loaded, run_scenario
 from robocog.report import deterministic_view
 from robocog.scenario import bundled_scenarios_dir, load_scenario
 

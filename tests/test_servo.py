@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from robocog.geometry import invert_transform, make_transform, rot_axis
-from robocog.kinematics import pose_error
-from robocog.servo import ServoConfig, ServoStep, VisualServo
+from robocog.arm.kinematics import pose_error
+from robocog.arm.servo import ServoConfig, ServoStep, VisualServo
 
 Plant = Callable[[np.ndarray], np.ndarray]
 

@@ -10,10 +10,10 @@ import cv2
 import numpy as np
 import pytest
 
-from actors.sim_world import SimWorld, camera_intrinsics
+from sim.world import SimWorld, camera_intrinsics
 from robocog.geometry import compose2, invert_transform, make_transform, rot_axis, wrap_angle
 from robocog.scenario import Scenario, parse_scenario
-from robocog.tags import BLACK_FRACTION, HAND_TAG_ID, detect_tags, tag_image, write_tag_texture
+from robocog.perception.tags import BLACK_FRACTION, HAND_TAG_ID, detect_tags, tag_image, write_tag_texture
 
 SCENARIO_PATH = Path(__file__).resolve().parent.parent / "scenarios" / "test_sim_world.toml"
 ROOM = [[0.0, 0.0, 6.0, 0.0], [6.0, 0.0, 6.0, 4.0], [6.0, 4.0, 0.0, 4.0], [0.0, 4.0, 0.0, 0.0]]
@@ -406,7 +406,7 @@ def test_a_missing_urdf_is_a_clear_error():
         make_world(scenario(urdf="robots/no_such_robot.urdf"))
 
 
-# ---- tags (robocog.tags, the textures and the detector the simulator relies on) ---------
+# ---- tags (robocog.perception.tags, the textures and the detector the simulator relies on) ---------
 
 
 def test_a_tag_plate_is_the_black_square_inside_a_one_cell_white_border():

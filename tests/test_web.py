@@ -20,7 +20,7 @@ import pytest
 from aiohttp import WSCloseCode, WSMsgType, web
 from aiohttp.test_utils import TestClient, TestServer
 
-from actors.app import RunHandle
+from robocog.app import RunHandle
 from actors.controller import ControllerActor
 from actors.runtime import Runtime, SimClock
 from blackboard import Blackboard

@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 import pytest
 
-from actors.app import RunOptions, run_scenario
+from robocog.app import RunOptions, run_scenario
 from actors.runtime import Actor, ActorContext
 from robocog.scenario import bundled_scenarios_dir
 

@@ -33,7 +33,7 @@ from blackboard.innermodel import jsonable
 from web.schemas import MapContext
 
 if TYPE_CHECKING:  # only the type: the web must not depend on how a run is assembled
-    from actors.app import RunHandle
+    from robocog.app import RunHandle
 
 log = structlog.get_logger("robocog.web")
 

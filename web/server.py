@@ -1,6 +1,6 @@
 """The status/control endpoint and the live page, served while a scenario runs.
 
-``serve(handle, host, port, token=...)`` is entered by ``actors.app.run_loaded`` for
+``serve(handle, host, port, token=...)`` is entered by ``robocog.app.run_loaded`` for
 ``--http``; it runs an aiohttp ``AppRunner`` on the agent's own event loop. That shapes
 everything here, because the one rule is that no client may crash or stall the agent:
 
@@ -59,7 +59,7 @@ from web.schemas import (
 )
 
 if TYPE_CHECKING:  # only the type: the web must not depend on how a run is assembled
-    from actors.app import RunHandle
+    from robocog.app import RunHandle
 
 log = structlog.get_logger("robocog.web")
 

@@ -37,7 +37,7 @@ import networkx as nx
 import numpy as np
 from scipy.spatial import cKDTree
 
-from robocog.freespace import (
+from robocog.navigation.freespace import (
     MapCollision,
     count_components,
     insert_path,
@@ -46,7 +46,7 @@ from robocog.freespace import (
     shortcut_path,
 )
 from robocog.geometry import Array, Points2, point_segment_distance
-from robocog.rrt import RRTBudget, rrt_connect
+from robocog.navigation.rrt import RRTBudget, rrt_connect
 
 
 class PlanningError(Exception):

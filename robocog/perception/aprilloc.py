@@ -7,7 +7,7 @@ compared with the belief and never fed back into it.
 
 Why a planar solve and not one tag's ``solvePnP``: a single square seen nearly head-on
 leaves its tilt ambiguous (IPPE's two solutions), which turns into a yaw error of up to
-0.17 rad at 1.5 m (see :func:`robocog.tags.detect_tags`). The robot stands on the floor,
+0.17 rad at 1.5 m (see :func:`robocog.perception.tags.detect_tags`). The robot stands on the floor,
 so the camera's height, roll and pitch are known from the URDF and head joints; only
 x, y and yaw are free. :func:`estimate_base_pose` therefore takes both of each tag's
 IPPE poses as starting points only, and minimises the reprojection error of every corner
@@ -25,7 +25,7 @@ camera matrix uses (a synthetic tag whose black square spans pixels 10..89 is re
 10 and 90, not 9.5 and 89.5). With the camera height fixed, a tag seen half a pixel low is
 a tag seen closer: 1-2 % of the range. ``corner_offset_px`` takes it off.
 
-Frames: tags as in :mod:`robocog.tags` (z out of the face, y up, x right for a viewer);
+Frames: tags as in :mod:`robocog.perception.tags` (z out of the face, y up, x right for a viewer);
 ``wall_tag_pose`` reproduces the simulator's placement of a scenario's tag. Metres,
 radians, pixels.
 """
@@ -48,7 +48,7 @@ from robocog.geometry import (
     pose2_to_matrix,
     wrap_angle,
 )
-from robocog.tags import Detection, tag_object_points
+from robocog.perception.tags import Detection, tag_object_points
 
 TAG_STANDOFF_M = 0.001  # the simulator draws a wall tag this far in front of its position
 
@@ -145,7 +145,7 @@ def estimate_base_pose(
 ) -> TagPoseEstimate | None:
     """The planar base pose that best reprojects every usable tag's corners, or None.
 
-    detections: from :func:`robocog.tags.detect_tags` on the image. base_T_camera: 4x4,
+    detections: from :func:`robocog.perception.tags.detect_tags` on the image. base_T_camera: 4x4,
     the optical frame in base_link (from the InnerModel, head joints included).
     camera_matrix: (3, 3) pinhole K, pixels. None when no detection is usable or the
     best fit's RMS reprojection error exceeds ``config.max_reprojection_px``.

@@ -23,12 +23,12 @@ from actors.evaluator import EvaluatorActor
 from actors.localizer import LocalizerActor
 from actors.navigation import navigation_actors, navigation_report
 from actors.runtime import Actor, Runtime, SimClock
-from actors.sim import SimActor
+from sim.driver import SimActor
 from actors.task import TaskActor
 from blackboard import Blackboard
 from robocog.innermodel import build_innermodel, load_robot_frames
 from robocog.report import build_report, write_json_atomic
-from robocog.roadmap_store import default_data_dir
+from robocog.navigation.roadmap_store import default_data_dir
 from robocog.scenario import Scenario, load_scenario, resolve_asset
 
 log = structlog.get_logger("robocog.app")

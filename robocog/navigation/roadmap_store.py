@@ -2,12 +2,12 @@
 
 The paper (2.3) keeps the PRM on disk so that the robot does not pay for it at every start
 and so that what it learns (RRT bridges, driven paths) survives the run. This module decides
-*where* and *what to do*; :mod:`robocog.freespace` knows the GraphML format.
+*where* and *what to do*; :mod:`robocog.navigation.freespace` knows the GraphML format.
 
 - The folder is ``--data-dir``, by default the user's data directory
   (``$XDG_DATA_HOME/robocog``, else ``~/.local/share/robocog``).
 - The file is named by the map: ``roadmap-<map_key>.graphml``, where the key hashes the map's
-  segments and the robot's clearance (:func:`robocog.freespace.map_key`), so two maps never
+  segments and the robot's clearance (:func:`robocog.navigation.freespace.map_key`), so two maps never
   share a graph and a changed map starts a new file instead of overwriting the old one.
 - A missing file is normal (first run, or the user deleted it): a new roadmap is built and
   saved. A corrupt file, or one whose key does not match its name, is *refused*:
@@ -25,7 +25,7 @@ from pathlib import Path
 import networkx as nx
 import numpy as np
 
-from robocog.freespace import (
+from robocog.navigation.freespace import (
     MapCollision,
     RoadmapCorrupt,
     RoadmapError,

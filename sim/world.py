@@ -40,7 +40,7 @@ import numpy as np
 import pybullet as pb
 from numpy.typing import NDArray
 
-from robocog.arm_experiment import (
+from robocog.arm.experiment import (
     TARGET_PLATE_M,
     TARGET_TAG_IDS,
     ArmCalibration,
@@ -55,7 +55,7 @@ from robocog.geometry import (
     wrap_angle,
 )
 from robocog.scenario import PersonSpec, Scenario, resolve_asset
-from robocog.tags import BLACK_FRACTION, HAND_TAG_ID, write_tag_texture
+from robocog.perception.tags import BLACK_FRACTION, HAND_TAG_ID, write_tag_texture
 
 Array = NDArray[np.float64]
 
@@ -944,7 +944,7 @@ class SimWorld:
         return self.true_link_pose(GRASP_FRAME)
 
     def true_hand_tag_pose(self) -> Mat4:
-        """world_T_tag (4x4) of the hand's tag (tag frame as in robocog.tags)."""
+        """world_T_tag (4x4) of the hand's tag (tag frame as in robocog.perception.tags)."""
         return self.true_link_pose(HAND_TAG_LINK)
 
     @property

@@ -12,7 +12,7 @@ Shared by three sides that must agree without talking to each other:
 
 The calibration error at level L is the paper's: every encoder off by L x 1.5 deg with a
 random sign, every joint origin displaced by L x 5 mm in a random direction (see
-:mod:`robocog.kinematics`), drawn from a generator seeded by ``(seed, stream, L)``, so a
+:mod:`robocog.arm.kinematics`), drawn from a generator seeded by ``(seed, stream, L)``, so a
 level's arm is the same in every run and in every process. Backlash is a dead band of
 ``backlash_rad`` on each arm joint: after a reversal the link lags its motor by half of it.
 
@@ -35,7 +35,7 @@ from typing import Any
 import numpy as np
 
 from robocog.geometry import Array, Mat4, make_transform, matrix_to_rpy, rot_axis, rpy_to_matrix
-from robocog.kinematics import ARM_JOINTS, encoder_offsets, origin_displacements, pose_error
+from robocog.arm.kinematics import ARM_JOINTS, encoder_offsets, origin_displacements, pose_error
 from robocog.urdf import parse_urdf
 
 CALIBRATION_STREAM = zlib.crc32(b"arm_calibration")
@@ -45,7 +45,7 @@ GRASP_FRAME = "grasp_frame"
 HAND_TAG_LINK = "hand_tag_link"
 
 TARGET_TAG_IDS = (584, 585)
-"""The target's two marker tags (tag36h11); the hand carries 586 (``robocog.tags.HAND_TAG_ID``)."""
+"""The target's two marker tags (tag36h11); the hand carries 586 (``robocog.perception.tags.HAND_TAG_ID``)."""
 
 TARGET_PLATE_M = 0.10
 """Side of a target marker's plate, metres (its black square is 0.8 of it)."""
@@ -463,7 +463,7 @@ def _nan(value: float | None) -> float:
 def hand_tag_size(urdf_path: str | Path) -> float:
     """Side (m) of the hand tag's black square: the URDF's tag plate (the visual mesh scale of
     ``hand_tag_link``, a unit quad) times the black fraction of a tag36h11 plate."""
-    from robocog.tags import BLACK_FRACTION
+    from robocog.perception.tags import BLACK_FRACTION
 
     root = ET.fromstring(Path(urdf_path).read_text(encoding="utf-8"))
     for link in root.iter("link"):

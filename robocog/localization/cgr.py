@@ -10,7 +10,7 @@ makes it cheap, and why this module is shaped the way it is:
 * **Shared visibility.** As in CGR, the set of lines that can be seen is computed once per
   update -- by ray casting the whole map from the weighted mean pose and from the particles
   farthest from it -- and every particle then ray casts against that short list only. This
-  keeps the (particles x rays x segments) block small (see :mod:`robocog.raycast`).
+  keeps the (particles x rays x segments) block small (see :mod:`robocog.localization.raycast`).
 * **Corrective gradient refinement.** Before weighting, every particle takes a few damped
   Gauss-Newton steps on the robust sum of squared point-to-line residuals, with the
   analytic Jacobian. The proposal then sits near the likelihood peak, so a few tens of
@@ -39,7 +39,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from robocog.geometry import Array, Pose2, Segments, box_segments, wrap_angle
-from robocog.raycast import IntArray, raycast, raycast_with_index
+from robocog.localization.raycast import IntArray, raycast, raycast_with_index
 
 __all__ = [
     "CGRConfig",

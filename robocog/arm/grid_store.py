@@ -1,12 +1,12 @@
 """Where the arm grid G_A lives on disk, and what happens when the file is missing or bad.
 
-The paper (2.4) samples the arm's working volume once; :mod:`robocog.armgrid` knows the grid
+The paper (2.4) samples the arm's working volume once; :mod:`robocog.arm.grid` knows the grid
 and its file format, this module decides *where* and *what to do* (as
-:mod:`robocog.roadmap_store` does for the base roadmap):
+:mod:`robocog.navigation.roadmap_store` does for the base roadmap):
 
 - The folder is ``--data-dir``, by default the user's data directory (the base roadmap's).
 - The file is named by the grid's key: ``armgrid-<key>.npz``, where the key hashes the URDF
-  text, the arm's joints and tip and the grid layout (:func:`robocog.armgrid.arm_grid_key`),
+  text, the arm's joints and tip and the grid layout (:func:`robocog.arm.grid.arm_grid_key`),
   so another robot or another resolution never reads this file.
 - A missing file is normal: the grid is built (with a progress callback) and saved. A corrupt
   file, or one whose key does not match, is *refused*: :class:`ArmGridRefused` names the file
@@ -21,9 +21,9 @@ import os
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TextIO
+from typing import Any, TextIO
 
-from robocog.armgrid import (
+from robocog.arm.grid import (
     ArmGrid,
     ArmGridConfig,
     ArmGridCorrupt,
@@ -34,14 +34,15 @@ from robocog.armgrid import (
     arm_grid_key,
     build_grid,
 )
-from robocog.kinematics import ArmKinematics
-from robocog.scenario import ArmGridSpec
+from robocog.arm.kinematics import ArmKinematics
 
 KEY_CHARS = 16  # of the hex key, in the file name
 
 
-def grid_config(spec: ArmGridSpec) -> ArmGridConfig:
-    """The grid layout a scenario's ``[arm.grid]`` asks for (the rest at its defaults)."""
+def grid_config(spec: Any) -> ArmGridConfig:
+    """The grid layout a scenario's ``[arm.grid]`` asks for (the rest at its defaults).
+
+    ``spec`` has ``lower``, ``upper`` (metres, ``base_link``) and ``resolution`` (metres)."""
     return ArmGridConfig(lower=spec.lower, upper=spec.upper, resolution=spec.resolution)
 
 

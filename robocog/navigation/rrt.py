@@ -10,7 +10,7 @@ tuned for "find some free path between two points of a 2D segment map, reproduci
   :meth:`MapCollision.edges_free` call and the free prefix is kept.
 - The search is bounded by ``max_iterations``, which makes a run a function of the rng state
   alone; ``max_time_s`` is only a safety cap for a pathological map.
-- The path is pruned by line of sight (:func:`robocog.freespace.shortcut_path`).
+- The path is pruned by line of sight (:func:`robocog.navigation.freespace.shortcut_path`).
 """
 
 from __future__ import annotations
@@ -20,7 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from robocog.freespace import MapCollision, shortcut_path
+from robocog.navigation.freespace import MapCollision, shortcut_path
 from robocog.geometry import Array, Points2
 
 

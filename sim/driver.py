@@ -1,6 +1,6 @@
 """The `sim` actor: the door to the simulator, and the only actor that owns sensor keys.
 
-It steps pybullet (through :class:`actors.sim_world.SimWorld`) by exactly the ticks the
+It steps pybullet (through :class:`sim.world.SimWorld`) by exactly the ticks the
 clock advanced since its previous step, applies the latest base and joint commands, and
 publishes what a real robot's drivers would: odometry, laser scans, joint states, camera
 images on request. Ground truth goes under ``truth/`` keys, which only the evaluator may
@@ -28,7 +28,7 @@ from typing import Any
 import numpy as np
 
 from actors.runtime import Actor, ActorContext
-from robocog.arm_experiment import event_to_pose, target_T_markers
+from robocog.arm.experiment import event_to_pose, target_T_markers
 from robocog.geometry import compose2
 from robocog.innermodel import RobotFrames, joint_node_transforms
 from robocog.messages import CameraImage, Scan, Twist, frozen_array
@@ -77,7 +77,7 @@ class SimActor(Actor):
         return self._world
 
     def setup(self, ctx: ActorContext) -> None:
-        from actors.sim_world import SimWorld  # the only pybullet door
+        from sim.world import SimWorld  # the only pybullet door
 
         if self._world is None:
             self._world = SimWorld(

@@ -12,10 +12,10 @@ samples. So:
 2. intersect the rays through the four detected corners with that plane: the tag's corners in
    3D, hence its centre, its normal and its in-plane rotation.
 
-The PnP pose (``robocog.tags.detect_tags``) stays the reference for the tag's orientation: the
+The PnP pose (``robocog.perception.tags.detect_tags``) stays the reference for the tag's orientation: the
 refined pose is accepted only if its rotation is within ``max_disagreement_rad`` of one of PnP's
 two flip solutions, which also settles the flip. Frames: the optical camera frame (z forward,
-x right, y down), metres; the tag frame of :mod:`robocog.tags`.
+x right, y down), metres; the tag frame of :mod:`robocog.perception.tags`.
 """
 
 from __future__ import annotations
@@ -75,7 +75,7 @@ def refine_with_depth(
 ) -> Mat4 | None:
     """camera_T_tag (4x4) from the tag's corners (4, 2) pixels and the depth image (H, W) m.
 
-    corners: top-left, top-right, bottom-right, bottom-left (:class:`robocog.tags.Detection`).
+    corners: top-left, top-right, bottom-right, bottom-left (:class:`robocog.perception.tags.Detection`).
     pnp_pose: the PnP pose of the same tag. The two planar-flip solutions differ in the tilt
     of the normal, not in the direction of the tag's x axis in the image, so the depth pose
     is kept when its x axis is within ``max_disagreement_rad`` of PnP's (and its face turns

@@ -72,7 +72,7 @@ from scipy.spatial import cKDTree
 
 from robocog.atomic import atomic_open
 from robocog.geometry import Array, Mat4, Points3, make_transform
-from robocog.kinematics import ArmKinematics, Box, IKResult
+from robocog.arm.kinematics import ArmKinematics, Box, IKResult
 
 Ints = NDArray[np.int64]
 

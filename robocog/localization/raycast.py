@@ -4,7 +4,7 @@ The line-segment map (walls, furniture) and the laser both live in the plane, so
 a closed-form ray/segment intersection rather than a march through a grid. Everything here is
 shaped ``(P, K, M)`` internally -- P origins (particles), K rays, M segments -- and reduced
 over M, so the cost is one pass of a dozen numpy operations over that block; callers keep M
-small by passing only the segments that can be visible (see :mod:`robocog.cgr`).
+small by passing only the segments that can be visible (see :mod:`robocog.localization.cgr`).
 
 A miss is ``inf``: the caller decides whether that means "max range" or "no return". Hits
 closer than ``min_range`` or farther than ``max_range`` are misses too. Segments are treated

@@ -49,7 +49,7 @@ import numpy as np
 import pinocchio as pin
 
 from robocog.geometry import Mat4, invert_transform
-from robocog.kinematics import pose_error
+from robocog.arm.kinematics import pose_error
 
 
 @dataclass(frozen=True)
