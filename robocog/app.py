@@ -48,6 +48,9 @@ class RunOptions:
     token: str | None = None  # bearer token for control requests
     data_dir: Path | None = None  # where roadmaps live; None: the user's data directory
     trials: int | None = None  # arm_experiment: trials per level (--trials), for short runs
+    record: Path | None = None  # write the Foxglove channels to this MCAP file
+    foxglove: tuple[str, int] | None = None  # serve the Foxglove channels live here
+    stdout: IO[str] | None = None  # where the page/token line goes (default sys.stdout)
 
 
 @dataclass
@@ -108,6 +111,9 @@ async def run_loaded(scenario: Scenario, path: Path, options: RunOptions) -> Run
             scenario, options.data_dir, serve_goals=options.http is not None
         )
         actors.extend(actor for actor in (planner, band) if actor is not None)
+        recorder = _recorder(scenario, frames, options, stack)
+        if recorder is not None:
+            actors.append(recorder)
         arm = arm_actors(
             scenario,
             frames.urdf_path,
@@ -126,38 +132,59 @@ async def run_loaded(scenario: Scenario, path: Path, options: RunOptions) -> Run
             from web.server import serve
 
             handle = RunHandle(scenario, bb, runtime)
-            await stack.enter_async_context(serve(handle, *options.http, token=options.token))
+            await stack.enter_async_context(
+                serve(handle, *options.http, token=options.token,
+                      stream=options.stdout or sys.stdout)
+            )
         log.info("run_started", scenario=scenario.name, seed=seed, speed=options.speed or "max")
         result = await runtime.run(options.duration_s or scenario.duration_s)
-    arm_block, arm_checks = arm_report(arm, options.report_path, log)
-    report = build_report(
-        scenario,
-        seed,
-        evaluator.metrics,
-        run_success=result.success,
-        reason=result.reason,
-        sim_time_s=result.sim_time_s,
-        wall_time_s=result.wall_time_s,
-        actors=result.stats,
-        tasks=bb.get("task/outcomes", []),
-        extra={
-            "localizer": localizer.report(),
-            **({"apriltag": apriltag.report()} if apriltag is not None else {}),
-            **navigation_report(planner, band),
-            **arm_block,
-        },
-        extra_checks=arm_checks,
-    )
-    log.info(
-        "run_finished",
-        success=report["success"],
-        reason=report["reason"],
-        sim_time_s=report["sim_time_s"],
-        wall_time_s=report["wall_time_s"],
-    )
+        arm_block, arm_checks = arm_report(arm, options.report_path, log)
+        report = build_report(
+            scenario,
+            seed,
+            evaluator.metrics,
+            run_success=result.success,
+            reason=result.reason,
+            sim_time_s=result.sim_time_s,
+            wall_time_s=result.wall_time_s,
+            actors=result.stats,
+            tasks=bb.get("task/outcomes", []),
+            extra={
+                "localizer": localizer.report(),
+                **({"apriltag": apriltag.report()} if apriltag is not None else {}),
+                **navigation_report(planner, band),
+                **arm_block,
+            },
+            extra_checks=arm_checks,
+        )
+        log.info(
+            "run_finished",
+            success=report["success"],
+            reason=report["reason"],
+            sim_time_s=report["sim_time_s"],
+            wall_time_s=report["wall_time_s"],
+        )
+        if recorder is not None:
+            recorder.recorder.report(result.sim_time_s, report)
     if options.report_path is not None:
         write_json_atomic(options.report_path, report)
     return RunOutput(report, bb, runtime)
+
+
+def _recorder(scenario: Scenario, frames: Any, options: RunOptions, stack: contextlib.ExitStack | Any) -> Any:
+    """The evaluator-side Foxglove recorder when ``--record`` or ``--foxglove`` asks for one."""
+    if options.record is None and options.foxglove is None:
+        return None
+    from actors.recorder import RecorderActor
+    from robocog.recording import Recorder
+
+    recorder = Recorder(record=options.record, serve=options.foxglove)
+    stack.callback(recorder.close)
+    if options.foxglove is not None:
+        print(f"robocog foxglove: ws://{options.foxglove[0]}:{recorder.port}  "
+              "(Foxglove: Open connection -> Foxglove WebSocket)",
+              file=options.stdout or sys.stdout, flush=True)
+    return RecorderActor(scenario, frames, recorder)
 
 
 class ProgressLine:
