@@ -1,7 +1,10 @@
-"""Command line: ``python -m robocog run SCENARIO [options]`` and ``python -m robocog bench``.
+"""Command line: ``python -m robocog run SCENARIO [options]``, ``sweep``, ``bench``, ``armgrid``.
 
-A bad scenario prints one line naming the file, the key and what was expected, and exits
-with status 2; a run that fails its task or its bounds exits with status 1.
+It behaves like a Unix tool: results (the verdict line, the page/token line, the sweep's
+table) go to stdout, logs and progress to stderr; ``--log-json`` makes every stderr line a
+JSON object (pybullet's native output included, see ``robocog/stdio.py``). Exit status: 0
+success, 1 the run (or a run of the sweep) failed, 2 bad input or usage (a bad scenario file
+names the file and the key in one line; ``--gui`` without a display).
 """
 
 from __future__ import annotations
@@ -12,6 +15,7 @@ import logging
 import os
 import sys
 from pathlib import Path
+from typing import NoReturn
 
 import structlog
 
@@ -43,8 +47,23 @@ def _host_port(text: str) -> tuple[str, int]:
     return host.strip("[]"), int(port)
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse, whose usage errors are one JSON line under ``--log-json`` (exit 2 either way)."""
+
+    json_errors = False
+
+    def error(self, message: str) -> NoReturn:
+        if self.json_errors:
+            from robocog.stdio import json_line
+
+            print(json_line("usage_error", "error", message=message, usage=self.format_usage()),
+                  file=sys.stderr)
+            raise SystemExit(EXIT_BAD_INPUT)
+        super().error(message)
+
+
 def _parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="robocog", description=__doc__.splitlines()[0])
+    parser = _Parser(prog="robocog", description=__doc__.splitlines()[0])
     commands = parser.add_subparsers(dest="command", required=True)
 
     run = commands.add_parser("run", help="run a scenario headless in pybullet")
@@ -71,6 +90,16 @@ def _parser() -> argparse.ArgumentParser:
                           "(default: $XDG_DATA_HOME/robocog or ~/.local/share/robocog)")
     run.add_argument("--trials", type=_positive_int, default=None, metavar="N",
                      help="arm_experiment: N trials per level instead of the scenario's")
+    run.add_argument("--record", type=Path, default=None, metavar="FILE.mcap",
+                     help="record the run for Foxglove (MCAP, stamped with sim time)")
+    run.add_argument("--foxglove", type=_host_port, default=None, metavar="HOST:PORT",
+                     help="serve the same channels live over the Foxglove WebSocket protocol")
+    run.add_argument("--foxglove-public", action="store_true",
+                     help="allow a non-loopback --foxglove address (that protocol has no token)")
+
+    from robocog.sweep import add_sweep_parser
+
+    add_sweep_parser(commands, _positive_int)
 
     bench = commands.add_parser("bench", help="print benchmark numbers")
     bench.add_argument("what", choices=["runtime", "transform", "planning", "localization", "http"],
@@ -78,6 +107,9 @@ def _parser() -> argparse.ArgumentParser:
     bench.add_argument("--scenario", type=Path, default=None)
     bench.add_argument("--seconds", type=float, default=None,
                        help="sim (runtime) or wall (realtime check) seconds to run")
+    bench.add_argument("--data-dir", type=Path, default=None, metavar="DIR",
+                       help="use (and change) the roadmaps here; default: a temporary folder, "
+                            "so a benchmark changes nothing of yours")
 
     armgrid = commands.add_parser("armgrid", help="the arm's free-space grid G_A")
     armgrid.add_argument("action", choices=["build"], help="build the grid and save it")
@@ -134,10 +166,21 @@ def configure_logging(*, json_logs: bool, quiet: bool) -> None:
     )
 
 
+def _no_display() -> bool:
+    """True where a GUI window cannot open (Linux/BSD without X11 or Wayland)."""
+    if sys.platform == "darwin" or sys.platform.startswith("win"):
+        return False
+    return not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
+
+
 def _run(args: argparse.Namespace) -> int:
     from robocog.app import ProgressLine, RunOptions, run_scenario
 
-    progress = None if args.quiet else ProgressLine()
+    if args.gui and _no_display():
+        print("robocog: --gui needs a display (DISPLAY is not set); run without --gui",
+              file=sys.stderr)
+        return EXIT_BAD_INPUT
+    progress = None if args.quiet else ProgressLine(json_events=args.log_json)
     options = RunOptions(
         speed=args.speed,
         seed=args.seed,
@@ -150,6 +193,9 @@ def _run(args: argparse.Namespace) -> int:
         token=args.token or os.environ.get("ROBOCOG_TOKEN"),
         data_dir=args.data_dir,
         trials=args.trials,
+        record=args.record,
+        foxglove=args.foxglove,
+        foxglove_public=args.foxglove_public,
     )
     try:
         output = asyncio.run(run_scenario(args.scenario, options))
@@ -165,7 +211,8 @@ def _run(args: argparse.Namespace) -> int:
         f"robocog: {report['scenario']} {verdict}: {report['reason']} "
         f"(sim {report['sim_time_s']:.1f} s, wall {report['wall_time_s']:.1f} s, "
         f"distance {report['distance_m']:.2f} m, collisions {report['collisions']})",
-        file=sys.stderr,
+        file=sys.stdout,
+        flush=True,
     )
     return EXIT_OK if report["success"] else EXIT_FAILED
 
@@ -197,23 +244,57 @@ def _bench(args: argparse.Namespace) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = _parser().parse_args(argv)
-    configure_logging(json_logs=getattr(args, "log_json", False), quiet=getattr(args, "quiet", False))
+    argv = sys.argv[1:] if argv is None else argv
+    _Parser.json_errors = "--log-json" in argv
+    try:
+        args = _parser().parse_args(argv)
+    except SystemExit as exc:  # argparse printed usage and its error
+        return int(exc.code or 0) if exc.code in (0, None) else EXIT_BAD_INPUT
+    json_logs, quiet = getattr(args, "log_json", False), getattr(args, "quiet", False)
+    configure_logging(json_logs=json_logs, quiet=quiet)
+    if not (json_logs or quiet):
+        return _dispatch(args)
+    from robocog.stdio import NativeOutput
+
+    with NativeOutput("json" if json_logs else "quiet"):
+        return _dispatch(args)
+
+
+def _fail(message: str, json_logs: bool) -> None:
+    """The one-line error: plain, or as a JSON log line under --log-json."""
+    if json_logs:
+        from robocog.stdio import json_line
+
+        print(json_line("error", "error", message=message), file=sys.stderr)
+    else:
+        print(f"robocog: {message}", file=sys.stderr)
+
+
+def _dispatch(args: argparse.Namespace) -> int:
+    json_logs = getattr(args, "log_json", False)
     try:
         if args.command == "run":
             return _run(args)
+        if args.command == "sweep":
+            from robocog.sweep import sweep_command
+
+            return sweep_command(args)
         if args.command == "armgrid":
             return _armgrid(args)
         return _bench(args)
     except ScenarioError as exc:
-        print(f"robocog: {exc}", file=sys.stderr)
+        _fail(str(exc), json_logs)
         return EXIT_BAD_INPUT
     except Exception as exc:
+        from robocog.recording import RecordingError
         from web.server import ServeError
 
-        if isinstance(exc, ServeError):
-            print(f"robocog: {exc}", file=sys.stderr)
+        if isinstance(exc, (ServeError, RecordingError)):
+            _fail(str(exc), json_logs)
             return EXIT_BAD_INPUT
+        if json_logs:
+            structlog.get_logger("robocog").exception("internal_error", error=repr(exc))
+            return EXIT_FAILED
         raise
 
 

@@ -50,6 +50,7 @@ class RunOptions:
     trials: int | None = None  # arm_experiment: trials per level (--trials), for short runs
     record: Path | None = None  # write the Foxglove channels to this MCAP file
     foxglove: tuple[str, int] | None = None  # serve the Foxglove channels live here
+    foxglove_public: bool = False  # allow a non-loopback --foxglove address
     stdout: IO[str] | None = None  # where the page/token line goes (default sys.stdout)
 
 
@@ -178,7 +179,8 @@ def _recorder(scenario: Scenario, frames: Any, options: RunOptions, stack: conte
     from actors.recorder import RecorderActor
     from robocog.recording import Recorder
 
-    recorder = Recorder(record=options.record, serve=options.foxglove)
+    recorder = Recorder(record=options.record, serve=options.foxglove,
+                        public=options.foxglove_public)
     stack.callback(recorder.close)
     if options.foxglove is not None:
         print(f"robocog foxglove: ws://{options.foxglove[0]}:{recorder.port}  "
@@ -190,9 +192,10 @@ def _recorder(scenario: Scenario, frames: Any, options: RunOptions, stack: conte
 class ProgressLine:
     """Prints one status line about once per wall second: sim time, RTF, task, distance."""
 
-    def __init__(self, stream: IO[str] = sys.stderr):
-        self.stream = stream
-        self.tty = stream.isatty()
+    def __init__(self, stream: IO[str] | None = None, *, json_events: bool = False):
+        self.stream = stream or sys.stderr
+        self.json_events = json_events  # a structlog ``progress`` event instead of a text line
+        self.tty = self.stream.isatty() and not json_events
         self._last = (time.perf_counter(), 0.0)  # (wall, sim) of the previous line
         self._printed = False
 
@@ -207,6 +210,11 @@ class ProgressLine:
             f"{status.get('kind', '-')} {status.get('index', 0) + 1}/{status.get('count', 0)}"
             f" {status.get('progress', '')}"
         )
+        if self.json_events:
+            log.info("progress", sim_time_s=round(sim, 3), rtf=round(rtf, 2), task=task.strip(),
+                     distance_m=round(summary.get("distance_m", 0.0), 3),
+                     collisions=summary.get("collisions", 0))
+            return
         line = (
             f"t={sim:8.1f}s  rtf={rtf:6.1f}  task={task.strip():28s}"
             f"  dist={summary.get('distance_m', 0.0):6.1f}m"

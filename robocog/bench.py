@@ -3,20 +3,29 @@
 WHAT is runtime, transform, planning or localization.
 
 They measure on this machine and judge nothing; timing targets are checked by reading
-these numbers, never by timed unit tests (shared machines are noisy).
+these numbers, never by timed unit tests (shared machines are noisy). They change nothing
+the user owns: every run learns into a temporary data directory (``$XDG_DATA_HOME`` points
+there too, for child processes) unless ``--data-dir`` names one.
 """
 
 from __future__ import annotations
 
 import argparse
 import asyncio
+import contextlib
+import os
+import sys
+import tempfile
 import time
 import timeit
+from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
 
 from robocog.scenario import bundled_scenarios_dir
+
+DATA_DIR: Path | None = None  # where this benchmark's runs keep roadmaps; set by main()
 
 
 def bench_transform() -> None:
@@ -43,7 +52,7 @@ def bench_runtime(scenario_path: Path | None, seconds: float | None) -> None:
     from robocog.scenario import DriveCommand, DriveTask, ExpectSpec, load_scenario
 
     path = scenario_path or bundled_scenarios_dir() / "smoke.toml"
-    output = asyncio.run(run_scenario(path, RunOptions(speed=None)))
+    output = asyncio.run(run_scenario(path, RunOptions(speed=None, data_dir=DATA_DIR)))
     report = output.report
     scenario = load_scenario(path)
     laser = scenario.robot.laser
@@ -61,7 +70,7 @@ def bench_runtime(scenario_path: Path | None, seconds: float | None) -> None:
     scenario = scenario.model_copy(
         update={"tasks": [hold], "duration_s": duration + 5.0, "expect": ExpectSpec()}
     )
-    output = asyncio.run(run_loaded(scenario, path, RunOptions(speed=1.0)))
+    output = asyncio.run(run_loaded(scenario, path, RunOptions(speed=1.0, data_dir=DATA_DIR)))
     report = output.report
     drift = (report["wall_time_s"] - report["sim_time_s"]) / max(report["sim_time_s"], 1e-9)
     print(f"scenario {report['scenario']}: --speed realtime for up to {duration:g} s")
@@ -159,7 +168,7 @@ def record_drive(scenario_path: Path, seconds: float) -> dict[str, np.ndarray]:
     from robocog.scenario import load_scenario
 
     driver_hz = load_scenario(scenario_path).sim.driver_hz
-    options = RunOptions(duration_s=seconds, extra_actors=[Recorder(driver_hz)])
+    options = RunOptions(duration_s=seconds, extra_actors=[Recorder(driver_hz)], data_dir=DATA_DIR)
     asyncio.run(run_scenario(scenario_path, options))
     return {
         **meta,
@@ -275,7 +284,37 @@ def bench_http(seconds: float | None) -> int:
     return result
 
 
+@contextlib.contextmanager
+def data_directory(given: Path | None) -> Iterator[Path]:
+    """``given``, or a temporary folder (also as ``$XDG_DATA_HOME``) removed afterwards."""
+    if given is not None:
+        yield given
+        return
+    saved = os.environ.get("XDG_DATA_HOME")
+    with tempfile.TemporaryDirectory(prefix="robocog-bench-") as folder:
+        os.environ["XDG_DATA_HOME"] = folder
+        try:
+            yield Path(folder) / "robocog"
+        finally:
+            if saved is None:
+                os.environ.pop("XDG_DATA_HOME", None)
+            else:
+                os.environ["XDG_DATA_HOME"] = saved
+
+
 def main(args: argparse.Namespace) -> int:
+    global DATA_DIR
+    with data_directory(getattr(args, "data_dir", None)) as folder:
+        DATA_DIR = folder
+        print(f"bench: data directory {folder}"
+              + ("" if getattr(args, "data_dir", None) else " (temporary)"), file=sys.stderr)
+        try:
+            return _main(args)
+        finally:
+            DATA_DIR = None
+
+
+def _main(args: argparse.Namespace) -> int:
     if args.what == "transform":
         bench_transform()
     elif args.what == "runtime":

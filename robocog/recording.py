@@ -119,6 +119,10 @@ def _line(kind: fm.LinePrimitiveLineType, xy: Any, color: fm.Color, thickness: f
     )
 
 
+class RecordingError(ValueError):
+    """A --record file that cannot be written, or a --foxglove address that cannot be served."""
+
+
 class Recorder:
     """The run's Foxglove context, its channels, and its sinks (file and/or live server).
 
@@ -127,7 +131,19 @@ class Recorder:
     SDK's WebSocket server.
     """
 
-    def __init__(self, *, record: Path | None = None, serve: tuple[str, int] | None = None):
+    def __init__(self, *, record: Path | None = None, serve: tuple[str, int] | None = None,
+                 public: bool = False):
+        if serve is not None and not public:
+            from web.server import is_loopback_host
+
+            if not is_loopback_host(serve[0]):
+                raise RecordingError(
+                    f"refusing to serve Foxglove on {serve[0]}:{serve[1]}: the Foxglove "
+                    "protocol has no authentication, so anyone on the network could watch; "
+                    "pass --foxglove-public to mean it (or bind 127.0.0.1)"
+                )
+        if record is not None and not record.parent.is_dir():
+            raise RecordingError(f"{record}: cannot record there: no folder {record.parent}")
         self.context = foxglove.Context()
         self.file = record
         self._part = None if record is None else record.with_name(record.name + ".part")
@@ -137,9 +153,13 @@ class Recorder:
             self._part.unlink(missing_ok=True)
             self._writer = foxglove.open_mcap(self._part, allow_overwrite=True, context=self.context)
         if serve is not None:
-            self._server = foxglove.start_server(
-                name="robocog", host=serve[0], port=serve[1], context=self.context
-            )
+            try:
+                self._server = foxglove.start_server(
+                    name="robocog", host=serve[0], port=serve[1], context=self.context
+                )
+            except Exception as exc:  # the SDK raises its own error type for a bind failure
+                self.close()
+                raise RecordingError(f"cannot serve Foxglove on {serve[0]}:{serve[1]}: {exc}") from None
         c = self.context
         self.tf = ch.FrameTransformsChannel("/tf", context=c)
         self.scan = ch.LaserScanChannel("/scan", context=c)
