@@ -172,3 +172,47 @@ def test_the_arm_grid_is_a_point_cloud_in_base_link(tmp_path: Path) -> None:
     cloud = decoder()(schema, message.data)
     assert cloud.frame_id == "base_link" and message.log_time == 2_500_000_000
     assert np.allclose(np.frombuffer(cloud.data, dtype=np.float32).reshape(-1, 3), nodes)
+
+
+def test_a_non_loopback_live_address_needs_the_explicit_opt_in() -> None:
+    from robocog.recording import RecordingError
+
+    with pytest.raises(RecordingError, match="--foxglove-public"):
+        Recorder(serve=("0.0.0.0", 0))
+
+
+async def test_the_live_server_advertises_the_channels_and_streams_scans() -> None:
+    import io
+
+    import aiohttp
+
+    stdout = io.StringIO()
+    options = RunOptions(foxglove=("127.0.0.1", 0), speed=4.0, duration_s=8.0, stdout=stdout)
+    smoke = bundled_scenarios_dir() / "smoke.toml"
+    run = asyncio.ensure_future(run_loaded(load_scenario(smoke), smoke, options))
+    for _ in range(200):
+        if "ws://" in stdout.getvalue() or run.done():
+            break
+        await asyncio.sleep(0.05)
+    url = stdout.getvalue().split()[2]
+    assert url.startswith("ws://127.0.0.1:")
+    topics: dict[str, int] = {}
+    binary = 0
+    async with aiohttp.ClientSession() as session:
+        async with session.ws_connect(url, protocols=("foxglove.sdk.v1",
+                                                      "foxglove.websocket.v1")) as ws:
+            async for message in ws:
+                if message.type == aiohttp.WSMsgType.TEXT:
+                    data = json.loads(message.data)
+                    if data.get("op") == "advertise":
+                        topics.update({c["topic"]: c["id"] for c in data["channels"]})
+                        if "/scan" in topics and not binary:
+                            await ws.send_json({"op": "subscribe", "subscriptions": [
+                                {"id": 1, "channelId": topics["/scan"]}]})
+                elif message.type == aiohttp.WSMsgType.BINARY:
+                    binary += 1
+                    if binary >= 3:
+                        break
+    await run
+    assert {"/tf", "/scan", "/belief", "/particles", "/events"} <= set(topics)
+    assert binary >= 3
