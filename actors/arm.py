@@ -74,6 +74,8 @@ from robocog.arm.grid_store import ArmGridRefused, ArmGridStore, LoadedArmGrid, 
 from robocog.geometry import Array, Mat4, invert_transform, make_transform, rot_axis
 from robocog.arm.kinematics import ARM_JOINTS, ArmKinematics, IKResult, pose_error
 from robocog.scenario import Scenario
+from robocog.arm.calibration import CalibratingServo, CalibrationEstimate
+from robocog.arm.ik_policy import ik_near
 from robocog.arm.servo import ServoConfig, VisualServo
 from robocog.perception.tag_depth import refine_with_depth
 from robocog.perception.tags import BLACK_FRACTION, HAND_TAG_ID, detect_tags
@@ -84,8 +86,6 @@ CAMERA_FRAME = "camera_optical_frame"
 BASE_FRAME = "base_link"
 HEAD_JOINTS = ("head_pan_joint", "head_tilt_joint")
 IMAGE_WAIT_S = 0.5  # re-request a camera image not delivered within this (sim seconds)
-IK_SPREAD_RAD = (0.15, 0.4)
-MAX_IK_JUMP_RAD = 1.0  # a servo correction never moves a joint further than this (rad)  # spreads of the restarts seeded around the current configuration
 
 
 @dataclass(frozen=True)
@@ -132,7 +132,7 @@ class _Reach:
     goal_q: Array | None = None  # encoder targets of the current motion's end
     ik_q: Array | None = None  # the IK solution last sent
     correction: Mat4 | None = None
-    servo: VisualServo | None = None
+    servo: VisualServo | CalibratingServo | None = None
     target_markers: int = 0  # target markers the servo's target was seen with
     request_s: float | None = None
     settle_start_s: float = 0.0
@@ -197,7 +197,9 @@ class ArmActor(Actor):
             tol_rad=self.spec.servo.tol_rad,
             max_iterations=self.spec.servo.max_iterations,
             gain=self.spec.servo.gain,
+            update=self.spec.servo.update,
         )
+        self._calibration: CalibrationEstimate | None = None  # learned, when learning is on
         self.grasp_T_tag = grasp_T_hand_tag(self.urdf_path)
         self.tag_T_grasp = invert_transform(self.grasp_T_tag)
         self.target_T_markers = target_T_markers(self.urdf_path)
@@ -311,6 +313,7 @@ class ArmActor(Actor):
     def _on_event(self, ctx: ActorContext, event: Event) -> None:
         if event.type == "arm_forget":
             self._learned_q.clear()
+            self._calibration = None
             if self.grid is not None and self.grid.corrections:
                 self.grid.corrections.clear()
                 self._dirty = True
@@ -503,7 +506,10 @@ class ArmActor(Actor):
             within = errors[0] <= self.servo_config.tol_m and errors[1] <= self.servo_config.tol_rad
             self._finish(ctx, within, "open loop" if within else "open loop: not within tolerance")
             return
-        result = reach.servo.update(seen_hand, commanded=commanded)
+        if isinstance(reach.servo, CalibratingServo):
+            result = reach.servo.update(seen_hand, reach.ik_q)
+        else:
+            result = reach.servo.update(seen_hand, commanded=commanded)
         reach.iterations += 1
         reach.last_seen = (result.trans_err, result.rot_err)
         if reach.iterations == 1 and not peeked:
@@ -544,6 +550,18 @@ class ArmActor(Actor):
         if target is None:
             self.counters["target_not_seen"] += 1
             target = reach.target
+        if self.servo_config.update == "model":
+            # the calibration estimate carries over: only the target changes
+            if isinstance(reach.servo, CalibratingServo):
+                reach.servo.retarget(target)
+                return
+            prior = self._calibration if reach.correction is not None or reach.learn else None
+            reach.servo = CalibratingServo(self.kin, self.servo_config, prior)
+            assert reach.ik_q is not None and self.grid is not None
+            cell = self.grid.nearest_cell(target[:3, 3])
+            seeds = list(self.grid.cell_configs(cell)) if cell is not None else []
+            reach.servo.start(target, reach.ik_q, seeds)
+            return
         correction = reach.correction if reach.servo is None else reach.servo.correction
         left = max(1, self.servo_config.max_iterations - reach.iterations)
         reach.servo = VisualServo(replace(self.servo_config, max_iterations=left))
@@ -581,7 +599,10 @@ class ArmActor(Actor):
     def _servo_motion(self, ctx: ActorContext, reach: _Reach, q: Array, k: Mat4) -> None:
         """Send the servo's next IK target: solved near the current configuration."""
         assert reach.ik_q is not None and reach.goal_q is not None
-        solution = self._ik_near(k, reach.ik_q)
+        seed = reach.ik_q
+        if isinstance(reach.servo, CalibratingServo) and reach.servo.next_q is not None:
+            seed = reach.servo.next_q  # k is its nominal FK: IK from there returns it
+        solution = self._ik_near(k, seed)
         if solution is None:
             self._finish(ctx, False, "no collision-free IK solution for the corrected target")
             return
@@ -617,43 +638,8 @@ class ArmActor(Actor):
         return np.vstack([q, solution.q]), solution
 
     def _ik_near(self, target: Mat4, q_seed: Array, *, anywhere: bool = False) -> IKResult | None:
-        """Collision-free IK for ``target`` near ``q_seed``, or None if every answer collides.
-
-        From ``q_seed`` first; on a miss, from restarts seeded around it (and, when
-        ``anywhere``, from random ones). The arm is redundant and its calibration error is
-        another on another IK branch, where the servo would start over: so the answer is the
-        success that moves no joint more than MAX_IK_JUMP_RAD, else the best near miss
-        (flagged by ``success``; the servo measures against what was sent), and only when
-        nothing is near, the answer that moves least. ``anywhere`` (a new reach) takes the
-        first success.
-        """
-        kin = self.kin
-        result = kin.ik(target, q_init=q_seed, random_restarts=0, collision_free=True)
-        if result.success:
-            return result
-        rng = np.random.default_rng(0)
-        tries = [result]
-        for spread in IK_SPREAD_RAD:
-            for _ in range(4):
-                seed = kin.clip(q_seed + rng.normal(0.0, spread, kin.n_joints))
-                tries.append(kin.ik(target, q_init=seed, random_restarts=0, collision_free=True))
-        if anywhere:
-            tries.append(kin.ik(target, random_restarts=10, collision_free=True, rng=rng))
-        free = [r for r in tries if not kin.in_collision(r.q)]
-        successes = [r for r in free if r.success]
-        if anywhere and successes:
-            return successes[0]
-
-        def jump(r: IKResult) -> float:
-            return float(np.max(np.abs(r.q - q_seed)))
-
-        near = [r for r in successes if jump(r) <= MAX_IK_JUMP_RAD]
-        if near:
-            return min(near, key=jump)
-        near_misses = [r for r in free if jump(r) <= MAX_IK_JUMP_RAD]
-        if near_misses:
-            return min(near_misses, key=_score)
-        return min(successes or free, key=jump) if free else None
+        """Collision-free IK for ``target`` near ``q_seed`` (:func:`robocog.arm.ik_policy.ik_near`)."""
+        return ik_near(self.kin, target, q_seed, anywhere=anywhere)
 
     # --- output -----------------------------------------------------------------------------
 
@@ -716,6 +702,8 @@ class ArmActor(Actor):
         learned = False
         if success and reach.learn and reach.servo is not None and self.grid is not None:
             cell = self.grid.nearest_cell(reach.target[:3, 3])
+            if isinstance(reach.servo, CalibratingServo):
+                self._calibration = reach.servo.estimate
             if cell is not None:
                 self.grid.remember_correction(cell, reach.servo.correction)
                 if reach.ik_q is not None:
@@ -774,7 +762,3 @@ class ArmActor(Actor):
             ),
             "grid_load_s": round(self.grid_load_s, 3),
         }
-
-
-def _score(result: IKResult) -> float:
-    return result.pos_err + 0.1 * result.rot_err

@@ -313,13 +313,17 @@ class ArmGridSpec(Strict):
 class ArmServoSpec(Strict):
     """The visual servo (paper 2.6): stop when the hand *as seen* is within ``tol_m`` metres
     and ``tol_rad`` radians of the target, or give up after ``max_iterations`` measurements
-    or ``timeout_s`` sim seconds per reach. ``gain`` in (0, 1] (1: the paper's update)."""
+    or ``timeout_s`` sim seconds per reach. ``gain`` in (0, 1] (1: the paper's update).
+    ``update``: ``"model"`` estimates the arm's encoder offsets and joint-origin displacements
+    from the measurements (:mod:`robocog.arm.calibration`); ``"broyden"`` and ``"constant"``
+    correct the hand pose by a secant or a constant error model (:mod:`robocog.arm.servo`)."""
 
     tol_m: Positive = 0.005
     tol_rad: Positive = 0.1
     max_iterations: Annotated[int, Field(ge=1, le=100)] = 15
     gain: Annotated[float, Field(gt=0.0, le=1.0)] = 1.0
     timeout_s: Positive = 30.0
+    update: Literal["model", "broyden", "constant"] = "model"
 
 
 class ArmSpec(Strict):

@@ -35,6 +35,19 @@ need about the same number of iterations (which one is ahead changes with the se
 default is the one the learned correction fits.
 A gain below 1 averages measurement noise over iterations at the price of more of them.
 
+The secant update (``update="broyden"``, the default). The error is not constant: it changes
+with the configuration, so where the IK solution moves quickly with the target the
+constant-error loop contracts to a centimetre and then grows again. The loop therefore also
+learns how the error changes with the target sent. In the tool frame at ``t``, with
+``x = log(t^-1 k)`` the target sent and ``e = log(k^-1 v)`` the error measured there (both
+6-vectors, translation in metres, rotation scaled by :data:`ROTATION_LENGTH_M`), it keeps a
+first-order model ``e(x) = e_i + A (x - x_i)`` and sends the ``x`` that cancels it, from
+``exp(x) exp(e(x)) = 1`` to first order: ``(1 + A) x = A x_i - e_i``. ``A`` starts at zero (the
+constant-error model: the first correction is the paper's) and after each measurement takes
+Broyden's rank-one update ``A += (de - A dx) dx^T / dx^T dx`` along the step just made, when
+that step is large enough for the difference of two measurements to exceed their noise.
+A model that would amplify a step (``|A| >= MAX_SENSITIVITY``) is scaled back.
+
 When IK cannot reach ``k`` exactly (a joint limit), the actor passes what it did send
 (``commanded``, the nominal FK of the IK solution) to :meth:`VisualServo.update`; the error is
 then measured against that pose, so an IK miss is not read as arm error (no wind-up).
@@ -48,21 +61,28 @@ from typing import Literal
 import numpy as np
 import pinocchio as pin
 
-from robocog.geometry import Mat4, invert_transform
 from robocog.arm.kinematics import pose_error
+from robocog.geometry import Mat4, invert_transform
+
+ROTATION_LENGTH_M = 0.1  # a radian of hand rotation weighs like this many metres in the secant
+MIN_SECANT_STEP = 0.002  # a step (scaled 6-vector norm) below this does not update the model
+MAX_SENSITIVITY = 0.8  # the secant model's largest singular value is kept below this
+_SCALE = np.array([1.0, 1.0, 1.0, ROTATION_LENGTH_M, ROTATION_LENGTH_M, ROTATION_LENGTH_M])
 
 
 @dataclass(frozen=True)
 class ServoConfig:
     """Stop when the seen hand is within ``tol_m`` metres and ``tol_rad`` radians of the target;
     give up after ``max_iterations`` measurements. ``gain`` in (0, 1]; ``error_frame`` "tool"
-    (``v = k E``) or "base" (``v = E k``), see the module docstring."""
+    (``v = k E``) or "base" (``v = E k``); ``update`` "broyden" (the secant model of how the
+    error changes, tool frame only) or "constant"; see the module docstring."""
 
     tol_m: float = 0.005
     tol_rad: float = 0.1
     max_iterations: int = 15
     gain: float = 1.0
     error_frame: Literal["tool", "base"] = "tool"
+    update: Literal["broyden", "constant", "model"] = "broyden"
 
     def __post_init__(self) -> None:
         if not 0.0 < self.gain <= 1.0:
@@ -72,6 +92,11 @@ class ServoConfig:
         if self.error_frame not in ("tool", "base"):
             raise ValueError(
                 f"ServoConfig.error_frame must be 'tool' or 'base', got {self.error_frame!r}"
+            )
+        if self.update not in ("broyden", "constant", "model"):
+            raise ValueError(
+                "ServoConfig.update must be 'broyden', 'constant' or 'model', got "
+                f"{self.update!r}"
             )
 
 
@@ -100,6 +125,8 @@ class VisualServo:
         self._target: Mat4 | None = None
         self._k: Mat4 | None = None
         self._error = pin.SE3.Identity()  # Ê, in the configured frame convention
+        self._sensitivity = np.zeros((6, 6))  # A of the secant model (scaled coordinates)
+        self._last: tuple[np.ndarray, np.ndarray] | None = None  # (x, e) of the last measurement
         self.iteration = 0
         self.done = False
         self.success = False
@@ -137,6 +164,8 @@ class VisualServo:
             self._error = pin.SE3(invert_transform(c))
         else:
             self._error = pin.SE3(t @ invert_transform(c) @ invert_transform(t))
+        self._sensitivity = np.zeros((6, 6))
+        self._last = None
         self.iteration = 0
         self.done = False
         self.success = False
@@ -166,7 +195,9 @@ class VisualServo:
             return ServoStep(True, False, None, trans_err, rot_err, self.iteration)
         sent = self._k if commanded is None else _checked(commanded, "commanded hand pose")
         k, t = pin.SE3(sent), pin.SE3(self._target)
-        if self.config.error_frame == "tool":
+        if self.config.error_frame == "tool" and self.config.update == "broyden":
+            next_k = self._secant_step(k, t, pin.SE3(v))
+        elif self.config.error_frame == "tool":
             measured_error = k.actInv(pin.SE3(v))  # k^-1 v
             step = self._error.actInv(measured_error)  # Ê^-1 E
             self._error = self._error * pin.exp6(self.config.gain * pin.log6(step))
@@ -178,6 +209,26 @@ class VisualServo:
             next_k = self._error.inverse() * t
         self._k = next_k.homogeneous
         return ServoStep(False, False, self._k.copy(), trans_err, rot_err, self.iteration)
+
+    def _secant_step(self, k: pin.SE3, t: pin.SE3, v: pin.SE3) -> pin.SE3:
+        """The next IK target of the secant loop (module docstring): ``x`` sent, ``e`` seen."""
+        x = pin.log6(t.actInv(k)).vector * _SCALE  # t^-1 k
+        e = pin.log6(k.actInv(v)).vector * _SCALE  # k^-1 v
+        if self._last is not None:
+            dx, de = x - self._last[0], e - self._last[1]
+            norm = float(dx @ dx)
+            if norm > MIN_SECANT_STEP**2:
+                a = self._sensitivity + np.outer(de - self._sensitivity @ dx, dx) / norm
+                largest = float(np.linalg.norm(a, 2))
+                if largest > MAX_SENSITIVITY:
+                    a *= MAX_SENSITIVITY / largest
+                self._sensitivity = a
+        self._last = (x, e)
+        a = self._sensitivity
+        x_next = np.linalg.solve(np.eye(6) + a, a @ x - e)
+        step = x_next - x
+        x_next = x + self.config.gain * step
+        return t * pin.exp6(pin.Motion(x_next / _SCALE))
 
 
 def _checked(transform: Mat4, what: str) -> Mat4:
