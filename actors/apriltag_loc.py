@@ -32,7 +32,7 @@ import numpy as np
 from actors.runtime import Actor, ActorContext
 from robocog.perception.aprilloc import AprilLocConfig, TagMap, estimate_base_pose
 from robocog.messages import CameraImage, PoseEstimate, frozen_array
-from robocog.scenario import Scenario
+from robocog.scenario import Knowledge
 from robocog.perception.tags import detect_tags
 
 
@@ -40,13 +40,14 @@ class AprilLocActor(Actor):
     name = "apriltag_loc"
     priority = 40
     writes = ("apriltag/*",)
+    reads = ("camera/image", "node/*", "tf/*")
 
-    def __init__(self, scenario: Scenario, align_hz: Iterable[float] = ()):
+    def __init__(self, scenario: Knowledge, align_hz: Iterable[float] = ()):
         spec = scenario.apriltag_loc
         self.spec = spec
         self.rate_hz = scenario.sim.driver_hz
         self.tick_hz = scenario.sim.physics_hz
-        self.tag_map = TagMap.from_specs(scenario.world.tags)
+        self.tag_map = TagMap.from_specs(scenario.tags)
         self.config = AprilLocConfig(
             max_distance_m=spec.max_distance_m,
             min_tag_pixels=spec.min_tag_pixels,

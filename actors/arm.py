@@ -73,7 +73,7 @@ from robocog.arm.grid import ArmGrid, ArmGridMissing, ArmPlanningError
 from robocog.arm.grid_store import ArmGridRefused, ArmGridStore, LoadedArmGrid, grid_config
 from robocog.geometry import Array, Mat4, invert_transform, make_transform, rot_axis
 from robocog.arm.kinematics import ARM_JOINTS, ArmKinematics, IKResult, pose_error
-from robocog.scenario import Scenario
+from robocog.scenario import Knowledge
 from robocog.arm.servo import ServoConfig, VisualServo
 from robocog.perception.tag_depth import refine_with_depth
 from robocog.perception.tags import BLACK_FRACTION, HAND_TAG_ID, detect_tags
@@ -176,10 +176,11 @@ class ArmActor(Actor):
     name = "arm"
     priority = 32  # after the task (10) that posts targets and the controller, before the head
     writes = ("cmd/joints/arm", "arm/*")
+    reads = ("joints/state", "head/status", "camera/image", "node/*", "tf/*")
 
     def __init__(
         self,
-        scenario: Scenario,
+        scenario: Knowledge,
         urdf_path: str | Path,
         data_dir: str | Path,
         *,

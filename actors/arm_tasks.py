@@ -43,6 +43,7 @@ from robocog.arm.experiment import (
 from robocog.geometry import Mat4
 from robocog.scenario import (
     ArmExperimentTask,
+    Knowledge,
     ReachTask,
     Scenario,
 )
@@ -167,7 +168,7 @@ class ArmExperimentRunner:
 
     kind = "arm_experiment"
 
-    def __init__(self, task: ArmExperimentTask, scenario: Scenario):
+    def __init__(self, task: ArmExperimentTask, scenario: Knowledge):
         self.task = task
         self.targets = sample_targets(
             max(task.trials, task.learning_targets),
@@ -263,7 +264,7 @@ class ArmExperimentRunner:
         return None
 
 
-def make_arm_runner(task: Any, scenario: Scenario) -> ReachRunner | ArmExperimentRunner | None:
+def make_arm_runner(task: Any, scenario: Knowledge) -> ReachRunner | ArmExperimentRunner | None:
     """The runner for a ``reach`` or ``arm_experiment`` task; None for other kinds."""
     if isinstance(task, ReachTask):
         return ReachRunner(task)
@@ -272,7 +273,7 @@ def make_arm_runner(task: Any, scenario: Scenario) -> ReachRunner | ArmExperimen
     return None
 
 
-def needs_arm(scenario: Scenario) -> bool:
+def needs_arm(scenario: Knowledge | Scenario) -> bool:
     return any(isinstance(task, (ReachTask, ArmExperimentTask)) for task in scenario.tasks)
 
 
@@ -307,7 +308,7 @@ class ArmRecorderActor(Actor):
     name = "arm_recorder"
     priority = 95
     rate_hz = 1.0
-    reads = ("truth/*",)
+    reads = ("truth/hand", "truth/target")
     writes = ("arm_eval/*",)
 
     def __init__(self) -> None:
@@ -399,7 +400,7 @@ class ArmActors:
 
 
 def arm_actors(
-    scenario: Scenario, urdf_path: Path, data_dir: Path, *, serve: bool = False
+    scenario: Knowledge, urdf_path: Path, data_dir: Path, *, serve: bool = False
 ) -> ArmActors:
     """The arm, head and recorder actors, when the run needs them.
 

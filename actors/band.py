@@ -35,7 +35,7 @@ from actors.runtime import Actor, ActorContext
 from robocog.navigation.band import BandConfig, BandState, ElasticBand
 from robocog.localization.cgr import wall_faces
 from robocog.geometry import Array, Points2, point_segment_distance
-from robocog.scenario import Scenario
+from robocog.scenario import Knowledge
 
 UNMODELED_M = 0.12  # a laser return this far from every map face is something the map lacks
 SCAN_MAX_AGE_S = 0.5  # an older scan is not used
@@ -47,8 +47,9 @@ class BandActor(Actor):
     name = "band"
     priority = 25  # after the localizer, before the planner (which answers path_blocked)
     writes = ("band/*",)
+    reads = ("belief/pose", "laser/scan", "path/points", "path/id", "node/*", "tf/*")
 
-    def __init__(self, scenario: Scenario):
+    def __init__(self, scenario: Knowledge):
         spec = scenario.band
         self.spec = spec
         self.rate_hz = spec.rate_hz

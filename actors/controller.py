@@ -42,7 +42,7 @@ from robocog.navigation.controller import ControllerConfig, PathController, fron
 from robocog.geometry import apply_transform, point_segment_distance, pose2_to_matrix
 from robocog.messages import Scan, Twist
 from robocog.navigation.route import RouteProgress
-from robocog.scenario import Scenario
+from robocog.scenario import Knowledge
 
 BAND_FRESH_S = 1.0  # band nodes older than this (sim seconds) are not followed
 SCAN_FRESH_S = 0.5  # without a scan this recent, the way ahead counts as blocked
@@ -75,8 +75,18 @@ class ControllerActor(Actor):
     priority = 30
     rate_hz = 20.0
     writes = ("cmd/base", "controller/*")
+    reads = (
+        "belief/pose",
+        "belief/status",
+        "laser/scan",
+        "band/nodes",
+        "task/route",
+        "task/teleop",
+        "attr/map/*",
+        "node/*", "tf/*",
+    )
 
-    def __init__(self, scenario: Scenario | None = None) -> None:
+    def __init__(self, scenario: Knowledge | None = None) -> None:
         robot = scenario.robot if scenario is not None else None
         base = ControllerConfig()
         if robot is not None:

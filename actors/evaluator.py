@@ -20,18 +20,18 @@ from actors.runtime import Actor, ActorContext
 from robocog.geometry import compose2
 from robocog.messages import Twist
 from robocog.report import RunMetrics
-from robocog.scenario import Scenario
+from robocog.scenario import Knowledge, World
 
 
 class EvaluatorActor(Actor):
     name = "evaluator"
     priority = 90
-    reads = ("truth/*",)
+    reads = ("truth/*", "belief/pose", "odom/pose", "apriltag/estimate", "cmd/base", "band/length")
     writes = ("eval/summary",)
 
-    def __init__(self, scenario: Scenario, trace: IO[str] | None = None):
-        self.rate_hz = scenario.sim.evaluator_hz
-        self.start = np.asarray(scenario.robot.start, dtype=float)
+    def __init__(self, knowledge: Knowledge, world: World, trace: IO[str] | None = None):
+        self.rate_hz = knowledge.sim.evaluator_hz
+        self.start = np.asarray(world.start, dtype=float)
         self.metrics = RunMetrics()
         self.trace = trace
         self._events: Any = None

@@ -64,6 +64,7 @@ class HeadActor(Actor):
     name = "head"
     priority = 35  # after the arm (32), so a new point is taken up in the same instant
     writes = ("cmd/joints/head", "head/*")
+    reads = ("arm/state",)
 
     def __init__(self, urdf_path: str | Path, rate_hz: float = 20.0):
         self.model = parse_urdf(urdf_path)

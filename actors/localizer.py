@@ -53,7 +53,7 @@ from robocog.localization.fusion import (
     propagate,
 )
 from robocog.messages import PoseEstimate, Scan, frozen_array
-from robocog.scenario import Scenario
+from robocog.scenario import Knowledge
 
 GATE_CHI2 = 16.3  # 3 DOF, 99.9 %: a tracking belief refuses a CGR estimate farther than this
 GATE_REFUSALS = 10  # ... unless CGR insists this many updates in a row
@@ -64,12 +64,13 @@ class LocalizerActor(Actor):
     name = "localizer"
     priority = 20
     writes = ("belief/*", "tf/base_link", "localizer/*")
+    reads = ("odom/pose", "laser/scan", "attr/map/*", "node/*", "tf/*")
 
-    def __init__(self, scenario: Scenario):
+    def __init__(self, scenario: Knowledge):
         spec = scenario.localization
         self.spec = spec
         self.rate_hz = spec.rate_hz or 2.0 * scenario.robot.laser.rate_hz
-        self.initial = np.asarray(scenario.robot.initial_belief, dtype=float)
+        self.initial = np.asarray(scenario.robot.belief, dtype=float)
         self.initial_cov = np.diag(np.square(np.maximum(spec.initial_std, 1e-4)))
         noise = scenario.robot.odometry_noise
         self.odometry_model = OdometryModel(

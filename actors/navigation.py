@@ -1,4 +1,4 @@
-"""Task runners that drive the base through the planner: ``navigate`` and ``tour`` (DESIGN §6).
+"""Task runners that drive the base through the planner: ``navigate`` and ``tour``.
 
 Both talk to the planner only through events, exactly as the web page does: a runner posts a
 ``goal`` event ``{x, y}`` and waits for the planner's answer about it (``goal_reached``,
@@ -34,7 +34,7 @@ from actors.runtime import ActorContext
 from blackboard import Event
 from robocog.geometry import Array, point_segment_distance
 from robocog.navigation.roadmap_store import default_data_dir
-from robocog.scenario import NavigateTask, Scenario, TourTask
+from robocog.scenario import Knowledge, NavigateTask, TourTask
 
 GOAL_ANSWERS = ("goal_reached", "goal_refused", "goal_unreachable", "goal_aborted")
 FREESPACE = "freespace_base"
@@ -292,7 +292,7 @@ def navigation_report(planner: Any, band: Any) -> dict[str, Any]:
 
 
 def navigation_actors(
-    scenario: Scenario, data_dir: str | Path | None, *, serve_goals: bool = False
+    scenario: Knowledge, data_dir: str | Path | None, *, serve_goals: bool = False
 ) -> tuple[PlannerActor | None, BandActor | None]:
     """The planner and band actors, when the run needs them.
 

@@ -55,7 +55,7 @@ from robocog.navigation.planner import (
 )
 from robocog.navigation.roadmap_store import RoadmapRefused, RoadmapStore
 from robocog.navigation.rrt import RRTBudget
-from robocog.scenario import Scenario
+from robocog.scenario import Knowledge
 
 FREESPACE_NODE = "freespace_base"
 GOAL_EVENTS = ("goal", "goal_cancel", "path_blocked")
@@ -63,7 +63,7 @@ TRAIL_STEP_M = 0.1  # a belief position is recorded once the robot moved this fa
 GOAL_OCCUPIED_S = 8.0  # an unmapped obstacle on the goal this long makes it unreachable
 
 
-def planning_collision(scenario: Scenario) -> MapCollision:
+def planning_collision(scenario: Knowledge) -> MapCollision:
     """The disc robot against the map as the planner sees it.
 
     Map segments are wall centre lines, so the robot radius grows by half the wall
@@ -103,8 +103,9 @@ class PlannerActor(Actor):
     name = "planner"
     priority = 27  # after the band (which posts path_blocked), before the controller
     writes = ("path/*", "planner/*", "goal/current")
+    reads = ("belief/pose", "node/freespace_base")
 
-    def __init__(self, scenario: Scenario, data_dir: str | Path):
+    def __init__(self, scenario: Knowledge, data_dir: str | Path):
         self.spec = scenario.planner
         self.rate_hz = self.spec.rate_hz
         self.collision = planning_collision(scenario)

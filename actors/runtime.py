@@ -30,14 +30,14 @@ import asyncio
 import inspect
 import time
 import zlib
-from collections.abc import Awaitable, Callable, Iterable, Sequence
+from collections.abc import Awaitable, Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 import structlog
 
-from blackboard import Blackboard, Client
+from blackboard import AccessError, Blackboard, Client
 
 log = structlog.get_logger("robocog.runtime")
 
@@ -47,46 +47,96 @@ def actor_rng(seed: int, name: str) -> np.random.Generator:
     return np.random.default_rng([seed, zlib.crc32(name.encode())])
 
 
+READ_TRUTH = "read_truth"  # the named capability to read ``truth/`` keys (evaluation only)
+RESTRICTED_PREFIX = "truth/"
+
+
 @dataclass
 class StopRequest:
     success: bool
     reason: str
+    source: str = "runtime"
+
+
+class StopSwitch:
+    """The one thing actors may do to the run itself: ask it to end after this instant."""
+
+    __slots__ = ("request",)
+
+    def __init__(self) -> None:
+        self.request: StopRequest | None = None
+
+    def pull(self, success: bool, reason: str, source: str) -> None:
+        if self.request is None:
+            log.info("stop_requested", success=success, reason=reason, source=source)
+            self.request = StopRequest(success, reason, source)
+
+
+class ClockView:
+    """Read-only sim time of a SimClock (actors cannot advance or pace it)."""
+
+    __slots__ = ("_clock",)
+
+    def __init__(self, clock: SimClock) -> None:
+        self._clock = clock
+
+    @property
+    def now(self) -> float:
+        return self._clock.now
 
 
 class ActorContext:
-    """What an actor's hooks receive: its blackboard client, sim time, RNG and log."""
+    """What an actor's hooks receive, and nothing else: its blackboard client (built from the
+    actor's declared ``reads``/``writes``), sim time, an RNG, a logger, and a stop request.
 
-    def __init__(self, runtime: Runtime, actor: Actor, client: Client, rng: np.random.Generator):
-        self._runtime = runtime
-        self.actor = actor
+    There is no handle on the runtime, on other actors or on the raw store: the client is
+    the only way to the blackboard, and it checks every read and write.
+    """
+
+    __slots__ = ("_clock", "_stop", "bb", "dt", "log", "name", "rng", "ticks_elapsed")
+
+    def __init__(
+        self,
+        name: str,
+        client: Client,
+        rng: np.random.Generator,
+        clock: ClockView,
+        stop: StopSwitch,
+    ):
+        self.name = name
         self.bb = client
         self.rng = rng
-        self.log = structlog.get_logger(f"robocog.{actor.name}").bind(actor=actor.name)
+        self.log = structlog.get_logger(f"robocog.{name}").bind(actor=name)
         self.dt = 0.0  # sim seconds since this actor's previous step
+        self.ticks_elapsed = 0  # clock ticks (physics periods) since this actor's previous step
+        self._clock = clock
+        self._stop = stop
 
     @property
     def now(self) -> float:
         """Sim time, seconds."""
-        return self._runtime.now
-
-    @property
-    def ticks_elapsed(self) -> int:
-        """Clock ticks (physics periods) since this actor's previous step."""
-        return self._runtime._elapsed_ticks[self.actor.name]
+        return self._clock.now
 
     def request_stop(self, success: bool, reason: str) -> None:
         """Ask the runtime to end the run after the current instant."""
-        self._runtime.request_stop(success, reason, source=self.actor.name)
+        self._stop.pull(success, reason, self.name)
 
 
 class Actor:
-    """Base class: set ``name``, ``rate_hz``, ``priority``, and the keys it writes and reads."""
+    """Base class: set ``name``, ``rate_hz``, and the keys it reads and writes.
+
+    ``reads`` and ``writes`` are class-level data: exact keys or ``"prefix/*"`` patterns.
+    The runtime builds the actor's blackboard client from them; a read or write of anything
+    else raises. Reading ``truth/...`` additionally needs the run to grant the actor
+    ``READ_TRUTH`` (only the evaluator and recorders are granted it). The step order
+    within one instant comes from the actor's ``stage`` (see ``robocog.keys``).
+    """
 
     name: str = "actor"
     rate_hz: float = 10.0
     priority: int = 50  # lower steps first within one instant
     writes: Sequence[str] = ()
-    reads: Sequence[str] = ()  # restricted keys (truth/...) this actor may read
+    reads: Sequence[str] = ()
 
     def setup(self, ctx: ActorContext) -> None | Awaitable[None]:
         return None
@@ -206,6 +256,7 @@ class Runtime:
         stats_period_s: float = 1.0,
         progress: Callable[[Runtime], None] | None = None,
         progress_period_s: float = 1.0,
+        grants: Mapping[str, Iterable[str]] | None = None,
     ):
         self.bb = bb
         self.clock = clock
@@ -216,9 +267,10 @@ class Runtime:
         self._progress = progress
         self._progress_period_s = progress_period_s
         self._client = bb.client("runtime", writes=("stats/actors", "runtime/*"))
-        self._stop: StopRequest | None = None
+        self._switch = StopSwitch()
+        self._clock_view = ClockView(clock)
+        self._grants = {name: frozenset(caps) for name, caps in (grants or {}).items()}
         self._crashed = False
-        self._elapsed_ticks: dict[str, int] = {}
         self.paused = False
         self._slots: list[_Slot] = []
         names: set[str] = set()
@@ -226,25 +278,38 @@ class Runtime:
             if actor.name in names:
                 raise ValueError(f"two actors are named {actor.name!r}")
             names.add(actor.name)
-            client = bb.client(actor.name, writes=actor.writes, reads=actor.reads)
-            ctx = ActorContext(self, actor, client, actor_rng(seed, actor.name))
+            client = self._client_for(actor)
+            ctx = ActorContext(
+                actor.name, client, actor_rng(seed, actor.name), self._clock_view, self._switch
+            )
             self._slots.append(_Slot(actor, ctx, clock.period_ticks(actor.rate_hz)))
-            self._elapsed_ticks[actor.name] = 0
+
+    def _client_for(self, actor: Actor) -> Client:
+        """The actor's client from its class-level declarations; truth needs a grant."""
+        reads = tuple(actor.reads)
+        restricted = [p for p in reads if p.startswith(RESTRICTED_PREFIX) or
+                      RESTRICTED_PREFIX.startswith(p.removesuffix("*"))]
+        if restricted and READ_TRUTH not in self._grants.get(actor.name, frozenset()):
+            raise AccessError(
+                f"actor {actor.name!r} declares reads of {restricted} but the run does not "
+                f"grant it {READ_TRUTH!r} (only evaluation actors are)"
+            )
+        return self.bb.client(actor.name, writes=actor.writes, reads=reads)
 
     @property
     def now(self) -> float:
         return self.clock.now
 
-    def actor(self, name: str) -> Actor:
-        for slot in self._slots:
-            if slot.actor.name == name:
-                return slot.actor
-        raise KeyError(name)
+    @property
+    def _stop(self) -> StopRequest | None:
+        return self._switch.request
+
+    def actor_names(self) -> list[str]:
+        """The actors in step order."""
+        return [slot.actor.name for slot in self._slots]
 
     def request_stop(self, success: bool, reason: str, source: str = "runtime") -> None:
-        if self._stop is None:
-            log.info("stop_requested", success=success, reason=reason, source=source)
-            self._stop = StopRequest(success, reason)
+        self._switch.pull(success, reason, source)
 
     def stats(self) -> dict[str, dict[str, Any]]:
         return {
@@ -318,10 +383,8 @@ class Runtime:
                     if slot.needs_setup:
                         await _call(actor.setup, ctx)
                         slot.needs_setup = False
-                    self._elapsed_ticks[actor.name] = (
-                        tick - slot.last_tick if slot.last_tick is not None else 0
-                    )
-                    ctx.dt = self._elapsed_ticks[actor.name] / self.clock.tick_hz
+                    ctx.ticks_elapsed = tick - slot.last_tick if slot.last_tick is not None else 0
+                    ctx.dt = ctx.ticks_elapsed / self.clock.tick_hz
                     started = time.perf_counter()
                     await _call(actor.step, ctx)
                     self._record(slot, tick, time.perf_counter() - started)

@@ -19,7 +19,7 @@ from actors.controller import RouteRequest
 from actors.navigation import make_navigation_runner
 from actors.runtime import Actor, ActorContext
 from robocog.messages import Twist, frozen_array
-from robocog.scenario import DriveTask, IdleTask, RouteTask, Scenario
+from robocog.scenario import DriveTask, IdleTask, Knowledge, RouteTask
 
 
 @dataclass(frozen=True)
@@ -143,7 +143,7 @@ class RouteRunner:
         return f"{self._progress:.1f}/{self.task.length_m():.1f} m"
 
 
-def make_runner(task: Any, scenario: Scenario, index: int = 0) -> TaskRunner:
+def make_runner(task: Any, scenario: Knowledge, index: int = 0) -> TaskRunner:
     if isinstance(task, DriveTask):
         return DriveRunner(task)
     if isinstance(task, IdleTask):
@@ -164,8 +164,16 @@ class TaskActor(Actor):
     priority = 10
     rate_hz = 20.0
     writes = ("task/status", "task/outcomes", "task/teleop", "task/route")
+    reads = (
+        "controller/status",
+        "planner/status",
+        "belief/pose",
+        "arm/state",
+        "attr/freespace_base/*",
+        "attr/map/*",
+    )
 
-    def __init__(self, scenario: Scenario):
+    def __init__(self, scenario: Knowledge):
         self.runners = [
             make_runner(task, scenario, index) for index, task in enumerate(scenario.tasks)
         ]

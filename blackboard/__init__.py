@@ -1,7 +1,8 @@
-"""The versioned InnerModel store shared by every actor (DESIGN.md §3).
+"""The versioned InnerModel store shared by every actor.
 
-``Blackboard`` is the raw store (runtime, evaluator, web); actors hold a ``Client`` from
-``Blackboard.client(name, writes=..., reads=...)``. See ``store`` for the semantics of
+``Blackboard`` is the raw store (the runtime and the web server); actors hold a ``Client``
+from ``Blackboard.client(name, writes=..., reads=...)`` that checks every read and write
+against those declarations. See ``store`` for the semantics of
 versions, snapshots and waiting, ``innermodel`` for frames and transforms, ``events`` for
 the event bus and ``access`` for ownership and restricted reads.
 """

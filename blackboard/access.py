@@ -22,7 +22,7 @@ class OwnershipError(Exception):
 
 
 class AccessError(Exception):
-    """A read of a restricted key (``truth/...``) that the client did not declare."""
+    """A read of a key the client did not declare (always so for restricted ``truth/...``)."""
 
 
 def as_patterns(patterns: str | Iterable[str]) -> tuple[str, ...]:
@@ -43,6 +43,14 @@ def prefix_of(pattern: str) -> str | None:
 def matches(pattern: str, key: str) -> bool:
     prefix = prefix_of(pattern)
     return key == pattern if prefix is None else key.startswith(prefix)
+
+
+def covers(declared: str, requested: str) -> bool:
+    """Whether every key matching ``requested`` matches ``declared``."""
+    prefix_d, prefix_r = prefix_of(declared), prefix_of(requested)
+    if prefix_r is None:
+        return matches(declared, requested)
+    return prefix_d is not None and prefix_r.startswith(prefix_d)
 
 
 def overlaps(a: str, b: str) -> bool:
@@ -98,6 +106,15 @@ class AccessRegistry:
         if self.owner_of(key) == name:
             return True
         return any(name in names and matches(p, key) for p, names in self._readers.items())
+
+    def may_read_pattern(self, name: str, pattern: str) -> bool:
+        """Whether ``name`` may read every key matching ``pattern`` (declared or owned)."""
+        return self.owns_pattern(name, pattern) or any(
+            name in names and covers(p, pattern) for p, names in self._readers.items()
+        )
+
+    def owns_pattern(self, name: str, pattern: str) -> bool:
+        return any(o == name and covers(p, pattern) for p, o in self._writers.items())
 
     def as_map(self) -> dict[str, dict[str, list[str]]]:
         return {

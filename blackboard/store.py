@@ -36,7 +36,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from blackboard.access import AccessError, AccessRegistry, as_patterns, prefix_of
+from blackboard.access import AccessError, AccessRegistry, as_patterns, covers, matches, prefix_of
 from blackboard.events import Callback, Event, EventBus, EventQueue
 from blackboard.innermodel import (
     IDENTITY,
@@ -99,6 +99,12 @@ class _View:
     def _note_read(self, key: str) -> None:
         """Hook for client-bound snapshots, which check and record reads."""
 
+    def _note_pattern(self, pattern: str) -> None:
+        """Hook for client-bound snapshots: a read of every key matching ``pattern``."""
+
+    def _note_route(self, target: str, source: str) -> None:
+        """Hook for client-bound snapshots: a transform reads both nodes and the edges between."""
+
     def get(self, key: str, default: Any = _MISSING) -> Any:
         """The key's value; ``default`` if absent, or KeyError if no default is given."""
         self._note_read(key)
@@ -114,13 +120,16 @@ class _View:
         return self._entries[key]
 
     def has(self, key: str) -> bool:
+        self._note_read(key)
         return key in self._entries
 
     def keys(self, prefix: str = "") -> list[str]:
+        self._note_pattern(prefix + "*")
         return [key for key in self._entries if key.startswith(prefix)]
 
     def key_version(self, key: str) -> int:
         """Version of the key's last change; 0 if never written."""
+        self._note_read(key)
         entry = self._entries.get(key)
         return 0 if entry is None else entry.version
 
@@ -135,6 +144,7 @@ class _View:
         for name in (target, source):
             if node_key(name) not in self._entries:
                 raise UnknownNodeError(name)
+        self._note_route(target, source)
         target_T_source = self._tree.transform(self._entries, target, source)
         return target_T_source if points is None else map_points(target_T_source, points)
 
@@ -161,6 +171,36 @@ class Snapshot(_View):
     def _note_read(self, key: str) -> None:
         if self._client is not None:
             self._client._note_read(key)
+
+    def _note_pattern(self, pattern: str) -> None:
+        if self._client is not None:
+            self._client._note_pattern(pattern)
+
+    def _note_route(self, target: str, source: str) -> None:
+        if self._client is not None:
+            self._client._note_route(target, source)
+
+    def node(self, name: str) -> NodeView:
+        """The node as it was at this snapshot's version (checked like ``Client.node``)."""
+        if self._client is not None:
+            self._client._note_node(name)
+        prefix = attr_prefix(name)
+        attributes = {k[len(prefix) :]: e for k, e in self._entries.items() if k.startswith(prefix)}
+        info = self._entries.get(node_key(name))
+        if info is None:
+            raise UnknownNodeError(name)
+        tf_entry = self._entries[tf_key(name)]
+        every = [info, tf_entry, *attributes.values()]
+        return NodeView(
+            name=name,
+            type=info.value.type,
+            parent=info.value.parent,
+            children=self._tree.children(name),
+            parent_T_node=tf_entry.value,
+            attributes=MappingProxyType({a: e.value for a, e in attributes.items()}),
+            version=max(e.version for e in every),
+            stamp=max(e.stamp for e in every),
+        )
 
 
 @dataclasses.dataclass(eq=False, slots=True)
@@ -214,18 +254,28 @@ class Blackboard(_View):
         return self._version
 
     def client(
-        self, name: str, *, writes: str | Iterable[str] = (), reads: str | Iterable[str] = ()
+        self,
+        name: str,
+        *,
+        writes: str | Iterable[str] = (),
+        reads: str | Iterable[str] | None = None,
     ) -> Client:
-        """A handle for actor ``name`` that may write ``writes`` and read restricted ``reads``.
+        """A handle for actor ``name`` that may write ``writes`` and read ``reads``.
 
+        ``reads`` as patterns: exactly those keys (plus its own writes) may be read, anything
+        else raises AccessError; ``None``: every unrestricted key (tools and unit tests).
+        Restricted keys (``truth/...``) are readable only when declared either way.
         Raises OwnershipError if a write pattern overlaps one declared by another name.
         Declaring again under the same name (an actor restarted) is allowed.
         """
         if not name or name == STORE:
             raise ValueError(f"bad client name {name!r}")
         self._access.declare_writes(name, writes)
-        self._access.declare_reads(name, reads)
-        return Client(self, name)
+        if reads is None:
+            return Client(self, name, None)
+        patterns = as_patterns(reads)
+        self._access.declare_reads(name, patterns)
+        return Client(self, name, patterns)
 
     def access_map(self) -> dict[str, dict[str, list[str]]]:
         """``{"writers": {pattern: [owner]}, "readers": {pattern: [clients]}}`` as declared."""
@@ -476,18 +526,34 @@ def _prepare(key: str, value: Any) -> Any:
 class Client:
     """What an actor holds: the blackboard seen through its declared access.
 
-    Writes are checked against the client's write declarations (OwnershipError), reads of
-    restricted keys against its read declarations (AccessError). Every read is remembered
-    for ``readers_of``; reads of restricted keys also go into the activity stream.
+    Writes are checked against the client's write declarations (OwnershipError). Reads are
+    checked on every path (``get``, ``entry``, ``has``, ``key_version``, ``transform``,
+    ``node``, ``changed``, and the same on a ``snapshot()``): restricted keys (``truth/...``)
+    need a read declaration in the registry; a client made with ``reads`` given as patterns
+    (the runtime builds every actor's client that way) may read only those patterns and the
+    keys it writes itself, and anything else raises AccessError. ``reads=None`` (tools and
+    unit tests) may read every unrestricted key. Every read is remembered for
+    ``readers_of``; reads of restricted keys also go into the activity stream.
     """
 
-    __slots__ = ("_board", "_read_keys", "_readable", "_restricted", "_writable", "name")
+    __slots__ = (
+        "_board",
+        "_patterns",
+        "_read_keys",
+        "_readable",
+        "_restricted",
+        "_writable",
+        "name",
+    )
 
-    def __init__(self, board: Blackboard, name: str) -> None:
+    def __init__(
+        self, board: Blackboard, name: str, reads: tuple[str, ...] | None = None
+    ) -> None:
         self.name = name
         self._board = board
         self._writable: set[str] = set()  # keys already checked: permissions only grow
         self._readable: set[str] = set()
+        self._patterns = reads  # None: every unrestricted key
         self._read_keys = board._reads.setdefault(name, set())
         self._restricted = board._restricted
 
@@ -502,12 +568,63 @@ class Client:
     def version(self) -> int:
         return self._board.version
 
+    @property
+    def declared_reads(self) -> tuple[str, ...] | None:
+        return self._patterns
+
     # -- reading ----------------------------------------------------------------------
 
     def _note_read(self, key: str) -> None:
-        if key.startswith(self._restricted):
-            self._board._restricted_read(self, key)
+        if key not in self._readable:
+            if key.startswith(self._restricted):
+                self._board._restricted_read(self, key)
+            elif self._patterns is not None and not self._may_read(key):
+                raise AccessError(
+                    f"{self.name!r} read {key!r}, which it does not declare "
+                    f"(reads = {list(self._patterns)})"
+                )
+            self._readable.add(key)
+        elif key.startswith(self._restricted):
+            self._board._activity.append((self._board.now, self.name, "read", key))
         self._read_keys.add(key)
+
+    def _may_read(self, key: str) -> bool:
+        assert self._patterns is not None
+        return any(matches(p, key) for p in self._patterns) or (
+            self._board._access.owner_of(key) == self.name
+        )
+
+    def _note_pattern(self, pattern: str) -> None:
+        """A read of every key matching ``pattern``: it must be covered by one declaration."""
+        prefix = prefix_of(pattern)
+        if prefix is None:
+            self._note_read(pattern)
+            return
+        if pattern not in self._readable:
+            restricted = any(r.startswith(prefix) or prefix.startswith(r) for r in self._restricted)
+            if restricted and not self._board._access.may_read_pattern(self.name, pattern):
+                raise AccessError(f"{self.name!r} read restricted keys {pattern!r} without declaring them")
+            if self._patterns is not None and not (
+                any(covers(p, pattern) for p in self._patterns)
+                or self._board._access.owns_pattern(self.name, pattern)
+            ):
+                raise AccessError(
+                    f"{self.name!r} read {pattern!r}, which it does not declare "
+                    f"(reads = {list(self._patterns)})"
+                )
+            self._readable.add(pattern)
+        self._read_keys.add(pattern)
+
+    def _note_route(self, target: str, source: str) -> None:
+        self._note_read(node_key(target))
+        self._note_read(node_key(source))
+        for key in self._board._tree._route(target, source).keys:
+            self._note_read(key)
+
+    def _note_node(self, name: str) -> None:
+        self._note_read(node_key(name))
+        self._note_read(tf_key(name))
+        self._note_pattern(attr_prefix(name) + "*")
 
     def get(self, key: str, default: Any = _MISSING) -> Any:
         self._note_read(key)
@@ -518,9 +635,11 @@ class Client:
         return self._board.entry(key)
 
     def has(self, key: str) -> bool:
+        self._note_read(key)
         return self._board.has(key)
 
     def key_version(self, key: str) -> int:
+        self._note_read(key)
         return self._board.key_version(key)
 
     def snapshot(self) -> Snapshot:
@@ -530,14 +649,24 @@ class Client:
     def transform(
         self, target: str, source: str, points: ArrayLike | None = None
     ) -> NDArray[np.float64]:
+        """As ``Blackboard.transform``; reads both nodes and every edge between them."""
+        for name in (target, source):
+            if name not in self._board._tree:
+                raise UnknownNodeError(name)
+        self._note_route(target, source)
         return self._board.transform(target, source, points)
 
     def node(self, name: str) -> NodeView:
+        """As ``Blackboard.node``; reads the node, its transform and its attributes."""
+        self._note_node(name)
         return self._board.node(name)
 
     async def changed(
         self, keys: str | Iterable[str], since: int, timeout: float | None = None
     ) -> int:
+        """As ``Blackboard.changed``; every watched key or pattern must be declared."""
+        for pattern in as_patterns(keys):
+            self._note_pattern(pattern)
         return await self._board.changed(keys, since, timeout)
 
     # -- writing ----------------------------------------------------------------------

@@ -22,7 +22,7 @@ from actors.controller import ControllerActor
 from actors.evaluator import EvaluatorActor
 from actors.localizer import LocalizerActor
 from actors.navigation import navigation_actors, navigation_report
-from actors.runtime import Actor, Runtime, SimClock
+from actors.runtime import READ_TRUTH, Actor, Runtime, SimClock
 from sim.driver import SimActor
 from actors.task import TaskActor
 from blackboard import Blackboard
@@ -48,6 +48,7 @@ class RunOptions:
     token: str | None = None  # bearer token for control requests
     data_dir: Path | None = None  # where roadmaps live; None: the user's data directory
     trials: int | None = None  # arm_experiment: trials per level (--trials), for short runs
+    grants: dict[str, set[str]] = field(default_factory=dict)  # capabilities of extra actors
 
 
 @dataclass
@@ -80,47 +81,52 @@ async def run_loaded(scenario: Scenario, path: Path, options: RunOptions) -> Run
         scenario = scenario.model_copy(update={"seed": seed})
     if options.trials is not None:
         scenario = with_trials(scenario, options.trials)
+    knowledge, world = scenario.split()
     bb = Blackboard()
     frames = load_robot_frames(resolve_asset(path, scenario.robot.urdf))
-    build_innermodel(bb, scenario, frames)
+    build_innermodel(bb, knowledge, frames)
     async with contextlib.AsyncExitStack() as stack:
         trace: IO[str] | None = None
         if options.trace_path is not None:
             trace = stack.enter_context(open(options.trace_path, "w", encoding="utf-8"))
+        # the simulator is given the whole scenario; the evaluator the world it judges by
         sim = SimActor(scenario, path, frames, gui=options.gui)
         stack.callback(sim.close)
-        task = TaskActor(scenario)
-        evaluator = EvaluatorActor(scenario, trace)
-        localizer = LocalizerActor(scenario)
+        evaluator = EvaluatorActor(knowledge, world, trace)
+        # every algorithm actor is built from the knowledge only
+        task = TaskActor(knowledge)
+        localizer = LocalizerActor(knowledge)
         actors: list[Actor] = [
             sim,
             localizer,
-            ControllerActor(scenario),
+            ControllerActor(knowledge),
             task,
             evaluator,
             *options.extra_actors,
         ]
         apriltag: AprilLocActor | None = None
-        if scenario.world.tags and scenario.apriltag_loc.enabled:
-            apriltag = AprilLocActor(scenario, align_hz=[localizer.rate_hz])
+        if knowledge.tags and knowledge.apriltag_loc.enabled:
+            apriltag = AprilLocActor(knowledge, align_hz=[localizer.rate_hz])
             actors.append(apriltag)
         planner, band = navigation_actors(
-            scenario, options.data_dir, serve_goals=options.http is not None
+            knowledge, options.data_dir, serve_goals=options.http is not None
         )
         actors.extend(actor for actor in (planner, band) if actor is not None)
         arm = arm_actors(
-            scenario,
+            knowledge,
             frames.urdf_path,
             options.data_dir or default_data_dir(),
             serve=options.http is not None,
         )
         actors.extend(arm.actors)
+        evaluation = [evaluator, *([arm.recorder] if arm.recorder is not None else [])]
         runtime = Runtime(
             bb,
             actors,
             SimClock(scenario.sim.physics_hz, options.speed),
             seed=seed,
             progress=options.progress,
+            grants={**{a.name: {READ_TRUTH} for a in evaluation}, **options.grants},
         )
         if options.http is not None:
             from web.server import serve

@@ -121,7 +121,7 @@ def record_drive(scenario_path: Path, seconds: float) -> dict[str, np.ndarray]:
     faces, ``stamps`` (T,) s. The recorder reads ground truth: a benchmark may, an actor may not.
     """
     from robocog.app import RunOptions, run_scenario
-    from actors.runtime import Actor, ActorContext
+    from actors.runtime import READ_TRUTH, Actor, ActorContext
     from robocog.localization.cgr import wall_faces
     from robocog.geometry import matrix_to_pose2
 
@@ -131,7 +131,7 @@ def record_drive(scenario_path: Path, seconds: float) -> dict[str, np.ndarray]:
     class Recorder(Actor):
         name = "bench_recorder"
         priority = 5  # right after the driver: scan, odometry and truth of the same instant
-        reads = ("truth/*",)
+        reads = ("truth/pose", "laser/scan", "odom/pose", "attr/map/*", "node/*", "tf/*")
 
         def __init__(self, rate_hz: float) -> None:
             self.rate_hz = rate_hz
@@ -159,7 +159,11 @@ def record_drive(scenario_path: Path, seconds: float) -> dict[str, np.ndarray]:
     from robocog.scenario import load_scenario
 
     driver_hz = load_scenario(scenario_path).sim.driver_hz
-    options = RunOptions(duration_s=seconds, extra_actors=[Recorder(driver_hz)])
+    options = RunOptions(
+        duration_s=seconds,
+        extra_actors=[Recorder(driver_hz)],
+        grants={Recorder.name: {READ_TRUTH}},  # it records the truth for the replay
+    )
     asyncio.run(run_scenario(scenario_path, options))
     return {
         **meta,

@@ -19,7 +19,7 @@ import numpy as np
 from blackboard import Blackboard
 from robocog.geometry import make_transform, pose2_to_matrix, rot_axis
 from robocog.messages import frozen_array
-from robocog.scenario import Scenario
+from robocog.scenario import Knowledge
 from robocog.urdf import robot_frames
 
 ROOT = "world"
@@ -68,7 +68,7 @@ def joint_node_transforms(
     return result
 
 
-def build_innermodel(bb: Blackboard, scenario: Scenario, frames: RobotFrames) -> None:
+def build_innermodel(bb: Blackboard, scenario: Knowledge, frames: RobotFrames) -> None:
     """Add the map, the robot at its initial belief and its URDF frames to ``bb``."""
     bb.add_node(
         "map",
@@ -86,7 +86,7 @@ def build_innermodel(bb: Blackboard, scenario: Scenario, frames: RobotFrames) ->
         BASE,
         "Robot",
         ROOT,
-        pose2_to_matrix(np.asarray(scenario.robot.initial_belief)),
+        pose2_to_matrix(np.asarray(scenario.robot.belief)),
         {"radius": scenario.robot.radius, "urdf": str(frames.urdf_path)},
         writer="localizer",
     )

@@ -1,4 +1,4 @@
-"""Run metrics and the JSON report (DESIGN §7).
+"""Run metrics and the JSON report.
 
 :class:`RunMetrics` accumulates what the evaluator measures tick by tick; :func:`build_report`
 turns it, the runtime's result and the task outcomes into the report dictionary. Fields that

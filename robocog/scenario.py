@@ -1,16 +1,42 @@
 """Scenario files: TOML validated by pydantic, with errors a person can act on.
 
-A scenario says what the robot knows (the map), what is really there (the world: map walls
-plus unmodeled boxes and people), where the robot starts, and what it must do (tasks).
+A scenario file says what the robot knows (the map), what is really there (the world: map
+walls plus unmodeled boxes and people), where the robot starts, and what it must do (tasks).
 Every model forbids unknown keys, so a typo is an error and not a silently ignored key.
 :func:`load_scenario` turns any failure into a :class:`ScenarioError` whose one-line message
 names the file, the key and what was expected; the CLI prints that line, no traceback.
+
+**Knowledge and world.** The file keeps one TOML shape, but the parsed :class:`Scenario` is
+used through two views (``Scenario.split()``):
+
+* :class:`Knowledge` -- what a deployed robot is given: the map (walls and furniture), the
+  robot's description and limits, its sensors, the initial belief, the task list, every
+  algorithm parameter (localization, planner, band, arm servo and grid, AprilLoc) and the
+  surveyed tag map. Algorithm actors (localizer, controller, planner, band, task runners,
+  arm, head, AprilLoc) are constructed from this only.
+* :class:`World` -- what only the simulator and the evaluator may know: unmodeled boxes,
+  people, the true start, the arm's injected errors (level, backlash, calibration seed), and
+  the placements of the tags as they really hang.
+
+Where a new field goes: a field a real robot would be told (a parameter, a map layer, a task)
+goes into the spec models below *and* into :class:`Knowledge` (or one of its parts); a field
+that describes how the simulated world differs from what the robot is told (objects and
+where they lie, faults to inject, people, errors) goes into the ``[world]`` section (or the
+sim-only keys of a section, like ``arm.level``) and into :class:`World` only. ``Knowledge``
+and ``World`` are strict models built field by field in :meth:`Scenario.split`, so a field
+that is added to a spec but to neither view is visible to no actor (a test checks that every
+spec field lands in exactly one view, see ``tests/test_scenario.py``).
+
+An omitted ``robot.belief`` is not the truth: it becomes the start plus an error drawn from
+``localization.initial_std`` (what a person clicking "here is the robot" gives), seeded by
+the scenario's seed, so the same scenario gives the same belief.
 """
 
 from __future__ import annotations
 
 import math
 import tomllib
+import zlib
 from pathlib import Path
 from typing import Annotated, Any, Literal, get_args
 
@@ -108,7 +134,7 @@ class LaserSpec(Strict):
 class RobotSpec(Strict):
     urdf: str = "robots/ursus.urdf"  # relative to the scenarios folder, or absolute
     start: PlanarPose
-    belief: PlanarPose | None = None  # initial estimate; defaults to start
+    belief: PlanarPose | None = None  # initial estimate; default: start + a seeded error
     radius: Positive = 0.3  # footprint radius used for planning and the start check
     max_speed: Positive = 0.6  # m/s
     max_turn: Positive = 1.2  # rad/s
@@ -116,10 +142,6 @@ class RobotSpec(Strict):
     max_angular_accel: Positive = 3.0  # rad/s^2
     odometry_noise: OdometryNoise = OdometryNoise()
     laser: LaserSpec = LaserSpec()
-
-    @property
-    def initial_belief(self) -> tuple[float, float, float]:
-        return self.belief if self.belief is not None else self.start
 
 
 class SimSpec(Strict):
@@ -178,7 +200,7 @@ class RouteTask(Strict):
 
 
 class LocalizationSpec(Strict):
-    """The localizer: CGR on the map's wall faces, fused with odometry (DESIGN §5).
+    """The localizer: CGR on the map's wall faces, fused with odometry.
 
     ``initial_std`` is how uncertain the initial belief is (x, y metres, yaw radians): the
     particles are seeded from it, and the belief counts as converged only once the laser
@@ -458,6 +480,17 @@ class Scenario(Strict):
     arm: ArmSpec = ArmSpec()
     tasks: list[Task] = Field(min_length=1)
 
+    def knowledge(self) -> Knowledge:
+        """What the robot is given (see the module docstring)."""
+        return knowledge_of(self)
+
+    def truth(self) -> World:
+        """What only the simulator and the evaluator know (see the module docstring)."""
+        return world_of(self)
+
+    def split(self) -> tuple[Knowledge, World]:
+        return knowledge_of(self), world_of(self)
+
     @model_validator(mode="after")
     def _route_speed_within_robot_limit(self) -> Scenario:
         for index, task in enumerate(self.tasks):
@@ -483,6 +516,135 @@ class Scenario(Strict):
                 f"obstacle; expected at least {limit:.3f} m (robot radius + half a wall)"
             )
         return self
+
+
+# ---- the two views: what the robot knows, what the world is -------------------------------
+
+
+class RobotKnowledge(Strict):
+    """The robot as it is told about itself: description, limits, sensors, initial belief."""
+
+    urdf: str
+    belief: PlanarPose  # the initial estimate [x, y, yaw], world frame (never the truth)
+    radius: Positive
+    max_speed: Positive
+    max_turn: Positive
+    max_accel: Positive
+    max_angular_accel: Positive
+    odometry_noise: OdometryNoise
+    laser: LaserSpec
+
+
+class ArmKnowledge(Strict):
+    """The arm and head parameters, without the errors injected into the simulated arm."""
+
+    enabled: bool | None
+    rate_hz: Positive
+    head_rate_hz: Positive
+    max_joint_speed: Positive
+    learn: bool
+    settle_rad: Positive
+    settle_velocity: Positive
+    settle_timeout_s: Positive
+    camera_width: int
+    camera_height: int
+    camera_fov_deg: float
+    grid: ArmGridSpec
+    servo: ArmServoSpec
+
+
+class Knowledge(Strict):
+    """Everything a deployed robot is given; algorithm actors are built from this only."""
+
+    name: str
+    seed: int
+    duration_s: Positive
+    map: MapSpec
+    tags: list[TagSpec]  # the surveyed tag map
+    robot: RobotKnowledge
+    sim: SimSpec  # the rates: physics tick, driver (commands, odometry), evaluator
+    localization: LocalizationSpec
+    apriltag_loc: AprilLocSpec
+    planner: PlannerSpec
+    band: BandSpec
+    arm: ArmKnowledge
+    tasks: list[Task]
+
+
+class ArmErrors(Strict):
+    """The calibration errors injected into the simulated arm (see :class:`ArmSpec`)."""
+
+    level: int
+    backlash_rad: float
+    calibration_seed: int  # resolved: the scenario's seed when the file gives none
+
+
+class World(Strict):
+    """What only the simulator and the evaluator know; never given to an algorithm actor.
+
+    New world fields (object placements, faults) go here, built in :meth:`Scenario.split`.
+    """
+
+    start: PlanarPose  # the true start [x, y, yaw], world frame
+    boxes: list[BoxSpec]
+    people: list[PersonSpec]
+    tags: list[TagSpec]  # where the tags really hang
+    arm: ArmErrors
+    expect: ExpectSpec  # the bounds the evaluator judges by
+
+
+ARM_WORLD_FIELDS = ("level", "backlash_rad", "calibration_seed")
+ROBOT_WORLD_FIELDS = ("start",)
+
+
+def _fields(model: BaseModel, names: Any) -> dict[str, Any]:
+    return {name: getattr(model, name) for name in names}
+
+
+def initial_belief(scenario: Scenario) -> tuple[float, float, float]:
+    """``robot.belief``, or the start plus a seeded draw from ``localization.initial_std``."""
+    if scenario.robot.belief is not None:
+        return tuple(float(v) for v in scenario.robot.belief)  # type: ignore[return-value]
+    rng = np.random.default_rng([scenario.seed, zlib.crc32(b"initial_belief")])
+    error = rng.normal(0.0, 1.0, 3) * np.asarray(scenario.localization.initial_std, dtype=float)
+    x, y, yaw = (np.asarray(scenario.robot.start, dtype=float) + error).tolist()
+    return (x, y, math.atan2(math.sin(yaw), math.cos(yaw)))
+
+
+def knowledge_of(scenario: Scenario) -> Knowledge:
+    robot = scenario.robot
+    arm = scenario.arm
+    return Knowledge(
+        name=scenario.name,
+        seed=scenario.seed,
+        duration_s=scenario.duration_s,
+        map=scenario.map,
+        tags=list(scenario.world.tags),
+        robot=RobotKnowledge(
+            belief=initial_belief(scenario),
+            **_fields(robot, (n for n in RobotKnowledge.model_fields if n != "belief")),
+        ),
+        sim=scenario.sim,
+        localization=scenario.localization,
+        apriltag_loc=scenario.apriltag_loc,
+        planner=scenario.planner,
+        band=scenario.band,
+        arm=ArmKnowledge(**_fields(arm, ArmKnowledge.model_fields)),
+        tasks=list(scenario.tasks),
+    )
+
+
+def world_of(scenario: Scenario) -> World:
+    arm = scenario.arm
+    seed = arm.calibration_seed if arm.calibration_seed is not None else scenario.seed
+    return World(
+        start=scenario.robot.start,
+        boxes=list(scenario.world.boxes),
+        people=list(scenario.world.people),
+        tags=list(scenario.world.tags),
+        arm=ArmErrors(level=arm.level, backlash_rad=arm.backlash_rad, calibration_seed=seed),
+        expect=scenario.expect,
+    )
 
 
 def _task_kinds() -> frozenset[str]:

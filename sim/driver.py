@@ -38,6 +38,7 @@ from robocog.scenario import Scenario
 class SimActor(Actor):
     name = "sim"
     priority = 0
+    reads = ("cmd/base", "cmd/joints/*")
 
     def __init__(
         self,

@@ -114,6 +114,7 @@ class Scene(Actor):
 
 class Tap(Actor):
     name, priority, rate_hz = "tap", 95, 10.0
+    reads = ("cmd/base", "controller/*")
 
     def __init__(self) -> None:
         self.rows: list[tuple[float, Twist, str, dict[str, Any]]] = []
@@ -128,9 +129,9 @@ class Tap(Actor):
 async def run_controller(scene: Scene, seconds: float) -> Tap:
     scenario = corridor_scenario()
     bb = Blackboard()
-    build_innermodel(bb, scenario, load_robot_frames(bundled_scenarios_dir() / "robots/ursus.urdf"))
+    build_innermodel(bb, scenario.knowledge(), load_robot_frames(bundled_scenarios_dir() / "robots/ursus.urdf"))
     tap = Tap()
-    runtime = Runtime(bb, [scene, ControllerActor(scenario), tap], SimClock(240.0))
+    runtime = Runtime(bb, [scene, ControllerActor(scenario.knowledge()), tap], SimClock(240.0))
     await runtime.run(seconds)
     return tap
 
@@ -256,7 +257,7 @@ def test_the_apartment_doors_are_about_0_9_m() -> None:
 def test_the_offset_scenario_is_the_tour_apartment_with_a_wrong_belief() -> None:
     tour, offset = load_scenario(TOUR), load_scenario(OFFSET)
     assert offset.map == tour.map and offset.world == tour.world
-    start, belief = np.asarray(offset.robot.start), np.asarray(offset.robot.initial_belief)
+    start, belief = np.asarray(offset.robot.start), np.asarray(offset.knowledge().robot.belief)
     assert np.hypot(*(belief[:2] - start[:2])) == pytest.approx(0.5)
     assert belief[2] - start[2] == pytest.approx(0.3)
     assert offset.expect.max_convergence_s == 10.0
@@ -269,6 +270,7 @@ class Watch(Actor):
     """Records the command and the localizer's confidence (reads no ground truth)."""
 
     name, priority, rate_hz = "watch", 95, 10.0
+    reads = ("belief/status", "cmd/base")
 
     def __init__(self) -> None:
         self.rows: list[tuple[float, bool, Twist]] = []

@@ -247,7 +247,7 @@ def test_a_bad_arm_target_is_answered_not_crashed_on(tmp_path):
     answers: list[Any] = []
 
     class Poster:
-        name, rate_hz, priority, writes, reads = "poster", 2.0, 40, (), ()
+        name, rate_hz, priority, writes, reads = "poster", 2.0, 40, (), ("arm/state",)
         posted = False
 
         def setup(self, ctx: Any) -> None:
@@ -286,11 +286,11 @@ def test_a_corrupt_grid_file_stops_the_run_and_is_left_as_it_was(kin, tmp_path):
 
 
 def test_a_run_that_only_serves_the_web_page_loads_but_does_not_build_a_grid(tmp_path):
-    served = arm_actors(scenario(), URDF, tmp_path, serve=True)
+    served = arm_actors(scenario().knowledge(), URDF, tmp_path, serve=True)
     assert served.arm is not None and not served.arm.build_missing
-    with_task = arm_actors(scenario({}, [reach_task((0.55, -0.2, 0.9))]), URDF, tmp_path)
+    with_task = arm_actors(scenario({}, [reach_task((0.55, -0.2, 0.9))]).knowledge(), URDF, tmp_path)
     assert with_task.arm is not None and with_task.arm.build_missing
-    assert arm_actors(scenario(), URDF, tmp_path).arm is None  # nothing asks for the arm
+    assert arm_actors(scenario().knowledge(), URDF, tmp_path).arm is None  # nothing asks for the arm
 
 
 def test_the_armgrid_command_builds_and_saves_the_grid(tmp_path, capsys):

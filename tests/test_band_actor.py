@@ -33,9 +33,8 @@ def corridor(**band: Any) -> Scenario:
 class FakeRuntime:
     def __init__(self) -> None:
         self.now = 0.0
-        self._elapsed_ticks: dict[str, int] = {}
 
-    def request_stop(self, success: bool, reason: str, source: str = "") -> None:
+    def pull(self, success: bool, reason: str, source: str = "") -> None:
         raise AssertionError("the band never stops the run")
 
 
@@ -45,10 +44,10 @@ class Harness:
     def __init__(self, scenario: Scenario | None = None) -> None:
         self.bb = Blackboard()
         self.runtime = FakeRuntime()
-        self.actor = BandActor(scenario or corridor())
+        self.actor = BandActor((scenario or corridor()).knowledge())
         client = self.bb.client("band", writes=self.actor.writes)
-        runtime: Any = self.runtime  # a stand-in for Runtime
-        self.ctx = ActorContext(runtime, self.actor, client, np.random.default_rng(0))
+        runtime: Any = self.runtime  # stands in for the clock view and the stop switch
+        self.ctx = ActorContext(self.actor.name, client, np.random.default_rng(0), runtime, runtime)
         self.bb.add_node("base_link", NodeType.ROBOT, None, np.eye(4), writer="localizer")
         self.bb.add_node(
             "laser_link",

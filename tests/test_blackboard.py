@@ -5,6 +5,7 @@ from __future__ import annotations
 import asyncio
 import json
 import logging
+from typing import Any
 
 import numpy as np
 import pytest
@@ -331,13 +332,75 @@ def test_a_refused_read_does_not_count_as_a_read(bb: Blackboard, sim: Client) ->
 
 def test_activity_records_writes_and_restricted_reads(bb: Blackboard, sim: Client) -> None:
     sim.set("truth/pose", (1.0, 2.0, 0.0))
-    evaluator = bb.client("evaluator", reads=["truth/*"])
+    evaluator = bb.client("evaluator", reads=["truth/*", "odom/*"])
     evaluator.get("truth/pose")
     evaluator.get("odom/x", None)
     assert bb.activity()[-2:] == [
         (10.0, "sim", "write", "truth/pose"),
         (10.0, "evaluator", "read", "truth/pose"),
     ]
+
+
+# -- declared reads: every read path is checked ---------------------------------------
+
+
+def _declared_board() -> tuple[Blackboard, Client]:
+    board = Blackboard()
+    writer = board.client("sim", writes=["laser/*", "odom/*", "truth/*", "tf/*"])
+    writer.set("laser/scan", 1)
+    writer.set("odom/pose", 2)
+    writer.set("truth/pose", 3)
+    board.add_node("base", "Robot", None, writer="sim")
+    board.add_node("laser", "Laser", "base", writer="sim")
+    return board, board.client("localizer", writes=["belief/*"], reads=["laser/*"])
+
+
+@pytest.mark.parametrize(
+    "read",
+    [
+        lambda c: c.get("odom/pose"),
+        lambda c: c.entry("odom/pose"),
+        lambda c: c.has("odom/pose"),
+        lambda c: c.key_version("odom/pose"),
+        lambda c: c.transform("base", "laser"),
+        lambda c: c.node("laser"),
+        lambda c: c.snapshot().get("odom/pose"),
+        lambda c: c.snapshot().has("odom/pose"),
+        lambda c: c.snapshot().key_version("odom/pose"),
+        lambda c: c.snapshot().transform("base", "laser"),
+        lambda c: c.snapshot().keys("odom/"),
+        lambda c: c.snapshot().node("laser"),
+        lambda c: asyncio.run(c.changed(["odom/pose"], since=0, timeout=0.01)),
+        lambda c: asyncio.run(c.changed("odom/*", since=0, timeout=0.01)),
+        lambda c: c.get("truth/pose"),
+    ],
+    ids=[
+        "get", "entry", "has", "key_version", "transform", "node", "snapshot.get",
+        "snapshot.has", "snapshot.key_version", "snapshot.transform", "snapshot.keys",
+        "snapshot.node", "changed", "changed-prefix", "truth",
+    ],
+)
+def test_every_read_path_refuses_an_undeclared_key(read: Any) -> None:
+    board, localizer = _declared_board()
+    with pytest.raises(AccessError, match="localizer"):
+        read(localizer)
+    assert not (board.readers_of("odom/") | board.readers_of("truth/")) & {"localizer"}
+
+
+def test_declared_reads_and_own_writes_are_readable_and_recorded() -> None:
+    board, _ = _declared_board()
+    localizer = board.client(
+        "localizer", writes=["belief/*"], reads=["laser/*", "odom/pose", "node/*", "tf/*", "attr/*"]
+    )
+    localizer.set("belief/pose", 4)
+    assert localizer.get("belief/pose") == 4
+    assert localizer.get("laser/scan") == 1 and localizer.has("odom/pose")
+    assert localizer.transform("base", "laser").shape == (4, 4)
+    assert localizer.node("laser").parent == "base"
+    assert {"laser/scan", "odom/pose", "tf/laser", "node/base"} <= board._reads["localizer"]
+    assert board.readers_of("odom/") == {"localizer"}
+    with pytest.raises(AccessError, match="truth/pose"):
+        localizer.snapshot().get("truth/pose")
 
 
 def test_the_activity_stream_is_bounded() -> None:

@@ -18,7 +18,7 @@ def built() -> tuple:
     scenario = load_scenario(SMOKE)
     frames = load_robot_frames(resolve_asset(SMOKE, scenario.robot.urdf))
     bb = Blackboard()
-    build_innermodel(bb, scenario, frames)
+    build_innermodel(bb, scenario.knowledge(), frames)
     return bb, scenario, frames
 
 
@@ -33,7 +33,7 @@ def test_the_robots_sensors_and_joints_are_typed_nodes(built: tuple) -> None:
 
 def test_the_laser_sits_in_the_world_where_the_belief_puts_the_base(built: tuple) -> None:
     bb, scenario, _ = built
-    world_T_base = pose2_to_matrix(np.asarray(scenario.robot.initial_belief))
+    world_T_base = pose2_to_matrix(np.asarray(scenario.knowledge().robot.belief))
     expected = world_T_base @ np.array([0.22, 0.0, 0.20, 1.0])
     laser_origin = bb.transform("world", "laser_link", np.zeros((1, 3)))[0]
     np.testing.assert_allclose(laser_origin, expected[:3], atol=1e-9)

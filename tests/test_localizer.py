@@ -15,7 +15,7 @@ import pytest
 
 from actors.controller import ControllerActor
 from actors.localizer import LocalizerActor
-from actors.runtime import Actor, ActorContext, Runtime, SimClock
+from actors.runtime import READ_TRUTH, Actor, ActorContext, Runtime, SimClock
 from blackboard import AccessError, Blackboard
 from robocog.perception.aprilloc import AprilLocConfig, TagMap, estimate_base_pose, project, wall_tag_pose
 from robocog.localization.cgr import wall_faces
@@ -65,7 +65,7 @@ def room_scenario(
 
 def room_board(scenario: Scenario) -> Blackboard:
     bb = Blackboard()
-    build_innermodel(bb, scenario, load_robot_frames(bundled_scenarios_dir() / "robots/ursus.urdf"))
+    build_innermodel(bb, scenario.knowledge(), load_robot_frames(bundled_scenarios_dir() / "robots/ursus.urdf"))
     return bb
 
 
@@ -84,6 +84,7 @@ class FakeRobot(Actor):
     priority = 0
     rate_hz = 60.0
     writes = ("odom/pose", "laser/scan", "truth/*")
+    reads = ("cmd/base",)
 
     def __init__(
         self,
@@ -149,7 +150,7 @@ class Judge(Actor):
     name = "evaluator"
     priority = 90
     rate_hz = 10.0
-    reads = ("truth/*",)
+    reads = ("truth/*", "belief/*", "cmd/base")
 
     def __init__(self) -> None:
         self.rows: list[dict[str, Any]] = []
@@ -179,8 +180,8 @@ async def run_room(
     judge = Judge()
     events: list[str] = []
     bb.subscribe(None, lambda event: events.append(event.type))
-    actors = [robot, LocalizerActor(scenario), judge, *(extra or [])]
-    runtime = Runtime(bb, actors, SimClock(240.0), seed=3)
+    actors = [robot, LocalizerActor(scenario.knowledge()), judge, *(extra or [])]
+    runtime = Runtime(bb, actors, SimClock(240.0), seed=3, grants={"evaluator": {READ_TRUTH}})
     await runtime.run(seconds)
     return bb, judge, events
 
@@ -195,7 +196,10 @@ def circle(t: float) -> Twist:
 async def test_the_localizer_tracks_a_drive_to_within_a_centimetre() -> None:
     scenario = room_scenario()
     _, judge, events = await run_room(scenario, FakeRobot(scenario, circle), 20.0)
-    errors = judge.errors()
+    # the robot is told its start with an error of initial_std (never the truth): the
+    # first scans correct it, then the drive is tracked
+    assert judge.rows[0]["error_m"] > 0.01
+    errors = judge.errors(after=1.0)
     assert errors.mean() < 0.01 and errors.max() < 0.03
     assert np.mean([row["yaw_rad"] for row in judge.rows]) < 0.01
     assert judge.rows[-1]["status"]["state"] == TRACKING
@@ -254,7 +258,7 @@ async def test_the_controller_holds_the_base_still_until_the_localizer_is_confid
 
     robot = FakeRobot(scenario)  # follows cmd/base
     _, judge, _ = await run_room(
-        scenario, robot, 6.0, extra=[RouteGiver(), ControllerActor(scenario)]
+        scenario, robot, 6.0, extra=[RouteGiver(), ControllerActor(scenario.knowledge())]
     )
     unconfident = [row for row in judge.rows if not row["status"]["confident"]]
     assert unconfident, "the localizer needs some updates to become confident"

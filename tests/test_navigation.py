@@ -30,9 +30,8 @@ SCENARIOS = bundled_scenarios_dir()
 class FakeRuntime:
     def __init__(self) -> None:
         self.now = 0.0
-        self._elapsed_ticks: dict[str, int] = {}
 
-    def request_stop(self, success: bool, reason: str, source: str = "") -> None:
+    def pull(self, success: bool, reason: str, source: str = "") -> None:
         pass
 
 
@@ -44,8 +43,8 @@ class TaskHarness:
         self.runtime = FakeRuntime()
         actor: Any = type("TaskStub", (), {"name": "task"})()
         client = self.bb.client("task", writes=["task/*"])
-        runtime: Any = self.runtime  # a stand-in for Runtime
-        self.ctx = ActorContext(runtime, actor, client, np.random.default_rng(0))
+        runtime: Any = self.runtime  # stands in for the clock view and the stop switch
+        self.ctx = ActorContext(actor.name, client, np.random.default_rng(0), runtime, runtime)
         self.planner = self.bb.client("planner", writes=["planner/*"])
         self.localizer = self.bb.client("localizer", writes=["belief/*"])
         self.map = self.bb.client("world", writes=["map/*"])

@@ -49,9 +49,8 @@ class FakeRuntime:
     def __init__(self) -> None:
         self.now = 0.0
         self.stops: list[tuple[bool, str]] = []
-        self._elapsed_ticks: dict[str, int] = {}
 
-    def request_stop(self, success: bool, reason: str, source: str = "") -> None:
+    def pull(self, success: bool, reason: str, source: str = "") -> None:
         self.stops.append((success, reason))
 
 
@@ -62,10 +61,10 @@ class Harness:
         self.bb = Blackboard()
         self.runtime = FakeRuntime()
         self.scenario = scenario or two_rooms()
-        self.actor = PlannerActor(self.scenario, data_dir)
+        self.actor = PlannerActor(self.scenario.knowledge(), data_dir)
         client = self.bb.client("planner", writes=self.actor.writes)
-        runtime: Any = self.runtime  # a stand-in for Runtime
-        self.ctx = ActorContext(runtime, self.actor, client, np.random.default_rng(1))
+        runtime: Any = self.runtime  # stands in for the clock view and the stop switch
+        self.ctx = ActorContext(self.actor.name, client, np.random.default_rng(1), runtime, runtime)
         self.localizer = self.bb.client("localizer", writes=["belief/*"])
         self.web = self.bb.client("web")
         self.events: list[Event] = []

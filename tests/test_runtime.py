@@ -139,3 +139,63 @@ async def test_paced_mode_keeps_sim_time_with_wall_time() -> None:
 async def test_two_actors_with_the_same_name_are_refused() -> None:
     with pytest.raises(ValueError, match="named 'a'"):
         Runtime(Blackboard(), [Counter("a", 1.0), Counter("a", 2.0)], SimClock(240.0))
+
+
+# -- declared access and the context ---------------------------------------------------
+
+
+class Peeker(Actor):
+    """Reads one key each step; ``reads`` says whether it declared it."""
+
+    name, rate_hz = "peeker", 10.0
+
+    def __init__(self, key: str, reads: tuple[str, ...]) -> None:
+        self.key, self.reads = key, reads
+        self.seen: list[object] = []
+
+    def step(self, ctx: ActorContext) -> None:
+        self.seen.append(ctx.bb.get(self.key, None))
+
+
+async def test_an_actor_reading_an_undeclared_key_crashes_and_is_named() -> None:
+    writer = Counter("fast", 60.0)
+    peeker = Peeker("fast/count", reads=())
+    runtime, result = await run([writer, peeker], 5.0, max_restarts=1, backoff_s=0.01)
+    assert not result.success
+    assert "peeker" in result.reason and "AccessError" in result.reason
+    assert "fast/count" in result.reason
+    assert peeker.seen == []
+
+
+async def test_an_actor_reading_a_declared_key_reads_it() -> None:
+    peeker = Peeker("fast/count", reads=("fast/*",))
+    runtime, result = await run([Counter("fast", 60.0), peeker, StopAt(1.0)], 5.0)
+    assert result.success and peeker.seen[-1] is not None
+    assert runtime.bb.readers_of("fast/") == {"peeker"}
+
+
+def test_reading_truth_needs_the_named_capability_granted_by_the_run() -> None:
+    from actors.runtime import READ_TRUTH
+    from blackboard import AccessError
+
+    with pytest.raises(AccessError, match="read_truth"):
+        Runtime(Blackboard(), [Peeker("truth/pose", reads=("truth/pose",))], SimClock(240.0))
+    with pytest.raises(AccessError, match="read_truth"):  # a wildcard covers truth too
+        Runtime(Blackboard(), [Peeker("truth/pose", reads=("*",))], SimClock(240.0))
+    granted = Runtime(
+        Blackboard(), [Peeker("truth/pose", reads=("truth/pose",))], SimClock(240.0),
+        grants={"peeker": {READ_TRUTH}},
+    )
+    assert granted.actor_names() == ["peeker"]
+
+
+def test_the_context_holds_no_runtime_no_actors_and_no_raw_store() -> None:
+    peeker = Peeker("fast/count", reads=())
+    runtime = Runtime(Blackboard(), [peeker], SimClock(240.0))
+    ctx = runtime._slots[0].ctx
+    reachable = {name: getattr(ctx, name) for name in ActorContext.__slots__}
+    assert not any(isinstance(v, (Runtime, Blackboard, Actor)) for v in reachable.values())
+    assert not hasattr(ctx, "__dict__")  # nothing can be hung on it either
+    assert set(ActorContext.__slots__) == {
+        "_clock", "_stop", "bb", "dt", "log", "name", "rng", "ticks_elapsed"
+    }

@@ -6,6 +6,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from robocog.scenario import ScenarioError, bundled_scenarios_dir, load_scenario
@@ -42,9 +43,76 @@ def refusal(tmp_path: Path, text: str) -> str:
 
 def test_a_good_scenario_loads_with_defaults(tmp_path: Path) -> None:
     scenario = load_scenario(write(tmp_path, GOOD))
-    assert scenario.robot.initial_belief == (1.0, 1.0, 0.0)
+    assert scenario.robot.belief is None
     assert scenario.robot.laser.fov_deg == 270.0
     assert scenario.tasks[0].commands[0].vx == 0.2
+
+
+def test_an_omitted_belief_is_the_start_plus_a_seeded_error_not_the_truth(tmp_path: Path) -> None:
+    scenario = load_scenario(write(tmp_path, GOOD))
+    belief = np.asarray(scenario.knowledge().robot.belief)
+    start = np.asarray(scenario.robot.start)
+    error = belief - start
+    assert np.any(error != 0.0), "the robot must not be told the true start"
+    std = np.asarray(scenario.localization.initial_std)
+    assert np.all(np.abs(error) < 4.0 * std)  # a draw of the stated uncertainty
+    assert scenario.knowledge().robot.belief == scenario.knowledge().robot.belief
+    other = scenario.model_copy(update={"seed": scenario.seed + 1})
+    assert other.knowledge().robot.belief != scenario.knowledge().robot.belief
+
+
+def test_a_given_belief_is_passed_on_unchanged(tmp_path: Path) -> None:
+    text = GOOD.replace("start = [1.0, 1.0, 0.0]", "start = [1.0, 1.0, 0.0]\nbelief = [1.2, 0.9, 0.1]")
+    assert load_scenario(write(tmp_path, text)).knowledge().robot.belief == (1.2, 0.9, 0.1)
+
+
+def _leaves(model: type, prefix: str = "") -> set[str]:
+    """Dotted names of a pydantic model's fields, nested spec models expanded."""
+    from pydantic import BaseModel
+
+    names: set[str] = set()
+    for name, info in model.model_fields.items():
+        kind = info.annotation
+        if isinstance(kind, type) and issubclass(kind, BaseModel) and name != "expect":
+            names |= _leaves(kind, f"{prefix}{name}.")
+        else:
+            names.add(prefix + name)
+    return names
+
+
+# Where each scenario field goes (see robocog/scenario.py's docstring): knowledge, world, or
+# (sim) a simulation setting the simulator alone uses. A field added to the TOML models but
+# not placed here fails this test, so nothing lands in neither view unnoticed.
+WORLD_FIELDS = {
+    "robot.start", "world.boxes", "world.people", "arm.level", "arm.backlash_rad",
+    "arm.calibration_seed", "expect",
+}
+RENAMED = {"world.tags": "tags"}  # the surveyed tag map (the world keeps the true one too)
+
+
+def test_every_scenario_field_lands_in_the_knowledge_or_the_world() -> None:
+    from robocog.scenario import Knowledge, Scenario, World
+
+    knowledge = _leaves(Knowledge)
+    world = _leaves(World)
+    for field in sorted(_leaves(Scenario)):
+        if field in WORLD_FIELDS:
+            short = field.split(".")[-1] if field != "robot.start" else "start"
+            assert any(w == short or w.endswith("." + short) for w in world), field
+            assert field not in knowledge, f"{field} is world truth, but the knowledge has it"
+        elif field == "robot.belief":
+            assert "robot.belief" in knowledge
+        else:
+            assert RENAMED.get(field, field) in knowledge, f"{field} is in neither view"
+
+
+def test_the_knowledge_holds_no_world_value() -> None:
+    for path in sorted(bundled_scenarios_dir().glob("*.toml")):
+        scenario = load_scenario(path)
+        knowledge = scenario.knowledge().model_dump()
+        assert "start" not in knowledge["robot"]
+        assert not {"level", "backlash_rad", "calibration_seed"} & set(knowledge["arm"])
+        assert not {"boxes", "people", "expect"} & set(knowledge)
 
 
 def test_every_bundled_scenario_loads() -> None:

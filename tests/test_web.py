@@ -86,7 +86,7 @@ def make_handle(
 ) -> RunHandle:
     scenario, frames = smoke
     bb = Blackboard()
-    build_innermodel(bb, scenario, frames)
+    build_innermodel(bb, scenario.knowledge(), frames)
     runtime = Runtime(bb, [], SimClock(scenario.sim.physics_hz))
     if filled:
         populate(bb)

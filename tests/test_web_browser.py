@@ -39,6 +39,7 @@ class Probe(Actor):
     name = "probe"
     rate_hz = 10.0
     priority = 95
+    reads = ("belief/pose", "controller/state")
 
     def __init__(self) -> None:
         self.bb: Any = None
