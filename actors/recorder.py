@@ -1,7 +1,8 @@
 """The `recorder` actor: the blackboard, as Foxglove channels (``--record``, ``--foxglove``).
 
-Evaluator side, like the evaluator: it reads the truth (``truth/*``) and the world section of
-the scenario (the boxes), steers nothing and writes no key. It steps last at the driver's
+Evaluator side, like the evaluator: it is built from the knowledge *and* the world (the
+boxes, the people's sizes), reads the truth (``truth/*``, under the run's ``read_truth``
+grant), steers nothing and writes no key. It steps last at the driver's
 rate and logs a channel only when its key's version moved, so a quiet key costs one integer
 comparison per step; ``/tf`` (map -> odom -> base_link and the truth) goes out every step.
 Static things (walls, boxes, the robot's fixed frames) are repeated every ``REPEAT_S`` sim
@@ -27,7 +28,7 @@ from robocog.recording import (
     transform2,
 )
 from robocog.innermodel import RobotFrames
-from robocog.scenario import Scenario
+from robocog.scenario import Knowledge, World
 
 REPEAT_S = 10.0  # sim seconds between repeats of the static channels
 TRACKED_PEOPLE_KEY = "people/tracks"  # (N, >=2) x, y in the world, if a tracker writes it
@@ -35,25 +36,31 @@ TRACKED_PEOPLE_KEY = "people/tracks"  # (N, >=2) x, y in the world, if a tracker
 
 class RecorderActor(Actor):
     name = "recorder"
-    priority = 95  # after the evaluator: everything of this instant is on the board
-    reads = ("truth/*",)
+    priority = 96  # after the evaluator and the arm recorder: this instant is on the board
+    reads = (
+        "truth/*",  # needs the run's READ_TRUTH grant, like the evaluator
+        "tf/*", "odom/pose", "laser/scan", "belief/pose", "localizer/particles", "path/points",
+        "band/nodes", "goal/current", "attr/freespace_base/*", "attr/freespace_arm/*",
+        "camera/image", TRACKED_PEOPLE_KEY,
+    )
     writes = ()
 
-    def __init__(self, scenario: Scenario, frames: RobotFrames, recorder: Recorder):
+    def __init__(self, knowledge: Knowledge, world: World, frames: RobotFrames,
+                 recorder: Recorder):
         self.frames = frames
-        self.rate_hz = scenario.sim.driver_hz
+        self.rate_hz = knowledge.sim.driver_hz
         self.recorder = recorder
-        self.segments = np.asarray(scenario.map.array(), dtype=float)
-        self.wall = (scenario.map.wall_thickness, scenario.map.wall_height)
+        self.segments = np.asarray(knowledge.map.array(), dtype=float)
+        self.wall = (knowledge.map.wall_thickness, knowledge.map.wall_height)
         self.boxes = [
             {"center": list(b.center), "size": list(b.size), "yaw": float(b.yaw),
              "height": float(b.height)}
-            for b in scenario.world.boxes
+            for b in world.boxes
         ]
-        self.person_radius = [float(p.radius) for p in scenario.world.people]
-        self.max_range = float(scenario.robot.laser.max_range_m)
+        self.person_radius = [float(p.radius) for p in world.people]
+        self.max_range = float(knowledge.robot.laser.max_range_m)
         self._versions: dict[str, int] = {}
-        self._map_T_odom = np.asarray(scenario.robot.initial_belief, dtype=float)
+        self._map_T_odom = np.asarray(knowledge.robot.belief, dtype=float)
         self._fixed: list[tuple[str, str]] = []  # (parent, child) below base_link, not joints
         self._moving: list[tuple[str, str]] = []
         self._laser_frame = "laser_link"
