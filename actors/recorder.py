@@ -58,7 +58,6 @@ class RecorderActor(Actor):
             for b in world.boxes
         ]
         self.person_radius = [float(p.radius) for p in world.people]
-        self.max_range = float(knowledge.robot.laser.max_range_m)
         self._versions: dict[str, int] = {}
         self._map_T_odom = np.asarray(knowledge.robot.belief, dtype=float)
         self._fixed: list[tuple[str, str]] = []  # (parent, child) below base_link, not joints
@@ -111,7 +110,7 @@ class RecorderActor(Actor):
         self._frames(ctx, repeat)
         if self._changed(ctx, "laser/scan"):
             scan = bb.get("laser/scan")
-            rec.laser(scan.stamp, self._laser_frame, scan.ranges, scan.angles, self.max_range)
+            rec.laser(scan.stamp, self._laser_frame, scan.ranges, scan.angles)
         if self._changed(ctx, "localizer/particles"):
             rec.particle_poses(t, bb.get("localizer/particles"))
         if self._changed(ctx, "path/points"):

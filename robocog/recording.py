@@ -193,22 +193,22 @@ class Recorder:
         if batch:
             self.tf.log(fm.FrameTransforms(transforms=batch), log_time=ns(t))
 
-    def laser(self, t: float, frame: str, ranges: NDArray[np.float64], angles: NDArray[np.float64],
-              max_range: float) -> None:
+    def laser(self, t: float, frame: str, ranges: NDArray[np.float64],
+              angles: NDArray[np.float64]) -> None:
+        """One scan; a ray without a return keeps its ``inf`` (the viewer draws no point)."""
         # LaserScan assumes equally spaced bearings from start to end; ours are.
-        values = np.where(np.isfinite(ranges), ranges, max_range + 1.0)
         self.scan.log(
             fm.LaserScan(
                 timestamp=stamp(t), frame_id=frame, pose=pose2(0.0, 0.0, 0.0),
                 start_angle=float(angles[0]), end_angle=float(angles[-1]),
-                ranges=[float(v) for v in np.round(values, 4)], intensities=[],
+                ranges=np.round(ranges, 4).tolist(), intensities=[],
             ),
             log_time=ns(t),
         )
 
-    def walls(self, t: float, segments: NDArray[np.float64], thickness: float, height: float,
-              boxes: Sequence[Mapping[str, Any]] = ()) -> None:
-        """The map's walls as cubes in ``map`` (``boxes``: the world's unmodeled boxes, truth)."""
+    def walls(self, t: float, segments: NDArray[np.float64], thickness: float,
+              height: float) -> None:
+        """The map's walls as cubes in ``map``."""
         cubes = []
         for x1, y1, x2, y2 in np.asarray(segments, dtype=float):
             length = math.hypot(x2 - x1, y2 - y1)
