@@ -137,6 +137,14 @@ def configure_logging(*, json_logs: bool, quiet: bool) -> None:
 def _run(args: argparse.Namespace) -> int:
     from robocog.app import ProgressLine, RunOptions, run_scenario
 
+    from web.port import check_token
+
+    try:
+        given = args.token if args.token is not None else os.environ.get("ROBOCOG_TOKEN")
+        token = check_token(given)
+    except ValueError as exc:
+        print(f"robocog: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
     progress = None if args.quiet else ProgressLine()
     options = RunOptions(
         speed=args.speed,
@@ -147,7 +155,7 @@ def _run(args: argparse.Namespace) -> int:
         duration_s=args.duration,
         progress=progress,
         http=args.http,
-        token=args.token or os.environ.get("ROBOCOG_TOKEN"),
+        token=token,
         data_dir=args.data_dir,
         trials=args.trials,
     )

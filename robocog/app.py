@@ -29,7 +29,7 @@ from blackboard import Blackboard
 from robocog.innermodel import build_innermodel, load_robot_frames
 from robocog.report import build_report, write_json_atomic
 from robocog.navigation.roadmap_store import default_data_dir
-from robocog.scenario import Scenario, load_scenario, resolve_asset
+from robocog.scenario import Scenario, bundled_scenarios_dir, load_scenario, resolve_asset
 
 log = structlog.get_logger("robocog.app")
 
@@ -50,14 +50,25 @@ class RunOptions:
     trials: int | None = None  # arm_experiment: trials per level (--trials), for short runs
 
 
-@dataclass
-class RunHandle:
-    """What the web server sees of a live run."""
+def run_info(scenario: Scenario, path: Path, data_dir: Path, evaluation: bool = True) -> Any:
+    """What the web server may know of the run (``web.port.RunInfo``): a simulation with
+    ground truth (``evaluation``) may show the people's radii; nothing else of the world."""
+    from web.port import RunInfo
 
-    scenario: Scenario
-    blackboard: Blackboard
-    runtime: Runtime
-    evaluation: bool = True  # a simulation with ground truth: the page may show it
+    planner = getattr(scenario, "planner", None)
+    return RunInfo(
+        name=scenario.name,
+        seed=scenario.seed,
+        duration_s=scenario.duration_s,
+        evaluation=evaluation,
+        robot_radius_m=float(scenario.robot.radius),
+        map_segments=scenario.map.array(),
+        wall_thickness_m=float(scenario.map.wall_thickness),
+        planner_margin_m=float(getattr(planner, "margin_m", 0.0)),
+        people_radius_m=tuple(p.radius for p in scenario.world.people) if evaluation else (),
+        data_dir=data_dir,
+        asset_dirs=(Path(path).resolve().parent, bundled_scenarios_dir()),
+    )
 
 
 @dataclass
@@ -115,6 +126,14 @@ async def run_loaded(scenario: Scenario, path: Path, options: RunOptions) -> Run
             serve=options.http is not None,
         )
         actors.extend(arm.actors)
+        web_bridge = None
+        if options.http is not None:
+            from actors.web_bridge import WebBridgeActor
+            from web.port import WebPort
+
+            data_dir = options.data_dir or default_data_dir()
+            web_bridge = WebBridgeActor(WebPort(run_info(scenario, path, data_dir)), bb)
+            actors.append(web_bridge)
         runtime = Runtime(
             bb,
             actors,
@@ -122,11 +141,13 @@ async def run_loaded(scenario: Scenario, path: Path, options: RunOptions) -> Run
             seed=seed,
             progress=options.progress,
         )
-        if options.http is not None:
+        if web_bridge is not None and options.http is not None:
             from web.server import serve
 
-            handle = RunHandle(scenario, bb, runtime)
-            await stack.enter_async_context(serve(handle, *options.http, token=options.token))
+            await stack.enter_async_context(
+                serve(web_bridge.port, *options.http, token=options.token)
+            )
+            stack.callback(web_bridge.close)  # before the server stops: refuse control
         log.info("run_started", scenario=scenario.name, seed=seed, speed=options.speed or "max")
         result = await runtime.run(options.duration_s or scenario.duration_s)
     arm_block, arm_checks = arm_report(arm, options.report_path, log)

@@ -7,6 +7,7 @@ the actors would write; no simulator. Control is checked down to the events it p
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import io
 import json
 import math
@@ -20,7 +21,7 @@ import pytest
 from aiohttp import WSCloseCode, WSMsgType, web
 from aiohttp.test_utils import TestClient, TestServer
 
-from robocog.app import RunHandle
+from robocog.app import run_info
 from actors.controller import ControllerActor
 from actors.runtime import Runtime, SimClock
 from blackboard import Blackboard
@@ -29,6 +30,7 @@ from robocog.innermodel import RobotFrames, build_innermodel, load_robot_frames
 from robocog.messages import PoseEstimate, Scan, Twist, frozen_array
 from robocog.scenario import Scenario, bundled_scenarios_dir, load_scenario, resolve_asset
 from web.schemas import MAX_BODY_BYTES
+from web.port import Bridge, WebPort
 from web.server import STATE, ServeError, create_app, is_loopback_host, serve
 
 TOKEN = "test-token-0123456789abcdef"
@@ -81,16 +83,45 @@ def populate(bb: Blackboard) -> None:
     sim.post("collision", {"with": "box_0"})
 
 
+class RunHandle:
+    """A run as the web server meets it: the blackboard, and the capability (a WebPort)
+    with its bridge. ``sync``: the bridge publishes on every read and posts on every
+    submit (the server shares the test's loop); else ``pumping()`` runs it as the
+    ``web`` actor would."""
+
+    def __init__(self, scenario: Scenario, bb: Blackboard, evaluation: bool) -> None:
+        self.scenario, self.blackboard = scenario, bb
+        self.port = WebPort(run_info(scenario, SMOKE, SMOKE.parent / "data", evaluation))
+        self.bridge = Bridge(self.port, bb, bb.client("web"))
+        self.port.sync = self.bridge
+
+    @contextlib.asynccontextmanager
+    async def pumping(self, period_s: float = 0.005) -> AsyncIterator[None]:
+        self.port.sync = None
+
+        async def pump() -> None:
+            while True:
+                self.bridge.step()
+                await asyncio.sleep(period_s)
+
+        task = asyncio.create_task(pump())
+        try:
+            yield
+        finally:
+            task.cancel()
+            self.port.sync = self.bridge
+
+
 def make_handle(
     smoke: tuple[Scenario, RobotFrames], *, evaluation: bool = True, filled: bool = True
 ) -> RunHandle:
     scenario, frames = smoke
     bb = Blackboard()
     build_innermodel(bb, scenario, frames)
-    runtime = Runtime(bb, [], SimClock(scenario.sim.physics_hz))
+    Runtime(bb, [], SimClock(scenario.sim.physics_hz))
     if filled:
         populate(bb)
-    return RunHandle(scenario, bb, runtime, evaluation)
+    return RunHandle(scenario, bb, evaluation)
 
 
 @pytest.fixture
@@ -106,7 +137,7 @@ async def start(app: web.Application) -> TestClient:
 
 @pytest.fixture
 async def client(handle: RunHandle) -> AsyncIterator[TestClient]:
-    test_client = await start(create_app(handle, token=TOKEN, push_hz=50.0))
+    test_client = await start(create_app(handle.port, token=TOKEN, push_hz=50.0))
     yield test_client
     await test_client.close()
 
@@ -154,7 +185,7 @@ async def test_status_shows_ground_truth_when_the_run_is_evaluated(client: TestC
 
 async def test_status_hides_ground_truth_without_evaluation(smoke: Any) -> None:
     handle = make_handle(smoke, evaluation=False)
-    client = await start(create_app(handle, token=TOKEN))
+    client = await start(create_app(handle.port, token=TOKEN))
     try:
         status = await (await client.get("/api/status")).json()
     finally:
@@ -164,7 +195,7 @@ async def test_status_hides_ground_truth_without_evaluation(smoke: Any) -> None:
 
 
 async def test_status_tolerates_an_empty_blackboard(smoke: Any) -> None:
-    client = await start(create_app(make_handle(smoke, filled=False), token=TOKEN))
+    client = await start(create_app(make_handle(smoke, filled=False).port, token=TOKEN))
     try:
         response = await client.get("/api/status")
         status = await response.json()
@@ -318,7 +349,7 @@ async def test_reads_from_a_remote_peer_need_the_token(handle: RunHandle) -> Non
     async def from_far_away(request: web.Request, handler: Any) -> web.StreamResponse:
         return await handler(request.clone(remote="192.0.2.7"))
 
-    app = create_app(handle, token=TOKEN)
+    app = create_app(handle.port, token=TOKEN)
     app.middlewares.insert(0, from_far_away)
     client = await start(app)
     try:
@@ -343,7 +374,7 @@ async def test_a_body_over_the_size_limit_is_413(handle: RunHandle, client: Test
 
 
 async def test_control_requests_are_rate_limited(smoke: Any) -> None:
-    client = await start(create_app(make_handle(smoke), token=TOKEN, control_per_second=2.0))
+    client = await start(create_app(make_handle(smoke).port, token=TOKEN, control_per_second=2.0))
     try:
         statuses = [(await client.post("/api/stop", headers=AUTH)).status for _ in range(8)]
     finally:
@@ -428,7 +459,7 @@ async def test_a_posted_stop_halts_the_controller(smoke: Any) -> None:
     handle = make_handle(smoke, filled=False)
     bb = handle.blackboard
     runtime = Runtime(bb, [ControllerActor()], SimClock(240.0))
-    client = await start(create_app(handle, token=TOKEN))
+    client = await start(create_app(handle.port, token=TOKEN))
     try:
         run = asyncio.create_task(runtime.run(3600.0))
         while bb.get("controller/state", None) is None:
@@ -529,7 +560,7 @@ async def test_a_cross_origin_websocket_is_refused(client: TestClient) -> None:
 async def test_a_slow_websocket_client_is_dropped_without_stalling_anyone(
     handle: RunHandle,
 ) -> None:
-    app = create_app(handle, token=TOKEN, push_hz=100.0, ws_backlog=4, ws_send_buffer=8192)
+    app = create_app(handle.port, token=TOKEN, push_hz=100.0, ws_backlog=4, ws_send_buffer=8192)
     client = await start(app)
     hub = app[STATE].hub
     lags: list[float] = []
@@ -569,14 +600,14 @@ async def test_a_slow_websocket_client_is_dropped_without_stalling_anyone(
 
 async def test_serve_refuses_a_network_address_without_a_token(handle: RunHandle) -> None:
     with pytest.raises(ServeError, match="without a token"):
-        async with serve(handle, "0.0.0.0", 0, token=None):
+        async with serve(handle.port, "0.0.0.0", 0, token=None):
             pass
     assert issubclass(ServeError, ValueError)
 
 
 async def test_serve_refuses_a_network_address_with_a_short_token(handle: RunHandle) -> None:
     with pytest.raises(ServeError, match="shorter"):
-        async with serve(handle, "0.0.0.0", 0, token="abc"):
+        async with serve(handle.port, "0.0.0.0", 0, token="abc"):
             pass
 
 
@@ -585,7 +616,8 @@ async def test_serve_generates_prints_and_enforces_a_token(handle: RunHandle) ->
 
     stream = io.StringIO()
     async with (
-        serve(handle, "127.0.0.1", 0, stream=stream) as server,
+        handle.pumping(),
+        serve(handle.port, "127.0.0.1", 0, stream=stream) as server,
         aiohttp.ClientSession() as session,
     ):
         status = await session.get(server.url + "api/status")
@@ -604,12 +636,12 @@ async def test_serve_reports_a_port_in_use_as_a_serve_error(handle: RunHandle) -
         taken.listen()
         port = taken.getsockname()[1]
         with pytest.raises(ServeError, match="cannot listen"):
-            async with serve(handle, "127.0.0.1", port, token=TOKEN, stream=io.StringIO()):
+            async with serve(handle.port, "127.0.0.1", port, token=TOKEN, stream=io.StringIO()):
                 pass
 
 
 async def test_reads_are_rate_limited_too(smoke: Any) -> None:
-    client = await start(create_app(make_handle(smoke), token=TOKEN, reads_per_second=2.0))
+    client = await start(create_app(make_handle(smoke).port, token=TOKEN, reads_per_second=2.0))
     try:
         statuses = [(await client.get("/api/status")).status for _ in range(8)]
     finally:
@@ -625,7 +657,9 @@ async def test_leaving_serve_closes_the_websockets_promptly(handle: RunHandle) -
             pass
 
     async with aiohttp.ClientSession() as session:
-        async with serve(handle, "127.0.0.1", 0, token=TOKEN, stream=io.StringIO()) as server:
+        async with handle.pumping(), serve(
+            handle.port, "127.0.0.1", 0, token=TOKEN, stream=io.StringIO()
+        ) as server:
             ws = await session.ws_connect(server.url + "api/ws")
             await receive_json(ws, "hello")
             reader = asyncio.create_task(read_until_closed(ws))

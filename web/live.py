@@ -1,18 +1,23 @@
-"""What the page sees of a live run: blackboard values turned into plain JSON types.
+"""What the page sees of a live run: a published snapshot turned into plain JSON types.
 
-The web server runs on the agent's event loop, so everything here is synchronous, cheap and
-defensive:
+The web server runs on its own thread and reads only what the run publishes through its
+capability (:class:`web.port.WebPort`): a copy-on-write snapshot of the blackboard, the
+recent events and a few scenario facts (:class:`web.port.RunInfo`). Everything here is
+synchronous, cheap and defensive:
 
+- **One snapshot per document.** ``status``, ``hello`` and ``frame`` take one
+  :class:`web.port.Published` and read nothing else, so a document is consistent even while
+  the agent writes on.
 - **Cheap.** Heavy conversions (the scan mapped into the world, particles, the band) are
   cached by the versions of the keys they come from, so fifty WebSocket clients and a few
   hundred status requests per second cost one conversion per change, not one per reader.
 - **Defensive.** Each section of a status is built on its own; a key that is missing gives
   ``None``, and a key holding something unexpected (a future writer, a half-built feature)
   gives ``None`` plus an entry in ``errors``, never an exception into the server.
-- **Honest about truth.** Ground truth (``truth/*``) is read with the raw store only when the
-  run is a simulation with evaluation on (``RunHandle.evaluation``); it is never shown
-  otherwise. The raw store does not count as a reader, so ``readers_of("truth/")`` stays
-  the evaluator alone.
+- **Honest about truth.** Ground truth (``truth/*``) is shown only when the run is a
+  simulation with evaluation on (``RunInfo.evaluation``).
+- **No file system.** Text sections go through :class:`web.port.PathNamer`: files are
+  named relative to the data directory (or the scenario's folder), never absolutely.
 
 Units are SI and the frame is the world's unless a name says otherwise.
 """
@@ -23,17 +28,15 @@ import math
 import time
 from collections import deque
 from collections.abc import Callable, Iterable
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 import structlog
 
-from blackboard import Event
+from blackboard import Event, Snapshot
 from blackboard.innermodel import jsonable
+from web.port import Published, WebPort, snapshot_transform
 from web.schemas import MapContext
-
-if TYPE_CHECKING:  # only the type: the web must not depend on how a run is assembled
-    from robocog.app import RunHandle
 
 log = structlog.get_logger("robocog.web")
 
@@ -61,6 +64,7 @@ MAP_WALL = "attr/map/wall_thickness"
 LASER_FRAME = "laser_link"
 
 RTF_WINDOW_S = 3.0
+NUMERIC_SECTIONS = frozenset({"belief", "scan", "band", "path", "particles", "goal", "truth"})
 MAX_FRAME_EVENTS = 100  # a frame carries at most this many new events (the newest)
 
 
@@ -118,11 +122,13 @@ def actor_health(stats: dict[str, Any]) -> str:
 class LiveView:
     """Builds the JSON of ``/api/status``, ``/api/scan`` and the WebSocket frames."""
 
-    def __init__(self, handle: RunHandle) -> None:
-        self.handle = handle
-        self.bb = handle.blackboard
-        self.evaluation = bool(handle.evaluation)
-        self.radius_m = float(handle.scenario.robot.radius)
+    def __init__(self, port: WebPort) -> None:
+        self.port = port
+        self.info = port.info
+        self.evaluation = bool(port.info.evaluation)
+        self.radius_m = float(port.info.robot_radius_m)
+        self.pub: Published | None = None
+        self.bb: Snapshot | Any = None  # the snapshot of the document being built
         self._cache: dict[str, tuple[tuple[int, ...], Any]] = {}
         self._clock: deque[tuple[float, float]] = deque()
         self._started_wall = time.perf_counter()
@@ -131,10 +137,17 @@ class LiveView:
 
     # -- time -------------------------------------------------------------------------
 
-    def sample_clock(self) -> None:
-        """Record (wall, sim) time; the real-time factor is measured over the last seconds."""
-        wall = time.perf_counter()
-        self._clock.append((wall, self.bb.now))
+    def use(self, published: Published) -> None:
+        """Build the next documents from ``published``."""
+        self.pub, self.bb = published, published.snapshot
+
+    def sample_clock(self, published: Published) -> None:
+        """Record (wall, sim) time of a publication; the real-time factor is measured over
+        the last seconds."""
+        wall = published.wall
+        if self._clock and self._clock[-1][0] == wall:
+            return
+        self._clock.append((wall, published.sim_s))
         while len(self._clock) > 2 and wall - self._clock[0][0] > RTF_WINDOW_S:
             self._clock.popleft()
 
@@ -199,7 +212,7 @@ class LiveView:
             if scan is None:
                 return None
             points = scan.points()
-            world_T_laser = self.bb.transform("world", LASER_FRAME)
+            world_T_laser = snapshot_transform(self.bb, "world", LASER_FRAME)
             world = points @ world_T_laser[:3, :3].T + world_T_laser[:3, 3]
             yaw = math.atan2(world_T_laser[1, 0], world_T_laser[0, 0])
             return {
@@ -281,10 +294,10 @@ class LiveView:
         def build() -> MapContext:
             segments = self.bb.get(MAP_SEGMENTS, None)
             if segments is None:
-                segments = self.handle.scenario.map.array()
-            wall = float(self.bb.get(MAP_WALL, self.handle.scenario.map.wall_thickness))
+                segments = self.info.map_segments
+            wall = float(self.bb.get(MAP_WALL, self.info.wall_thickness_m))
             # the planner's own rule: radius + half a wall (segments are centre lines) + margin
-            margin = float(getattr(getattr(self.handle.scenario, "planner", None), "margin_m", 0.0))
+            margin = float(self.info.planner_margin_m)
             return MapContext(np.asarray(segments, dtype=float).reshape(-1, 4),
                               self.radius_m + 0.5 * wall + margin)
 
@@ -334,12 +347,14 @@ class LiveView:
     def _sections(self, builders: dict[str, Callable[[], Any]]) -> dict[str, Any]:
         result: dict[str, Any] = {}
         errors: dict[str, str] = {}
+        names = self.port.names
         for name, build in builders.items():
             try:
-                result[name] = build()
+                value = build()
+                result[name] = value if name in NUMERIC_SECTIONS else names.scrub(value)
             except Exception as exc:  # noqa: BLE001 - one odd key must not break the page
                 result[name] = None
-                errors[name] = f"{type(exc).__name__}: {exc}"
+                errors[name] = names.text(f"{type(exc).__name__}: {exc}")
         if errors:
             result["errors"] = errors
         return result
@@ -349,26 +364,36 @@ class LiveView:
         return {"truth": self.truth, "eval": lambda: jsonable(self.bb.get(EVAL, None))}
 
     def time_json(self) -> dict[str, Any]:
+        """Sim time, the real-time factor, and how old the snapshot is (``age_s``, wall)."""
+        assert self.pub is not None
+        now = time.perf_counter()
         return {
-            "sim_s": round(self.bb.now, 4),
+            "sim_s": round(self.pub.sim_s, 4),
             "rtf": self.real_time_factor(),
-            "wall_s": round(time.perf_counter() - self._started_wall, 3),
-            "version": self.bb.version,
-            "paused": bool(getattr(self.handle.runtime, "paused", False)),
+            "wall_s": round(now - self._started_wall, 3),
+            "age_s": round(max(0.0, now - self.pub.wall), 3),
+            "version": self.pub.version,
+            "paused": self.pub.paused,
+            "final": self.pub.final,
         }
 
-    def status(self) -> dict[str, Any]:
-        """The document of ``GET /api/status``; rebuilt only when the blackboard changed."""
-        paused = bool(getattr(self.handle.runtime, "paused", False))
-        key = (self.bb.version, paused, self._clock[-1] if self._clock else None)
+    def recent_events(self, n: int) -> list[dict[str, Any]]:
+        assert self.pub is not None
+        events = self.pub.events[-n:] if n > 0 else ()
+        return [self.port.names.scrub(event_json(e)) for e in events]
+
+    def status(self, published: Published) -> dict[str, Any]:
+        """The document of ``GET /api/status``; rebuilt only when the publication changed."""
+        self.use(published)
+        key = (published.version, published.wall, self._clock[-1] if self._clock else None)
         if self._status_cache is not None and self._status_cache[0] == key:
             return self._status_cache[1]
-        scenario = self.handle.scenario
+        info = self.info
         status = {
             "scenario": {
-                "name": scenario.name,
-                "seed": scenario.seed,
-                "duration_s": scenario.duration_s,
+                "name": info.name,
+                "seed": info.seed,
+                "duration_s": info.duration_s,
                 "evaluation": self.evaluation,
             },
             "robot": {"radius_m": self.radius_m},
@@ -384,7 +409,7 @@ class LiveView:
                     "controller": self.controller,
                     "navigation": self.navigation,
                     "actors": self.actors,
-                    "events": lambda: [event_json(e) for e in self.bb.recent_events(20)],
+                    "events": lambda: self.recent_events(20),
                     **(self._truth_sections() if self.evaluation else {}),
                 }
             ),
@@ -392,21 +417,23 @@ class LiveView:
         self._status_cache = (key, status)
         return status
 
-    def hello(self, recent_events: int = 50) -> dict[str, Any]:
+    def hello(self, published: Published, recent_events: int = 50) -> dict[str, Any]:
         """The first WebSocket message: the full status, the map and the recent events."""
         world: dict[str, Any] = {}
         if self.evaluation:
-            world["people_radius_m"] = [p.radius for p in self.handle.scenario.world.people]
+            world["people_radius_m"] = list(self.info.people_radius_m)
+        status = self.status(published)
         return {
             "type": "hello",
-            "status": self.status(),
+            "status": status,
             "map": self.map_json(),
             "world": world,
-            "events": [event_json(e) for e in self.bb.recent_events(recent_events)],
+            "events": self.recent_events(recent_events),
         }
 
-    def frame(self, events: list[Event], with_actors: bool) -> dict[str, Any]:
+    def frame(self, published: Published, events: list[Event], with_actors: bool) -> dict[str, Any]:
         """One WebSocket push: what moves (pose, scan, band, particles) and the new events."""
+        self.use(published)
         frame: dict[str, Any] = {"type": "frame", "time": self.time_json()}
         frame.update(
             self._sections(
@@ -425,7 +452,7 @@ class LiveView:
                 }
             )
         )
-        frame["events"] = [event_json(e) for e in events[-MAX_FRAME_EVENTS:]]
+        frame["events"] = [self.port.names.scrub(event_json(e)) for e in events[-MAX_FRAME_EVENTS:]]
         if len(events) > MAX_FRAME_EVENTS:
             frame["events_skipped"] = len(events) - MAX_FRAME_EVENTS
         return frame

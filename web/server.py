@@ -1,53 +1,65 @@
 """The status/control endpoint and the live page, served while a scenario runs.
 
-``serve(handle, host, port, token=...)`` is entered by ``robocog.app.run_loaded`` for
-``--http``; it runs an aiohttp ``AppRunner`` on the agent's own event loop. That shapes
-everything here, because the one rule is that no client may crash or stall the agent:
+``serve(port, host, bind_port, token=...)`` is entered by ``robocog.app.run_loaded`` for
+``--http``. The one rule is that no client, with or without the token, may stall or blind
+the agent, and that shapes everything here:
 
-- **Handlers are short and synchronous in between awaits.** They read the blackboard
-  through :class:`web.live.LiveView`, which caches the heavy conversions by key version.
-- **One broadcaster, not one per client.** A task started by ``cleanup_ctx`` samples the
-  run at ``push_hz`` (10 Hz), serialises one frame and hands the same string to every
-  WebSocket client. Each client has its own sender task and a bounded backlog; a client
-  that falls behind (a full backlog) is closed with 1013, so its socket can never make the
-  broadcaster, let alone an actor, wait. Its socket's send buffer is bounded too.
-- **Control is events.** ``POST /api/goal``, ``/api/stop``, ``/api/resume`` and
-  ``/api/arm/target`` validate the body with the pydantic models of :mod:`web.schemas`
-  and post ``goal``, ``stop``, ``resume`` or ``arm_target`` from the client ``web``,
-  which writes no key. The planner, the controller and the arm actor decide what to do.
-- **Security.** Control needs ``Authorization: Bearer <token>`` (compared in constant
-  time). Reads are open to loopback peers that name a loopback host (so a DNS-rebinding
-  page cannot read them), and need the token otherwise; the WebSocket also takes
-  ``?token=`` because browsers cannot set its headers, and refuses a cross-origin
-  ``Origin``. ``serve`` refuses a non-loopback address without a token. Control and reads
-  are rate limited (token buckets), which bounds the share of the agent's loop clients
-  can take. Bodies are limited to :data:`web.schemas.MAX_BODY_BYTES`. Every error under
-  ``/api/`` is JSON: ``{"error": code, "reason": one line, "details": [...]}``.
+- **Its own thread, its own loop.** The server runs aiohttp on a thread of its own
+  (:class:`ServerThread`). All it holds of the run is a :class:`web.port.WebPort`: the
+  snapshots the ``web`` actor publishes at its step, and a bounded queue of control
+  requests that the same actor drains. No handler, parser or slow socket can take time
+  from the actors' loop, only from this thread.
+- **Token before body.** Control needs ``Authorization: Bearer <token>`` (constant-time
+  comparison), checked from the headers before a byte of the body is read; a refused
+  request is answered and its connection closed, so an unwanted body is never read.
+- **Limits** (``web.guard.Limits``): header and body deadlines (5 s each, answered 408),
+  an idle timeout (10 s), caps on connections per client and in total (the total leaves
+  file descriptors for the agent), header sizes (431), bodies of at most
+  :data:`web.schemas.MAX_BODY_BYTES` (413), no ``Content-Encoding`` (415), rate limits
+  on reads and control (429), at most 200 WebSocket clients, each with a bounded
+  backlog (``web.hub``).
+- **Reads** are open to loopback peers that name a loopback host (so a DNS-rebinding page
+  cannot read them), and need the token otherwise; the WebSocket also takes ``?token=``
+  because browsers cannot set its headers, and refuses a cross-origin ``Origin``.
+  ``serve`` refuses a non-loopback address without a token of 16 characters or more.
+- **Clean answers.** Every error is JSON ``{"error": code, "reason": one line,
+  "details": [...]}`` with a 4xx status (a 500 would be a bug in this file), logged as one
+  rate-limited line, never a traceback. Responses never show absolute file names.
 """
 
 from __future__ import annotations
 
 import asyncio
+import concurrent.futures
 import contextlib
 import hmac
 import ipaddress
-import json
 import secrets
 import socket
 import sys
+import threading
 import time
-from collections import deque
 from collections.abc import AsyncIterator, Awaitable, Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
-from typing import IO, TYPE_CHECKING, Any, TypeVar
+from typing import IO, Any, TypeVar
 
 import structlog
 from aiohttp import WSCloseCode, WSMsgType, web
 from pydantic import BaseModel, ValidationError
 
-from blackboard import Client
+from web.guard import (
+    ConnectionGuard,
+    GuardedHandler,
+    GuardedRunner,
+    Limits,
+    RefusalLog,
+    loop_exception_handler,
+    one_line,
+)
+from web.hub import Hub, Subscriber, dumps, message, pong
 from web.live import LiveView, event_json
+from web.port import ControlRefused, WebPort, check_token, innermodel_dict
 from web.schemas import (
     MAX_BODY_BYTES,
     ArmTargetRequest,
@@ -58,15 +70,12 @@ from web.schemas import (
     schemas,
 )
 
-if TYPE_CHECKING:  # only the type: the web must not depend on how a run is assembled
-    from robocog.app import RunHandle
-
 log = structlog.get_logger("robocog.web")
 
 STATIC_DIR = Path(__file__).resolve().parent / "static"
-WEB_CLIENT = "web"
 LOOPBACK_NAMES = frozenset({"localhost", "localhost.localdomain", "ip6-localhost"})
 MIN_TOKEN_CHARS = 16  # for a token that guards a non-loopback address
+CONTROL_WAIT_S = 2.0  # how long a control request waits for the run to take it
 
 PAGE_HEADERS = {
     "Content-Security-Policy": (
@@ -80,8 +89,8 @@ PAGE_HEADERS = {
 
 
 class ServeError(ValueError):
-    """The endpoint cannot be served as asked (an unsafe address, a port in use); the
-    message is one line for the CLI to print."""
+    """The endpoint cannot be served as asked (an unsafe address, a port in use, a blank
+    token); the message is one line for the CLI to print."""
 
 
 class ApiError(Exception):
@@ -89,11 +98,11 @@ class ApiError(Exception):
 
     def __init__(
         self, status: int, code: str, reason: str, details: list[Any] | None = None,
-        headers: dict[str, str] | None = None,
+        headers: dict[str, str] | None = None, close: bool = False,
     ) -> None:
         super().__init__(reason)
         self.status, self.code, self.reason = status, code, reason
-        self.details, self.headers = details, headers
+        self.details, self.headers, self.close = details, headers, close
 
 
 def is_loopback_host(host: str) -> bool:
@@ -114,9 +123,6 @@ def _host_name(host_header: str) -> str:
     return host_header.rsplit(":", 1)[0] if host_header.count(":") == 1 else host_header
 
 
-# -- application state ----------------------------------------------------------------------
-
-
 class RateLimit:
     """A token bucket: ``burst`` requests at once, refilled at ``per_second``."""
 
@@ -134,147 +140,20 @@ class RateLimit:
         return False
 
 
-class Subscriber:
-    """One WebSocket client: a bounded backlog of messages and the task that sends them."""
-
-    def __init__(self, ws: web.WebSocketResponse, backlog: int, peer: str) -> None:
-        self.ws = ws
-        self.peer = peer
-        self.backlog = backlog
-        self.pending: deque[bytes] = deque()  # UTF-8 JSON, encoded once for everyone
-        self.wake = asyncio.Event()
-        self.closed = False
-        self.close_reason: str | None = None
-        self.sent = 0
-        self.bad_messages = 0
-        self._task = asyncio.create_task(self._send_loop(), name=f"ws-send:{peer}")
-        self._closer: asyncio.Task[None] | None = None
-
-    def push(self, text: bytes) -> bool:
-        """Queue ``text`` (UTF-8 JSON); a client whose backlog is full is dropped. Never waits."""
-        if self.closed:
-            return False
-        if len(self.pending) >= self.backlog:
-            self.drop(WSCloseCode.TRY_AGAIN_LATER, "client too slow: dropped")
-            return False
-        self.pending.append(text)
-        self.wake.set()
-        return True
-
-    async def _send_loop(self) -> None:
-        try:
-            while not self.closed:
-                await self.wake.wait()
-                self.wake.clear()
-                while self.pending and not self.closed:
-                    await self.ws.send_frame(self.pending.popleft(), WSMsgType.TEXT)
-                    self.sent += 1
-        except Exception as exc:  # noqa: BLE001 - mostly the peer went away mid-send
-            self.closed = True
-            log.debug("ws_send_ended", peer=self.peer, error=f"{type(exc).__name__}: {exc}")
-
-    def drop(self, code: int, reason: str) -> asyncio.Task[None] | None:
-        """Close from the server side without waiting on the client: the close runs aside,
-        for at most 2 s; returns its task (None if already closed)."""
-        if self.closed:
-            return None
-        self.closed, self.close_reason = True, reason
-        self.pending.clear()
-        self._task.cancel()
-        log.info("ws_dropped", peer=self.peer, reason=reason)
-        self._closer = asyncio.create_task(self._close(code, reason))
-        return self._closer
-
-    async def _close(self, code: int, reason: str) -> None:
-        with contextlib.suppress(Exception, asyncio.TimeoutError):
-            async with asyncio.timeout(2.0):
-                await self.ws.close(code=code, message=reason.encode()[:120])
-
-    def discard(self) -> None:
-        self.closed = True
-        self._task.cancel()
-
-
-class Hub:
-    """The broadcaster: samples the run at ``push_hz`` and fans one frame out to everyone."""
-
-    def __init__(self, view: LiveView, push_hz: float, backlog: int) -> None:
-        self.view = view
-        self.period_s = 1.0 / push_hz
-        self.backlog = backlog
-        self.subscribers: set[Subscriber] = set()
-        self.frames = 0
-        self.dropped = 0
-        self.frame_bytes = 0
-
-    def add(self, ws: web.WebSocketResponse, peer: str) -> Subscriber:
-        subscriber = Subscriber(ws, self.backlog, peer)
-        self.subscribers.add(subscriber)
-        subscriber.push(_message(self.view.hello()))
-        return subscriber
-
-    def remove(self, subscriber: Subscriber) -> None:
-        self.subscribers.discard(subscriber)
-        subscriber.discard()
-
-    async def run(self) -> None:
-        bb = self.view.bb
-        events = bb.queue(None, maxlen=1000)
-        stats_version = -1
-        loop = asyncio.get_running_loop()
-        next_time = loop.time()
-        try:
-            while True:
-                self.view.sample_clock()
-                new_events = events.drain()
-                if self.subscribers:
-                    try:
-                        version = bb.key_version("stats/actors")
-                        text = _message(self.view.frame(new_events, version != stats_version))
-                        stats_version = version
-                    except Exception as exc:  # noqa: BLE001 - the broadcaster must live on
-                        log.warning("ws_frame_failed", error=f"{type(exc).__name__}: {exc}")
-                    else:
-                        self.frames += 1
-                        self.frame_bytes = len(text)
-                        for subscriber in list(self.subscribers):
-                            if not subscriber.push(text):
-                                self.subscribers.discard(subscriber)
-                                if subscriber.close_reason is not None:
-                                    self.dropped += 1
-                next_time += self.period_s
-                delay = next_time - loop.time()
-                if delay < -self.period_s:  # fell behind (a long step): do not burst
-                    next_time, delay = loop.time(), 0.0
-                await asyncio.sleep(max(0.0, delay))
-        finally:
-            events.close()
-
-    async def close_all(self) -> None:
-        """Say goodbye (1001) to every client, waiting at most a second for all of them."""
-        closing = [
-            subscriber.drop(WSCloseCode.GOING_AWAY, "server shutting down")
-            for subscriber in list(self.subscribers)
-        ]
-        self.subscribers.clear()
-        tasks = [task for task in closing if task is not None]
-        if tasks:
-            await asyncio.wait(tasks, timeout=1.0)
-
-
 @dataclass
 class WebState:
     """Everything the handlers share (one per application, under the ``STATE`` key)."""
 
-    handle: RunHandle
+    port: WebPort
     token: str
     view: LiveView
     hub: Hub
-    client: Client
     control_limit: RateLimit
+    read_limit: RateLimit
     max_subscribers: int
     ws_send_buffer: int | None
-    read_limit: RateLimit
+    limits: Limits
+    refusals: RefusalLog = field(default_factory=RefusalLog)
     innermodel: tuple[float, int, dict[str, Any]] | None = None
 
 
@@ -284,18 +163,9 @@ STATE = web.AppKey("robocog.web_state", WebState)
 # -- helpers ---------------------------------------------------------------------------
 
 
-def _dumps(value: Any) -> str:
-    return json.dumps(value, separators=(",", ":"), allow_nan=False)
-
-
-def _message(value: Any) -> bytes:
-    """A WebSocket text message, encoded once however many clients receive it."""
-    return _dumps(value).encode()
-
-
 def _json(value: Any, status: int = 200, headers: dict[str, str] | None = None) -> web.Response:
     return web.Response(
-        text=_dumps(value), status=status, content_type="application/json", headers=headers
+        text=dumps(value), status=status, content_type="application/json", headers=headers
     )
 
 
@@ -305,7 +175,9 @@ def _bearer(request: web.Request) -> str | None:
 
 
 def _token_ok(presented: str | None, token: str) -> bool:
-    return presented is not None and hmac.compare_digest(presented.encode(), token.encode())
+    return presented is not None and hmac.compare_digest(
+        presented.encode("utf-8", "replace"), token.encode()
+    )
 
 
 def _open_read(request: web.Request) -> bool:
@@ -339,7 +211,7 @@ def _validation_error(exc: ValidationError) -> ApiError:
     where = ".".join(str(part) for part in first["loc"]) or "body"
     more = f" (and {len(details) - 1} more)" if len(details) > 1 else ""
     reason = f"{where}: {first['msg'].removeprefix('Value error, ')}{more}"
-    return ApiError(422, "invalid_body", reason, details)
+    return ApiError(422, "invalid_body", one_line(reason), details)
 
 
 Body = TypeVar("Body", bound=BaseModel)
@@ -353,37 +225,110 @@ def validate(model: type[Body], body: bytes, context: dict[str, Any] | None = No
         raise _validation_error(exc) from None
 
 
-async def _control_body(request: web.Request) -> tuple[WebState, bytes]:
-    """Authorise, rate-limit and read a control request's body (401, 429, 413)."""
+async def read_body(request: web.Request, limits: Limits) -> bytes:
+    """The body, at most MAX_BODY_BYTES, within ``limits.body_timeout_s``: else 413 / 408 /
+    415 / 400 (each closes the connection, so an unread rest is never read)."""
+    encoding = request.headers.get("Content-Encoding", "identity").strip().lower()
+    if encoding not in ("", "identity"):
+        raise ApiError(415, "unsupported_encoding",
+                       f"Content-Encoding {one_line(encoding, 40)!r} is not accepted: send the "
+                       f"JSON body as it is (at most {MAX_BODY_BYTES} bytes)", close=True)
+    length = request.content_length
+    if length is not None and length > MAX_BODY_BYTES:
+        raise ApiError(413, "body_too_large",
+                       f"body of {length} bytes; the limit is {MAX_BODY_BYTES} bytes", close=True)
+    chunks: list[bytes] = []
+    size = 0
+    try:
+        async with asyncio.timeout(limits.body_timeout_s):
+            while chunk := await request.content.read(MAX_BODY_BYTES + 1 - size):
+                chunks.append(chunk)
+                size += len(chunk)
+                if size > MAX_BODY_BYTES:
+                    raise ApiError(413, "body_too_large",
+                                   f"body larger than {MAX_BODY_BYTES} bytes", close=True)
+    except TimeoutError:
+        raise ApiError(408, "request_timeout",
+                       f"body not received within {limits.body_timeout_s:g} s", close=True) from None
+    except (ApiError, asyncio.CancelledError):
+        raise
+    except Exception as exc:  # noqa: BLE001 - a malformed chunked body, a lying length
+        raise ApiError(400, "bad_body", f"body cannot be read: {one_line(exc)}", close=True) from None
+    return b"".join(chunks)
+
+
+async def _control(request: web.Request) -> tuple[WebState, bytes]:
+    """Authorise (from the headers alone), rate-limit, then read a control body."""
     state = request.app[STATE]
     _require_token(request, state.token)
     if not state.control_limit.allow():
         raise ApiError(429, "rate_limited", "too many control requests; slow down",
-                       headers={"Retry-After": "1"})
-    length = request.content_length
-    if length is not None and length > MAX_BODY_BYTES:
-        raise ApiError(413, "body_too_large",
-                       f"body of {length} bytes; the limit is {MAX_BODY_BYTES} bytes")
-    body = await request.read()  # aiohttp raises 413 past client_max_size (chunked bodies)
-    return state, body
+                       headers={"Retry-After": "1"}, close=True)
+    return state, await read_body(request, state.limits)
+
+
+async def _post(state: WebState, kind: str, data: dict[str, Any]) -> Any:
+    """Hand ``kind`` to the run and wait (at most CONTROL_WAIT_S) until it is posted."""
+    try:
+        future = state.port.submit(kind, data)
+    except ControlRefused as exc:
+        raise ApiError(409 if exc.over else 503, "run_over" if exc.over else "busy",
+                       exc.reason, headers=None if exc.over else {"Retry-After": "1"}) from None
+    try:
+        return await asyncio.wait_for(asyncio.wrap_future(future), CONTROL_WAIT_S)
+    except TimeoutError:
+        future.cancel()
+        raise ApiError(503, "not_taken",
+                       f"the run did not take the request within {CONTROL_WAIT_S:g} s",
+                       headers={"Retry-After": "1"}) from None
+    except ControlRefused as exc:
+        raise ApiError(409, "run_over", exc.reason) from None
 
 
 def _posted(event: Any) -> web.Response:
     return _json({"accepted": True, "event": event_json(event)}, status=202)
 
 
+def _published(state: WebState) -> Any:
+    try:
+        return state.port.latest()
+    except LookupError:
+        raise ApiError(503, "starting", "the run has not started yet",
+                       headers={"Retry-After": "1"}) from None
+
+
 # -- middleware --------------------------------------------------------------------------
+
+ERROR_CODES = {400: "bad_request", 403: "forbidden", 404: "not_found",
+               405: "method_not_allowed", 413: "body_too_large", 414: "uri_too_long",
+               415: "unsupported_media_type", 431: "headers_too_large"}
 
 
 @web.middleware
 async def api_middleware(
     request: web.Request, handler: Callable[[web.Request], Awaitable[web.StreamResponse]]
 ) -> web.StreamResponse:
-    """Open reads or token for ``/api/`` GETs; every error under ``/api/`` as JSON."""
-    api = request.path.startswith("/api/")
+    """Phases for the guard; open reads or token for GETs; every error as JSON, one line."""
+    protocol = request.protocol
+    guarded = isinstance(protocol, GuardedHandler)
+    if guarded:
+        protocol.busy()
     try:
-        if api and request.method in ("GET", "HEAD"):
-            state = request.app[STATE]
+        response = await _answer(request, handler)
+        if request.body_exists and not request.content.is_eof():
+            response.force_close()  # a body nobody read: close rather than read it
+        return response
+    finally:
+        if guarded:
+            protocol.idle()
+
+
+async def _answer(
+    request: web.Request, handler: Callable[[web.Request], Awaitable[web.StreamResponse]]
+) -> web.StreamResponse:
+    state = request.app[STATE]
+    try:
+        if request.path.startswith("/api/") and request.method in ("GET", "HEAD"):
             if not _open_read(request):
                 _require_token(request, state.token, query=request.path == "/api/ws")
             if not state.read_limit.allow():
@@ -394,25 +339,37 @@ async def api_middleware(
         body: dict[str, Any] = {"error": exc.code, "reason": exc.reason}
         if exc.details is not None:
             body["details"] = exc.details
-        return _json(body, exc.status, exc.headers)
+        response = _json(body, exc.status, exc.headers)
+        status, code, reason = exc.status, exc.code, exc.reason
+        if exc.close or exc.status == 401:
+            response.force_close()
     except web.HTTPException as exc:
-        if not api or exc.status < 400:
+        if exc.status < 400:
             raise
-        code = {404: "not_found", 405: "method_not_allowed", 413: "body_too_large"}.get(
-            exc.status, "http_error")
+        code = ERROR_CODES.get(exc.status, "http_error")
         reason = exc.reason
         if exc.status == 413:
             reason = f"body larger than {MAX_BODY_BYTES} bytes"
         elif exc.status == 404:
-            reason = f"no endpoint {request.method} {request.path}"
-        return _json({"error": code, "reason": reason}, exc.status)
+            reason = f"no endpoint {request.method} {one_line(request.path, 80)}"
+        elif exc.status == 405:
+            reason = f"{request.method} is not allowed on {one_line(request.path, 80)}"
+        headers = {k: v for k, v in exc.headers.items() if k.lower() in ("allow",)}
+        response = _json({"error": code, "reason": reason}, exc.status, headers)
+        status = exc.status
     except (asyncio.CancelledError, ConnectionError):
         raise
-    except Exception as exc:
-        log.exception("web_handler_failed", path=request.path)
-        if not api:
-            raise
-        return _json({"error": "internal", "reason": f"{type(exc).__name__}: {exc}"}, 500)
+    except Exception as exc:  # a bug here: say so in one line, keep serving
+        log.error("web_handler_failed", path=one_line(request.path, 80),
+                  error=one_line(f"{type(exc).__name__}: {exc}"))
+        log.debug("web_handler_traceback", exc_info=exc)
+        response = _json({"error": "internal", "reason": "internal error (logged)"}, 500)
+        response.force_close()
+        return response
+    state.refusals("web_refused", status=status, error=code, peer=request.remote,
+                   method=one_line(request.method, 16), path=one_line(request.path, 80),
+                   reason=reason)
+    return response
 
 
 # -- handlers ----------------------------------------------------------------------------
@@ -424,13 +381,14 @@ async def index(request: web.Request) -> web.StreamResponse:
 
 async def get_status(request: web.Request) -> web.Response:
     state = request.app[STATE]
-    status = {**state.view.status()}  # the view's copy is cached: do not add to it
+    status = {**state.view.status(_published(state))}  # the view's copy is cached
     status["web"] = {
         "subscribers": len(state.hub.subscribers),
         "frames": state.hub.frames,
         "dropped_subscribers": state.hub.dropped,
         "frame_bytes": state.hub.frame_bytes,
         "push_hz": round(1.0 / state.hub.period_s, 3),
+        "refused": state.refusals.count,
     }
     return _json(status)
 
@@ -452,15 +410,19 @@ async def get_innermodel(request: web.Request) -> web.Response:
     cached = state.innermodel
     now = time.monotonic()
     if cached is None or now - cached[0] > INNERMODEL_MAX_AGE_S:
-        bb = state.handle.blackboard
-        model = {**bb.to_dict(), "access": bb.access_map()}
+        published = _published(state)
+        model = state.port.names.scrub(
+            {**innermodel_dict(published), "access": dict(published.access)}
+        )
         cached = state.innermodel = (now, int(model["version"]), model)
     return _etag_response(request, cached[1], lambda: cached[2])
 
 
 async def get_freespace(request: web.Request) -> web.Response:
     which = request.match_info["which"]
-    found = request.app[STATE].view.freespace(which)
+    state = request.app[STATE]
+    state.view.use(_published(state))
+    found = state.view.freespace(which)
     if found is None:
         raise ApiError(
             404, "not_built",
@@ -472,14 +434,16 @@ async def get_freespace(request: web.Request) -> web.Response:
 
 
 async def get_scan(request: web.Request) -> web.Response:
-    scan = request.app[STATE].view.scan()
+    state = request.app[STATE]
+    state.view.use(_published(state))
+    scan = state.view.scan()
     if scan is None:
         return _json({"stamp": None, "frame": "world", "origin": None, "count": 0, "points": []})
     return _json(scan)
 
 
 async def get_events(request: web.Request) -> web.Response:
-    bb = request.app[STATE].handle.blackboard
+    state = request.app[STATE]
     try:
         limit = int(request.query.get("limit", "100"))
         since = int(request.query.get("since", "0"))
@@ -489,10 +453,10 @@ async def get_events(request: web.Request) -> web.Response:
         raise ApiError(422, "invalid_query", f"limit must be in 1..500, got {limit}")
     kind = request.query.get("type")
     events = [
-        e for e in bb.recent_events(500) if e.seq > since and (kind is None or e.type == kind)
+        e for e in _published(state).events if e.seq > since and (kind is None or e.type == kind)
     ][-limit:]
     return _json({
-        "events": [event_json(e) for e in events],
+        "events": [state.port.names.scrub(event_json(e)) for e in events],
         "last_seq": events[-1].seq if events else since,
     })
 
@@ -502,30 +466,31 @@ async def get_schema(request: web.Request) -> web.Response:
 
 
 async def post_goal(request: web.Request) -> web.Response:
-    state, body = await _control_body(request)
+    state, body = await _control(request)
+    state.view.use(_published(state))
     goal = validate(GoalRequest, body, {"map": state.view.map_context()})
-    event = state.client.post("goal", {"x": goal.x, "y": goal.y})
+    event = await _post(state, "goal", {"x": goal.x, "y": goal.y})
     state.view.last_web_goal = {"x": goal.x, "y": goal.y, "source": "web", "event": event.id}
     log.info("web_goal", x=goal.x, y=goal.y, event_id=event.id)
     return _posted(event)
 
 
 async def post_stop(request: web.Request) -> web.Response:
-    state, body = await _control_body(request)
+    state, body = await _control(request)
     stop = validate(StopRequest, body)
-    return _posted(state.client.post("stop", {"reason": stop.reason}))
+    return _posted(await _post(state, "stop", {"reason": stop.reason}))
 
 
 async def post_resume(request: web.Request) -> web.Response:
-    state, body = await _control_body(request)
+    state, body = await _control(request)
     resume = validate(ResumeRequest, body)
-    return _posted(state.client.post("resume", {"reason": resume.reason}))
+    return _posted(await _post(state, "resume", {"reason": resume.reason}))
 
 
 async def post_arm_target(request: web.Request) -> web.Response:
-    state, body = await _control_body(request)
+    state, body = await _control(request)
     target = validate(ArmTargetRequest, body)
-    return _posted(state.client.post("arm_target", target.model_dump()))
+    return _posted(await _post(state, "arm_target", target.model_dump()))
 
 
 def _origin_ok(request: web.Request) -> bool:
@@ -544,19 +509,22 @@ async def websocket(request: web.Request) -> web.StreamResponse:
     if len(state.hub.subscribers) >= state.max_subscribers:
         raise ApiError(503, "too_many_clients",
                        f"at most {state.max_subscribers} WebSocket clients")
+    _published(state)
     ws = web.WebSocketResponse(
         compress=False, max_msg_size=MAX_BODY_BYTES, heartbeat=20.0, timeout=2.0
     )
+    if not ws.can_prepare(request).ok:
+        raise ApiError(400, "not_websocket", "GET /api/ws needs a WebSocket upgrade")
     await ws.prepare(request)
     _bound_send_buffer(request, state.ws_send_buffer)
     subscriber = state.hub.add(ws, request.remote or "?")
     try:
-        async for message in ws:
-            if message.type == WSMsgType.TEXT:
-                _on_client_message(subscriber, message.data)
-            elif message.type == WSMsgType.BINARY:
+        async for received in ws:
+            if received.type == WSMsgType.TEXT:
+                _on_client_message(subscriber, received.data)
+            elif received.type == WSMsgType.BINARY:
                 _reject(subscriber, "binary messages are not accepted; send JSON text")
-            elif message.type == WSMsgType.ERROR:
+            elif received.type == WSMsgType.ERROR:
                 break
     finally:
         state.hub.remove(subscriber)
@@ -580,13 +548,13 @@ def _on_client_message(subscriber: Subscriber, text: str) -> None:
     except ValidationError as exc:
         _reject(subscriber, _validation_error(exc).reason)
         return
-    subscriber.push(_message({"type": "pong", "id": ping.id, "wall": time.time()}))
+    subscriber.push(pong(ping.id))
 
 
 def _reject(subscriber: Subscriber, reason: str) -> None:
     subscriber.bad_messages += 1
-    subscriber.push(_message({"type": "error", "reason": reason,
-                            "accepted": {"ping": '{"type": "ping", "id": 1}'}}))
+    subscriber.push(message({"type": "error", "reason": reason,
+                             "accepted": {"ping": '{"type": "ping", "id": 1}'}}))
     if subscriber.bad_messages > MAX_BAD_MESSAGES:
         subscriber.drop(WSCloseCode.POLICY_VIOLATION, "too many malformed messages")
 
@@ -595,7 +563,7 @@ def _reject(subscriber: Subscriber, reason: str) -> None:
 
 
 def create_app(
-    handle: RunHandle,
+    port: WebPort,
     *,
     token: str,
     push_hz: float = 10.0,
@@ -604,28 +572,32 @@ def create_app(
     max_subscribers: int = 200,
     control_per_second: float = 10.0,
     reads_per_second: float = 1000.0,
+    limits: Limits | None = None,
 ) -> web.Application:
-    """The aiohttp application for ``handle`` (``serve`` runs it; tests use it directly).
+    """The aiohttp application for ``port`` (``serve`` runs it; tests use it directly).
 
     push_hz: WebSocket frames per second. ws_backlog: frames a client may fall behind
     before it is dropped. ws_send_buffer: the kernel send buffer of a WebSocket, bytes.
-    control_per_second, reads_per_second: the rate limits (a burst of twice as many), the
-    bound on how much of the agent's loop the clients can take.
+    control_per_second, reads_per_second: the rate limits (a burst of twice as many).
     """
+    try:
+        token = check_token(token) or ""
+    except ValueError as exc:
+        raise ServeError(str(exc)) from None
     if not token:
         raise ServeError("a control token is required")
     app = web.Application(middlewares=[api_middleware], client_max_size=MAX_BODY_BYTES)
-    view = LiveView(handle)
+    view = LiveView(port)
     app[STATE] = WebState(
-        handle=handle,
+        port=port,
         token=token,
         view=view,
         hub=Hub(view, push_hz, ws_backlog),
-        client=handle.blackboard.client(WEB_CLIENT),
         control_limit=RateLimit(control_per_second, burst=int(2 * control_per_second)),
+        read_limit=RateLimit(reads_per_second, burst=int(2 * reads_per_second)),
         max_subscribers=max_subscribers,
         ws_send_buffer=ws_send_buffer,
-        read_limit=RateLimit(reads_per_second, burst=int(2 * reads_per_second)),
+        limits=limits or Limits(),
     )
     app.cleanup_ctx.append(_broadcaster)
     app.on_shutdown.append(_close_sockets)
@@ -677,6 +649,7 @@ class WebServer:
     port: int
     token: str
     app: web.Application
+    guard: ConnectionGuard
 
 
 def _url(host: str, port: int) -> str:
@@ -684,53 +657,117 @@ def _url(host: str, port: int) -> str:
     return f"http://{shown}:{port}/"
 
 
+class ServerThread:
+    """The endpoint on a thread of its own, with its own event loop.
+
+    ``start()`` returns once it listens (or raises ServeError); ``stop()`` closes every
+    connection and joins the thread.
+    """
+
+    def __init__(self, app: web.Application, host: str, port: int, limits: Limits) -> None:
+        self.app, self.host, self.port, self.limits = app, host, port, limits
+        self.guard = ConnectionGuard(limits, app[STATE].refusals)
+        self._ready: concurrent.futures.Future[int] = concurrent.futures.Future()
+        self._loop: asyncio.AbstractEventLoop | None = None
+        self._stop: asyncio.Event | None = None
+        self._thread = threading.Thread(target=self._main, name="robocog-web", daemon=True)
+
+    def start(self, timeout: float = 30.0) -> int:
+        self._thread.start()
+        return self._ready.result(timeout)
+
+    def stop(self, timeout: float = 5.0) -> None:
+        loop, stop = self._loop, self._stop
+        if loop is not None and stop is not None and not loop.is_closed():
+            with contextlib.suppress(RuntimeError):
+                loop.call_soon_threadsafe(stop.set)
+        self._thread.join(timeout)
+
+    def _main(self) -> None:
+        try:
+            asyncio.run(self._serve())
+        except BaseException as exc:  # noqa: BLE001 - reported to start(), once
+            if not self._ready.done():
+                self._ready.set_exception(exc)
+            else:
+                log.error("web_thread_failed", error=one_line(repr(exc)))
+
+    async def _serve(self) -> None:
+        loop = asyncio.get_running_loop()
+        loop.set_exception_handler(loop_exception_handler(self.guard.refusals))
+        self._loop, self._stop = loop, asyncio.Event()
+        runner = GuardedRunner(self.app, self.guard, access_log=None, handle_signals=False,
+                               shutdown_timeout=1.0)
+        await runner.setup()
+        watchdog = asyncio.create_task(self.guard.watch(), name="web-watchdog")
+        try:
+            site = web.TCPSite(runner, self.host, self.port, backlog=256)
+            try:
+                await site.start()
+            except OSError as exc:
+                raise ServeError(
+                    f"cannot listen on {self.host}:{self.port}: {exc.strerror or exc}"
+                ) from None
+            bound = int(runner.addresses[0][1]) if runner.addresses else self.port
+            self._ready.set_result(bound)
+            await self._stop.wait()
+        finally:
+            watchdog.cancel()
+            await runner.cleanup()
+
+
 @contextlib.asynccontextmanager
 async def serve(
-    handle: RunHandle,
+    port: WebPort,
     host: str,
-    port: int,
+    bind_port: int,
     *,
     token: str | None = None,
     push_hz: float = 10.0,
     stream: IO[str] | None = None,
+    limits: Limits | None = None,
 ) -> AsyncIterator[WebServer]:
-    """Serve the endpoint on ``host:port`` (0: any free port) while the block runs.
+    """Serve the endpoint on ``host:bind_port`` (0: any free port) while the block runs, on
+    a thread of its own.
 
     Without ``token`` one is generated and printed, with the URL, as one line on stderr.
-    Raises ServeError for a non-loopback ``host`` without a token (or with one shorter
-    than 16 characters), and when the address cannot be bound.
+    Raises ServeError for a blank token, a non-loopback ``host`` without a token (or with
+    one shorter than 16 characters), and when the address cannot be bound.
     """
+    try:
+        token = check_token(token)
+    except ValueError as exc:
+        raise ServeError(str(exc)) from None
     loopback = is_loopback_host(host)
     generated = not token
     if generated and not loopback:
         raise ServeError(
-            f"refusing to serve {host}:{port} without a token: anyone on the network could "
-            "steer the robot; pass --token or set ROBOCOG_TOKEN (or bind 127.0.0.1)"
+            f"refusing to serve {host}:{bind_port} without a token: anyone on the network "
+            "could steer the robot; pass --token or set ROBOCOG_TOKEN (or bind 127.0.0.1)"
         )
     if not loopback and len(token or "") < MIN_TOKEN_CHARS:
         raise ServeError(
-            f"refusing to serve {host}:{port} with a token shorter than {MIN_TOKEN_CHARS} "
-            "characters"
+            f"refusing to serve {host}:{bind_port} with a token shorter than "
+            f"{MIN_TOKEN_CHARS} characters"
         )
     token = token or secrets.token_urlsafe(18)
-    app = create_app(handle, token=token, push_hz=push_hz)
-    runner = web.AppRunner(app, access_log=None, handle_signals=False, shutdown_timeout=1.0)
-    await runner.setup()
+    limits = limits or Limits()
+    app = create_app(port, token=token, push_hz=push_hz, limits=limits)
+    thread = ServerThread(app, host, bind_port, limits)
     try:
-        site = web.TCPSite(runner, host, port)
-        try:
-            await site.start()
-        except OSError as exc:
-            raise ServeError(f"cannot listen on {host}:{port}: {exc.strerror or exc}") from None
-        bound_port = int(runner.addresses[0][1]) if runner.addresses else port
-        url = _url(host, bound_port)
+        bound = await asyncio.to_thread(thread.start)
+    except BaseException:
+        await asyncio.to_thread(thread.stop)
+        raise
+    try:
+        url = _url(host, bound)
         if generated:
             line = (f"robocog web: {url}  control token: {token}  "
                     f"(page with token: {url}#token={token})")
         else:
             line = f"robocog web: {url}  (control token from --token / ROBOCOG_TOKEN)"
         print(line, file=stream or sys.stderr, flush=True)
-        log.info("web_serving", url=url, loopback=loopback)
-        yield WebServer(url=url, host=host, port=bound_port, token=token, app=app)
+        log.info("web_serving", url=url, loopback=loopback, max_connections=thread.guard.cap)
+        yield WebServer(url=url, host=host, port=bound, token=token, app=app, guard=thread.guard)
     finally:
-        await runner.cleanup()
+        await asyncio.to_thread(thread.stop)
