@@ -73,6 +73,7 @@ from robocog.arm.grid import ArmGrid, ArmGridMissing, ArmPlanningError
 from robocog.arm.grid_store import ArmGridRefused, ArmGridStore, LoadedArmGrid, grid_config
 from robocog.geometry import Array, Mat4, invert_transform, make_transform, rot_axis
 from robocog.arm.kinematics import ARM_JOINTS, ArmKinematics, IKResult, pose_error
+from robocog.report import os_error_text
 from robocog.scenario import Scenario
 from robocog.arm.servo import ServoConfig, VisualServo
 from robocog.perception.tag_depth import refine_with_depth
@@ -209,6 +210,7 @@ class ArmActor(Actor):
         self.grid_origin: str | None = None
         self.grid_load_s = 0.0
         self.refused: str | None = None
+        self.save_failure: dict[str, str] | None = None  # the grid could not be saved at the end
         self.counters = {"reaches": 0, "succeeded": 0, "failed": 0, "ik_misses": 0,
                          "hand_not_seen": 0, "target_not_seen": 0, "images": 0,
                          "depth_refusals": 0, "peeks": 0}
@@ -258,7 +260,8 @@ class ArmActor(Actor):
                 self.store.save(self.grid)
                 self._dirty = False
             except OSError as error:
-                ctx.log.error("arm_grid_save_failed", file=str(self.store.path), error=str(error))
+                self.save_failure = {"file": str(self.store.path), "error": os_error_text(error)}
+                ctx.log.error("arm_grid_save_failed", **self.save_failure)
 
     # --- the grid ---------------------------------------------------------------------------
 
@@ -748,7 +751,7 @@ class ArmActor(Actor):
     def report(self) -> dict[str, Any]:
         """The report's ``arm`` block, actor side: the grid and the arm's counters."""
         grid: dict[str, Any] = {"file": str(self.store.path), "origin": self.grid_origin,
-                                "refused": self.refused}
+                                "refused": self.refused, "unsaved": self.save_failure}
         if self.grid is not None:
             stats = self.grid.stats()
             grid.update(

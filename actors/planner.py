@@ -55,6 +55,7 @@ from robocog.navigation.planner import (
 )
 from robocog.navigation.roadmap_store import RoadmapRefused, RoadmapStore
 from robocog.navigation.rrt import RRTBudget
+from robocog.report import os_error_text
 from robocog.scenario import Scenario
 
 FREESPACE_NODE = "freespace_base"
@@ -121,6 +122,7 @@ class PlannerActor(Actor):
         self._last_learn = 0.0
         self._dirty = False
         self._events: Any = None
+        self.save_failure: dict[str, str] | None = None  # the last failed save, until one works
 
     # --- hooks ----------------------------------------------------------------------------
 
@@ -458,10 +460,16 @@ class PlannerActor(Actor):
             self.store.save(self.planner.graph)
         except OSError as error:
             self.counters.save_errors += 1
-            ctx.log.error("roadmap_save_failed", file=str(self.store.path), error=str(error))
+            self.save_failure = {"file": str(self.store.path), "error": os_error_text(error)}
+            ctx.log.error("roadmap_save_failed", **self.save_failure)
             return
         self._dirty = False
+        self.save_failure = None
         self.counters.saves += 1
+
+    def unsaved(self) -> dict[str, str] | None:
+        """``{"file", "error"}`` when the run ends with learning that could not be saved."""
+        return self.save_failure if self._dirty else None
 
     def _publish_graph(self, ctx: ActorContext) -> None:
         assert self.planner is not None
@@ -490,6 +498,8 @@ class PlannerActor(Actor):
         block: dict[str, Any] = {
             "roadmap": str(self.store.path),
             "roadmap_origin": self.roadmap_origin,
+            "save_errors": self.counters.save_errors,
+            "unsaved": self.unsaved(),
             "refused": self.refused,
             "goals": counters.goals,
             "goals_reached": counters.reached,

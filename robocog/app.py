@@ -27,7 +27,7 @@ from sim.driver import SimActor
 from actors.task import TaskActor
 from blackboard import Blackboard
 from robocog.innermodel import build_innermodel, load_robot_frames
-from robocog.report import build_report, write_json_atomic
+from robocog.report import build_report, save_failures_outcome, write_json_atomic
 from robocog.navigation.roadmap_store import default_data_dir
 from robocog.scenario import Scenario, bundled_scenarios_dir, load_scenario, resolve_asset
 
@@ -169,6 +169,7 @@ async def run_loaded(scenario: Scenario, path: Path, options: RunOptions) -> Run
         },
         extra_checks=arm_checks,
     )
+    report = save_failures_outcome(report, _save_failures(scenario, planner, arm.arm))
     log.info(
         "run_finished",
         success=report["success"],
@@ -179,6 +180,19 @@ async def run_loaded(scenario: Scenario, path: Path, options: RunOptions) -> Run
     if options.report_path is not None:
         write_json_atomic(options.report_path, report)
     return RunOutput(report, bb, runtime)
+
+
+def _save_failures(scenario: Scenario, planner: Any, arm: Any) -> list[dict[str, Any]]:
+    """What the run learned but could not write: ``{what, file, error, optional}``."""
+    failures = []
+    unsaved = planner.unsaved() if planner is not None else None
+    if unsaved is not None:
+        failures.append({"what": "roadmap", **unsaved,
+                         "optional": scenario.planner.learning_optional})
+    if arm is not None and arm.save_failure is not None:
+        failures.append({"what": "arm grid", **arm.save_failure,
+                         "optional": scenario.arm.learning_optional})
+    return failures
 
 
 class ProgressLine:

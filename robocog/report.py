@@ -254,6 +254,34 @@ def deterministic_view(report: dict[str, Any]) -> dict[str, Any]:
     return view
 
 
+def os_error_text(error: OSError) -> str:
+    """An OS error in a few words: ``"Permission denied (EACCES)"``, for one-line reports."""
+    import errno
+
+    name = errno.errorcode.get(error.errno or 0)
+    text = error.strerror or str(error)
+    return f"{text} ({name})" if name else text
+
+
+def save_failures_outcome(
+    report: dict[str, Any], failures: list[dict[str, Any]]
+) -> dict[str, Any]:
+    """``report`` with ``save_failures`` (``{what, file, error, optional}``) and, for one
+    that is not optional, ``success = false`` and a reason naming the file and the error."""
+    report["save_failures"] = failures
+    required = [f for f in failures if not f["optional"]]
+    report["checks"] = [*report.get("checks", []), {
+        "name": "learning_saved", "value": len(required), "max": 0, "ok": not required,
+    }]
+    if required:
+        first = required[0]
+        why = f"could not save the {first['what']} {first['file']}: {first['error']}"
+        more = f" (and {len(required) - 1} more)" if len(required) > 1 else ""
+        report["reason"] = why + more if report["success"] else f"{report['reason']}; {why}{more}"
+        report["success"] = False
+    return report
+
+
 def write_json_atomic(path: str | Path, data: Any) -> None:
     """Write JSON so that a reader never sees half a file (see :mod:`robocog.atomic`)."""
     with atomic_open(path) as handle:

@@ -262,6 +262,7 @@ class PlannerSpec(Strict):
     learn_spacing_m: Positive = 0.5
     learn_period_s: Positive = 30.0  # learn the driven poses at least this often
     goal_tolerance_m: Positive = 0.15  # the goal is reached when the belief is this close
+    learning_optional: bool = False  # a roadmap that cannot be saved does not fail the run
 
 
 class BandSpec(Strict):
@@ -342,6 +343,7 @@ class ArmSpec(Strict):
     head_rate_hz: Positive = 20.0
     max_joint_speed: Positive = 1.0
     learn: bool = True  # remember the servo's corrections per grid cell (saved with the grid)
+    learning_optional: bool = False  # a grid that cannot be saved does not fail the run
     settle_rad: Positive = 0.002  # joints count as arrived within this of their command...
     settle_velocity: Positive = 0.02  # ... and slower than this (rad/s)
     settle_timeout_s: Positive = 2.0
