@@ -275,6 +275,15 @@ def bench_http(seconds: float | None) -> int:
     return result
 
 
+def bench_http_attacks(seconds: float | None) -> int:
+    """Trickled bodies, a slowloris and idle sockets against a run at real time."""
+    import runpy
+
+    script = Path(__file__).resolve().parent.parent / "benchmarks" / "bench_http_attacks.py"
+    result: int = runpy.run_path(str(script))["main"](["--seconds", str(seconds or 10.0)])
+    return result
+
+
 def main(args: argparse.Namespace) -> int:
     if args.what == "transform":
         bench_transform()
@@ -284,6 +293,8 @@ def main(args: argparse.Namespace) -> int:
         bench_planning(args.scenario)
     elif args.what == "http":
         return bench_http(args.seconds)
+    elif args.what == "http-attacks":
+        return bench_http_attacks(args.seconds)
     elif args.what == "localization":
         bench_localization(args.scenario, args.seconds, (10, 30, 100))
     return 0
