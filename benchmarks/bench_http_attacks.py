@@ -112,8 +112,9 @@ def trickles(port: int, seconds: float) -> dict[str, Any]:
     moved = []
     for second in range(int(seconds)):
         inside = [p for w, p in poses if wall0 + second <= w < wall0 + second + 1]
-        if len(inside) >= 2:
-            moved.append(math.dist(inside[0][:2], inside[-1][:2]))
+        if len(inside) >= 2:  # metres driven plus radians turned in that second
+            turn = abs(math.remainder(inside[-1][2] - inside[0][2], math.tau))
+            moved.append(math.dist(inside[0][:2], inside[-1][:2]) + turn)
     return {"ratio": sim / wall, "sim": sim, "wall": wall, "connections": counts,
             "frames": len(poses), "moved_per_s": moved}
 
@@ -207,7 +208,7 @@ def main(argv: list[str] | None = None) -> int:
             print(f"  trickles: sim/wall {t['ratio']:.3f} (sim {t['sim']:.2f} s over wall "
                   f"{t['wall']:.2f} s), {t['connections']} connections refused with 401, "
                   f"{t['frames']} frames, robot moved in {moving}/{len(t['moved_per_s'])} "
-                  f"seconds ({', '.join(f'{m:.2f}' for m in t['moved_per_s'])} m)")
+                  f"seconds ({', '.join(f'{m:.2f}' for m in t['moved_per_s'])} m + rad)")
             drop = slowloris(port)
             print(f"  slowloris: dropped after {drop:.2f} s" if drop is not None
                   else "  slowloris: NOT dropped within 60 s")

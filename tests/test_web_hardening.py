@@ -432,9 +432,13 @@ def test_unauthenticated_trickled_bodies_do_not_slow_a_realtime_run() -> None:
     print(f"sim/wall under attack {ratio:.3f}, {counts} connections, load {os.getloadavg()}")
     assert ratio >= 0.9
     assert min(counts) >= 1
-    xy = np.array([pose[:2] for _, pose in poses])
-    assert len(xy) >= 50  # about 10 Hz for 10 s
-    moved = [float(np.linalg.norm(xy[i + 10] - xy[i])) for i in range(0, len(xy) - 10, 10)]
-    assert sum(m > 0.05 for m in moved) >= len(moved) - 2  # moving in (nearly) every second
+    pose = np.array([p for _, p in poses])
+    assert len(pose) >= 50  # about 10 Hz for 10 s
+    moved = [  # metres driven plus radians turned over each ten frames (about a second)
+        float(np.linalg.norm(pose[i + 10, :2] - pose[i, :2]))
+        + abs(math.remainder(pose[i + 10, 2] - pose[i, 2], math.tau))
+        for i in range(0, len(pose) - 10, 10)
+    ]
+    assert sum(m > 0.05 for m in moved) >= len(moved) - 1  # moving in (nearly) every second
     assert not math.isnan(sim1)
 
