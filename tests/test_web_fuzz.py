@@ -3,7 +3,7 @@
 Hypothesis builds raw requests (random methods, paths over every endpoint and beyond,
 headers including the dangerous ones, bodies, framing) and sends each on its own socket to
 the real server (its own thread, the connection guard), while a runtime with the
-controller and the ``web`` bridge runs paced to real time on another thread. Each request
+controller (and the web bridge after each instant) runs paced to real time on another thread. Each request
 must get an answer below 500, or a closed connection, within its deadline; at the end the
 controller has kept its rate without overruns and nothing logged a traceback.
 
@@ -33,13 +33,12 @@ from hypothesis import strategies as st
 
 from actors.controller import ControllerActor
 from actors.runtime import Runtime, SimClock
-from actors.web_bridge import WebBridgeActor
 from blackboard import Blackboard
 from robocog.app import run_info
 from robocog.innermodel import build_innermodel, load_robot_frames
 from robocog.scenario import bundled_scenarios_dir, load_scenario, resolve_asset
 from web.guard import Limits
-from web.port import WebPort
+from web.port import Bridge, WebPort
 from web.server import serve
 
 TOKEN = "fuzz-token-0123456789abcdef"
@@ -74,10 +73,11 @@ class Robot:
     async def _main(self) -> None:
         scenario = load_scenario(SMOKE)
         bb = Blackboard()
-        build_innermodel(bb, scenario, load_robot_frames(resolve_asset(SMOKE, scenario.robot.urdf)))
+        build_innermodel(bb, scenario.knowledge(), load_robot_frames(resolve_asset(SMOKE, scenario.robot.urdf)))
         port = WebPort(run_info(scenario, SMOKE, SMOKE.parent, True))
-        bridge = WebBridgeActor(port, bb)
-        runtime = Runtime(bb, [ControllerActor(scenario), bridge], SimClock(240.0, speed=1.0))
+        bridge = Bridge(port, bb, bb.client("web", reads=()))
+        runtime = Runtime(bb, [ControllerActor(scenario.knowledge())], SimClock(240.0, speed=1.0),
+                          after_instant=[bridge.step])
         async with serve(port, "127.0.0.1", 0, token=TOKEN, stream=io.StringIO(),
                          limits=LIMITS) as server:
             self.port = server.port

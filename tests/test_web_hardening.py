@@ -46,7 +46,7 @@ FAST = Limits(header_timeout_s=1.0, body_timeout_s=1.0, idle_timeout_s=1.5, max_
 def smoke_bb() -> tuple[Any, Blackboard]:
     scenario = load_scenario(SMOKE)
     bb = Blackboard()
-    build_innermodel(bb, scenario, load_robot_frames(resolve_asset(SMOKE, scenario.robot.urdf)))
+    build_innermodel(bb, scenario.knowledge(), load_robot_frames(resolve_asset(SMOKE, scenario.robot.urdf)))
     return scenario, bb
 
 

@@ -5,14 +5,15 @@ so that nothing a client does, with or without the token, takes time from the ac
 loop. That thread never touches the live blackboard or the runtime. It gets a
 :class:`WebPort`, which is all it can do to the run:
 
-- **Read what was published.** At its step the bridge (:class:`Bridge`, driven by the
-  ``web`` actor of ``actors.web_bridge``) publishes a :class:`Published`: an O(1)
+- **Read what was published.** After every instant of the runtime the bridge
+  (:class:`Bridge`, an ``after_instant`` hook of ``actors.runtime.Runtime``, on the agent's
+  loop) publishes a :class:`Published`, at most every 10 ms of wall time: an O(1)
   copy-on-write ``Snapshot`` of the store (its entries are immutable and the store copies
   its dict before the next write, so the snapshot never changes under the reader), the sim
   time, the recent events as a tuple and the access map. The handover is one attribute
   assignment (atomic in CPython); readers see a whole snapshot or the previous one.
 - **Ask for control.** ``submit(kind, data)`` puts a request on a bounded
-  ``queue.Queue``; the bridge drains it at its step and posts the event from the client
+  ``queue.Queue``; the bridge drains it after each instant and posts the event from the client
   ``web`` on the agent's loop, then resolves the request's future with the event. A full
   queue, or a run that is over, refuses at once (:class:`ControlRefused`).
 - **Know the run** through :class:`RunInfo`: the few scenario facts the page shows, and
@@ -20,8 +21,10 @@ loop. That thread never touches the live blackboard or the runtime. It gets a
   (boxes, people, faults) stays out of reach, apart from the people's radii when the run
   is an evaluated simulation.
 
-No asyncio and no aiohttp here: the bridge runs inside an actor step, the port is shared by
-two threads.
+No asyncio and no aiohttp here: the bridge runs between the runtime's instants, the port is
+shared by two threads. The bridge holds the raw store (ground truth is shown only for an
+evaluated simulation, and the raw store does not count as a reader of ``truth/``) and a
+``web`` client that reads nothing and only posts; no actor gets either.
 """
 
 from __future__ import annotations
@@ -211,7 +214,7 @@ class Bridge:
 
     bb: the raw store (ground truth is shown only when ``RunInfo.evaluation``; the raw
     store does not count as a reader). client: the ``web`` client the events come from.
-    Call ``step()`` on the agent's loop (the ``web`` actor does, at its rate).
+    Call ``step()`` on the agent's loop (the runtime does, after every instant).
     """
 
     def __init__(self, port: WebPort, bb: Blackboard, client: Client) -> None:
