@@ -60,9 +60,11 @@ class Limits:
     max_field_bytes: int = 4096
     max_headers: int = 64
     fd_reserve: int = 64
+    accept_backlog: int = 32  # listen() backlog, and how many asyncio accepts in one go
 
     def connection_cap(self) -> int:
-        """``max_connections``, lowered so that ``fd_reserve`` descriptors stay free."""
+        """``max_connections``, lowered so that ``fd_reserve`` descriptors stay free even
+        while a burst of ``accept_backlog`` new connections waits to be admitted."""
         try:
             soft, _ = resource.getrlimit(resource.RLIMIT_NOFILE)
             in_use = len(os.listdir("/proc/self/fd"))
@@ -70,7 +72,8 @@ class Limits:
             return self.max_connections
         if soft == resource.RLIM_INFINITY:
             return self.max_connections
-        return max(1, min(self.max_connections, soft - in_use - self.fd_reserve))
+        spare = soft - in_use - self.fd_reserve - self.accept_backlog
+        return max(1, min(self.max_connections, spare))
 
 
 class RefusalLog:

@@ -701,7 +701,7 @@ class ServerThread:
         await runner.setup()
         watchdog = asyncio.create_task(self.guard.watch(), name="web-watchdog")
         try:
-            site = web.TCPSite(runner, self.host, self.port, backlog=256)
+            site = web.TCPSite(runner, self.host, self.port, backlog=self.limits.accept_backlog)
             try:
                 await site.start()
             except OSError as exc:
