@@ -1,7 +1,8 @@
 """The `evaluator` actor: the only reader of ground truth; it judges, it never steers.
 
-At its rate it compares the belief and the raw odometry with the true pose, integrates the
-true distance travelled, and keeps the collision count and the minimum clearance. When
+At its rate it compares the belief and the raw odometry with the true pose (and counts the
+time the localizer said ``tracking`` while more than 0.5 m off: ``confident_wrong_s``),
+integrates the true distance travelled, and keeps the collision count and the minimum clearance. When
 AprilLoc has an estimate of this very instant (``apriltag/estimate``, stamped with its
 image's time, which AprilLoc puts on this actor's grid) it also scores AprilLoc against
 the truth and the belief against AprilLoc: the paper's evaluation without ground truth.
@@ -49,6 +50,7 @@ class EvaluatorActor(Actor):
         belief = bb.get("belief/pose", None)
         odom = bb.get("odom/pose", None)
         odom_world = compose2(self.start, odom) if odom is not None else None
+        status = bb.get("belief/status", None) or {}
         self.metrics.add(
             truth=np.asarray(truth),
             belief=belief.pose if belief is not None else None,
@@ -56,6 +58,7 @@ class EvaluatorActor(Actor):
             collisions=int(bb.get("truth/collisions", 0)),
             clearance=bb.get("truth/clearance", None),
             time=ctx.now,
+            tracking=status.get("state") == "tracking",
         )
         self._score_apriltag(ctx, np.asarray(truth), belief)
         events = self._events.drain()

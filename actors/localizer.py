@@ -11,11 +11,22 @@ uncertainty, and the belief combines them (see :mod:`robocog.localization.fusion
   Its estimate is fused into the belief *at the scan's stamp*, and the belief is then
   carried to the present with the odometry since, so a scan older than the latest
   odometry is not applied late.
-* **Lost and found.** :class:`robocog.localization.fusion.LocalizationMonitor` watches CGR's
-  quality. On a sustained collapse it posts ``localization_lost`` and the particles are
-  re-seeded around the belief (the last good estimate carried on by odometry), more widely
-  on each attempt that fails; ``localization_recovered`` follows once the laser agrees
-  again. ``localization_converged`` marks the first time the belief became trustworthy.
+* **An honest confidence.** Every scan is also ray cast from the belief and compared with
+  the map (:func:`robocog.localization.global_search.scan_consistency`): the state only
+  becomes ``tracking`` while the scan is explained and not contradicted (the laser seeing
+  through a wall the belief puts in front of it), and a contradicting scan while tracking
+  drops it to ``converging`` at once, so the controller holds the base.
+* **Lost and found, globally.** :class:`robocog.localization.fusion.LocalizationMonitor`
+  watches CGR's quality. On a sustained collapse (or a belief that does not converge within
+  ``CONVERGING_TIMEOUT_S``) it posts ``localization_lost`` and the localizer stops trusting
+  the belief altogether: once per ``global_period_s`` the whole map's free space is searched
+  for the scan (:class:`robocog.localization.global_search.GlobalSearch`). Only an
+  unambiguous, consistent hypothesis found twice in a row (the second time where odometry
+  carried the first) re-seeds CGR there (``localization_relocalized``); the state is then
+  ``converging`` until CGR and the consistency check agree, and ``localization_recovered``
+  follows. A symmetric place stays lost. The same search runs from the start when
+  ``initial_std`` covers the map. The wall AprilTags are not used here (evaluation only).
+  ``localization_converged`` marks the first time the belief became trustworthy.
 
 It never reads ground truth; the blackboard would refuse it (``truth/`` is restricted and
 this actor declares no such read).
@@ -37,7 +48,15 @@ import numpy as np
 
 from actors.runtime import Actor, ActorContext
 from robocog.localization.cgr import CGRConfig, CGRFilter, UpdateResult, wall_faces
-from robocog.geometry import matrix_to_pose2, pose2_to_matrix, relative2
+from robocog.geometry import compose2, matrix_to_pose2, pose2_to_matrix, relative2, wrap_angle
+from robocog.localization.global_search import (
+    Consistency,
+    GlobalSearch,
+    GlobalSearchConfig,
+    map_extent,
+    scan_consistency,
+    scan_points,
+)
 from robocog.localization.fusion import (
     CONVERGING,
     LOST,
@@ -57,7 +76,10 @@ from robocog.scenario import Scenario
 
 GATE_CHI2 = 16.3  # 3 DOF, 99.9 %: a tracking belief refuses a CGR estimate farther than this
 GATE_REFUSALS = 10  # ... unless CGR insists this many updates in a row
-MAX_RESEED_DOUBLINGS = 3
+CONVERGING_TIMEOUT_S = 6.0  # converging this long without becoming confident: lost
+CONSISTENCY_STRIDE = 4  # the consistency check ray casts every n-th laser ray
+FIX_AGREE_M, FIX_AGREE_RAD = 0.25, 0.15  # two global fixes in a row must agree this well
+FIX_STD = (0.08, 0.08, 0.04)  # belief spread (m, m, rad) right after a global fix
 
 
 class LocalizerActor(Actor):
@@ -101,9 +123,20 @@ class LocalizerActor(Actor):
         self._filter_odom: np.ndarray | None = None  # odometry the particles are referred to
         self._scan_version = 0
         self._refusals_in_row = 0
-        self._reseeds = 0
-        self._reseeded_at = 0.0
         self._last_result: UpdateResult | None = None
+        self._faces = np.zeros((0, 4))
+        self._base_T_laser = np.zeros(3)
+        self._search: GlobalSearch | None = None
+        self._global: bool | None = None  # searching the whole map (None: decided at setup)
+        self._last_search = -np.inf
+        self._pending_fix: tuple[np.ndarray, np.ndarray] | None = None  # (pose, odom at it)
+        self._recovering = False
+        self._converging_since = 0.0
+        self._consistency: Consistency | None = None
+        self.global_searches = 0
+        self.global_fixes = 0
+        self.search_ms: list[float] = []
+        self.last_search_reason = ""
 
     # -- hooks ------------------------------------------------------------------------
 
@@ -112,9 +145,21 @@ class LocalizerActor(Actor):
         segments = np.asarray(bb.get("attr/map/segments"), dtype=float)
         thickness = float(bb.get("attr/map/wall_thickness"))
         base_T_laser = matrix_to_pose2(bb.transform("base_link", "laser_link"))
-        self._filter = CGRFilter(
-            wall_faces(segments, thickness), base_T_laser, self.cgr_config, ctx.rng
-        )
+        self._faces = wall_faces(segments, thickness)
+        self._base_T_laser = np.asarray(base_T_laser, dtype=float)
+        self._filter = CGRFilter(self._faces, base_T_laser, self.cgr_config, ctx.rng)
+        if self._search is None:
+            self._search = GlobalSearch(
+                self._faces,
+                self._base_T_laser,
+                GlobalSearchConfig(
+                    min_range_m=self.cgr_config.min_range_m,
+                    max_range_m=self.cgr_config.max_range_m,
+                ),
+            )
+        if self._global is None:  # the first setup: is the initial belief a guess at all?
+            extent = map_extent(self._faces)
+            self._global = bool(np.all(np.asarray(self.spec.initial_std[:2]) >= 0.25 * extent))
         # After a restart the belief carries on from where it was, with the spread it had.
         self._filter.reset(self.belief.mean, self.belief.cov)
         self._history = OdometryHistory()
@@ -152,6 +197,10 @@ class LocalizerActor(Actor):
 
     def _correct(self, ctx: ActorContext, scan: Scan, odom_at_scan: np.ndarray) -> None:
         assert self._filter is not None and self._filter_odom is not None
+        if self._global:
+            self._carry_belief(odom_at_scan)
+            self._global_step(ctx, scan, odom_at_scan)
+            return
         started = time.perf_counter()
         self._filter.predict(relative2(self._filter_odom, odom_at_scan))
         self._filter_odom = odom_at_scan.copy()
@@ -171,12 +220,30 @@ class LocalizerActor(Actor):
         correction = float(np.hypot(*(self.belief.mean[:2] - before[:2])))
         if not usable:
             correction = np.inf
+        self._consistency = scan_consistency(
+            self._faces,
+            self._base_T_laser,
+            self.belief.mean,
+            np.asarray(scan.ranges)[::CONSISTENCY_STRIDE],
+            np.asarray(scan.angles)[::CONSISTENCY_STRIDE],
+            config=self._search.config if self._search is not None else None,
+        )
+        consistent = (
+            self._consistency.explained >= self.spec.min_explained_fraction
+            and self._consistency.contradicted <= self.spec.max_contradicted_fraction
+        )
         previous = self.monitor.state
-        change = self.monitor.update(ctx.now, result.inlier_fraction, spread, correction)
+        change = self.monitor.update(
+            ctx.now, result.inlier_fraction, spread, correction, consistent=consistent
+        )
+        if (
+            change is None
+            and self.monitor.state == CONVERGING
+            and ctx.now - self._converging_since >= CONVERGING_TIMEOUT_S
+        ):
+            change = self.monitor.force(LOST, "the belief does not converge")
         if change is not None:
             self._on_state_change(ctx, previous, change)
-        elif self.monitor.state == LOST and ctx.now - self._reseeded_at >= self.spec.lost_after_s:
-            self._reseed(ctx, widen=True)
 
     def _fuse(self, result: UpdateResult) -> None:
         measurement_cov = measurement_covariance(
@@ -197,9 +264,13 @@ class LocalizerActor(Actor):
         if state == LOST:
             ctx.log.warning("localization_lost", reason=self.monitor.last_reason, **data)
             ctx.bb.post("localization_lost", {"reason": self.monitor.last_reason, **data})
-            self._reseeds = 0
-            self._reseed(ctx, widen=False)
-        elif state == TRACKING and previous == LOST:
+            self._start_global(ctx)
+        elif state == CONVERGING:
+            self._converging_since = ctx.now
+            ctx.log.warning("localization_doubted", reason=self.monitor.last_reason, **data)
+            ctx.bb.post("localization_doubted", {"reason": self.monitor.last_reason, **data})
+        elif state == TRACKING and (previous == LOST or self._recovering):
+            self._recovering = False
             self.recoveries += 1
             ctx.log.info("localization_recovered", **data)
             ctx.bb.post("localization_recovered", data)
@@ -207,17 +278,72 @@ class LocalizerActor(Actor):
             ctx.log.info("localization_converged", **data)
             ctx.bb.post("localization_converged", data)
 
-    def _reseed(self, ctx: ActorContext, *, widen: bool) -> None:
-        """Scatter the particles around the belief: the last good estimate, carried by odometry."""
+    # -- global search ----------------------------------------------------------------
+
+    def _start_global(self, ctx: ActorContext) -> None:
+        """Stop trusting the belief: search the whole map from the next scan on."""
+        self._global = True
+        self._recovering = True
+        self._pending_fix = None
+        self._last_search = -np.inf
+        extent = map_extent(self._faces)
+        wide = np.diag([extent[0] ** 2, extent[1] ** 2, np.pi**2])
+        self.belief = Gaussian2(self.belief.mean.copy(), np.maximum(self.belief.cov, wide))
+
+    def _global_step(self, ctx: ActorContext, scan: Scan, odom_at_scan: np.ndarray) -> None:
+        """One whole-map search per ``global_period_s``; relocalize on two agreeing fixes."""
+        assert self._search is not None
+        if ctx.now - self._last_search < self.spec.global_period_s - 1e-9:
+            return
+        self._last_search = ctx.now
+        started = time.perf_counter()
+        points = scan_points(
+            scan.ranges,
+            scan.angles,
+            self._base_T_laser,
+            stride=self.cgr_config.ray_stride,
+            min_range_m=self.cgr_config.min_range_m,
+            max_range_m=self.cgr_config.max_range_m,
+        )
+        result = self._search.search(points, np.asarray(scan.ranges), np.asarray(scan.angles))
+        self.search_ms.append(1e3 * (time.perf_counter() - started))
+        self.global_searches += 1
+        self.last_search_reason = result.reason
+        best = None if result.best is None else [round(float(v), 3) for v in result.best.pose]
+        ctx.log.info(
+            "global_search", accepted=result.accepted, reason=result.reason, best=best,
+            explained=None if result.best is None else round(result.best.consistency.explained, 3),
+        )
+        if not result.accepted or result.best is None:
+            self._pending_fix = None
+            return
+        fix = np.asarray(result.best.pose, dtype=float)
+        pending = self._pending_fix
+        self._pending_fix = (fix, odom_at_scan.copy())
+        if pending is None:
+            return
+        predicted = compose2(pending[0], relative2(pending[1], odom_at_scan))
+        if (
+            np.hypot(*(predicted[:2] - fix[:2])) <= FIX_AGREE_M
+            and abs(float(wrap_angle(predicted[2] - fix[2]))) <= FIX_AGREE_RAD
+        ):
+            self._relocalize(ctx, fix, odom_at_scan)
+
+    def _relocalize(self, ctx: ActorContext, fix: np.ndarray, odom_at_scan: np.ndarray) -> None:
         assert self._filter is not None
-        if widen:
-            self._reseeds = min(self._reseeds + 1, MAX_RESEED_DOUBLINGS)
-        std = np.asarray(self.spec.recovery_std) * 2.0**self._reseeds
-        cov = np.diag(np.square(std))
-        self._filter.reset(self.belief.mean, cov)
-        self.belief = Gaussian2(self.belief.mean.copy(), np.maximum(self.belief.cov, cov))
-        self._reseeded_at = ctx.now
-        ctx.log.info("particles_reseeded", std=[round(float(v), 3) for v in std])
+        cov = np.diag(np.square(FIX_STD))
+        self._filter.reset(fix, 0.5 * cov)
+        self._filter_odom = odom_at_scan.copy()
+        self.belief = Gaussian2(fix.copy(), cov)
+        self._global = False
+        self._pending_fix = None
+        self.global_fixes += 1
+        previous = self.monitor.state
+        self.monitor.force(CONVERGING)
+        self._converging_since = ctx.now
+        data = {"pose": [round(float(v), 4) for v in fix], "stamp": ctx.now}
+        ctx.log.info("localization_relocalized", previous=previous, **data)
+        ctx.bb.post("localization_relocalized", data)
 
     # -- output -----------------------------------------------------------------------
 
@@ -235,6 +361,11 @@ class LocalizerActor(Actor):
             "lost": self.monitor.lost_count,
             "recoveries": self.recoveries,
             "converged_at_s": self.monitor.converged_at,
+            "global_search": bool(self._global),
+            "explained": None if self._consistency is None
+            else round(self._consistency.explained, 4),
+            "contradicted": None if self._consistency is None
+            else round(self._consistency.contradicted, 4),
         }
 
     def _write(self, ctx: ActorContext) -> None:
@@ -263,6 +394,9 @@ class LocalizerActor(Actor):
             "lost": status["lost"],
             "recoveries": status["recoveries"],
             "converged_at_s": status["converged_at_s"],
+            "global_searches": self.global_searches,
+            "global_fixes": self.global_fixes,
+            "search_ms_max": round(max(self.search_ms), 3) if self.search_ms else None,
             "update_ms_p50": round(float(np.percentile(times, 50)), 4),
             "update_ms_p99": round(float(np.percentile(times, 99)), 4),
         }

@@ -27,12 +27,13 @@ WALL_CLOCK_FIELDS = ("wall_time_s", "real_time_factor")
 WALL_CLOCK_ACTOR_FIELDS = ("step_ms_p50", "step_ms_p99", "step_ms_max", "overruns")
 # Wall-clock fields inside other blocks: block -> fields
 WALL_CLOCK_BLOCK_FIELDS = {
-    "localizer": ("update_ms_p50", "update_ms_p99"),
+    "localizer": ("update_ms_p50", "update_ms_p99", "search_ms_max"),
     "apriltag": ("detect_ms_p50",),
     "planner": ("replan_wall_ms_max",),
     "arm": ("timing",),  # wall-clock step times, and whether the grid was built or loaded
 }
 CONVERGED_M = 0.05  # localization.converged_s: the belief is within this of the truth
+CONFIDENT_WRONG_M = 0.5  # localization.confident_wrong_s: tracking, yet this far off the truth
 
 
 class RunMetrics:
@@ -53,7 +54,11 @@ class RunMetrics:
         self.belief_vs_apriltag: list[float] = []
         self.belief_vs_apriltag_yaw: list[float] = []
         self.apriltag_unaligned = 0
+        self.confident_wrong_s = 0.0
+        self.confident_s = 0.0
+        self.ever_confident = False
         self._last_truth: np.ndarray | None = None
+        self._last_time: float | None = None
 
     def add(
         self,
@@ -63,11 +68,24 @@ class RunMetrics:
         collisions: int,
         clearance: float | None,
         time: float | None = None,
+        tracking: bool | None = None,
     ) -> None:
-        """One sample at sim ``time`` (s): planar poses (x, y, yaw) in the world frame."""
+        """One sample at sim ``time`` (s): planar poses (x, y, yaw) in the world frame.
+
+        ``tracking``: whether the localizer reported ``tracking`` (confident) at this instant;
+        the interval since the previous sample counts as confident, and as confidently
+        wrong when the belief is more than ``CONFIDENT_WRONG_M`` off the truth.
+        """
         if self._last_truth is not None:
             self.distance_m += float(np.hypot(*(truth[:2] - self._last_truth[:2])))
         self._last_truth = truth.copy()
+        dt = 0.0 if time is None or self._last_time is None else float(time) - self._last_time
+        self._last_time = None if time is None else float(time)
+        if tracking:
+            self.ever_confident = True
+            self.confident_s += dt
+            if belief is not None and float(np.hypot(*(belief[:2] - truth[:2]))) > CONFIDENT_WRONG_M:
+                self.confident_wrong_s += dt
         if belief is not None:
             self.position_errors.append(float(np.hypot(*(belief[:2] - truth[:2]))))
             self.yaw_errors.append(abs(float(wrap_angle(belief[2] - truth[2]))))
@@ -106,6 +124,9 @@ class RunMetrics:
     def localization(self) -> dict[str, Any]:
         block = _error_block(self.position_errors, self.yaw_errors)
         block["converged_s"] = self.converged_s()
+        block["confident_s"] = round(self.confident_s, 6)
+        block["confident_wrong_s"] = round(self.confident_wrong_s, 6)
+        block["ever_confident"] = self.ever_confident
         return block
 
     def apriltag(self) -> dict[str, Any]:
@@ -178,6 +199,24 @@ def evaluate_checks(scenario: Scenario, metrics: RunMetrics) -> list[dict[str, A
                 "value": converged,
                 "max": expect.max_convergence_s,
                 "ok": converged is not None and converged <= expect.max_convergence_s,
+            }
+        )
+    if expect.max_confident_wrong_s is not None:
+        result.append(
+            {
+                "name": "localization.confident_wrong_s",
+                "value": round(metrics.confident_wrong_s, 6),
+                "max": expect.max_confident_wrong_s,
+                "ok": metrics.confident_wrong_s <= expect.max_confident_wrong_s + 1e-9,
+            }
+        )
+    if expect.require_confident:
+        result.append(
+            {
+                "name": "localization.ever_confident",
+                "value": metrics.ever_confident,
+                "min": True,
+                "ok": metrics.ever_confident,
             }
         )
     if expect.min_distance_m is not None:

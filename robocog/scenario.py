@@ -182,7 +182,11 @@ class LocalizationSpec(Strict):
 
     ``initial_std`` is how uncertain the initial belief is (x, y metres, yaw radians): the
     particles are seeded from it, and the belief counts as converged only once the laser
-    has confirmed it. The lost detector re-seeds around the last good estimate.
+    has confirmed it; when it spans a quarter of the map or more (x and y) the localizer
+    starts with a search of the whole map. When lost, it searches the whole map once per
+    ``global_period_s``. A scan explains a pose when ``min_explained_fraction`` of its rays
+    agree with the map ray cast from it and at most ``max_contradicted_fraction`` see through
+    a wall; only then is the localizer confident.
     """
 
     particles: Annotated[int, Field(ge=1, le=2000)] = 30
@@ -196,7 +200,11 @@ class LocalizationSpec(Strict):
     converged_innovation_m: Positive = 0.02  # ... and converged once corrections stay this small
     lost_inlier_fraction: Annotated[float, Field(ge=0.0, le=1.0)] = 0.25
     lost_after_s: Positive = 1.5  # a collapse must last this long to count as lost
-    recovery_std: tuple[Positive, Positive, Positive] = (0.3, 0.3, 0.2)  # first re-seed spread
+    # Global relocalization (when lost, or when initial_std covers the map) and the honest
+    # confidence: a scan must explain this fraction of rays and contradict at most that one.
+    global_period_s: Positive = 1.0  # one whole-map search per this long while lost
+    min_explained_fraction: Annotated[float, Field(ge=0.0, le=1.0)] = 0.5
+    max_contradicted_fraction: Annotated[float, Field(ge=0.0, le=1.0)] = 0.12
 
 
 class AprilLocSpec(Strict):
@@ -283,6 +291,9 @@ class ExpectSpec(Strict):
     localization_mean_yaw_rad: Positive | None = None
     min_distance_m: NonNegative | None = None
     max_convergence_s: Positive | None = None  # belief within 0.05 m of truth by then, for good
+    # sim seconds the localizer reported tracking with a true error above 0.5 m
+    max_confident_wrong_s: NonNegative | None = 0.0
+    require_confident: bool = True  # the localizer must have become confident at least once
 
 
 # ---- arm (issue #5): the [arm] block and the reach / arm_experiment tasks ----------------

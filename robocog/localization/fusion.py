@@ -197,17 +197,28 @@ class LocalizationMonitor:
         return self.state == TRACKING
 
     def update(
-        self, now: float, inlier_fraction: float, spread_m: float, correction_m: float
+        self,
+        now: float,
+        inlier_fraction: float,
+        spread_m: float,
+        correction_m: float,
+        consistent: bool = True,
     ) -> str | None:
         """Feed one CGR update's quality; returns the new state when it changes, else None.
 
         inlier_fraction: share of rays the map explains (NaN counts as 0). spread_m: CGR's
         particle position std. correction_m: how far the fused update moved the belief.
+        consistent: whether the scan, ray cast from the belief, agrees with the map (see
+        :func:`robocog.localization.global_search.scan_consistency`). An inconsistent scan
+        never lets the state become ``tracking``; once the localization has converged it
+        counts as a bad update, and while tracking it drops the state to ``converging`` at
+        once: the belief is not acted on while the scan contradicts it.
         """
         cfg = self.config
         explained = inlier_fraction if np.isfinite(inlier_fraction) else 0.0
-        bad = explained < cfg.min_inlier_fraction or spread_m > cfg.lost_std_m
-        settled = not bad and correction_m < cfg.converged_innovation_m
+        collapsed = explained < cfg.min_inlier_fraction or spread_m > cfg.lost_std_m
+        bad = collapsed or (not consistent and self.converged_at is not None)
+        settled = not collapsed and consistent and correction_m < cfg.converged_innovation_m
         if bad:
             self._good_in_row = 0
             if self._bad_since is None:
@@ -216,9 +227,13 @@ class LocalizationMonitor:
                 self.lost_count += 1
                 self.last_reason = (
                     f"inlier fraction {explained:.2f}" if explained < cfg.min_inlier_fraction
-                    else f"particle spread {spread_m:.2f} m"
+                    else f"particle spread {spread_m:.2f} m" if collapsed
+                    else "the scan contradicts the map"
                 )
                 return self._become(LOST)
+            if self.state == TRACKING and not consistent:
+                self.last_reason = "the scan contradicts the map"
+                return self._become(CONVERGING)
             return None
         self._bad_since = None
         self._good_in_row = self._good_in_row + 1 if settled else 0
@@ -228,6 +243,14 @@ class LocalizationMonitor:
                 self.converged_at = now
             return self._become(TRACKING)
         return None
+
+    def force(self, state: str, reason: str = "") -> str:
+        """Set the state from outside (the localizer lost patience, or relocalized)."""
+        if state == LOST and self.state != LOST:
+            self.lost_count += 1
+        self.last_reason = reason or self.last_reason
+        self._bad_since = None
+        return self._become(state)
 
     def _become(self, state: str) -> str:
         self.state = state
