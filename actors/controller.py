@@ -13,7 +13,10 @@ precedence each tick:
    so that a route looping through the same rooms is followed pass by pass.
 
 While the localizer is not confident (``belief/status``: converging, or lost) the base is
-held still: driving on an unconverged belief would be driving blind. The advance speed is
+held still: driving on an unconverged belief would be driving blind. So it is while the laser
+is stale (its latest scan older than ``SCAN_STALE_PERIODS`` laser periods: no scans, or a
+driver repeating an old one): the controller posts ``scan_stale`` ``{scan_stamp}`` and
+commands zero at its first tick after, and ``scan_fresh`` when scans come back. The advance speed is
 scaled down, and stopped, by what the laser sees ahead (free travel of the robot's disc,
 :func:`robocog.navigation.controller.front_distance`). Returns the map does not explain (people,
 unmodeled boxes: farther than ``UNMODELED_M`` from every wall face, placed by the belief)
@@ -24,7 +27,7 @@ wait for the person forever; so after ``BACKOFF_AFTER_S`` blocked, the robot bac
 little along its heading (if the laser shows the sides behind it clear), then resumes.
 
 Keys written: ``cmd/base`` (:class:`Twist`), ``controller/state`` (mode string: idle,
-stopped, teleop, holding, following, blocked, backing_off, arrived) and
+stopped, teleop, no_scan, holding, following, blocked, backing_off, arrived) and
 ``controller/status`` (which path, progress, whether its goal is reached, back-offs).
 """
 
@@ -46,6 +49,7 @@ from robocog.scenario import Scenario
 
 BAND_FRESH_S = 1.0  # band nodes older than this (sim seconds) are not followed
 SCAN_FRESH_S = 0.5  # without a scan this recent, the way ahead counts as blocked
+SCAN_STALE_PERIODS = 2.0  # a scan older than this many laser periods: stop following
 UNMODELED_M = 0.12  # a laser return farther than this from the map is an unmodeled obstacle
 PERSON_MARGIN_M = 0.15  # extra corridor half-width for unmodeled obstacles
 PERSON_STOP_M, PERSON_SLOW_M = 0.25, 0.9  # their stop and slow-down free-travel distances
@@ -95,6 +99,9 @@ class ControllerActor(Actor):
             )
         self.base_config = base
         self.radius = robot.radius if robot is not None else 0.3
+        laser_hz = robot.laser.rate_hz if robot is not None else 10.0
+        self.scan_stale_s = SCAN_STALE_PERIODS / laser_hz
+        self._scan_stale = False
         self._stopped = False
         self._events: Any = None
         self._controller = PathController(base)
@@ -148,6 +155,9 @@ class ControllerActor(Actor):
         if path is None:
             self._controller.reset()
             return Twist(), "idle", {}
+        if self._stale_scan(ctx):
+            self._controller.reset()
+            return Twist(), "no_scan", {**status, "waiting_for": "laser"}
         belief = bb.get("belief/pose", None)
         localization = bb.get("belief/status", None) or {}
         if belief is None or not localization.get("confident", True):
@@ -183,6 +193,18 @@ class ControllerActor(Actor):
         else:
             mode = "following"
         return Twist(twist.vx, twist.vy, twist.wz), mode, status
+
+    def _stale_scan(self, ctx: ActorContext) -> bool:
+        """Whether the latest scan is older than two laser periods; posts the transitions."""
+        scan: Scan | None = ctx.bb.get("laser/scan", None)
+        stale = scan is None or ctx.now - scan.stamp > self.scan_stale_s + 1e-9
+        if stale != self._scan_stale:
+            self._scan_stale = stale
+            stamp = None if scan is None else round(float(scan.stamp), 6)
+            if stale:
+                ctx.log.warning("scan_stale", scan_stamp=stamp)
+            ctx.bb.post("scan_stale" if stale else "scan_fresh", {"scan_stamp": stamp})
+        return stale
 
     def _current_path(
         self, ctx: ActorContext

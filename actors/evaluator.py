@@ -7,7 +7,9 @@ AprilLoc has an estimate of this very instant (``apriltag/estimate``, stamped wi
 image's time, which AprilLoc puts on this actor's grid) it also scores AprilLoc against
 the truth and the belief against AprilLoc: the paper's evaluation without ground truth.
 The numbers accumulate in :class:`robocog.report.RunMetrics`; ``eval/summary`` carries a
-running summary for the web page. With a trace file it writes one JSON line per tick.
+running summary for the web page. With a trace file it writes one JSON line per tick (with the localizer's state and the faults
+active at that instant). It also keeps the record of injected faults
+(:class:`robocog.fault_report.FaultRecorder`).
 """
 
 from __future__ import annotations
@@ -18,6 +20,7 @@ from typing import IO, Any
 import numpy as np
 
 from actors.runtime import Actor, ActorContext
+from robocog.fault_report import FaultRecorder
 from robocog.geometry import compose2
 from robocog.messages import Twist
 from robocog.report import RunMetrics
@@ -34,6 +37,8 @@ class EvaluatorActor(Actor):
         self.rate_hz = scenario.sim.evaluator_hz
         self.start = np.asarray(scenario.robot.start, dtype=float)
         self.metrics = RunMetrics()
+        self.faults = FaultRecorder(scenario)
+        self._fault_specs = list(scenario.faults)
         self.trace = trace
         self._events: Any = None
         self._last_summary = -np.inf
@@ -63,6 +68,13 @@ class EvaluatorActor(Actor):
         self._score_apriltag(ctx, np.asarray(truth), belief)
         events = self._events.drain()
         self.metrics.count_events(event.type for event in events)
+        self.faults.observe(
+            ctx.now,
+            np.asarray(truth, dtype=float),
+            None if belief is None else np.asarray(belief.pose, dtype=float),
+            status.get("state") == "tracking",
+            events,
+        )
         if ctx.now - self._last_summary >= 0.5:
             self._last_summary = ctx.now
             bb.set("eval/summary", self.metrics.summary())
@@ -98,5 +110,11 @@ class EvaluatorActor(Actor):
             "cmd": [command.vx, command.vy, command.wz],
             "band_length": ctx.bb.get("band/length", None),
             "events": [event.type for event in events],
+            "state": (ctx.bb.get("belief/status", None) or {}).get("state"),
+            "faults": [
+                fault.kind
+                for fault in self._fault_specs
+                if fault.at_s - 1e-9 <= ctx.now < fault.at_s + getattr(fault, "duration_s", 0.1)
+            ],
         }
         self.trace.write(json.dumps(line) + "\n")

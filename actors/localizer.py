@@ -122,6 +122,7 @@ class LocalizerActor(Actor):
         self._belief_odom: np.ndarray | None = None  # odometry the belief is referred to
         self._filter_odom: np.ndarray | None = None  # odometry the particles are referred to
         self._scan_version = 0
+        self._last_scan_stamp = -np.inf
         self._refusals_in_row = 0
         self._last_result: UpdateResult | None = None
         self._faces = np.zeros((0, 4))
@@ -181,7 +182,9 @@ class LocalizerActor(Actor):
             self._scan_version = version
             scan: Scan = bb.get("laser/scan")
             odom_at_scan = self._history.at(scan.stamp)
-            if odom_at_scan is not None:
+            # A scan no newer than the last one used is a repeat (a hung driver): skipped.
+            if odom_at_scan is not None and scan.stamp > self._last_scan_stamp:
+                self._last_scan_stamp = scan.stamp
                 self._correct(ctx, scan, odom_at_scan)
         self._carry_belief(odom)
         self._write(ctx)

@@ -19,6 +19,12 @@ Hooks, and what happens when they fail:
 * ``teardown(ctx)`` runs once at the end of the run (and after a crash). It is shielded
   from cancellation, so a driver can always send zero velocity. Its own errors are logged.
 
+Fault injection (a scenario's ``actor_crash``) is the runtime's own, explicit mechanism:
+:meth:`Runtime.inject_crash` arms a crash for an actor at a sim time, and the actor's first
+step due at or after it raises :class:`InjectedCrash` in its place, handled by the supervisor
+like any other exception. No actor can reach this. Every successful ``setup`` after a crash
+posts ``actor_restarted`` ``{actor, restarts}``.
+
 Hooks may be plain functions or coroutines. Per-actor statistics (ticks, achieved rate in
 sim time, step time p50/p99 in wall time, overruns of the real-time period, restarts) are
 published on the blackboard under ``stats/actors``.
@@ -45,6 +51,10 @@ log = structlog.get_logger("robocog.runtime")
 def actor_rng(seed: int, name: str) -> np.random.Generator:
     """A Generator for one actor: independent streams, stable across runs and processes."""
     return np.random.default_rng([seed, zlib.crc32(name.encode())])
+
+
+class InjectedCrash(RuntimeError):
+    """What an actor 'raises' when the runtime injects a crash (``actor_crash`` fault)."""
 
 
 @dataclass
@@ -186,6 +196,7 @@ class _Slot:
     last_tick: int | None = None
     needs_setup: bool = True
     backoff_ticks: int = 0
+    crash_ticks: list[int] = field(default_factory=list)  # injected crashes, pending
     go: asyncio.Event = field(default_factory=asyncio.Event)
     done: asyncio.Event = field(default_factory=asyncio.Event)
     stats: ActorStats = field(default_factory=ActorStats)
@@ -240,6 +251,16 @@ class Runtime:
             if slot.actor.name == name:
                 return slot.actor
         raise KeyError(name)
+
+    def inject_crash(self, name: str, at_s: float) -> None:
+        """Make actor ``name`` raise in its first step at or after sim time ``at_s``."""
+        for slot in self._slots:
+            if slot.actor.name == name:
+                slot.crash_ticks.append(round(at_s * self.clock.tick_hz))
+                slot.crash_ticks.sort()
+                return
+        known = ", ".join(sorted(slot.actor.name for slot in self._slots))
+        raise KeyError(f"no actor named {name!r} in this run (actors: {known})")
 
     def request_stop(self, success: bool, reason: str, source: str = "runtime") -> None:
         if self._stop is None:
@@ -318,6 +339,14 @@ class Runtime:
                     if slot.needs_setup:
                         await _call(actor.setup, ctx)
                         slot.needs_setup = False
+                        if slot.stats.restarts:
+                            self._client.post(
+                                "actor_restarted",
+                                {"actor": actor.name, "restarts": slot.stats.restarts},
+                            )
+                    if slot.crash_ticks and tick >= slot.crash_ticks[0]:
+                        at = slot.crash_ticks.pop(0) / self.clock.tick_hz
+                        raise InjectedCrash(f"injected actor_crash (at {at:g} s)")
                     self._elapsed_ticks[actor.name] = (
                         tick - slot.last_tick if slot.last_tick is not None else 0
                     )

@@ -29,7 +29,7 @@ from blackboard import Blackboard
 from robocog.innermodel import build_innermodel, load_robot_frames
 from robocog.report import build_report, write_json_atomic
 from robocog.navigation.roadmap_store import default_data_dir
-from robocog.scenario import Scenario, load_scenario, resolve_asset
+from robocog.scenario import Scenario, ScenarioError, load_scenario, resolve_asset
 
 log = structlog.get_logger("robocog.app")
 
@@ -84,13 +84,10 @@ async def run_loaded(scenario: Scenario, path: Path, options: RunOptions) -> Run
     frames = load_robot_frames(resolve_asset(path, scenario.robot.urdf))
     build_innermodel(bb, scenario, frames)
     async with contextlib.AsyncExitStack() as stack:
-        trace: IO[str] | None = None
-        if options.trace_path is not None:
-            trace = stack.enter_context(open(options.trace_path, "w", encoding="utf-8"))
         sim = SimActor(scenario, path, frames, gui=options.gui)
         stack.callback(sim.close)
         task = TaskActor(scenario)
-        evaluator = EvaluatorActor(scenario, trace)
+        evaluator = EvaluatorActor(scenario)
         localizer = LocalizerActor(scenario)
         actors: list[Actor] = [
             sim,
@@ -122,6 +119,14 @@ async def run_loaded(scenario: Scenario, path: Path, options: RunOptions) -> Run
             seed=seed,
             progress=options.progress,
         )
+        for index, fault in enumerate(scenario.faults):
+            if fault.kind == "actor_crash":
+                try:
+                    runtime.inject_crash(fault.actor, fault.at_s)
+                except KeyError as error:
+                    raise ScenarioError(f"{path}: faults[{index}].actor: {error.args[0]}") from None
+        if options.trace_path is not None:  # opened once the run is known to be sound
+            evaluator.trace = stack.enter_context(open(options.trace_path, "w", encoding="utf-8"))
         if options.http is not None:
             from web.server import serve
 
@@ -130,6 +135,9 @@ async def run_loaded(scenario: Scenario, path: Path, options: RunOptions) -> Run
         log.info("run_started", scenario=scenario.name, seed=seed, speed=options.speed or "max")
         result = await runtime.run(options.duration_s or scenario.duration_s)
     arm_block, arm_checks = arm_report(arm, options.report_path, log)
+    outcomes = bb.get("task/outcomes", [])
+    survived = result.success and all(outcome.get("success") for outcome in outcomes)
+    fault_block, fault_checks = evaluator.faults.report(survived)
     report = build_report(
         scenario,
         seed,
@@ -145,8 +153,9 @@ async def run_loaded(scenario: Scenario, path: Path, options: RunOptions) -> Run
             **({"apriltag": apriltag.report()} if apriltag is not None else {}),
             **navigation_report(planner, band),
             **arm_block,
+            **({"faults": fault_block} if fault_block else {}),
         },
-        extra_checks=arm_checks,
+        extra_checks=arm_checks + fault_checks,
     )
     log.info(
         "run_finished",

@@ -33,6 +33,7 @@ WALL_CLOCK_BLOCK_FIELDS = {
     "arm": ("timing",),  # wall-clock step times, and whether the grid was built or loaded
 }
 CONVERGED_M = 0.05  # localization.converged_s: the belief is within this of the truth
+FIX_M = 0.1  # localization.first_fix_s: tracking and this close to the truth
 CONFIDENT_WRONG_M = 0.5  # localization.confident_wrong_s: tracking, yet this far off the truth
 
 
@@ -57,6 +58,8 @@ class RunMetrics:
         self.confident_wrong_s = 0.0
         self.confident_s = 0.0
         self.ever_confident = False
+        self.first_fix_s: float | None = None  # first time tracking within FIX_M of the truth
+        self.moved_before_fix_m = 0.0
         self._last_truth: np.ndarray | None = None
         self._last_time: float | None = None
 
@@ -81,6 +84,12 @@ class RunMetrics:
         self._last_truth = truth.copy()
         dt = 0.0 if time is None or self._last_time is None else float(time) - self._last_time
         self._last_time = None if time is None else float(time)
+        if self.first_fix_s is None and self._last_truth is not None and time is not None:
+            error = np.inf if belief is None else float(np.hypot(*(belief[:2] - truth[:2])))
+            if tracking and error < FIX_M:
+                self.first_fix_s = float(time)
+            else:
+                self.moved_before_fix_m = self.distance_m
         if tracking:
             self.ever_confident = True
             self.confident_s += dt
@@ -127,6 +136,8 @@ class RunMetrics:
         block["confident_s"] = round(self.confident_s, 6)
         block["confident_wrong_s"] = round(self.confident_wrong_s, 6)
         block["ever_confident"] = self.ever_confident
+        block["first_fix_s"] = None if self.first_fix_s is None else round(self.first_fix_s, 6)
+        block["moved_before_fix_m"] = round(self.moved_before_fix_m, 4)
         return block
 
     def apriltag(self) -> dict[str, Any]:
@@ -208,6 +219,24 @@ def evaluate_checks(scenario: Scenario, metrics: RunMetrics) -> list[dict[str, A
                 "value": round(metrics.confident_wrong_s, 6),
                 "max": expect.max_confident_wrong_s,
                 "ok": metrics.confident_wrong_s <= expect.max_confident_wrong_s + 1e-9,
+            }
+        )
+    if expect.max_first_fix_s is not None:
+        result.append(
+            {
+                "name": "localization.first_fix_s",
+                "value": loc["first_fix_s"],
+                "max": expect.max_first_fix_s,
+                "ok": loc["first_fix_s"] is not None and loc["first_fix_s"] <= expect.max_first_fix_s,
+            }
+        )
+    if expect.max_moved_before_fix_m is not None:
+        result.append(
+            {
+                "name": "localization.moved_before_fix_m",
+                "value": loc["moved_before_fix_m"],
+                "max": expect.max_moved_before_fix_m,
+                "ok": loc["moved_before_fix_m"] <= expect.max_moved_before_fix_m,
             }
         )
     if expect.require_confident:

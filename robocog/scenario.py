@@ -294,6 +294,14 @@ class ExpectSpec(Strict):
     # sim seconds the localizer reported tracking with a true error above 0.5 m
     max_confident_wrong_s: NonNegative | None = 0.0
     require_confident: bool = True  # the localizer must have become confident at least once
+    max_first_fix_s: Positive | None = None  # first tracking within 0.1 m of the truth by then
+    max_moved_before_fix_m: NonNegative | None = None  # ... having moved at most this far
+    # Fault bounds (each [[faults]] entry is judged by its kind's bounds; see the README)
+    max_lost_detection_s: Positive = 3.0  # kidnap: localization_lost this soon after
+    max_relocalization_s: Positive = 20.0  # kidnap: tracking within 0.1 m this soon after
+    max_moved_while_lost_m: NonNegative = 0.5  # kidnap: the base moves at most this meanwhile
+    max_stale_stop_s: Positive = 0.1  # laser: the controller stops this soon after stale
+    max_slip_error_m: Positive = 0.1  # odometry_slip: belief error bound during and after
 
 
 # ---- arm (issue #5): the [arm] block and the reach / arm_experiment tasks ----------------
@@ -453,6 +461,54 @@ Task = Annotated[
 ]
 
 
+# ---- faults (issue #12): what goes wrong, injected by the simulator and the runtime ----------
+# World, not knowledge: no algorithm actor is given these; the simulator driver applies the
+# sensor and motion faults, the runtime the actor crash, the evaluator records them.
+
+
+class KidnapFault(Strict):
+    """The robot is carried away: teleported to ``to`` (x, y m, yaw rad, world), nothing told.
+
+    It lands at the first laser instant at or after ``at_s``, so the first scan after it is
+    taken at the new place."""
+
+    kind: Literal["kidnap"]
+    at_s: NonNegative
+    to: PlanarPose
+
+
+class SensorFault(Strict):
+    """No scans (``laser_dropout``), the last scan repeated with its old stamp
+    (``laser_freeze``), or black camera images (``camera_blackout``) for ``duration_s``."""
+
+    kind: Literal["laser_dropout", "laser_freeze", "camera_blackout"]
+    at_s: NonNegative
+    duration_s: Positive
+
+
+class OdometrySlipFault(Strict):
+    """Odometry reports ``scale`` times the true motion for ``duration_s``."""
+
+    kind: Literal["odometry_slip"]
+    at_s: NonNegative
+    duration_s: Positive
+    scale: Annotated[float, Field(gt=0.0, le=10.0, allow_inf_nan=False)]
+
+
+class ActorCrashFault(Strict):
+    """The named actor raises in its first step at or after ``at_s`` (the supervisor's job)."""
+
+    kind: Literal["actor_crash"]
+    at_s: NonNegative
+    actor: str = Field(min_length=1)
+
+
+Fault = Annotated[
+    KidnapFault | SensorFault | OdometrySlipFault | ActorCrashFault,
+    Field(discriminator="kind"),
+]
+
+
 class Scenario(Strict):
     name: str = Field(min_length=1)
     seed: Annotated[int, Field(ge=0)] = 0
@@ -468,6 +524,31 @@ class Scenario(Strict):
     expect: ExpectSpec = ExpectSpec()
     arm: ArmSpec = ArmSpec()
     tasks: list[Task] = Field(min_length=1)
+    faults: list[Fault] = []
+
+    @model_validator(mode="after")
+    def _faults_within_the_run(self) -> Scenario:
+        for index, fault in enumerate(self.faults):
+            if fault.at_s >= self.duration_s:
+                raise ValueError(
+                    f"faults[{index}].at_s {fault.at_s:g} s is not before duration_s "
+                    f"{self.duration_s:g} s"
+                )
+            if isinstance(fault, KidnapFault):
+                clearance = self._clearance(fault.to[:2])
+                limit = self.robot.radius + 0.5 * self.map.wall_thickness
+                if clearance < limit:
+                    raise ValueError(
+                        f"faults[{index}].to {tuple(fault.to[:2])} is {clearance:.3f} m from an "
+                        f"obstacle; expected at least {limit:.3f} m (robot radius + half a wall)"
+                    )
+        return self
+
+    def _clearance(self, point: tuple[float, ...]) -> float:
+        obstacles = [self.map.array()] + [
+            box_segments(np.asarray(b.center), np.asarray(b.size), b.yaw) for b in self.world.boxes
+        ]
+        return float(point_segment_distance(np.asarray(point, dtype=float), np.vstack(obstacles)).min())
 
     @model_validator(mode="after")
     def _route_speed_within_robot_limit(self) -> Scenario:
@@ -497,8 +578,11 @@ class Scenario(Strict):
 
 
 def _task_kinds() -> frozenset[str]:
-    models = get_args(get_args(Task)[0])
-    return frozenset(get_args(model.model_fields["kind"].annotation)[0] for model in models)
+    """The tags of the task and fault unions (pydantic puts them in error locations)."""
+    models = [*get_args(get_args(Task)[0]), *get_args(get_args(Fault)[0])]
+    return frozenset(
+        kind for model in models for kind in get_args(model.model_fields["kind"].annotation)
+    )
 
 
 def _key_path(location: tuple[Any, ...]) -> str:
@@ -522,7 +606,8 @@ def _describe(error: dict[str, Any]) -> str:
         return f"{key}: unknown key"
     if kind == "union_tag_invalid":
         expected = error.get("ctx", {}).get("expected_tags", "")
-        return f"{key}.kind: unknown task kind {error['input'].get('kind')!r}; expected one of {expected}"
+        what = "fault" if key.startswith("faults") else "task"
+        return f"{key}.kind: unknown {what} kind {error['input'].get('kind')!r}; expected one of {expected}"
     if kind == "union_tag_not_found":
         return f"{key}.kind: required key is missing"
     message = error["msg"].removeprefix("Value error, ")

@@ -18,6 +18,12 @@ the simulated arm, :meth:`SimWorld.set_arm_calibration`; answered by ``arm_calib
 set-up of the arm experiment: draw the target's two visual-only marker tags for that hand pose, and
 publish it as ``truth/target``; ``{"hide": true}`` removes it).
 Events posted: ``collision`` (the robot started touching a body, as a bumper would tell).
+
+Faults (the scenario's ``[[faults]]``, world like the boxes, see :mod:`sim.faults`) are
+applied here to what is published: a kidnap teleports the robot (odometry unaware), a laser
+dropout publishes no scan, a freeze the last one again with its old stamp, a camera
+blackout black images, an odometry slip scaled increments. Nothing about them is posted on
+the blackboard: the robot must notice by itself; the evaluator keeps the record.
 """
 
 from __future__ import annotations
@@ -33,6 +39,7 @@ from robocog.geometry import compose2
 from robocog.innermodel import RobotFrames, joint_node_transforms
 from robocog.messages import CameraImage, Scan, Twist, frozen_array
 from robocog.scenario import Scenario
+from sim.faults import FaultSchedule
 
 
 class SimActor(Actor):
@@ -70,6 +77,8 @@ class SimActor(Actor):
         self._arm_events: Any = None
         self._target_T_markers: dict[int, np.ndarray] | None = None
         self._published_joints: dict[str, float] = {}
+        self._faults = FaultSchedule(scenario.faults)
+        self._last_scan: Scan | None = None
 
     @property
     def world(self) -> Any:
@@ -105,7 +114,13 @@ class SimActor(Actor):
             world.set_joint_targets(targets)
         world.step(max(1, ctx.ticks_elapsed))
         self._steps += 1
-        self._publish(ctx, scan=self._steps % self._scan_every == 0)
+        scan_now = self._steps % self._scan_every == 0
+        self._integrate_odometry(ctx.now)
+        destination = self._faults.kidnap_due(ctx.now, scan_now)
+        if destination is not None:
+            world.teleport(*destination)
+            ctx.log.warning("fault_kidnap", to=[round(float(v), 3) for v in destination])
+        self._publish(ctx, scan=scan_now)
         requests = self._camera_requests.drain()
         if requests:
             self._render(ctx, requests[-1].data)
@@ -124,9 +139,14 @@ class SimActor(Actor):
             self._world.close()
             self._world = None
 
+    def _integrate_odometry(self, now: float) -> None:
+        """Add the wheel odometry since the last call (scaled while an odometry slip lasts)."""
+        delta = np.asarray(self._world.odometry_delta(), dtype=float)
+        self._odom = compose2(self._odom, self._faults.odometry_scale(now) * delta)
+
     def _publish(self, ctx: ActorContext, *, scan: bool) -> None:
         world = self._world
-        self._odom = compose2(self._odom, np.asarray(world.odometry_delta(), dtype=float))
+        self._integrate_odometry(ctx.now)
         joints = {name: position for name, (position, _velocity) in world.joint_states().items()}
         values: dict[str, Any] = {
             "odom/pose": frozen_array(self._odom),
@@ -143,8 +163,12 @@ class SimActor(Actor):
             for node, transform in joint_node_transforms(self.frames, moved).items():
                 values[f"tf/{node}"] = transform
         if scan:
-            ranges, angles = world.scan()
-            values["laser/scan"] = Scan(ctx.now, frozen_array(ranges), frozen_array(angles))
+            mode = self._faults.laser_mode(ctx.now)
+            if mode == "ok" or self._last_scan is None:
+                ranges, angles = world.scan()
+                self._last_scan = Scan(ctx.now, frozen_array(ranges), frozen_array(angles))
+            if mode != "dropout":
+                values["laser/scan"] = self._last_scan  # frozen: the old scan, old stamp
             values["truth/people"] = frozen_array(world.people_positions())
             values["truth/clearance"] = float(world.min_clearance())
         ctx.bb.update(values)
@@ -183,6 +207,8 @@ class SimActor(Actor):
         height = int(request.get("height", 480))
         fov = float(request.get("fov_deg", 60.0))
         rgb, depth = self._world.render_camera(width=width, height=height, fov_deg=fov)
+        if self._faults.camera_black(ctx.now):
+            rgb, depth = np.zeros_like(rgb), np.full_like(depth, np.inf)
         K = self._world.camera_intrinsics(width, height, fov)
         ctx.bb.update(
             {

@@ -744,6 +744,25 @@ class SimWorld:
             dyaw += self.rng.normal(0.0, math.sqrt(rotation_var))
         return float(dx), float(dy), float(dyaw)
 
+    def teleport(self, x: float, y: float, yaw: float) -> None:
+        """Put the base at (x, y, yaw), world, at rest: the robot carried away (a kidnap).
+
+        The odometry does not see the jump (its reference moves along), and the ramped
+        base velocity starts again from zero, as for a robot set down.
+        """
+        world_T_base = make_transform(rot_z(yaw), np.array([x, y, 0.001]))
+        world_T_com = world_T_base @ self._base_T_com
+        self._call(
+            pb.resetBasePositionAndOrientation,
+            self.robot,
+            world_T_com[:3, 3].tolist(),
+            _matrix_to_quaternion(world_T_com[:3, :3]),
+        )
+        self._call(pb.resetBaseVelocity, self.robot, [0.0, 0.0, 0.0], [0.0, 0.0, 0.0])
+        self._applied[:] = 0.0
+        self._blocking_normals = []
+        self._odometry_pose = self.true_pose()
+
     # ---- laser ------------------------------------------------------------------------
 
     def _make_laser_angles(self) -> Array:
