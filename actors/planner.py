@@ -27,6 +27,9 @@ It adapts :class:`robocog.navigation.planner.GraphPlanner` to the blackboard:
 - **Learning**: belief positions are recorded as the robot moves and learned into G_B when a
   goal ends and at least every ``learn_period_s``; the file is rewritten atomically after
   learning or an RRT insertion, and at teardown.
+- **Crash and restart**: the goal being served is kept on the blackboard (``planner/goal``:
+  the goal event, its position and start time); a setup after a crash forgets the goal it
+  had in memory and takes it up from there, planning again from the current belief.
 
 Statistics for the report's ``planner`` block are written to ``planner/stats``.
 """
@@ -121,6 +124,7 @@ class PlannerActor(Actor):
         self._last_learn = 0.0
         self._dirty = False
         self._events: Any = None
+        self._setups = 0
 
     # --- hooks ----------------------------------------------------------------------------
 
@@ -131,6 +135,25 @@ class PlannerActor(Actor):
         if self.planner is not None:
             self._publish_graph(ctx)
             self._publish_stats(ctx)
+        if self._setups > 0:
+            self._resume(ctx)
+        self._setups += 1
+
+    def _resume(self, ctx: ActorContext) -> None:
+        """After a crash: forget what was in memory, take the goal up from the blackboard.
+
+        ``planner/goal`` holds the goal event being served and when it started; the path
+        counter continues from ``path/id``. The goal is planned again from the belief now.
+        """
+        self._goal = None
+        self._path_id = int(ctx.bb.get("path/id", self._path_id) or 0)
+        saved = ctx.bb.get("planner/goal", None)
+        if saved is None or self.planner is None:
+            return
+        event: Event = saved["event"]
+        self._goal = _Goal(event.id, np.asarray(saved["xy"], dtype=float), event, saved["started"])
+        ctx.log.info("goal_resumed", goal_id=event.id, x=float(saved["xy"][0]), y=float(saved["xy"][1]))
+        self._plan(ctx, self._belief(ctx), parent=event)
 
     def step(self, ctx: ActorContext) -> None:
         if self.planner is None:
@@ -227,6 +250,7 @@ class PlannerActor(Actor):
             self._answer(ctx, event, "goal_refused", reason)
             return
         self._goal = _Goal(event.id, goal, event, ctx.now)
+        ctx.bb.set("planner/goal", {"event": event, "xy": goal.copy(), "started": ctx.now})
         ctx.log.info(
             "goal_accepted",
             x=round(float(goal[0]), 3),
@@ -390,7 +414,14 @@ class PlannerActor(Actor):
             "goal_aborted": "aborted",
         }[kind]
         setattr(self.counters, counter, getattr(self.counters, counter) + 1)
-        ctx.bb.update({"path/points": np.empty((0, 2)), "path/goal": None, "goal/current": None})
+        ctx.bb.update(
+            {
+                "path/points": np.empty((0, 2)),
+                "path/goal": None,
+                "goal/current": None,
+                "planner/goal": None,
+            }
+        )
         data: dict[str, Any] = {"reason": reason, "duration_s": round(ctx.now - goal.started, 4)}
         if belief is not None:
             data["belief"] = [round(float(v), 4) for v in belief]
