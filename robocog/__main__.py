@@ -15,6 +15,14 @@ from pathlib import Path
 
 import structlog
 
+from robocog.preflight import (
+    BadInput,
+    check_asset,
+    check_data_dir,
+    check_output_file,
+    non_negative_int,
+    positive_finite,
+)
 from robocog.scenario import ScenarioError
 
 EXIT_OK, EXIT_FAILED, EXIT_BAD_INPUT = 0, 1, 2
@@ -43,20 +51,29 @@ def _host_port(text: str) -> tuple[str, int]:
     return host.strip("[]"), int(port)
 
 
+class _OneLineParser(argparse.ArgumentParser):
+    """argparse, but a bad command line is one line (``robocog: error: ...``), exit 2."""
+
+    def error(self, message: str) -> None:  # type: ignore[override]
+        print(f"robocog: error: {message} (see {self.prog} --help)", file=sys.stderr)
+        raise SystemExit(EXIT_BAD_INPUT)
+
+
 def _parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="robocog", description=__doc__.splitlines()[0])
-    commands = parser.add_subparsers(dest="command", required=True)
+    parser = _OneLineParser(prog="robocog", description=__doc__.splitlines()[0])
+    commands = parser.add_subparsers(dest="command", required=True, parser_class=_OneLineParser)
 
     run = commands.add_parser("run", help="run a scenario headless in pybullet")
     run.add_argument("scenario", type=Path, help="scenario TOML file")
     run.add_argument("--speed", type=_speed, default=None, metavar="max|realtime|FACTOR",
                      help="sim time per wall time (default: max)")
-    run.add_argument("--seed", type=int, default=None, help="override the scenario's seed")
+    run.add_argument("--seed", type=non_negative_int, default=None,
+                     help="override the scenario's seed")
     run.add_argument("--report", type=Path, default=None, metavar="FILE",
                      help="write the JSON report here")
     run.add_argument("--trace", type=Path, default=None, metavar="FILE",
                      help="write one JSON line per evaluator tick here")
-    run.add_argument("--duration", type=float, default=None, metavar="SECONDS",
+    run.add_argument("--duration", type=positive_finite, default=None, metavar="SECONDS",
                      help="override the scenario's sim-time limit")
     run.add_argument("--gui", action="store_true", help="open the pybullet GUI")
     run.add_argument("--http", type=_host_port, default=None, metavar="HOST:PORT",
@@ -76,7 +93,7 @@ def _parser() -> argparse.ArgumentParser:
     bench.add_argument("what", choices=["runtime", "transform", "planning", "localization", "http"],
                        help="which benchmark")
     bench.add_argument("--scenario", type=Path, default=None)
-    bench.add_argument("--seconds", type=float, default=None,
+    bench.add_argument("--seconds", type=positive_finite, default=None,
                        help="sim (runtime) or wall (realtime check) seconds to run")
 
     armgrid = commands.add_parser("armgrid", help="the arm's free-space grid G_A")
@@ -134,8 +151,22 @@ def configure_logging(*, json_logs: bool, quiet: bool) -> None:
     )
 
 
+def _preflight(args: argparse.Namespace) -> None:
+    """Everything that can be judged before the run: the scenario, its URDF, every output."""
+    from robocog.navigation.roadmap_store import default_data_dir
+    from robocog.scenario import load_scenario, resolve_asset
+
+    scenario = load_scenario(args.scenario)
+    check_asset(resolve_asset(args.scenario, scenario.robot.urdf), "robot.urdf", args.scenario)
+    check_output_file(args.report, "--report")
+    check_output_file(args.trace, "--trace")
+    check_data_dir(args.data_dir or default_data_dir())
+
+
 def _run(args: argparse.Namespace) -> int:
     from robocog.app import ProgressLine, RunOptions, run_scenario
+
+    _preflight(args)
 
     progress = None if args.quiet else ProgressLine()
     options = RunOptions(
@@ -186,6 +217,8 @@ def _armgrid(args: argparse.Namespace) -> int:
             print(f"robocog: --resolution must be 0.01..0.5 m, got {args.resolution:g}",
                   file=sys.stderr)
             return EXIT_BAD_INPUT
+    check_asset(urdf, "robot.urdf", args.scenario or urdf)
+    check_data_dir(args.data_dir or default_data_dir())
     build_command(urdf, grid_config(spec), args.data_dir or default_data_dir(), sys.stderr)
     return EXIT_OK
 
@@ -205,7 +238,7 @@ def main(argv: list[str] | None = None) -> int:
         if args.command == "armgrid":
             return _armgrid(args)
         return _bench(args)
-    except ScenarioError as exc:
+    except (ScenarioError, BadInput) as exc:
         print(f"robocog: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
     except Exception as exc:

@@ -23,6 +23,9 @@ Finite = Annotated[float, Field(allow_inf_nan=False)]
 Positive = Annotated[float, Field(gt=0.0, allow_inf_nan=False)]
 NonNegative = Annotated[float, Field(ge=0.0, allow_inf_nan=False)]
 Point = tuple[Finite, Finite]
+# Bounds that keep a run finite: a rate of 1e9 Hz would never end, a laser of 1e-7 degrees
+# would ask for gigabytes. Generous for any real robot.
+Rate = Annotated[float, Field(gt=0.0, le=1000.0, allow_inf_nan=False)]
 PlanarPose = tuple[Finite, Finite, Finite]
 
 
@@ -98,11 +101,11 @@ class OdometryNoise(Strict):
 
 class LaserSpec(Strict):
     fov_deg: Annotated[float, Field(gt=0.0, le=360.0)] = 270.0
-    resolution_deg: Positive = 0.5
+    resolution_deg: Annotated[float, Field(ge=0.01, le=90.0, allow_inf_nan=False)] = 0.5
     min_range_m: NonNegative = 0.05
-    max_range_m: Positive = 10.0
+    max_range_m: Annotated[float, Field(gt=0.0, le=100.0, allow_inf_nan=False)] = 10.0
     noise_std_m: NonNegative = 0.01
-    rate_hz: Positive = 10.0
+    rate_hz: Annotated[float, Field(gt=0.0, le=100.0, allow_inf_nan=False)] = 10.0
 
 
 class RobotSpec(Strict):
@@ -123,9 +126,18 @@ class RobotSpec(Strict):
 
 
 class SimSpec(Strict):
-    physics_hz: Positive = 240.0
-    driver_hz: Positive = 60.0  # base commands, odometry and joint states
-    evaluator_hz: Positive = 10.0
+    physics_hz: Annotated[float, Field(gt=0.0, le=10000.0, allow_inf_nan=False)] = 240.0
+    driver_hz: Rate = 60.0  # base commands, odometry and joint states
+    evaluator_hz: Rate = 10.0
+
+    @model_validator(mode="after")
+    def _rates_within_physics(self) -> SimSpec:
+        for key in ("driver_hz", "evaluator_hz"):
+            if getattr(self, key) > self.physics_hz:
+                raise ValueError(
+                    f"{key} {getattr(self, key):g} Hz exceeds physics_hz {self.physics_hz:g} Hz"
+                )
+        return self
 
 
 class DriveCommand(Strict):
@@ -193,7 +205,7 @@ class LocalizationSpec(Strict):
     refine: bool = True  # CGR's gradient refinement; false is plain Monte Carlo localization
     refine_iterations: Annotated[int, Field(ge=0, le=50)] = 3
     ray_stride: Annotated[int, Field(ge=1)] = 8  # CGR uses every n-th laser ray
-    rate_hz: Positive | None = None  # odometry integration; default twice the laser's rate
+    rate_hz: Rate | None = None  # odometry integration; default twice the laser's rate
     initial_std: tuple[NonNegative, NonNegative, NonNegative] = (0.05, 0.05, 0.03)
     min_std: tuple[Positive, Positive] = (0.01, 0.005)  # floor of CGR's std (m, rad) in fusion
     max_fusion_std_m: Positive = 0.3  # CGR's estimate is not fused while its spread is larger
@@ -211,7 +223,7 @@ class AprilLocSpec(Strict):
     """AprilLoc: pose from the wall tags in the head camera, for evaluation only."""
 
     enabled: bool = True  # runs when the world has tags
-    rate_hz: Positive = 1.0  # camera renders per sim second
+    rate_hz: Rate = 1.0  # camera renders per sim second
     width: Annotated[int, Field(ge=16, le=4096)] = 320
     height: Annotated[int, Field(ge=16, le=4096)] = 240
     fov_deg: Annotated[float, Field(gt=1.0, lt=179.0)] = 60.0  # vertical
@@ -258,7 +270,7 @@ class PlannerSpec(Strict):
     wall thickness + ``margin_m``.
     """
 
-    rate_hz: Positive = 20.0
+    rate_hz: Rate = 20.0
     prm_nodes: Annotated[int, Field(ge=1, le=50000)] = 800
     k_neighbors: Annotated[int, Field(ge=1, le=100)] = 10
     margin_m: NonNegative = 0.05
@@ -275,7 +287,7 @@ class PlannerSpec(Strict):
 class BandSpec(Strict):
     """The elastic band under the laser (paper 2.5, Quinlan & Khatib)."""
 
-    rate_hz: Annotated[float, Field(ge=10.0, allow_inf_nan=False)] = 20.0
+    rate_hz: Annotated[float, Field(ge=10.0, le=1000.0, allow_inf_nan=False)] = 20.0
     influence_distance_m: Positive = 0.8
     max_deformation_m: Positive = 1.2  # pushed further off the plan: the band is broken
     deformed_event_m: Positive = 0.25  # a ``band_deformed`` event when deformed beyond this
@@ -357,8 +369,8 @@ class ArmSpec(Strict):
     level: Annotated[int, Field(ge=0, le=10)] = 0
     backlash_rad: Annotated[float, Field(ge=0.0, le=0.1, allow_inf_nan=False)] = 0.0
     calibration_seed: Annotated[int, Field(ge=0)] | None = None
-    rate_hz: Positive = 30.0
-    head_rate_hz: Positive = 20.0
+    rate_hz: Rate = 30.0
+    head_rate_hz: Rate = 20.0
     max_joint_speed: Positive = 1.0
     learn: bool = True  # remember the servo's corrections per grid cell (saved with the grid)
     settle_rad: Positive = 0.002  # joints count as arrived within this of their command...
@@ -512,7 +524,7 @@ Fault = Annotated[
 class Scenario(Strict):
     name: str = Field(min_length=1)
     seed: Annotated[int, Field(ge=0)] = 0
-    duration_s: Positive = 600.0
+    duration_s: Annotated[float, Field(gt=0.0, le=1e6, allow_inf_nan=False)] = 600.0
     map: MapSpec
     world: WorldSpec = WorldSpec()
     robot: RobotSpec
@@ -537,6 +549,8 @@ class Scenario(Strict):
             if isinstance(fault, KidnapFault):
                 clearance = self._clearance(fault.to[:2])
                 limit = self.robot.radius + 0.5 * self.map.wall_thickness
+                if not self._inside_map(fault.to[:2]):
+                    raise ValueError(f"faults[{index}].to {tuple(fault.to[:2])} is outside the map")
                 if clearance < limit:
                     raise ValueError(
                         f"faults[{index}].to {tuple(fault.to[:2])} is {clearance:.3f} m from an "
@@ -574,7 +588,21 @@ class Scenario(Strict):
                 f"robot.start {tuple(self.robot.start[:2])} is {clearance:.3f} m from an "
                 f"obstacle; expected at least {limit:.3f} m (robot radius + half a wall)"
             )
+        for key, point in (("robot.start", self.robot.start), ("robot.belief", self.robot.belief)):
+            if point is not None and not self._inside_map(point[:2]):
+                raise ValueError(
+                    f"{key} {tuple(point[:2])} is outside the map (no wall around it in "
+                    "every direction)"
+                )
         return self
+
+    def _inside_map(self, point: tuple[float, ...]) -> bool:
+        """Whether walls surround ``point`` (x, y) in every one of 16 directions."""
+        from robocog.localization.raycast import raycast
+
+        directions = np.linspace(-np.pi, np.pi, 16, endpoint=False)
+        ranges = raycast(np.asarray(point, dtype=float), directions, self.map.array())
+        return bool(np.all(np.isfinite(ranges)))
 
 
 def _task_kinds() -> frozenset[str]:
@@ -621,7 +649,10 @@ def parse_scenario(data: dict[str, Any], source: str = "<scenario>") -> Scenario
     try:
         return Scenario.model_validate(data)
     except ValidationError as exc:
-        errors = exc.errors()
+        # The most specific error first: an unknown key (a typo) explains the missing key
+        # it implies; a missing key last.
+        rank = {"extra_forbidden": 0, "missing": 2, "union_tag_not_found": 2}
+        errors = sorted(exc.errors(), key=lambda error: rank.get(error["type"], 1))
         first = _describe(errors[0])
         more = f" (and {len(errors) - 1} more)" if len(errors) > 1 else ""
         raise ScenarioError(f"{source}: {first}{more}") from None
@@ -630,6 +661,8 @@ def parse_scenario(data: dict[str, Any], source: str = "<scenario>") -> Scenario
 def load_scenario(path: str | Path) -> Scenario:
     """Read and validate a scenario TOML file."""
     path = Path(path)
+    if path.is_dir():
+        raise ScenarioError(f"{path}: is a directory, not a scenario file")
     if not path.is_file():
         raise ScenarioError(f"{path}: scenario file not found")
     try:
