@@ -26,12 +26,12 @@ Every entry also says whether the run's tasks survived. Times are sim seconds.
 from __future__ import annotations
 
 import math
-from collections.abc import Iterable
+from collections.abc import Iterable, Sequence
 from typing import Any
 
 import numpy as np
 
-from robocog.scenario import ExpectSpec, Scenario
+from robocog.scenario import ExpectSpec
 
 RECOVERED_M = 0.1
 SLIP_SETTLE_S = 2.0
@@ -40,11 +40,11 @@ SLIP_SETTLE_S = 2.0
 class FaultRecorder:
     """Detection and recovery of each injected fault, from what the evaluator sees."""
 
-    def __init__(self, scenario: Scenario) -> None:
-        self.expect: ExpectSpec = scenario.expect
-        self.laser_period_s = 1.0 / scenario.robot.laser.rate_hz
+    def __init__(self, faults: Sequence[Any], expect: ExpectSpec, laser_rate_hz: float) -> None:
+        self.expect = expect
+        self.laser_period_s = 1.0 / laser_rate_hz
         self.records: list[dict[str, Any]] = []
-        for fault in scenario.faults:
+        for fault in faults:
             record: dict[str, Any] = {
                 "kind": fault.kind,
                 "at_s": float(fault.at_s),

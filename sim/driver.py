@@ -45,6 +45,7 @@ from sim.faults import FaultSchedule
 class SimActor(Actor):
     name = "sim"
     priority = 0
+    reads = ("cmd/base", "cmd/joints/*")
 
     def __init__(
         self,
