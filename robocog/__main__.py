@@ -1,7 +1,9 @@
 """Command line: ``python -m robocog run SCENARIO [options]`` and ``python -m robocog bench``.
 
 A bad scenario prints one line naming the file, the key and what was expected, and exits
-with status 2; a run that fails its task or its bounds exits with status 1.
+with status 2; a run that fails its task or its bounds exits with status 1. SIGINT / SIGTERM
+stop the run cleanly (roadmap and arm grid saved, the report written with ``success =
+false, reason = "interrupted"``) and exit with 130 / 143.
 """
 
 from __future__ import annotations
@@ -198,6 +200,8 @@ def _run(args: argparse.Namespace) -> int:
         f"distance {report['distance_m']:.2f} m, collisions {report['collisions']})",
         file=sys.stderr,
     )
+    if output.signal is not None:
+        return 128 + output.signal  # 130 for SIGINT, 143 for SIGTERM
     return EXIT_OK if report["success"] else EXIT_FAILED
 
 

@@ -6,7 +6,10 @@ a whole scenario headless (:func:`run_scenario`), so the CLI and the tests share
 
 from __future__ import annotations
 
+import asyncio
 import contextlib
+import os
+import signal
 import sys
 import time
 from collections.abc import Callable
@@ -66,6 +69,7 @@ class RunOutput:
     report: dict[str, Any]
     blackboard: Blackboard
     runtime: Runtime
+    signal: int | None = None  # SIGINT / SIGTERM that ended the run early, if one did
 
 
 async def run_scenario(path: str | Path, options: RunOptions | None = None) -> RunOutput:
@@ -139,6 +143,8 @@ async def run_loaded(scenario: Scenario, path: Path, options: RunOptions) -> Run
             handle = RunHandle(scenario, bb, runtime)
             await stack.enter_async_context(serve(handle, *options.http, token=options.token))
         log.info("run_started", scenario=scenario.name, seed=seed, speed=options.speed or "max")
+        received: list[int] = []
+        stack.callback(_catch_signals(runtime, received))
         result = await runtime.run(options.duration_s or scenario.duration_s)
     arm_block, arm_checks = arm_report(arm, options.report_path, log)
     outcomes = bb.get("task/outcomes", [])
@@ -172,7 +178,39 @@ async def run_loaded(scenario: Scenario, path: Path, options: RunOptions) -> Run
     )
     if options.report_path is not None:
         write_json_atomic(options.report_path, report)
-    return RunOutput(report, bb, runtime)
+    return RunOutput(report, bb, runtime, received[0] if received else None)
+
+
+def _catch_signals(runtime: Runtime, received: list[int]) -> Callable[[], None]:
+    """SIGINT / SIGTERM end the run cleanly; returns the function that restores them.
+
+    The first signal asks the runtime to stop after the current instant (``success = false``,
+    ``reason = "interrupted"``): actors tear down as at any end, so the planner saves the
+    roadmap and the arm its grid, and the report is written. A second signal exits at once
+    (files are written atomically, so none is left half-written). Only in the main thread.
+    """
+    loop = asyncio.get_running_loop()
+    installed: list[int] = []
+
+    def on_signal(signum: int) -> None:
+        if received:
+            os._exit(128 + signum)
+        received.append(signum)
+        log.warning("interrupted", signal=signal.Signals(signum).name, sim_time_s=runtime.now)
+        runtime.request_stop(False, "interrupted")
+
+    for signum in (signal.SIGINT, signal.SIGTERM):
+        try:
+            loop.add_signal_handler(signum, on_signal, signum)
+        except (RuntimeError, ValueError, NotImplementedError):  # not the main thread
+            continue
+        installed.append(signum)
+
+    def restore() -> None:
+        for signum in installed:
+            loop.remove_signal_handler(signum)
+
+    return restore
 
 
 class ProgressLine:

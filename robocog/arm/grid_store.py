@@ -35,6 +35,7 @@ from robocog.arm.grid import (
     build_grid,
 )
 from robocog.arm.kinematics import ArmKinematics
+from robocog.atomic import remove_stale_temps
 
 KEY_CHARS = 16  # of the hex key, in the file name
 
@@ -73,7 +74,10 @@ class ArmGridStore:
         self.path = self.data_dir / f"armgrid-{self.key[:KEY_CHARS]}.npz"
 
     def load(self) -> ArmGrid:
-        """The stored grid; raises ArmGridMissing, or ArmGridRefused for a bad file."""
+        """The stored grid; raises ArmGridMissing, or ArmGridRefused for a bad file.
+
+        Temporary files a killed writer left are removed first."""
+        remove_stale_temps(self.path)
         try:
             return ArmGrid.load(self.path, self.key, kinematics=self.kinematics)
         except ArmGridMissing:

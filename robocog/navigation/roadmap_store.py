@@ -25,6 +25,7 @@ from pathlib import Path
 import networkx as nx
 import numpy as np
 
+from robocog.atomic import remove_stale_temps
 from robocog.navigation.freespace import (
     MapCollision,
     RoadmapCorrupt,
@@ -86,8 +87,9 @@ class RoadmapStore:
         """The stored roadmap, or a new PRM of ``n_nodes`` saved at once if there is none.
 
         Raises RoadmapRefused (file left in place) when the stored file is corrupt or was
-        built for another map.
+        built for another map. Temporary files a killed writer left are removed first.
         """
+        remove_stale_temps(self.path)
         try:
             graph = load_graph(self.path, self.key)
         except RoadmapMissing:
