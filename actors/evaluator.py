@@ -1,12 +1,15 @@
 """The `evaluator` actor: the only reader of ground truth; it judges, it never steers.
 
-At its rate it compares the belief and the raw odometry with the true pose, integrates the
-true distance travelled, and keeps the collision count and the minimum clearance. When
+At its rate it compares the belief and the raw odometry with the true pose (and counts the
+time the localizer said ``tracking`` while more than 0.5 m off: ``confident_wrong_s``),
+integrates the true distance travelled, and keeps the collision count and the minimum clearance. When
 AprilLoc has an estimate of this very instant (``apriltag/estimate``, stamped with its
 image's time, which AprilLoc puts on this actor's grid) it also scores AprilLoc against
 the truth and the belief against AprilLoc: the paper's evaluation without ground truth.
 The numbers accumulate in :class:`robocog.report.RunMetrics`; ``eval/summary`` carries a
-running summary for the web page. With a trace file it writes one JSON line per tick.
+running summary for the web page. With a trace file it writes one JSON line per tick (with the localizer's state and the faults
+active at that instant). It also keeps the record of injected faults
+(:class:`robocog.fault_report.FaultRecorder`).
 """
 
 from __future__ import annotations
@@ -17,6 +20,7 @@ from typing import IO, Any
 import numpy as np
 
 from actors.runtime import Actor, ActorContext
+from robocog.fault_report import FaultRecorder
 from robocog.geometry import compose2
 from robocog.messages import Twist
 from robocog.report import RunMetrics
@@ -26,13 +30,23 @@ from robocog.scenario import Knowledge, World
 class EvaluatorActor(Actor):
     name = "evaluator"
     priority = 90
-    reads = ("truth/*", "belief/pose", "odom/pose", "apriltag/estimate", "cmd/base", "band/length")
+    reads = (
+        "truth/*",
+        "belief/pose",
+        "belief/status",
+        "odom/pose",
+        "apriltag/estimate",
+        "cmd/base",
+        "band/length",
+    )
     writes = ("eval/summary",)
 
     def __init__(self, knowledge: Knowledge, world: World, trace: IO[str] | None = None):
         self.rate_hz = knowledge.sim.evaluator_hz
         self.start = np.asarray(world.start, dtype=float)
         self.metrics = RunMetrics()
+        self.faults = FaultRecorder(world.faults, world.expect, knowledge.robot.laser.rate_hz)
+        self._fault_specs = list(world.faults)
         self.trace = trace
         self._events: Any = None
         self._last_summary = -np.inf
@@ -49,6 +63,7 @@ class EvaluatorActor(Actor):
         belief = bb.get("belief/pose", None)
         odom = bb.get("odom/pose", None)
         odom_world = compose2(self.start, odom) if odom is not None else None
+        status = bb.get("belief/status", None) or {}
         self.metrics.add(
             truth=np.asarray(truth),
             belief=belief.pose if belief is not None else None,
@@ -56,10 +71,18 @@ class EvaluatorActor(Actor):
             collisions=int(bb.get("truth/collisions", 0)),
             clearance=bb.get("truth/clearance", None),
             time=ctx.now,
+            tracking=status.get("state") == "tracking",
         )
         self._score_apriltag(ctx, np.asarray(truth), belief)
         events = self._events.drain()
         self.metrics.count_events(event.type for event in events)
+        self.faults.observe(
+            ctx.now,
+            np.asarray(truth, dtype=float),
+            None if belief is None else np.asarray(belief.pose, dtype=float),
+            status.get("state") == "tracking",
+            events,
+        )
         if ctx.now - self._last_summary >= 0.5:
             self._last_summary = ctx.now
             bb.set("eval/summary", self.metrics.summary())
@@ -95,5 +118,11 @@ class EvaluatorActor(Actor):
             "cmd": [command.vx, command.vy, command.wz],
             "band_length": ctx.bb.get("band/length", None),
             "events": [event.type for event in events],
+            "state": (ctx.bb.get("belief/status", None) or {}).get("state"),
+            "faults": [
+                fault.kind
+                for fault in self._fault_specs
+                if fault.at_s - 1e-9 <= ctx.now < fault.at_s + getattr(fault, "duration_s", 0.1)
+            ],
         }
         self.trace.write(json.dumps(line) + "\n")

@@ -19,12 +19,18 @@ Hooks, and what happens when they fail:
 * ``teardown(ctx)`` runs once at the end of the run (and after a crash). It is shielded
   from cancellation, so a driver can always send zero velocity. Its own errors are logged.
 
+Fault injection (a scenario's ``actor_crash``) is the runtime's own, explicit mechanism:
+:meth:`Runtime.inject_crash` arms a crash for an actor at a sim time, and the actor's first
+step due at or after it raises :class:`InjectedCrash` in its place, handled by the supervisor
+like any other exception. No actor can reach this. Every successful ``setup`` after a crash
+posts ``actor_restarted`` ``{actor, restarts}``.
+
 Hooks may be plain functions or coroutines. Beside the actors, ``after_instant`` callables
 run after every instant (and while paused) on the runtime's loop: the web bridge
 (``web.port.Bridge``) publishes snapshots and posts queued control requests there, so the
-web server needs no actor, no runtime and no store of its own. Per-actor statistics (ticks, achieved rate in
-sim time, step time p50/p99 in wall time, overruns of the real-time period, restarts) are
-published on the blackboard under ``stats/actors``.
+web server needs no actor, no runtime and no store of its own. Per-actor statistics (ticks,
+achieved rate in sim time, step time p50/p99 in wall time, overruns of the real-time period,
+restarts) are published on the blackboard under ``stats/actors``.
 """
 
 from __future__ import annotations
@@ -52,6 +58,10 @@ def actor_rng(seed: int, name: str) -> np.random.Generator:
 
 READ_TRUTH = "read_truth"  # the named capability to read ``truth/`` keys (evaluation only)
 RESTRICTED_PREFIX = "truth/"
+
+
+class InjectedCrash(RuntimeError):
+    """What an actor 'raises' when the runtime injects a crash (``actor_crash`` fault)."""
 
 
 @dataclass
@@ -239,6 +249,7 @@ class _Slot:
     last_tick: int | None = None
     needs_setup: bool = True
     backoff_ticks: int = 0
+    crash_ticks: list[int] = field(default_factory=list)  # injected crashes, pending
     go: asyncio.Event = field(default_factory=asyncio.Event)
     done: asyncio.Event = field(default_factory=asyncio.Event)
     stats: ActorStats = field(default_factory=ActorStats)
@@ -312,6 +323,16 @@ class Runtime:
     def actor_names(self) -> list[str]:
         """The actors in step order."""
         return [slot.actor.name for slot in self._slots]
+
+    def inject_crash(self, name: str, at_s: float) -> None:
+        """Make actor ``name`` raise in its first step at or after sim time ``at_s``."""
+        for slot in self._slots:
+            if slot.actor.name == name:
+                slot.crash_ticks.append(round(at_s * self.clock.tick_hz))
+                slot.crash_ticks.sort()
+                return
+        known = ", ".join(sorted(slot.actor.name for slot in self._slots))
+        raise KeyError(f"no actor named {name!r} in this run (actors: {known})")
 
     def request_stop(self, success: bool, reason: str, source: str = "runtime") -> None:
         self._switch.pull(success, reason, source)
@@ -399,6 +420,14 @@ class Runtime:
                     if slot.needs_setup:
                         await _call(actor.setup, ctx)
                         slot.needs_setup = False
+                        if slot.stats.restarts:
+                            self._client.post(
+                                "actor_restarted",
+                                {"actor": actor.name, "restarts": slot.stats.restarts},
+                            )
+                    if slot.crash_ticks and tick >= slot.crash_ticks[0]:
+                        at = slot.crash_ticks.pop(0) / self.clock.tick_hz
+                        raise InjectedCrash(f"injected actor_crash (at {at:g} s)")
                     ctx.ticks_elapsed = tick - slot.last_tick if slot.last_tick is not None else 0
                     ctx.dt = ctx.ticks_elapsed / self.clock.tick_hz
                     started = time.perf_counter()

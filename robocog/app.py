@@ -6,7 +6,10 @@ a whole scenario headless (:func:`run_scenario`), so the CLI and the tests share
 
 from __future__ import annotations
 
+import asyncio
 import contextlib
+import os
+import signal
 import sys
 import time
 from collections.abc import Callable
@@ -29,7 +32,13 @@ from blackboard import Blackboard
 from robocog.innermodel import build_innermodel, load_robot_frames
 from robocog.report import build_report, save_failures_outcome, write_json_atomic
 from robocog.navigation.roadmap_store import default_data_dir
-from robocog.scenario import Scenario, bundled_scenarios_dir, load_scenario, resolve_asset
+from robocog.scenario import (
+    Scenario,
+    ScenarioError,
+    bundled_scenarios_dir,
+    load_scenario,
+    resolve_asset,
+)
 
 log = structlog.get_logger("robocog.app")
 
@@ -77,6 +86,7 @@ class RunOutput:
     report: dict[str, Any]
     blackboard: Blackboard
     runtime: Runtime
+    signal: int | None = None  # SIGINT / SIGTERM that ended the run early, if one did
 
 
 async def run_scenario(path: str | Path, options: RunOptions | None = None) -> RunOutput:
@@ -97,13 +107,10 @@ async def run_loaded(scenario: Scenario, path: Path, options: RunOptions) -> Run
     frames = load_robot_frames(resolve_asset(path, scenario.robot.urdf))
     build_innermodel(bb, knowledge, frames)
     async with contextlib.AsyncExitStack() as stack:
-        trace: IO[str] | None = None
-        if options.trace_path is not None:
-            trace = stack.enter_context(open(options.trace_path, "w", encoding="utf-8"))
         # the simulator is given the whole scenario; the evaluator the world it judges by
         sim = SimActor(scenario, path, frames, gui=options.gui)
         stack.callback(sim.close)
-        evaluator = EvaluatorActor(knowledge, world, trace)
+        evaluator = EvaluatorActor(knowledge, world)
         # every algorithm actor is built from the knowledge only
         task = TaskActor(knowledge)
         localizer = LocalizerActor(knowledge)
@@ -148,6 +155,14 @@ async def run_loaded(scenario: Scenario, path: Path, options: RunOptions) -> Run
             grants={**{a.name: {READ_TRUTH} for a in evaluation}, **options.grants},
             after_instant=[bridge.step] if bridge is not None else [],
         )
+        for index, fault in enumerate(scenario.faults):
+            if fault.kind == "actor_crash":
+                try:
+                    runtime.inject_crash(fault.actor, fault.at_s)
+                except KeyError as error:
+                    raise ScenarioError(f"{path}: faults[{index}].actor: {error.args[0]}") from None
+        if options.trace_path is not None:  # opened once the run is known to be sound
+            evaluator.trace = stack.enter_context(open(options.trace_path, "w", encoding="utf-8"))
         if bridge is not None and options.http is not None:
             from web.server import serve
 
@@ -156,8 +171,13 @@ async def run_loaded(scenario: Scenario, path: Path, options: RunOptions) -> Run
             )
             stack.callback(bridge.close)  # before the server stops: refuse control
         log.info("run_started", scenario=scenario.name, seed=seed, speed=options.speed or "max")
+        received: list[int] = []
+        stack.callback(_catch_signals(runtime, received))
         result = await runtime.run(options.duration_s or scenario.duration_s)
     arm_block, arm_checks = arm_report(arm, options.report_path, log)
+    outcomes = bb.get("task/outcomes", [])
+    survived = result.success and all(outcome.get("success") for outcome in outcomes)
+    fault_block, fault_checks = evaluator.faults.report(survived)
     report = build_report(
         scenario,
         seed,
@@ -173,8 +193,9 @@ async def run_loaded(scenario: Scenario, path: Path, options: RunOptions) -> Run
             **({"apriltag": apriltag.report()} if apriltag is not None else {}),
             **navigation_report(planner, band),
             **arm_block,
+            **({"faults": fault_block} if fault_block else {}),
         },
-        extra_checks=arm_checks,
+        extra_checks=arm_checks + fault_checks,
     )
     report = save_failures_outcome(report, _save_failures(scenario, planner, arm.arm))
     log.info(
@@ -186,7 +207,39 @@ async def run_loaded(scenario: Scenario, path: Path, options: RunOptions) -> Run
     )
     if options.report_path is not None:
         write_json_atomic(options.report_path, report)
-    return RunOutput(report, bb, runtime)
+    return RunOutput(report, bb, runtime, received[0] if received else None)
+
+
+def _catch_signals(runtime: Runtime, received: list[int]) -> Callable[[], None]:
+    """SIGINT / SIGTERM end the run cleanly; returns the function that restores them.
+
+    The first signal asks the runtime to stop after the current instant (``success = false``,
+    ``reason = "interrupted"``): actors tear down as at any end, so the planner saves the
+    roadmap and the arm its grid, and the report is written. A second signal exits at once
+    (files are written atomically, so none is left half-written). Only in the main thread.
+    """
+    loop = asyncio.get_running_loop()
+    installed: list[int] = []
+
+    def on_signal(signum: int) -> None:
+        if received:
+            os._exit(128 + signum)
+        received.append(signum)
+        log.warning("interrupted", signal=signal.Signals(signum).name, sim_time_s=runtime.now)
+        runtime.request_stop(False, "interrupted")
+
+    for signum in (signal.SIGINT, signal.SIGTERM):
+        try:
+            loop.add_signal_handler(signum, on_signal, signum)
+        except (RuntimeError, ValueError, NotImplementedError):  # not the main thread
+            continue
+        installed.append(signum)
+
+    def restore() -> None:
+        for signum in installed:
+            loop.remove_signal_handler(signum)
+
+    return restore
 
 
 def _save_failures(scenario: Scenario, planner: Any, arm: Any) -> list[dict[str, Any]]:

@@ -49,6 +49,9 @@ Finite = Annotated[float, Field(allow_inf_nan=False)]
 Positive = Annotated[float, Field(gt=0.0, allow_inf_nan=False)]
 NonNegative = Annotated[float, Field(ge=0.0, allow_inf_nan=False)]
 Point = tuple[Finite, Finite]
+# Bounds that keep a run finite: a rate of 1e9 Hz would never end, a laser of 1e-7 degrees
+# would ask for gigabytes. Generous for any real robot.
+Rate = Annotated[float, Field(gt=0.0, le=1000.0, allow_inf_nan=False)]
 PlanarPose = tuple[Finite, Finite, Finite]
 
 
@@ -124,11 +127,11 @@ class OdometryNoise(Strict):
 
 class LaserSpec(Strict):
     fov_deg: Annotated[float, Field(gt=0.0, le=360.0)] = 270.0
-    resolution_deg: Positive = 0.5
+    resolution_deg: Annotated[float, Field(ge=0.01, le=90.0, allow_inf_nan=False)] = 0.5
     min_range_m: NonNegative = 0.05
-    max_range_m: Positive = 10.0
+    max_range_m: Annotated[float, Field(gt=0.0, le=100.0, allow_inf_nan=False)] = 10.0
     noise_std_m: NonNegative = 0.01
-    rate_hz: Positive = 10.0
+    rate_hz: Annotated[float, Field(gt=0.0, le=100.0, allow_inf_nan=False)] = 10.0
 
 
 class RobotSpec(Strict):
@@ -145,9 +148,18 @@ class RobotSpec(Strict):
 
 
 class SimSpec(Strict):
-    physics_hz: Positive = 240.0
-    driver_hz: Positive = 60.0  # base commands, odometry and joint states
-    evaluator_hz: Positive = 10.0
+    physics_hz: Annotated[float, Field(gt=0.0, le=10000.0, allow_inf_nan=False)] = 240.0
+    driver_hz: Rate = 60.0  # base commands, odometry and joint states
+    evaluator_hz: Rate = 10.0
+
+    @model_validator(mode="after")
+    def _rates_within_physics(self) -> SimSpec:
+        for key in ("driver_hz", "evaluator_hz"):
+            if getattr(self, key) > self.physics_hz:
+                raise ValueError(
+                    f"{key} {getattr(self, key):g} Hz exceeds physics_hz {self.physics_hz:g} Hz"
+                )
+        return self
 
 
 class DriveCommand(Strict):
@@ -204,28 +216,36 @@ class LocalizationSpec(Strict):
 
     ``initial_std`` is how uncertain the initial belief is (x, y metres, yaw radians): the
     particles are seeded from it, and the belief counts as converged only once the laser
-    has confirmed it. The lost detector re-seeds around the last good estimate.
+    has confirmed it; when it spans a quarter of the map or more (x and y) the localizer
+    starts with a search of the whole map. When lost, it searches the whole map once per
+    ``global_period_s``. A scan explains a pose when ``min_explained_fraction`` of its rays
+    agree with the map ray cast from it and at most ``max_contradicted_fraction`` see through
+    a wall; only then is the localizer confident.
     """
 
     particles: Annotated[int, Field(ge=1, le=2000)] = 30
     refine: bool = True  # CGR's gradient refinement; false is plain Monte Carlo localization
     refine_iterations: Annotated[int, Field(ge=0, le=50)] = 3
     ray_stride: Annotated[int, Field(ge=1)] = 8  # CGR uses every n-th laser ray
-    rate_hz: Positive | None = None  # odometry integration; default twice the laser's rate
+    rate_hz: Rate | None = None  # odometry integration; default twice the laser's rate
     initial_std: tuple[NonNegative, NonNegative, NonNegative] = (0.05, 0.05, 0.03)
     min_std: tuple[Positive, Positive] = (0.01, 0.005)  # floor of CGR's std (m, rad) in fusion
     max_fusion_std_m: Positive = 0.3  # CGR's estimate is not fused while its spread is larger
     converged_innovation_m: Positive = 0.02  # ... and converged once corrections stay this small
     lost_inlier_fraction: Annotated[float, Field(ge=0.0, le=1.0)] = 0.25
     lost_after_s: Positive = 1.5  # a collapse must last this long to count as lost
-    recovery_std: tuple[Positive, Positive, Positive] = (0.3, 0.3, 0.2)  # first re-seed spread
+    # Global relocalization (when lost, or when initial_std covers the map) and the honest
+    # confidence: a scan must explain this fraction of rays and contradict at most that one.
+    global_period_s: Positive = 1.0  # one whole-map search per this long while lost
+    min_explained_fraction: Annotated[float, Field(ge=0.0, le=1.0)] = 0.5
+    max_contradicted_fraction: Annotated[float, Field(ge=0.0, le=1.0)] = 0.12
 
 
 class AprilLocSpec(Strict):
     """AprilLoc: pose from the wall tags in the head camera, for evaluation only."""
 
     enabled: bool = True  # runs when the world has tags
-    rate_hz: Positive = 1.0  # camera renders per sim second
+    rate_hz: Rate = 1.0  # camera renders per sim second
     width: Annotated[int, Field(ge=16, le=4096)] = 320
     height: Annotated[int, Field(ge=16, le=4096)] = 240
     fov_deg: Annotated[float, Field(gt=1.0, lt=179.0)] = 60.0  # vertical
@@ -272,7 +292,7 @@ class PlannerSpec(Strict):
     wall thickness + ``margin_m``.
     """
 
-    rate_hz: Positive = 20.0
+    rate_hz: Rate = 20.0
     prm_nodes: Annotated[int, Field(ge=1, le=50000)] = 800
     k_neighbors: Annotated[int, Field(ge=1, le=100)] = 10
     margin_m: NonNegative = 0.05
@@ -290,7 +310,7 @@ class PlannerSpec(Strict):
 class BandSpec(Strict):
     """The elastic band under the laser (paper 2.5, Quinlan & Khatib)."""
 
-    rate_hz: Annotated[float, Field(ge=10.0, allow_inf_nan=False)] = 20.0
+    rate_hz: Annotated[float, Field(ge=10.0, le=1000.0, allow_inf_nan=False)] = 20.0
     influence_distance_m: Positive = 0.8
     max_deformation_m: Positive = 1.2  # pushed further off the plan: the band is broken
     deformed_event_m: Positive = 0.25  # a ``band_deformed`` event when deformed beyond this
@@ -306,6 +326,17 @@ class ExpectSpec(Strict):
     localization_mean_yaw_rad: Positive | None = None
     min_distance_m: NonNegative | None = None
     max_convergence_s: Positive | None = None  # belief within 0.05 m of truth by then, for good
+    # sim seconds the localizer reported tracking with a true error above 0.5 m
+    max_confident_wrong_s: NonNegative | None = 0.0
+    require_confident: bool = True  # the localizer must have become confident at least once
+    max_first_fix_s: Positive | None = None  # first tracking within 0.1 m of the truth by then
+    max_moved_before_fix_m: NonNegative | None = None  # ... having moved at most this far
+    # Fault bounds (each [[faults]] entry is judged by its kind's bounds; see the README)
+    max_lost_detection_s: Positive = 3.0  # kidnap: localization_lost this soon after
+    max_relocalization_s: Positive = 20.0  # kidnap: tracking within 0.1 m this soon after
+    max_moved_while_lost_m: NonNegative = 0.5  # kidnap: the base moves at most this meanwhile
+    max_stale_stop_s: Positive = 0.1  # laser: the controller stops this soon after stale
+    max_slip_error_m: Positive = 0.1  # odometry_slip: belief error bound during and after
 
 
 # ---- arm (issue #5): the [arm] block and the reach / arm_experiment tasks ----------------
@@ -365,8 +396,8 @@ class ArmSpec(Strict):
     level: Annotated[int, Field(ge=0, le=10)] = 0
     backlash_rad: Annotated[float, Field(ge=0.0, le=0.1, allow_inf_nan=False)] = 0.0
     calibration_seed: Annotated[int, Field(ge=0)] | None = None
-    rate_hz: Positive = 30.0
-    head_rate_hz: Positive = 20.0
+    rate_hz: Rate = 30.0
+    head_rate_hz: Rate = 20.0
     max_joint_speed: Positive = 1.0
     learn: bool = True  # remember the servo's corrections per grid cell (saved with the grid)
     learning_optional: bool = False  # a grid that cannot be saved does not fail the run
@@ -470,10 +501,58 @@ Task = Annotated[
 ]
 
 
+# ---- faults (issue #12): what goes wrong, injected by the simulator and the runtime ----------
+# World, not knowledge: no algorithm actor is given these; the simulator driver applies the
+# sensor and motion faults, the runtime the actor crash, the evaluator records them.
+
+
+class KidnapFault(Strict):
+    """The robot is carried away: teleported to ``to`` (x, y m, yaw rad, world), nothing told.
+
+    It lands at the first laser instant at or after ``at_s``, so the first scan after it is
+    taken at the new place."""
+
+    kind: Literal["kidnap"]
+    at_s: NonNegative
+    to: PlanarPose
+
+
+class SensorFault(Strict):
+    """No scans (``laser_dropout``), the last scan repeated with its old stamp
+    (``laser_freeze``), or black camera images (``camera_blackout``) for ``duration_s``."""
+
+    kind: Literal["laser_dropout", "laser_freeze", "camera_blackout"]
+    at_s: NonNegative
+    duration_s: Positive
+
+
+class OdometrySlipFault(Strict):
+    """Odometry reports ``scale`` times the true motion for ``duration_s``."""
+
+    kind: Literal["odometry_slip"]
+    at_s: NonNegative
+    duration_s: Positive
+    scale: Annotated[float, Field(gt=0.0, le=10.0, allow_inf_nan=False)]
+
+
+class ActorCrashFault(Strict):
+    """The named actor raises in its first step at or after ``at_s`` (the supervisor's job)."""
+
+    kind: Literal["actor_crash"]
+    at_s: NonNegative
+    actor: str = Field(min_length=1)
+
+
+Fault = Annotated[
+    KidnapFault | SensorFault | OdometrySlipFault | ActorCrashFault,
+    Field(discriminator="kind"),
+]
+
+
 class Scenario(Strict):
     name: str = Field(min_length=1)
     seed: Annotated[int, Field(ge=0)] = 0
-    duration_s: Positive = 600.0
+    duration_s: Annotated[float, Field(gt=0.0, le=1e6, allow_inf_nan=False)] = 600.0
     map: MapSpec
     world: WorldSpec = WorldSpec()
     robot: RobotSpec
@@ -485,6 +564,33 @@ class Scenario(Strict):
     expect: ExpectSpec = ExpectSpec()
     arm: ArmSpec = ArmSpec()
     tasks: list[Task] = Field(min_length=1)
+    faults: list[Fault] = []
+
+    @model_validator(mode="after")
+    def _faults_within_the_run(self) -> Scenario:
+        for index, fault in enumerate(self.faults):
+            if fault.at_s >= self.duration_s:
+                raise ValueError(
+                    f"faults[{index}].at_s {fault.at_s:g} s is not before duration_s "
+                    f"{self.duration_s:g} s"
+                )
+            if isinstance(fault, KidnapFault):
+                clearance = self._clearance(fault.to[:2])
+                limit = self.robot.radius + 0.5 * self.map.wall_thickness
+                if not self._inside_map(fault.to[:2]):
+                    raise ValueError(f"faults[{index}].to {tuple(fault.to[:2])} is outside the map")
+                if clearance < limit:
+                    raise ValueError(
+                        f"faults[{index}].to {tuple(fault.to[:2])} is {clearance:.3f} m from an "
+                        f"obstacle; expected at least {limit:.3f} m (robot radius + half a wall)"
+                    )
+        return self
+
+    def _clearance(self, point: tuple[float, ...]) -> float:
+        obstacles = [self.map.array()] + [
+            box_segments(np.asarray(b.center), np.asarray(b.size), b.yaw) for b in self.world.boxes
+        ]
+        return float(point_segment_distance(np.asarray(point, dtype=float), np.vstack(obstacles)).min())
 
     def knowledge(self) -> Knowledge:
         """What the robot is given (see the module docstring)."""
@@ -521,7 +627,21 @@ class Scenario(Strict):
                 f"robot.start {tuple(self.robot.start[:2])} is {clearance:.3f} m from an "
                 f"obstacle; expected at least {limit:.3f} m (robot radius + half a wall)"
             )
+        for key, point in (("robot.start", self.robot.start), ("robot.belief", self.robot.belief)):
+            if point is not None and not self._inside_map(point[:2]):
+                raise ValueError(
+                    f"{key} {tuple(point[:2])} is outside the map (no wall around it in "
+                    "every direction)"
+                )
         return self
+
+    def _inside_map(self, point: tuple[float, ...]) -> bool:
+        """Whether walls surround ``point`` (x, y) in every one of 16 directions."""
+        from robocog.localization.raycast import raycast
+
+        directions = np.linspace(-np.pi, np.pi, 16, endpoint=False)
+        ranges = raycast(np.asarray(point, dtype=float), directions, self.map.array())
+        return bool(np.all(np.isfinite(ranges)))
 
 
 # ---- the two views: what the robot knows, what the world is -------------------------------
@@ -597,6 +717,7 @@ class World(Strict):
     tags: list[TagSpec]  # where the tags really hang
     arm: ArmErrors
     expect: ExpectSpec  # the bounds the evaluator judges by
+    faults: list[Fault] = []  # injected by the simulator and the runtime, judged by the evaluator
 
 
 ARM_WORLD_FIELDS = ("level", "backlash_rad", "calibration_seed")
@@ -650,12 +771,16 @@ def world_of(scenario: Scenario) -> World:
         tags=list(scenario.world.tags),
         arm=ArmErrors(level=arm.level, backlash_rad=arm.backlash_rad, calibration_seed=seed),
         expect=scenario.expect,
+        faults=list(scenario.faults),
     )
 
 
 def _task_kinds() -> frozenset[str]:
-    models = get_args(get_args(Task)[0])
-    return frozenset(get_args(model.model_fields["kind"].annotation)[0] for model in models)
+    """The tags of the task and fault unions (pydantic puts them in error locations)."""
+    models = [*get_args(get_args(Task)[0]), *get_args(get_args(Fault)[0])]
+    return frozenset(
+        kind for model in models for kind in get_args(model.model_fields["kind"].annotation)
+    )
 
 
 def _key_path(location: tuple[Any, ...]) -> str:
@@ -679,7 +804,8 @@ def _describe(error: dict[str, Any]) -> str:
         return f"{key}: unknown key"
     if kind == "union_tag_invalid":
         expected = error.get("ctx", {}).get("expected_tags", "")
-        return f"{key}.kind: unknown task kind {error['input'].get('kind')!r}; expected one of {expected}"
+        what = "fault" if key.startswith("faults") else "task"
+        return f"{key}.kind: unknown {what} kind {error['input'].get('kind')!r}; expected one of {expected}"
     if kind == "union_tag_not_found":
         return f"{key}.kind: required key is missing"
     message = error["msg"].removeprefix("Value error, ")
@@ -693,7 +819,10 @@ def parse_scenario(data: dict[str, Any], source: str = "<scenario>") -> Scenario
     try:
         return Scenario.model_validate(data)
     except ValidationError as exc:
-        errors = exc.errors()
+        # The most specific error first: an unknown key (a typo) explains the missing key
+        # it implies; a missing key last.
+        rank = {"extra_forbidden": 0, "missing": 2, "union_tag_not_found": 2}
+        errors = sorted(exc.errors(), key=lambda error: rank.get(error["type"], 1))
         first = _describe(errors[0])
         more = f" (and {len(errors) - 1} more)" if len(errors) > 1 else ""
         raise ScenarioError(f"{source}: {first}{more}") from None
@@ -702,6 +831,8 @@ def parse_scenario(data: dict[str, Any], source: str = "<scenario>") -> Scenario
 def load_scenario(path: str | Path) -> Scenario:
     """Read and validate a scenario TOML file."""
     path = Path(path)
+    if path.is_dir():
+        raise ScenarioError(f"{path}: is a directory, not a scenario file")
     if not path.is_file():
         raise ScenarioError(f"{path}: scenario file not found")
     try:
