@@ -5,6 +5,8 @@ true distance travelled, and keeps the collision count and the minimum clearance
 AprilLoc has an estimate of this very instant (``apriltag/estimate``, stamped with its
 image's time, which AprilLoc puts on this actor's grid) it also scores AprilLoc against
 the truth and the belief against AprilLoc: the paper's evaluation without ground truth.
+Goals, their answers and replans (events) and the controller's mode feed the report's
+``navigation`` block (:class:`robocog.nav_metrics.NavigationMetrics`), measured on the truth.
 The numbers accumulate in :class:`robocog.report.RunMetrics`; ``eval/summary`` carries a
 running summary for the web page. With a trace file it writes one JSON line per tick.
 """
@@ -19,6 +21,7 @@ import numpy as np
 from actors.runtime import Actor, ActorContext
 from robocog.geometry import compose2
 from robocog.messages import Twist
+from robocog.nav_metrics import NavigationMetrics
 from robocog.report import RunMetrics
 from robocog.scenario import Scenario
 
@@ -33,6 +36,12 @@ class EvaluatorActor(Actor):
         self.rate_hz = scenario.sim.evaluator_hz
         self.start = np.asarray(scenario.robot.start, dtype=float)
         self.metrics = RunMetrics()
+        self.navigation = NavigationMetrics(
+            scenario.map.array(),
+            scenario.robot.radius + 0.5 * scenario.map.wall_thickness,
+            scenario.robot.max_speed,
+        )
+        self._last_tick: float | None = None
         self.trace = trace
         self._events: Any = None
         self._last_summary = -np.inf
@@ -56,10 +65,17 @@ class EvaluatorActor(Actor):
             collisions=int(bb.get("truth/collisions", 0)),
             clearance=bb.get("truth/clearance", None),
             time=ctx.now,
+            collisions_at_fault=int(bb.get("truth/collisions_at_fault", 0)),
         )
         self._score_apriltag(ctx, np.asarray(truth), belief)
         events = self._events.drain()
         self.metrics.count_events(event.type for event in events)
+        truth_xy = np.asarray(truth, dtype=float)[:2]
+        dt = 0.0 if self._last_tick is None else ctx.now - self._last_tick
+        self._last_tick = ctx.now
+        self.navigation.tick(truth_xy, dt, bb.get("controller/state", None))
+        for event in events:
+            self.navigation.on_event(event.type, event.id, event.data, ctx.now, truth_xy)
         if ctx.now - self._last_summary >= 0.5:
             self._last_summary = ctx.now
             bb.set("eval/summary", self.metrics.summary())

@@ -27,7 +27,7 @@ from sim.driver import SimActor
 from actors.task import TaskActor
 from blackboard import Blackboard
 from robocog.innermodel import build_innermodel, load_robot_frames
-from robocog.report import build_report, write_json_atomic
+from robocog.report import build_report, navigation_checks, write_json_atomic
 from robocog.navigation.roadmap_store import default_data_dir
 from robocog.scenario import Scenario, load_scenario, resolve_asset
 
@@ -130,6 +130,7 @@ async def run_loaded(scenario: Scenario, path: Path, options: RunOptions) -> Run
         log.info("run_started", scenario=scenario.name, seed=seed, speed=options.speed or "max")
         result = await runtime.run(options.duration_s or scenario.duration_s)
     arm_block, arm_checks = arm_report(arm, options.report_path, log)
+    navigation_block = evaluator.navigation.block(result.sim_time_s)
     report = build_report(
         scenario,
         seed,
@@ -144,9 +145,10 @@ async def run_loaded(scenario: Scenario, path: Path, options: RunOptions) -> Run
             "localizer": localizer.report(),
             **({"apriltag": apriltag.report()} if apriltag is not None else {}),
             **navigation_report(planner, band),
+            **({"navigation": navigation_block} if navigation_block["goals"] else {}),
             **arm_block,
         },
-        extra_checks=arm_checks,
+        extra_checks=arm_checks + navigation_checks(scenario, navigation_block),
     )
     log.info(
         "run_finished",

@@ -45,6 +45,7 @@ class RunMetrics:
         self.odometry_yaw_errors: list[float] = []
         self.distance_m = 0.0
         self.collisions = 0
+        self.collisions_at_fault = 0
         self.min_clearance_m = math.inf
         self.events: Counter[str] = Counter()
         self.belief_times: list[float] = []
@@ -63,8 +64,12 @@ class RunMetrics:
         collisions: int,
         clearance: float | None,
         time: float | None = None,
+        collisions_at_fault: int = 0,
     ) -> None:
-        """One sample at sim ``time`` (s): planar poses (x, y, yaw) in the world frame."""
+        """One sample at sim ``time`` (s): planar poses (x, y, yaw) in the world frame.
+
+        collisions: contacts begun so far; collisions_at_fault: of those, the ones where the
+        base drove into the contact (the simulator's judgement on the truth)."""
         if self._last_truth is not None:
             self.distance_m += float(np.hypot(*(truth[:2] - self._last_truth[:2])))
         self._last_truth = truth.copy()
@@ -76,6 +81,7 @@ class RunMetrics:
             self.odometry_errors.append(float(np.hypot(*(odometry[:2] - truth[:2]))))
             self.odometry_yaw_errors.append(abs(float(wrap_angle(odometry[2] - truth[2]))))
         self.collisions = collisions
+        self.collisions_at_fault = collisions_at_fault
         if clearance is not None:
             self.min_clearance_m = min(self.min_clearance_m, float(clearance))
 
@@ -159,6 +165,14 @@ def evaluate_checks(scenario: Scenario, metrics: RunMetrics) -> list[dict[str, A
     expect = scenario.expect
     loc = metrics.localization()
     checks: list[tuple[str, Any, Any]] = [("collisions", metrics.collisions, expect.max_collisions)]
+    if expect.max_collisions_robot_at_fault is not None:
+        checks.append(
+            (
+                "collisions_robot_at_fault",
+                metrics.collisions_at_fault,
+                expect.max_collisions_robot_at_fault,
+            )
+        )
     for name, bound in (
         ("localization.mean_m", expect.localization_mean_m),
         ("localization.max_m", expect.localization_max_m),
@@ -189,6 +203,23 @@ def evaluate_checks(scenario: Scenario, metrics: RunMetrics) -> list[dict[str, A
                 "ok": metrics.distance_m >= expect.min_distance_m,
             }
         )
+    return result
+
+
+def navigation_checks(scenario: Scenario, block: dict[str, Any]) -> list[dict[str, Any]]:
+    """The ``[expect]`` bounds on the report's ``navigation`` block, each with its value."""
+    expect = scenario.expect
+    result: list[dict[str, Any]] = []
+    for name, bound, kind in (
+        ("navigation.driven_over_shortest", expect.max_driven_over_shortest, "max"),
+        ("navigation.efficiency", expect.min_efficiency, "min"),
+        ("navigation.replans_per_goal", expect.max_replans_per_goal, "max"),
+    ):
+        if bound is None:
+            continue
+        value = block.get(name.split(".")[1])
+        ok = value is not None and (value <= bound if kind == "max" else value >= bound)
+        result.append({"name": name, "value": value, kind: bound, "ok": ok})
     return result
 
 
@@ -224,6 +255,8 @@ def build_report(
         "real_time_factor": round(sim_time_s / wall_time_s, 3) if wall_time_s > 0 else None,
         "distance_m": round(metrics.distance_m, 4),
         "collisions": metrics.collisions,
+        "collisions_robot_at_fault": metrics.collisions_at_fault,
+        "collisions_other": metrics.collisions - metrics.collisions_at_fault,
         "min_clearance_m": _finite_or_none(metrics.min_clearance_m),
         "localization": metrics.localization(),
         "odometry": metrics.odometry(),

@@ -70,6 +70,7 @@ class PersonSpec(Strict):
     radius: Positive = 0.25
     height: Positive = 1.7
     pause_s: NonNegative = 0.0
+    yields: bool = True  # False: walks its path whatever the robot does (pushes the base)
 
 
 class TagSpec(Strict):
@@ -278,6 +279,10 @@ class ExpectSpec(Strict):
     """Acceptance bounds the run is judged by; omitted bounds are not checked."""
 
     max_collisions: Annotated[int, Field(ge=0)] = 0
+    max_collisions_robot_at_fault: Annotated[int, Field(ge=0)] | None = None
+    max_driven_over_shortest: Positive | None = None  # navigation.driven_over_shortest
+    min_efficiency: Positive | None = None  # navigation.efficiency
+    max_replans_per_goal: NonNegative | None = None  # navigation.replans_per_goal
     localization_mean_m: Positive | None = None
     localization_max_m: Positive | None = None
     localization_mean_yaw_rad: Positive | None = None

@@ -17,7 +17,8 @@ the simulated arm, :meth:`SimWorld.set_arm_calibration`; answered by ``arm_calib
 ``{level}``); ``target_marker`` ``{x, y, z, roll, pitch, yaw, frame: "base_link"}`` (world
 set-up of the arm experiment: draw the target's two visual-only marker tags for that hand pose, and
 publish it as ``truth/target``; ``{"hide": true}`` removes it).
-Events posted: ``collision`` (the robot started touching a body, as a bumper would tell).
+Events posted: ``collision`` ``{with, robot_at_fault}`` (the robot started touching a body, as
+a bumper would tell; ``robot_at_fault`` is the simulator's judgement, for the evaluator).
 """
 
 from __future__ import annotations
@@ -133,6 +134,7 @@ class SimActor(Actor):
             "joints/state": joints,
             "truth/pose": frozen_array(world.true_pose()),
             "truth/collisions": world.collision_count,
+            "truth/collisions_at_fault": world.collisions_at_fault,
         }
         moved = {
             name: q for name, q in joints.items()
@@ -148,8 +150,8 @@ class SimActor(Actor):
             values["truth/people"] = frozen_array(world.people_positions())
             values["truth/clearance"] = float(world.min_clearance())
         ctx.bb.update(values)
-        for body in world.new_contacts():
-            ctx.bb.post("collision", {"with": body})
+        for body, at_fault in world.new_contacts_attributed():
+            ctx.bb.post("collision", {"with": body, "robot_at_fault": at_fault})
 
     def _on_arm_event(self, ctx: ActorContext, event: Any) -> None:
         """World set-up for arm work: calibration errors, the target marker."""

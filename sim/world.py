@@ -75,6 +75,9 @@ ROBOT_GROUP = 0b10
 # against a wall is one contact, not a chatter of them.
 CONTACT_ON = 0.0
 CONTACT_OFF = 0.005
+# A contact is the robot's fault when, at the touch, the base's driven velocity toward the
+# contact point (along the contact normal into the obstacle) exceeds this (m/s).
+AT_FAULT_SPEED = 0.05
 
 TAG_STANDOFF = 0.001  # m, wall tags are drawn this far in front of their position (no z-fight)
 PERSON_MARGIN = 0.05  # m, the gap a polite person keeps to the robot's footprint
@@ -132,8 +135,10 @@ class _ContactTracker:
     """Rising edges of robot contacts, with hysteresis (see CONTACT_ON / CONTACT_OFF)."""
 
     touching: set[int] = field(default_factory=set)
-    pending: list[str] = field(default_factory=list)
+    pending: list[tuple[str, bool]] = field(default_factory=list)  # (body name, at fault)
     count: int = 0
+    at_fault: int = 0
+    """Rising edges where the base was driving into the contact faster than AT_FAULT_SPEED."""
 
 
 def _quaternion_yaw(yaw: float) -> tuple[float, float, float, float]:
@@ -823,9 +828,11 @@ class SimWorld:
     def _walk_people(self, robot_xy: Array) -> None:
         """Advance each person one physics step along its path, back and forth.
 
-        Polite: a person whose step would end within (its radius + robot.radius +
-        PERSON_MARGIN) of the robot's centre, and closer than it is now, waits instead;
-        stepping away from the robot is always allowed, so nobody is stuck for good.
+        Polite (``yields``, the default): a person whose step would end within (its radius +
+        robot.radius + PERSON_MARGIN) of the robot's centre, and closer than it is now, waits
+        instead; stepping away from the robot is always allowed, so nobody is stuck for good.
+        A person with ``yields = false`` walks on whatever the robot does: its cylinder is
+        moved into the base, and bullet's solver pushes the base out of the way.
         At either end of the path a person turns round after ``pause_s`` seconds.
         """
         keep = self.robot_spec.radius + PERSON_MARGIN
@@ -841,7 +848,7 @@ class SimWorld:
             gap_now = math.hypot(here[0] - robot_x, here[1] - robot_y)
             gap_next = math.hypot(there[0] - robot_x, there[1] - robot_y)
             limit = keep + person.spec.radius
-            person.waiting = gap_next < limit and gap_next <= gap_now
+            person.waiting = person.spec.yields and gap_next < limit and gap_next <= gap_now
             if person.waiting:
                 continue
             person.s = s_next
@@ -871,6 +878,8 @@ class SimWorld:
         """Contact bookkeeping after a physics step: rising edges and blocking normals."""
         closest: dict[int, float] = {}
         normals: list[tuple[float, float]] = []
+        into: dict[int, float] = {}  # body -> the base's driven speed into it, m/s
+        velocity_x, velocity_y = self._driven_world_velocity()
         for point in self._call(pb.getContactPoints, bodyA=self.robot):
             other, distance = point[2], point[8]
             if other == self._floor:
@@ -878,6 +887,9 @@ class SimWorld:
             closest[other] = min(distance, closest.get(other, math.inf))
             normal_x, normal_y = point[7][0], point[7][1]  # on the obstacle, toward the robot
             horizontal = math.hypot(normal_x, normal_y)
+            if horizontal > 1e-9:
+                speed = -(velocity_x * normal_x + velocity_y * normal_y) / horizontal
+                into[other] = max(speed, into.get(other, -math.inf))
             if distance <= CONTACT_OFF and horizontal > 0.3:
                 normals.append((normal_x / horizontal, normal_y / horizontal))
         self._blocking_normals = normals
@@ -885,9 +897,23 @@ class SimWorld:
         started = {body for body, distance in closest.items() if distance <= CONTACT_ON}
         held = {body for body in tracker.touching if closest.get(body, math.inf) <= CONTACT_OFF}
         for body in sorted(started - tracker.touching):
-            tracker.pending.append(self._body_names.get(body, f"body_{body}"))
+            at_fault = into.get(body, 0.0) > AT_FAULT_SPEED
+            tracker.pending.append((self._body_names.get(body, f"body_{body}"), at_fault))
             tracker.count += 1
+            tracker.at_fault += int(at_fault)
         tracker.touching = started | held
+
+    def _driven_world_velocity(self) -> tuple[float, float]:
+        """The base's driven linear velocity (the set point of the last step), world, m/s.
+
+        The drive's set point, not bullet's solved velocity: at a touch the solver has
+        already stopped the base, while the drive was still pushing it there.
+        """
+        world_T_base = self._world_T_base()
+        cos, sin = world_T_base[0, 0], world_T_base[1, 0]
+        norm = math.hypot(cos, sin) or 1.0
+        vx, vy = float(self._applied[0]), float(self._applied[1])
+        return (cos * vx - sin * vy) / norm, (sin * vx + cos * vy) / norm
 
     def new_contacts(self) -> list[str]:
         """Names of bodies the robot started touching since the last call (floor excluded).
@@ -895,6 +921,11 @@ class SimWorld:
         Names are ``wall_<i>`` (map segment i), ``box_<i>``, ``person_<i>``, in the order
         the contacts began; a body touched, released and touched again appears twice.
         """
+        return [name for name, _ in self.new_contacts_attributed()]
+
+    def new_contacts_attributed(self) -> list[tuple[str, bool]]:
+        """Like :meth:`new_contacts`, each with whether it was the robot's fault: the base
+        was driven toward the contact faster than AT_FAULT_SPEED at the touch."""
         contacts, self._contacts.pending = self._contacts.pending, []
         return contacts
 
@@ -902,6 +933,11 @@ class SimWorld:
     def collision_count(self) -> int:
         """Contacts begun since construction (every rising edge, floor excluded)."""
         return self._contacts.count
+
+    @property
+    def collisions_at_fault(self) -> int:
+        """Of :attr:`collision_count`, those where the robot drove into the contact."""
+        return self._contacts.at_fault
 
     # ---- ground truth (evaluator only) -------------------------------------------------
 

@@ -1,0 +1,287 @@
+"""People tracker: laser returns the map does not explain, followed over time as objects.
+
+The band and the planner used to see every unmapped laser return as a wall that appeared
+this very instant, so a person walking across the path was "a blocked path" and the robot
+replanned around someone who had already gone. Here those returns become *tracks* with a
+position and a velocity, so a walking person can be waited for or passed, and only what
+stands still (a box, a person standing in a door for long) is reported as an obstacle.
+
+Each :meth:`PeopleTracker.update` (one laser scan):
+
+1. **clusters**: the unexplained returns (world frame) are grouped by single linkage
+   (points closer than ``cluster_distance``, cKDTree pairs + connected components). A
+   cluster no wider than ``person_width`` is taken as the visible arc of a cylinder (a
+   person's legs and body): its centre is put ``(2/pi) r`` behind the arc's centroid, away
+   from the sensor, with ``r`` half the cluster's width, so the estimate does not slide as
+   the robot's viewpoint changes. Wider clusters (boxes, furniture) keep their centroid;
+2. **association**: the tracks' constant-velocity predictions are matched to cluster
+   centres by the Hungarian method (``scipy.optimize.linear_sum_assignment``) on Euclidean
+   distance, pairs farther than ``gate`` refused. Prediction is what keeps two people who
+   cross apart: while their clusters merge, one track coasts on its velocity;
+3. **filter**: a constant-velocity Kalman filter per track (state x, y, vx, vy; white-noise
+   acceleration ``accel_std``; measurement noise ``measurement_std``);
+4. **life**: a track is *confirmed* after ``confirm_hits`` updates, deleted when unseen for
+   ``max_missed_s`` (tentative tracks after one miss);
+5. **motion**: a track is *moving* once its filtered speed exceeds ``moving_speed`` for
+   ``moving_confirm_s`` and *static* again below ``static_speed`` (hysteresis); ``moved``
+   remembers that it was ever moving (a person, not a box) and ``static_s`` how long it has
+   stood still.
+
+Pure numpy/scipy, synchronous, deterministic. Frames: world; units metres, seconds.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from scipy.optimize import linear_sum_assignment
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
+from scipy.spatial import cKDTree
+
+from robocog.geometry import Array, Points2, Segments, point_segment_distance
+
+__all__ = ["Cluster", "PeopleTracker", "Track", "TrackerConfig", "clusters", "unexplained"]
+
+ARC_CENTROID = 2.0 / math.pi  # centroid of a half circle's arc, in radii from the centre
+
+
+@dataclass(frozen=True)
+class TrackerConfig:
+    cluster_distance: float = 0.2
+    """Returns closer than this (m) belong to one cluster."""
+    min_points: int = 3
+    """Smaller clusters are noise."""
+    person_width: float = 0.8
+    """Clusters up to this wide (m) are treated as a cylinder's visible arc."""
+    gate: float = 0.7
+    """Largest distance (m) from a track's prediction to a cluster it may take."""
+    measurement_std: float = 0.05
+    accel_std: float = 1.5
+    """White-noise acceleration of the constant-velocity model, m/s^2."""
+    initial_speed_std: float = 1.0
+    confirm_hits: int = 3
+    max_missed_s: float = 1.0
+    moving_speed: float = 0.25
+    static_speed: float = 0.12
+    moving_confirm_s: float = 0.4
+    max_range: float = 8.0
+    """Returns farther than this from the sensor are not tracked (m)."""
+
+
+@dataclass(frozen=True)
+class Cluster:
+    centre: Array  # (2,) metres, world
+    width: float  # largest extent across, metres
+    points: Points2  # (K, 2)
+
+
+@dataclass
+class Track:
+    """One tracked object. state: (4,) x, y (m), vx, vy (m/s), world; cov (4, 4)."""
+
+    id: int
+    state: Array
+    cov: Array
+    born: float
+    last_seen: float
+    width: float
+    hits: int = 1
+    confirmed: bool = False
+    moving: bool = False
+    moved: bool = False
+    fast_since: float | None = None
+    still_since: float = 0.0
+    stamp: float = 0.0
+    history: list[Array] = field(default_factory=list)
+
+    @property
+    def position(self) -> Array:
+        return self.state[:2].copy()
+
+    @property
+    def velocity(self) -> Array:
+        return self.state[2:].copy()
+
+    @property
+    def speed(self) -> float:
+        return float(math.hypot(self.state[2], self.state[3]))
+
+    def static_s(self, now: float) -> float:
+        """How long, seconds, the track has been standing still (0 while it moves)."""
+        return 0.0 if self.moving else max(0.0, now - self.still_since)
+
+    def as_dict(self, now: float) -> dict[str, Any]:
+        """The blackboard's view of the track (plain floats, rounded)."""
+        return {
+            "id": self.id,
+            "x": round(float(self.state[0]), 4),
+            "y": round(float(self.state[1]), 4),
+            "vx": round(float(self.state[2]), 4),
+            "vy": round(float(self.state[3]), 4),
+            "speed": round(self.speed, 4),
+            "moving": self.moving,
+            "moved": self.moved,
+            "static_s": round(self.static_s(now), 3),
+            "width": round(self.width, 3),
+            "age_s": round(now - self.born, 3),
+        }
+
+
+def unexplained(points: Points2, faces: Segments, margin: float) -> Points2:
+    """The returns (K, 2) farther than ``margin`` (m) from every map face (M, 4), world."""
+    p = np.asarray(points, dtype=float).reshape(-1, 2)
+    p = p[np.all(np.isfinite(p), axis=1)]
+    if len(p) == 0 or len(faces) == 0:
+        return p
+    return p[point_segment_distance(p, faces).min(axis=1) > margin]
+
+
+def clusters(points: Points2, sensor: Array, config: TrackerConfig) -> list[Cluster]:
+    """Single-linkage clusters of points (K, 2), world; centres as in the module docstring."""
+    p = np.asarray(points, dtype=float).reshape(-1, 2)
+    if len(p) < config.min_points:
+        return []
+    pairs = cKDTree(p).query_pairs(config.cluster_distance, output_type="ndarray")
+    n = len(p)
+    graph = coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(n, n))
+    count, labels = connected_components(graph, directed=False)
+    out = []
+    for label in range(count):
+        members = p[labels == label]
+        if len(members) < config.min_points:
+            continue
+        centroid = members.mean(axis=0)
+        width = float(2.0 * np.max(np.linalg.norm(members - centroid, axis=1)))
+        centre = centroid
+        if width <= config.person_width:
+            away = centroid - np.asarray(sensor, dtype=float)
+            distance = float(np.hypot(*away))
+            if distance > 1e-6:
+                centre = centroid + away / distance * ARC_CENTROID * 0.5 * width
+        out.append(Cluster(centre, width, members))
+    return out
+
+
+class PeopleTracker:
+    """Tracks of unexplained laser clusters; :meth:`update` once per scan."""
+
+    def __init__(self, config: TrackerConfig | None = None) -> None:
+        self.config = config or TrackerConfig()
+        self.tracks: list[Track] = []
+        self._next_id = 1
+        self._now: float | None = None
+
+    def update(self, points: Points2, sensor: Array, now: float) -> list[Track]:
+        """One scan: unexplained returns (K, 2) world, the sensor's (2,) position, sim time.
+
+        Returns the confirmed tracks after the update.
+        """
+        cfg = self.config
+        sensor = np.asarray(sensor, dtype=float).reshape(2)
+        p = np.asarray(points, dtype=float).reshape(-1, 2)
+        if len(p):
+            p = p[np.linalg.norm(p - sensor, axis=1) <= cfg.max_range]
+        found = clusters(p, sensor, cfg)
+        dt = 0.0 if self._now is None else max(0.0, now - self._now)
+        self._now = now
+        for track in self.tracks:
+            self._predict(track, dt)
+        matched_tracks, matched_clusters = self._associate(found)
+        for t_index, c_index in zip(matched_tracks, matched_clusters, strict=True):
+            self._correct(self.tracks[t_index], found[c_index], now)
+        taken = set(matched_clusters)
+        kept = []
+        for index, track in enumerate(self.tracks):
+            if index in matched_tracks:
+                kept.append(track)
+                continue
+            missing = now - track.last_seen
+            if track.confirmed and missing <= cfg.max_missed_s:
+                kept.append(track)
+        self.tracks = kept
+        for index, cluster in enumerate(found):
+            if index not in taken:
+                self._birth(cluster, now)
+        for track in self.tracks:
+            self._classify(track, now)
+        return self.confirmed()
+
+    def confirmed(self) -> list[Track]:
+        return [track for track in self.tracks if track.confirmed]
+
+    # --- steps ----------------------------------------------------------------------------
+
+    def _predict(self, track: Track, dt: float) -> None:
+        if dt <= 0.0:
+            return
+        f = np.eye(4)
+        f[0, 2] = f[1, 3] = dt
+        q1 = self.config.accel_std**2 * np.array(
+            [[dt**4 / 4.0, dt**3 / 2.0], [dt**3 / 2.0, dt**2]]
+        )
+        q = np.zeros((4, 4))
+        q[np.ix_([0, 2], [0, 2])] = q1
+        q[np.ix_([1, 3], [1, 3])] = q1
+        track.state = f @ track.state
+        track.cov = f @ track.cov @ f.T + q
+
+    def _associate(self, found: list[Cluster]) -> tuple[list[int], list[int]]:
+        if not self.tracks or not found:
+            return [], []
+        predicted = np.array([track.state[:2] for track in self.tracks])
+        centres = np.array([cluster.centre for cluster in found])
+        cost = np.linalg.norm(predicted[:, None, :] - centres[None, :, :], axis=-1)
+        big = 1e6
+        gated = np.where(cost <= self.config.gate, cost, big)
+        rows, cols = linear_sum_assignment(gated)
+        ok = gated[rows, cols] < big
+        return rows[ok].tolist(), cols[ok].tolist()
+
+    def _correct(self, track: Track, cluster: Cluster, now: float) -> None:
+        h = np.zeros((2, 4))
+        h[0, 0] = h[1, 1] = 1.0
+        r = self.config.measurement_std**2 * np.eye(2)
+        innovation = cluster.centre - h @ track.state
+        s = h @ track.cov @ h.T + r
+        gain = track.cov @ h.T @ np.linalg.inv(s)
+        track.state = track.state + gain @ innovation
+        track.cov = (np.eye(4) - gain @ h) @ track.cov
+        track.hits += 1
+        track.last_seen = now
+        track.stamp = now
+        track.width = 0.7 * track.width + 0.3 * cluster.width
+        if track.hits >= self.config.confirm_hits:
+            track.confirmed = True
+
+    def _birth(self, cluster: Cluster, now: float) -> None:
+        cfg = self.config
+        cov = np.diag(
+            [cfg.measurement_std**2, cfg.measurement_std**2,
+             cfg.initial_speed_std**2, cfg.initial_speed_std**2]
+        )
+        state = np.array([cluster.centre[0], cluster.centre[1], 0.0, 0.0])
+        self.tracks.append(
+            Track(self._next_id, state, cov, now, now, cluster.width, still_since=now, stamp=now)
+        )
+        self._next_id += 1
+
+    def _classify(self, track: Track, now: float) -> None:
+        cfg = self.config
+        speed = track.speed
+        # a velocity is only believed once the filter has seen a few updates
+        settled = track.hits >= cfg.confirm_hits + 2
+        if settled and speed > cfg.moving_speed:
+            if track.fast_since is None:
+                track.fast_since = now
+            if not track.moving and now - track.fast_since >= cfg.moving_confirm_s:
+                track.moving = True
+                track.moved = True
+        else:
+            track.fast_since = None
+        if track.moving and speed < cfg.static_speed:
+            track.moving = False
+            track.still_since = now

@@ -1,0 +1,119 @@
+"""The people tracker on synthetic laser scans of cylinders and boxes."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from robocog.navigation.tracking import PeopleTracker, TrackerConfig, clusters, unexplained
+
+ANGLES = np.radians(np.arange(-180.0, 180.0, 0.5))
+
+
+def scan(sensor: np.ndarray, circles: list[tuple[np.ndarray, float]],
+         boxes: list[tuple[np.ndarray, np.ndarray]] = (), noise: float = 0.01,
+         rng: np.random.Generator | None = None) -> np.ndarray:
+    """World points a 0.5-degree laser at ``sensor`` sees of circles (centre, r) and
+    axis-aligned boxes (low corner, high corner)."""
+    rng = rng or np.random.default_rng(0)
+    d = np.column_stack([np.cos(ANGLES), np.sin(ANGLES)])
+    best = np.full(len(ANGLES), np.inf)
+    for centre, radius in circles:
+        oc = sensor - centre
+        b = d @ oc
+        disc = b**2 - (oc @ oc - radius**2)
+        t = -b - np.sqrt(np.maximum(disc, 0.0))
+        best = np.where((disc > 0) & (t > 0), np.minimum(best, t), best)
+    for low, high in boxes:
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t1 = (low - sensor) / d
+            t2 = (high - sensor) / d
+        near = np.nanmax(np.minimum(t1, t2), axis=1)
+        far = np.nanmin(np.maximum(t1, t2), axis=1)
+        hit = (near <= far) & (near > 0)
+        best = np.where(hit, np.minimum(best, near), best)
+    ok = np.isfinite(best) & (best < 8.0)
+    ranges = best[ok] + rng.normal(0.0, noise, int(ok.sum()))
+    return sensor + ranges[:, None] * d[ok]
+
+
+def test_a_walking_cylinder_gets_its_velocity_within_0_1_m_s() -> None:
+    tracker = PeopleTracker()
+    rng = np.random.default_rng(3)
+    velocity = np.array([0.6, -0.3])
+    sensor = np.array([0.0, 0.0])
+    for k in range(40):  # 4 s at 10 Hz; the robot drives too, so the viewpoint changes
+        now = 0.1 * k
+        sensor = np.array([0.2 * now, 0.1 * now])
+        person = np.array([1.0, 3.0]) + velocity * now
+        tracks = tracker.update(scan(sensor, [(person, 0.25)], rng=rng), sensor, now)
+    assert len(tracks) == 1
+    track = tracks[0]
+    assert np.linalg.norm(track.velocity - velocity) < 0.1
+    assert np.linalg.norm(track.position - person) < 0.1
+    assert track.moving and track.moved
+
+
+def test_two_people_crossing_keep_their_identities() -> None:
+    tracker = PeopleTracker()
+    rng = np.random.default_rng(4)
+    sensor = np.array([0.0, 0.0])
+    a0, va = np.array([1.0, 2.0]), np.array([0.6, 0.0])
+    # b's path crosses a's; at 3 s they pass 0.6 m apart (centres), near (3, 2.3)
+    b0, vb = np.array([3.99, 1.02]), np.array([-0.3, 0.5])
+    ids: dict[str, int] = {}
+    for k in range(60):
+        now = 0.1 * k
+        a, b = a0 + va * now, b0 + vb * now
+        tracks = tracker.update(scan(sensor, [(a, 0.25), (b, 0.25)], rng=rng), sensor, now)
+        if k == 10:  # before they meet: name the tracks by who they follow
+            for track in tracks:
+                ids["a" if np.linalg.norm(track.position - a) < 0.3 else "b"] = track.id
+    assert set(ids) == {"a", "b"}
+    by_id = {track.id: track for track in tracks}
+    assert min(np.linalg.norm((a0 + va * t) - (b0 + vb * t)) for t in np.linspace(0, 6, 61)) < 0.65
+    assert np.linalg.norm(by_id[ids["a"]].position - a) < 0.3
+    assert np.linalg.norm(by_id[ids["b"]].position - b) < 0.3
+    assert np.linalg.norm(by_id[ids["a"]].velocity - va) < 0.2
+    assert np.linalg.norm(by_id[ids["b"]].velocity - vb) < 0.2
+
+
+def test_a_box_passed_by_the_robot_stays_static() -> None:
+    tracker = PeopleTracker()
+    rng = np.random.default_rng(5)
+    box = (np.array([2.0, 1.5]), np.array([2.6, 2.1]))
+    for k in range(80):  # the robot drives past the box at 0.5 m/s
+        now = 0.1 * k
+        sensor = np.array([0.5 * now - 0.5, 0.0])
+        tracks = tracker.update(scan(sensor, [], [box], rng=rng), sensor, now)
+        assert all(not track.moving for track in tracks), tracks
+    assert len(tracks) == 1
+    assert tracks[0].static_s(now) > 7.0 and not tracks[0].moved
+    assert tracks[0].speed < 0.12
+
+
+def test_a_person_who_stops_becomes_static_but_is_remembered_as_a_person() -> None:
+    tracker = PeopleTracker()
+    rng = np.random.default_rng(6)
+    sensor = np.array([0.0, 0.0])
+    for k in range(80):
+        now = 0.1 * k
+        person = np.array([1.0 + 0.5 * min(now, 3.0), 2.0])  # walks 3 s, then stands
+        tracks = tracker.update(scan(sensor, [(person, 0.25)], rng=rng), sensor, now)
+    (track,) = tracks
+    assert track.moved and not track.moving
+    assert 3.0 < track.static_s(now) < 5.0
+
+
+def test_clusters_and_unexplained_returns() -> None:
+    faces = np.array([[-5.0, -1.0, 5.0, -1.0]])
+    points = np.array([[0.0, -1.0], [1.0, -0.98], [0.0, 1.0], [0.05, 1.02], [0.1, 1.0],
+                       [3.0, 3.0]])
+    left = unexplained(points, faces, 0.12)
+    assert len(left) == 4
+    found = clusters(left, np.zeros(2), TrackerConfig())
+    assert len(found) == 1  # the lone point at (3, 3) is noise
+    centre = found[0].centre
+    assert centre[1] > 1.0  # pushed behind the arc, away from the sensor
+    assert math.isclose(centre[0], 0.05, abs_tol=0.05)
