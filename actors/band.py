@@ -12,7 +12,7 @@ reason, clearance, deformation, the path id it follows), ``band/stats`` (counter
 
 Events posted:
 
-- ``path_blocked`` ``{points, reason, path_id, min_clearance_m}`` when the band cannot keep
+- ``path_blocked`` ``{points, reason, kind, path_id, min_clearance_m}`` when the band cannot keep
   clearance, or was dragged too far off the plan, *because of something the map lacks*: the
   points are the laser returns that are not explained by the map (farther than
   ``UNMODELED_M`` from every wall face) near the band. A band squeezed only by mapped walls
@@ -21,6 +21,14 @@ Events posted:
   ``blocked_holdoff_s``.
 - ``band_deformed`` ``{deformation_m, path_id}`` each time the band's deformation rises above
   ``deformed_event_m`` (re-armed when it falls below half of it).
+
+People: the tracker's moving tracks (``people/tracks``) are added to the laser field as rings
+where each will be in 0.5 s, so the band bends around a person *and* where the person
+is going. A blocked band is posted only after ``BLOCKED_CONFIRM_S`` and only for what stands
+still (:func:`static_blockers`): returns of someone walking, or who was seen walking and has
+stood for less than ``STANDING_PERSON_S``, are left to the controller's crossing policy. The
+event's ``kind`` says ``"obstacle"`` or ``"person"`` (someone standing in the way for long),
+and the planner's penalty depends on it.
 
 Events handled: ``goal_reached`` and ``goal_aborted`` drop the band.
 """
@@ -41,6 +49,13 @@ UNMODELED_M = 0.12  # a laser return this far from every map face is something t
 SCAN_MAX_AGE_S = 0.5  # an older scan is not used
 BLOCK_POINTS = 60  # at most this many points ride on a path_blocked event
 EMPTY = np.empty((0, 2))
+TRACKS_MAX_AGE_S = 0.5  # older people/tracks are not used
+PREDICT_S = (0.5,)  # a moving track's predicted positions the band keeps clear of
+RING_POINTS = 12  # each predicted person is a ring of this many points
+TRACK_MARGIN_M = 0.15  # a return this close to a track's disc belongs to it
+BLOCKED_CONFIRM_S = 1.0  # blocked this long before path_blocked is posted
+STATIC_OBSTACLE_S = 1.5  # an object never seen walking blocks once it stood this long
+STANDING_PERSON_S = 8.0  # someone seen walking blocks only after standing this long
 
 
 class BandActor(Actor):
@@ -73,6 +88,8 @@ class BandActor(Actor):
         self._posted_for: int | None = None
         self._deformed_armed = True
         self._events: Any = None
+        self._blocked_since: float | None = None
+        self.blocks_by_people = 0  # band blocked steps whose blockers were all people
 
     def setup(self, ctx: ActorContext) -> None:
         self._events = ctx.bb.queue(["goal_reached", "goal_aborted"])
@@ -93,20 +110,37 @@ class BandActor(Actor):
             return
         robot = np.asarray(estimate.pose[:2], dtype=float)
         obstacles = self._laser_world(ctx)
-        state = self.band.update(robot, obstacles, self._faces_near(robot))
+        tracks = self._tracks(ctx)
+        predicted = predicted_rings(tracks)
+        field = np.vstack([obstacles, predicted]) if len(predicted) else obstacles
+        state = self.band.update(robot, field, self._faces_near(robot))
         self._write(ctx, state)
         if state.done:
             return
         self._check_deformation(ctx, state)
         if state.blocked:
             self.blocked_steps += 1
-            self._maybe_post_blocked(ctx, state, obstacles)
+            if self._blocked_since is None:
+                self._blocked_since = ctx.now
+            if ctx.now - self._blocked_since >= BLOCKED_CONFIRM_S:
+                self._maybe_post_blocked(ctx, state, obstacles, tracks)
+        else:
+            self._blocked_since = None
 
     def teardown(self, ctx: ActorContext) -> None:
         if self._events is not None:
             self._events.close()
 
     # --- inputs ---------------------------------------------------------------------------
+
+    def _tracks(self, ctx: ActorContext) -> list[dict[str, Any]]:
+        """The tracker's confirmed tracks, if fresh (``people/tracks``)."""
+        if not ctx.bb.has("people/tracks"):
+            return []
+        entry = ctx.bb.entry("people/tracks")
+        if ctx.now - entry.stamp > TRACKS_MAX_AGE_S:
+            return []
+        return list(entry.value or [])
 
     def _take_path(self, points: Any, path_id: Any) -> None:
         path = np.asarray(points if points is not None else EMPTY, dtype=float).reshape(-1, 2)
@@ -180,6 +214,7 @@ class BandActor(Actor):
             "blocked_events": self.blocked_events,
             "blocked_steps": self.blocked_steps,
             "max_deformation_m": round(self.max_deformation_m, 4),
+            "blocked_by_people_steps": self.blocks_by_people,
         }
 
     def _check_deformation(self, ctx: ActorContext, state: BandState) -> None:
@@ -195,7 +230,9 @@ class BandActor(Actor):
         elif state.deformation < 0.5 * threshold:
             self._deformed_armed = True
 
-    def _maybe_post_blocked(self, ctx: ActorContext, state: BandState, laser: Points2) -> None:
+    def _maybe_post_blocked(
+        self, ctx: ActorContext, state: BandState, laser: Points2, tracks: list[dict[str, Any]]
+    ) -> None:
         if self._path_id is None or self._posted_for == self._path_id:
             return
         if ctx.now - self._last_blocked_post < self.spec.blocked_holdoff_s:
@@ -203,6 +240,10 @@ class BandActor(Actor):
         points = self.blocking_points(state, laser)
         if len(points) == 0:
             return  # squeezed by mapped walls only: the planner knows them
+        points, kind = static_blockers(points, tracks)
+        if len(points) == 0:
+            self.blocks_by_people += 1
+            return  # someone walking (or who just stopped): wait or pass, do not replan
         self._posted_for = self._path_id
         self._last_blocked_post = ctx.now
         self.blocked_events += 1
@@ -211,6 +252,7 @@ class BandActor(Actor):
             {
                 "points": np.round(points, 4).tolist(),
                 "reason": state.blocked_reason,
+                "kind": kind,
                 "path_id": self._path_id,
                 "min_clearance_m": round(float(state.min_clearance), 4),
                 "deformation_m": round(state.deformation, 4),
@@ -242,3 +284,58 @@ class BandActor(Actor):
         if len(unmodeled) > BLOCK_POINTS:
             unmodeled = unmodeled[np.linspace(0, len(unmodeled) - 1, BLOCK_POINTS).astype(int)]
         return unmodeled
+
+
+def _track_radius(track: dict[str, Any]) -> float:
+    return float(np.clip(0.5 * float(track.get("width", 0.5)), 0.15, 0.35))
+
+
+def predicted_rings(tracks: list[dict[str, Any]]) -> Points2:
+    """Points (K, 2), world: rings where each moving track will be in PREDICT_S seconds."""
+    rings = []
+    angles = np.linspace(0.0, 2.0 * np.pi, RING_POINTS, endpoint=False)
+    circle = np.column_stack([np.cos(angles), np.sin(angles)])
+    for track in tracks:
+        if not track.get("moving"):
+            continue
+        centre = np.array([track["x"], track["y"]], dtype=float)
+        velocity = np.array([track["vx"], track["vy"]], dtype=float)
+        for ahead in PREDICT_S:
+            rings.append(centre + ahead * velocity + _track_radius(track) * circle)
+    return np.vstack(rings) if rings else EMPTY
+
+
+def static_blockers(points: Points2, tracks: list[dict[str, Any]]) -> tuple[Points2, str]:
+    """The blocking returns (K, 2) that are static obstacles, and what they are.
+
+    A return on the disc of a track that walks, or that was seen walking and has stood for
+    less than STANDING_PERSON_S, or of anything standing for less than STATIC_OBSTACLE_S,
+    is dropped: that is for the controller to wait for, not for the planner to avoid. What
+    is left is ``"person"`` when a track seen walking (standing long, say in a door) holds
+    some of it, else ``"obstacle"`` (a box, furniture the map lacks, an untracked return).
+    """
+    if len(points) == 0 or not tracks:
+        return points, "obstacle"
+    centres = np.array([[t["x"], t["y"]] for t in tracks], dtype=float)
+    reach = np.array([_track_radius(t) + TRACK_MARGIN_M for t in tracks])
+    distance = np.linalg.norm(points[:, None, :] - centres[None, :, :], axis=-1)
+    owner = np.where(distance <= reach[None, :], distance, np.inf)
+    nearest = np.argmin(owner, axis=1)
+    owned = np.isfinite(owner[np.arange(len(points)), nearest])
+    keep = np.ones(len(points), dtype=bool)
+    person = False
+    for index, track in enumerate(tracks):
+        mine = owned & (nearest == index)
+        if not mine.any():
+            continue
+        standing = float(track.get("static_s", 0.0))
+        if track.get("moving"):
+            keep[mine] = False
+        elif track.get("moved"):
+            if standing < STANDING_PERSON_S:
+                keep[mine] = False
+            else:
+                person = True
+        elif standing < STATIC_OBSTACLE_S:
+            keep[mine] = False
+    return points[keep], "person" if person else "obstacle"

@@ -23,8 +23,15 @@ one whose next step would touch the robot waits. A robot stopped within that rea
 wait for the person forever; so after ``BACKOFF_AFTER_S`` blocked, the robot backs off a
 little along its heading (if the laser shows the sides behind it clear), then resumes.
 
+Along the band, the crossing policy (:mod:`robocog.navigation.crossing`) looks at the
+tracker's moving tracks (``people/tracks``): it slows or stops the advance while someone will
+cross the path ahead (mode ``waiting``), keeps the pace of someone walking ahead, and steps
+the base aside (``giving_way``, a velocity in any direction: the base is omnidirectional)
+from someone who would walk into it even if it stood still; cornered, it stands. Waiting for
+a person does not count toward the back-off, which is for the laser's own stop.
+
 Keys written: ``cmd/base`` (:class:`Twist`), ``controller/state`` (mode string: idle,
-stopped, teleop, holding, following, blocked, backing_off, arrived) and
+stopped, teleop, holding, following, blocked, waiting, giving_way, backing_off, arrived) and
 ``controller/status`` (which path, progress, whether its goal is reached, back-offs).
 """
 
@@ -39,6 +46,7 @@ from numpy.typing import NDArray
 from actors.runtime import Actor, ActorContext
 from robocog.localization.cgr import wall_faces
 from robocog.navigation.controller import ControllerConfig, PathController, front_distance
+from robocog.navigation.crossing import CrossingConfig, CrossingDecision, decide
 from robocog.geometry import apply_transform, point_segment_distance, pose2_to_matrix
 from robocog.messages import Scan, Twist
 from robocog.navigation.route import RouteProgress
@@ -54,6 +62,7 @@ BACKOFF_AFTER_S = 2.0  # blocked this long: back off
 BACKOFF_SPEED = 0.15  # m/s, straight back
 BACKOFF_S = 1.5  # for at most this long
 BACKOFF_REAR_CLEAR_M = 0.35  # backing off needs this much free travel straight back
+TRACKS_FRESH_S = 0.5  # people/tracks older than this are not used
 
 
 @dataclass(frozen=True)
@@ -107,6 +116,13 @@ class ControllerActor(Actor):
         self._backoff_until: float | None = None
         self._safety_cache: tuple[int, tuple[float, float, bool]] | None = None
         self.backoffs = 0
+        self.crossing_config = CrossingConfig(
+            robot_radius=self.radius,
+            cruise_speed=min(0.5, base.max_speed),
+        )
+        self._crossing = "clear"
+        self._points_base = np.zeros((0, 2))
+        self.crossing_ticks: dict[str, int] = {}
 
     def setup(self, ctx: ActorContext) -> None:
         bb = ctx.bb
@@ -166,7 +182,23 @@ class ControllerActor(Actor):
             self._controller.reset()
             status["goal_reached"] = False
             return Twist(-BACKOFF_SPEED, 0.0, 0.0), "backing_off", status
-        twist = self._controller.command(pose, path, ctx.dt, speed_scale=scale)
+        crossing = self._crossing_now(ctx, pose, path) if source == "band" else None
+        if crossing is not None and crossing.mode != "clear":
+            status["crossing"] = crossing.mode
+            status["crossing_track"] = crossing.track_id
+            if crossing.escape is not None:
+                self._controller.reset()
+                status["goal_reached"] = False
+                c, s = np.cos(pose[2]), np.sin(pose[2])
+                vx = float(c * crossing.escape[0] + s * crossing.escape[1])
+                vy = float(-s * crossing.escape[0] + c * crossing.escape[1])
+                return Twist(vx, vy, 0.0), "giving_way", status
+            if crossing.mode == "cornered":
+                self._controller.reset()
+                status["goal_reached"] = False
+                return Twist(), "waiting", status
+        people_scale = 1.0 if crossing is None else crossing.scale
+        twist = self._controller.command(pose, path, ctx.dt, speed_scale=scale * people_scale)
         progress = self._progress if source == "route" else None
         if self._controller.goal_reached and progress is not None and not progress.reaches_end():
             progress.pass_window_end()  # at a reversal of the route: on to the next leg
@@ -180,6 +212,8 @@ class ControllerActor(Actor):
             mode = "arrived"
         elif scale == 0.0:
             mode = "blocked"
+        elif people_scale == 0.0:
+            mode = "waiting"
         else:
             mode = "following"
         return Twist(twist.vx, twist.vy, twist.wz), mode, status
@@ -239,6 +273,7 @@ class ControllerActor(Actor):
             return self._safety_cache[1]
         assert self._base_T_laser is not None
         points = apply_transform(self._base_T_laser, scan.points())[:, :2]
+        self._points_base = points
         result = self._safety(points, pose)
         self._safety_cache = (version, result)
         return result
@@ -273,6 +308,25 @@ class ControllerActor(Actor):
         # Backing off sweeps the disc straight back: mirror the scan and look ahead.
         rear = front_distance(points * np.array([-1.0, 1.0]), self.radius)
         return clearance, scale, rear > BACKOFF_REAR_CLEAR_M
+
+    def _crossing_now(
+        self, ctx: ActorContext, pose: NDArray[np.float64], path: NDArray[np.float64]
+    ) -> CrossingDecision | None:
+        """The crossing policy on the tracker's fresh tracks (None without any)."""
+        bb = ctx.bb
+        if not bb.has("people/tracks"):
+            return None
+        entry = bb.entry("people/tracks")
+        if ctx.now - entry.stamp > TRACKS_FRESH_S or not entry.value:
+            self._crossing = "clear"
+            return None
+        decision = decide(
+            pose, path, list(entry.value), self._points_base, self.crossing_config,
+            previous=self._crossing,
+        )
+        self._crossing = decision.mode
+        self.crossing_ticks[decision.mode] = self.crossing_ticks.get(decision.mode, 0) + 1
+        return decision
 
     def _faces_near(self, pose: NDArray[np.float64]) -> NDArray[np.float64]:
         """The wall faces within reach of the lookout (those that can explain a return)."""

@@ -17,7 +17,8 @@ It adapts :class:`robocog.navigation.planner.GraphPlanner` to the blackboard:
   current one (``goal_aborted``); ``goal_cancel`` drops it. Every answer carries ``goal_id``,
   the id of the ``goal`` event, and is posted with that event as parent.
 - **Blocked paths**: on ``path_blocked`` (from the band, with the blocking ``points``) the
-  edges near those points are penalised until ``now + block_s`` (sim time; they reopen) and
+  edges near those points are penalised until ``now + block_s`` (sim time; they reopen;
+  ``person_block_s`` when the event's ``kind`` is ``"person"``, someone standing in the way) and
   the path is replanned from the current belief in the same instant. The latency from the
   ``path_blocked`` stamp to the new ``path_planned`` is recorded in sim time. An obstacle the
   map lacks that still sits on the goal itself ``GOAL_OCCUPIED_S`` after it was first
@@ -264,7 +265,9 @@ class PlannerActor(Actor):
                     parent=event,
                 )
                 return
-        until = ctx.now + self.spec.block_s
+        # a box stays; a person standing in the way will move on: a shorter penalty
+        hold = self.spec.person_block_s if event.data.get("kind") == "person" else self.spec.block_s
+        until = ctx.now + hold
         blocked = self.planner.block_edges_near(points, self.spec.block_radius_m, until)
         ctx.log.info("path_blocked", points=len(points), edges=blocked, until=round(until, 3))
         self.counters.replans += 1

@@ -104,10 +104,10 @@ async def run_loaded(scenario: Scenario, path: Path, options: RunOptions) -> Run
         if scenario.world.tags and scenario.apriltag_loc.enabled:
             apriltag = AprilLocActor(scenario, align_hz=[localizer.rate_hz])
             actors.append(apriltag)
-        planner, band = navigation_actors(
+        planner, band, tracker = navigation_actors(
             scenario, options.data_dir, serve_goals=options.http is not None
         )
-        actors.extend(actor for actor in (planner, band) if actor is not None)
+        actors.extend(actor for actor in (planner, band, tracker) if actor is not None)
         arm = arm_actors(
             scenario,
             frames.urdf_path,

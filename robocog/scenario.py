@@ -259,6 +259,7 @@ class PlannerSpec(Strict):
     rrt_max_time_s: Positive = 2.0
     rrt_step_m: Positive = 0.3
     block_s: Positive = 20.0  # a blocked place stays penalised this long
+    person_block_s: Positive = 6.0  # ... when someone standing in the way blocked it
     block_radius_m: Positive = 0.45  # edges passing this close to a blocked point are penalised
     learn_spacing_m: Positive = 0.5
     learn_period_s: Positive = 30.0  # learn the driven poses at least this often

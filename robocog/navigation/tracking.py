@@ -174,6 +174,8 @@ class PeopleTracker:
         self.tracks: list[Track] = []
         self._next_id = 1
         self._now: float | None = None
+        self.started = 0
+        """Tracks begun so far (tentative ones included)."""
 
     def update(self, points: Points2, sensor: Array, now: float) -> list[Track]:
         """One scan: unexplained returns (K, 2) world, the sensor's (2,) position, sim time.
@@ -268,6 +270,7 @@ class PeopleTracker:
             Track(self._next_id, state, cov, now, now, cluster.width, still_since=now, stamp=now)
         )
         self._next_id += 1
+        self.started += 1
 
     def _classify(self, track: Track, now: float) -> None:
         cfg = self.config

@@ -1,0 +1,180 @@
+"""Crossing policy: what the base does about people walking near its path.
+
+The band bends around people, but a band cannot make a crossing person go away, and the
+planner must not be asked to (replanning around someone who has already gone is what made
+the robot thrash). So the controller asks this policy, each tick, about the tracker's
+moving tracks (world frame, constant velocity over ``horizon_s``):
+
+* **clear**: nobody's predicted path comes near the robot's;
+* **following**: someone walks ahead in the robot's direction: keep to their pace;
+* **slow** / **waiting**: someone will cross the path ahead: the robot, driving its path at
+  ``cruise_speed``, would come within ``pass_gap`` (between the two discs) of them: slow
+  when the meeting is far off, stop at once when it is near, and go again when the
+  prediction no longer meets (the gap has opened). In a door this is giving way: whoever
+  comes through it first passes first;
+* **giving_way**: someone will walk into the robot *even if it stands still* (a person who
+  does not yield, walking at it): step aside, perpendicular to their walk, to the side
+  away from their line where the laser shows room; if neither side has room, retreat
+  along their walk; if that has no room either (**cornered**), stand still: a standing
+  robot is never at fault.
+
+Pure: numbers in, a :class:`CrossingDecision` out. Frames: world (poses, paths, tracks)
+and base (laser points); metres, seconds, m/s.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from robocog.geometry import Array, Points2
+from robocog.navigation.controller import front_distance
+
+__all__ = ["CrossingConfig", "CrossingDecision", "decide"]
+
+
+@dataclass(frozen=True)
+class CrossingConfig:
+    robot_radius: float = 0.3
+    person_radius: float = 0.25
+    pass_gap: float = 0.25
+    """Gap (m) between the discs the robot keeps when it drives past someone."""
+    contact_gap: float = 0.1
+    """Someone predicted to come this close (m, between discs) to the standing robot is
+    walking into it."""
+    horizon_s: float = 4.0
+    step_s: float = 0.2
+    cruise_speed: float = 0.5
+    """The speed (m/s) the robot is assumed to drive its path at."""
+    slow_after_s: float = 2.0
+    """A meeting predicted later than this only slows the robot."""
+    slow_scale: float = 0.5
+    escape_speed: float = 0.4
+    escape_room_m: float = 0.3
+    """Free travel (m) a direction needs before the robot steps that way."""
+    lookout_m: float = 5.0
+    """Tracks farther than this from the robot are not considered."""
+    min_speed: float = 0.2
+    """Tracks slower than this (m/s) are not treated as walking."""
+    pause_wait_s: float = 4.0
+    """Someone seen walking who stopped near the path ahead (a pause at the end of their
+    walk, a person about to turn round) is waited for this long before being passed."""
+
+
+@dataclass(frozen=True)
+class CrossingDecision:
+    mode: str  # clear, following, slow, waiting, giving_way, cornered
+    scale: float  # factor on the path follower's advance, [0, 1]
+    escape: Array | None = None  # (2,) world velocity, m/s, while giving way
+    track_id: int | None = None
+
+
+CLEAR = CrossingDecision("clear", 1.0)
+
+
+def _path_samples(robot: Array, path: Points2, distances: Array) -> Points2:
+    """Points (T, 2) at arc lengths ``distances`` along robot -> path (world)."""
+    points = np.vstack([robot, np.asarray(path, dtype=float).reshape(-1, 2)])
+    hops = np.linalg.norm(np.diff(points, axis=0), axis=1)
+    arc = np.concatenate([[0.0], np.cumsum(hops)])
+    if arc[-1] <= 1e-9:
+        return np.repeat(robot[None, :], len(distances), axis=0)
+    s = np.minimum(distances, arc[-1])
+    return np.column_stack([np.interp(s, arc, points[:, 0]), np.interp(s, arc, points[:, 1])])
+
+
+def _room(points_base: Points2, yaw: float, direction: Array, radius: float) -> float:
+    """Free travel (m) of the robot's disc along a world direction (2,), from the laser."""
+    heading = math.atan2(direction[1], direction[0]) - yaw
+    c, s = math.cos(heading), math.sin(heading)
+    rotated = points_base @ np.array([[c, -s], [s, c]])  # into a frame whose x is `direction`
+    return front_distance(rotated, radius)
+
+
+def decide(
+    pose: Array,
+    path: Points2,
+    tracks: list[dict[str, Any]],
+    points_base: Points2,
+    config: CrossingConfig | None = None,
+    previous: str = "clear",
+) -> CrossingDecision:
+    """The crossing decision for the robot at belief ``pose`` (3,) following ``path`` (N, 2),
+    with the tracker's ``tracks`` (dicts with x, y, vx, vy, moving, id) and the laser's
+    returns ``points_base`` (K, 2) in the base frame. ``previous``: the last decision's mode
+    (giving way goes on a little longer than strictly needed, to clear the way well)."""
+    cfg = config or CrossingConfig()
+    robot = np.asarray(pose[:2], dtype=float)
+    times = np.arange(0.0, cfg.horizon_s + 1e-9, cfg.step_s)
+    ahead = _path_samples(robot, path, cfg.cruise_speed * times)
+    discs = cfg.robot_radius + cfg.person_radius
+    direction = ahead[min(3, len(ahead) - 1)] - robot
+    norm = float(np.hypot(*direction))
+    direction = direction / norm if norm > 1e-6 else np.array([math.cos(pose[2]), math.sin(pose[2])])
+    decision = CLEAR
+    for track in tracks:
+        position = np.array([track["x"], track["y"]], dtype=float)
+        velocity = np.array([track["vx"], track["vy"]], dtype=float)
+        speed = float(np.hypot(*velocity))
+        if np.hypot(*(position - robot)) > cfg.lookout_m:
+            continue
+        if not track.get("moving") or speed < cfg.min_speed:
+            paused = track.get("moved") and float(track.get("static_s", 0.0)) < cfg.pause_wait_s
+            near = np.linalg.norm(ahead - position, axis=1).min() < discs + cfg.pass_gap
+            if paused and near and decision.scale > 0.0:
+                decision = CrossingDecision("waiting", 0.0, None, int(track["id"]))
+            continue
+        person = position + times[:, None] * velocity
+        stay = np.linalg.norm(person - robot, axis=1)
+        contact = discs + cfg.contact_gap + (0.1 if previous == "giving_way" else 0.0)
+        if stay.min() < contact and float(velocity @ (robot - position)) > 0.0:
+            return _give_way(pose, position, velocity, points_base, cfg, int(track["id"]))
+        go = np.linalg.norm(person - ahead, axis=1)
+        meeting = int(np.argmin(go))
+        if go[meeting] >= discs + cfg.pass_gap:
+            continue
+        along = float(velocity @ direction)
+        gap_now = float(np.hypot(*(position - robot))) - discs
+        lateral = float(np.hypot(*((position - robot) - ((position - robot) @ direction) * direction)))
+        if along > 0.85 * speed and float((position - robot) @ direction) > 0.0 and lateral < discs:
+            # walking ahead, our way: keep their pace, and a gap
+            scale = 0.0 if gap_now < cfg.pass_gap else min(1.0, along / max(cfg.cruise_speed, 1e-6))
+            candidate = CrossingDecision("following", scale, None, int(track["id"]))
+        elif times[meeting] > cfg.slow_after_s:
+            candidate = CrossingDecision("slow", cfg.slow_scale, None, int(track["id"]))
+        else:
+            candidate = CrossingDecision("waiting", 0.0, None, int(track["id"]))
+        if candidate.scale < decision.scale:
+            decision = candidate
+    return decision
+
+
+def _give_way(
+    pose: Array,
+    position: Array,
+    velocity: Array,
+    points_base: Points2,
+    cfg: CrossingConfig,
+    track_id: int,
+) -> CrossingDecision:
+    """Step aside from someone walking at the robot; retreat; or stand (cornered)."""
+    robot = np.asarray(pose[:2], dtype=float)
+    walk = velocity / max(float(np.hypot(*velocity)), 1e-9)
+    normal = np.array([-walk[1], walk[0]])
+    offset = float(normal @ (robot - position))
+    side = 1.0 if offset >= 0.0 else -1.0
+    options = [side * normal, -side * normal, walk]
+    rooms = [_room(points_base, float(pose[2]), option, cfg.robot_radius) for option in options]
+    # away from their line; across it only when they walk nearly straight at the robot
+    order = [0, 2]
+    if abs(offset) < 0.15:
+        order = [0, 1, 2] if rooms[0] >= rooms[1] - 0.5 else [1, 0, 2]
+    for index in order:
+        if rooms[index] > cfg.escape_room_m:
+            return CrossingDecision(
+                "giving_way", 0.0, cfg.escape_speed * options[index], track_id
+            )
+    return CrossingDecision("cornered", 0.0, None, track_id)
