@@ -53,8 +53,9 @@ TRACKS_MAX_AGE_S = 0.5  # older people/tracks are not used
 PREDICT_S = (0.5,)  # a moving track's predicted positions the band keeps clear of
 RING_POINTS = 12  # each predicted person is a ring of this many points
 TRACK_MARGIN_M = 0.15  # a return this close to a track's disc belongs to it
+MIN_BLOCK_POINTS = 3  # fewer unexplained returns are noise, not an obstacle
 BLOCKED_CONFIRM_S = 1.0  # blocked this long before path_blocked is posted
-STATIC_OBSTACLE_S = 1.5  # an object never seen walking blocks once it stood this long
+STATIC_OBSTACLE_S = 3.0  # an object never seen walking blocks once it stood this long
 STANDING_PERSON_S = 8.0  # someone seen walking blocks only after standing this long
 
 
@@ -215,6 +216,7 @@ class BandActor(Actor):
             "blocked_steps": self.blocked_steps,
             "max_deformation_m": round(self.max_deformation_m, 4),
             "blocked_by_people_steps": self.blocks_by_people,
+            "reseeds": self.band.reseeds,
         }
 
     def _check_deformation(self, ctx: ActorContext, state: BandState) -> None:
@@ -241,7 +243,7 @@ class BandActor(Actor):
         if len(points) == 0:
             return  # squeezed by mapped walls only: the planner knows them
         points, kind = static_blockers(points, tracks)
-        if len(points) == 0:
+        if len(points) < MIN_BLOCK_POINTS:
             self.blocks_by_people += 1
             return  # someone walking (or who just stopped): wait or pass, do not replan
         self._posted_for = self._path_id

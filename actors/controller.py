@@ -163,7 +163,7 @@ class ControllerActor(Actor):
         path, source, status = self._current_path(ctx)
         if path is None:
             self._controller.reset()
-            return Twist(), "idle", {}
+            return self._standing(ctx)
         belief = bb.get("belief/pose", None)
         localization = bb.get("belief/status", None) or {}
         if belief is None or not localization.get("confident", True):
@@ -308,6 +308,23 @@ class ControllerActor(Actor):
         # Backing off sweeps the disc straight back: mirror the scan and look ahead.
         rear = front_distance(points * np.array([-1.0, 1.0]), self.radius)
         return clearance, scale, rear > BACKOFF_REAR_CLEAR_M
+
+    def _standing(self, ctx: ActorContext) -> tuple[Twist, str, dict[str, Any]]:
+        """No path: stand, unless someone walks at the robot; then step out of their way."""
+        belief = ctx.bb.get("belief/pose", None)
+        localization = ctx.bb.get("belief/status", None) or {}
+        if belief is None or not localization.get("confident", True):
+            return Twist(), "idle", {}
+        pose = np.asarray(belief.pose, dtype=float)
+        self._safety_now(ctx, pose)  # refreshes the laser points in the base frame
+        crossing = self._crossing_now(ctx, pose, pose[:2].reshape(1, 2))
+        if crossing is None or crossing.escape is None:
+            return Twist(), "idle", {}
+        c, s = np.cos(pose[2]), np.sin(pose[2])
+        vx = float(c * crossing.escape[0] + s * crossing.escape[1])
+        vy = float(-s * crossing.escape[0] + c * crossing.escape[1])
+        status = {"crossing": crossing.mode, "crossing_track": crossing.track_id}
+        return Twist(vx, vy, 0.0), "giving_way", status
 
     def _crossing_now(
         self, ctx: ActorContext, pose: NDArray[np.float64], path: NDArray[np.float64]

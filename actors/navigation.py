@@ -30,7 +30,6 @@ from scipy.sparse.csgraph import connected_components
 
 from actors.band import BandActor
 from actors.planner import PlannerActor
-from actors.tracker import TrackerActor
 from actors.runtime import ActorContext
 from blackboard import Event
 from robocog.geometry import Array, point_segment_distance
@@ -295,14 +294,14 @@ def navigation_report(planner: Any, band: Any) -> dict[str, Any]:
 
 def navigation_actors(
     scenario: Scenario, data_dir: str | Path | None, *, serve_goals: bool = False
-) -> tuple[PlannerActor | None, BandActor | None, TrackerActor | None]:
-    """The planner, band and people-tracker actors, when the run needs them.
+) -> tuple[PlannerActor | None, BandActor | None]:
+    """The planner and band actors, when the run needs them.
 
     They run when a task sends goals (navigate, tour) or when goals may come from the web
     page (``serve_goals``). data_dir: where the roadmap lives (None: the user's data
     directory, :func:`robocog.navigation.roadmap_store.default_data_dir`).
     """
     if not (needs_navigation(list(scenario.tasks)) or serve_goals):
-        return None, None, None
+        return None, None
     folder = Path(data_dir) if data_dir is not None else default_data_dir()
-    return PlannerActor(scenario, folder), BandActor(scenario), TrackerActor(scenario)
+    return PlannerActor(scenario, folder), BandActor(scenario)

@@ -25,6 +25,7 @@ from actors.navigation import navigation_actors, navigation_report
 from actors.runtime import Actor, Runtime, SimClock
 from sim.driver import SimActor
 from actors.task import TaskActor
+from actors.tracker import TrackerActor
 from blackboard import Blackboard
 from robocog.innermodel import build_innermodel, load_robot_frames
 from robocog.report import build_report, navigation_checks, write_json_atomic
@@ -104,10 +105,11 @@ async def run_loaded(scenario: Scenario, path: Path, options: RunOptions) -> Run
         if scenario.world.tags and scenario.apriltag_loc.enabled:
             apriltag = AprilLocActor(scenario, align_hz=[localizer.rate_hz])
             actors.append(apriltag)
-        planner, band, tracker = navigation_actors(
+        planner, band = navigation_actors(
             scenario, options.data_dir, serve_goals=options.http is not None
         )
-        actors.extend(actor for actor in (planner, band, tracker) if actor is not None)
+        actors.extend(actor for actor in (planner, band) if actor is not None)
+        actors.append(TrackerActor(scenario))  # people for the controller, band and page
         arm = arm_actors(
             scenario,
             frames.urdf_path,

@@ -33,7 +33,7 @@ class _GoalRecord:
     goal: tuple[float, float]
     start: tuple[float, float]
     given_s: float
-    shortest_m: float | None
+    shortest_m: float | None = None  # measured when the block is built (it takes a while)
     driven_m: float = 0.0
     replans: int = 0
     waits_s: float = 0.0
@@ -82,7 +82,6 @@ class NavigationMetrics:
                 (float(goal[0]), float(goal[1])),
                 (float(truth_xy[0]), float(truth_xy[1])),
                 now,
-                self._shortest(truth_xy, goal) if np.all(np.isfinite(goal)) else None,
             )
             self.goals.append(record)
             self._open[event_id] = record
@@ -111,6 +110,8 @@ class NavigationMetrics:
         """The report's ``navigation`` block (goals still open are timed up to ``now``)."""
         goals = []
         for record in self.goals:
+            if record.shortest_m is None and np.all(np.isfinite(record.goal)):
+                record.shortest_m = self._shortest(np.array(record.start), np.array(record.goal))
             entry = record.as_dict()
             if record.time_s is None:
                 entry["time_s"] = round(now - record.given_s, 3)

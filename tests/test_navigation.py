@@ -274,28 +274,33 @@ def test_the_band_keeps_its_rate_and_step_budget(person_crossing: dict[str, Any]
 
 
 @pytest.fixture(scope="module")
-def blocked_door(tmp_path_factory: pytest.TempPathFactory) -> tuple[dict[str, Any], list[Any]]:
+def blocked_door(
+    tmp_path_factory: pytest.TempPathFactory,
+) -> tuple[dict[str, Any], list[Any], list[Any]]:
     folder = tmp_path_factory.mktemp("blocked_door")
     trace = folder / "trace.jsonl"
-    report = run("blocked_door", folder / "roadmaps", trace_path=trace).report
+    output = run("blocked_door", folder / "roadmaps", trace_path=trace)
     lines = [json.loads(line) for line in trace.read_text().splitlines()]
-    return report, lines
+    blocked = [e.data for e in output.blackboard.recent_events(500) if e.type == "path_blocked"]
+    return output.report, lines, blocked
 
 
 def test_blocked_door_posts_path_blocked_and_replans(
-    blocked_door: tuple[dict[str, Any], list[Any]],
+    blocked_door: tuple[dict[str, Any], list[Any], list[Any]],
 ) -> None:
-    report, _ = blocked_door
+    report, _, blocked = blocked_door
     planner = report["planner"]
     assert report["events"].get("path_blocked", 0) >= 1
+    # the box never walks: the tracker keeps it static and the band reports an obstacle
+    assert blocked and all(data["kind"] == "obstacle" for data in blocked)
     assert planner["replans"] >= 1
     assert planner["replan_latency_s_max"] is not None and planner["replan_latency_s_max"] <= 0.1
 
 
 def test_blocked_door_reaches_the_goal_through_the_other_door(
-    blocked_door: tuple[dict[str, Any], list[Any]],
+    blocked_door: tuple[dict[str, Any], list[Any], list[Any]],
 ) -> None:
-    report, trace = blocked_door
+    report, trace, _ = blocked_door
     assert report["success"], report["reason"]
     assert report["collisions"] == 0
     truth = np.array([line["truth"][:2] for line in trace])

@@ -56,6 +56,7 @@ PLANNER_STATUS = "planner/status"
 BAND_STATE = "band/state"
 TRUTH_POSE = "truth/pose"
 TRUTH_PEOPLE = "truth/people"
+TRACKS = "people/tracks"  # the tracker's confirmed tracks (list of dicts, world)
 MAP_SEGMENTS = "attr/map/segments"
 MAP_WALL = "attr/map/wall_thickness"
 LASER_FRAME = "laser_link"
@@ -268,6 +269,20 @@ class LiveView:
             "band": jsonable(self.bb.get(BAND_STATE, None)),
         }
 
+    def tracks(self) -> list[list[float]] | None:
+        """The tracker's tracks as ``[id, x, y, vx, vy, moving]`` rows (metres, m/s, world)."""
+
+        def build() -> list[list[float]] | None:
+            tracks = self.bb.get(TRACKS, None)
+            if not tracks:
+                return None
+            return [
+                [t["id"], t["x"], t["y"], round(t["vx"], 3), round(t["vy"], 3), int(t["moving"])]
+                for t in tracks
+            ]
+
+        return self._cached("tracks", (TRACKS,), build)
+
     def command(self) -> dict[str, float] | None:
         twist = self.bb.get(COMMAND, None)
         if twist is None:
@@ -381,6 +396,7 @@ class LiveView:
                     "goal": self.goal,
                     "path": lambda: self._array_key(PATH, 2),
                     "band": lambda: self._array_key(BAND, 2),
+                    "tracks": self.tracks,
                     "controller": self.controller,
                     "navigation": self.navigation,
                     "actors": self.actors,
@@ -415,6 +431,7 @@ class LiveView:
                     "scan": lambda: (self.scan() or {}).get("points"),
                     "band": lambda: self._array_key(BAND, 2),
                     "path": lambda: self._array_key(PATH, 2),
+                    "tracks": self.tracks,
                     "particles": lambda: self._array_key(PARTICLES, 3, 3),
                     "goal": self.goal,
                     "controller": self.controller,

@@ -94,7 +94,10 @@ class ElasticBand:
         self.config = config or BandConfig()
         self._nodes: Points2 = np.empty((0, 2))
         self._original: Segments = np.empty((0, 4))
+        self._path: Points2 = np.empty((0, 2))
         self._done = False
+        self.reseeds = 0
+        """Times the band crossed a map wall and was started again from the plan."""
 
     @property
     def nodes(self) -> Points2:
@@ -117,6 +120,7 @@ class ElasticBand:
         if len(path) == 0 or not np.all(np.isfinite(path)):
             raise ValueError("set_path needs at least one finite (x, y) point")
         self._original = _polyline_segments(path)
+        self._path = path.copy()
         self._nodes = _resample(path, self.config.max_gap, self.config.min_gap)
         self._done = False
 
@@ -152,6 +156,14 @@ class ElasticBand:
             nodes = self._relax(nodes, obstacles)
         nodes = self._reduce(nodes, obstacles)
         nodes = _resample(nodes, cfg.max_gap, cfg.min_gap)
+        if len(obstacles.segments) and _crossing(nodes[:-1], nodes[1:], obstacles.segments).any():
+            # the band was dragged through a map wall (pushed around a door jamb by someone
+            # walking through the door): start it again from the plan, from the robot on
+            segments = _polyline_segments(self._path)
+            closest = int(np.argmin(point_segment_distance(robot, segments)[0]))
+            rest = np.vstack([robot, self._path[closest + 1 :]])
+            nodes = _resample(rest, cfg.max_gap, cfg.min_gap)
+            self.reseeds += 1
         self._nodes = nodes
 
         # The band ahead of the robot: an obstacle beside the robot itself is not a blockage
@@ -224,6 +236,10 @@ class ElasticBand:
         step = contraction + push
         size = np.linalg.norm(step, axis=1, keepdims=True)
         step *= np.minimum(1.0, cfg.max_step / np.maximum(size, 1e-12))
+        if len(obstacles.segments):
+            # a node never steps through a map wall: pushed hard from one side (a person
+            # next to the band), it would cross a thin wall and be pushed on from the other
+            step[_crossing(inner, inner + step, obstacles.segments)] = 0.0
         out = nodes.copy()
         out[1:-1] = inner + step
         return out
@@ -318,6 +334,19 @@ class _Obstacles:
         if len(self.segments):
             best = min(best, float(point_segment_distance(samples, self.segments).min()))
         return best
+
+
+def _crossing(starts: Points2, ends: Points2, segments: Segments) -> Array:
+    """(N,) whether each move starts[i] -> ends[i] (N, 2) properly crosses a segment (M, 4)."""
+    a, b = segments[None, :, 0:2], segments[None, :, 2:4]
+    p, q = starts[:, None, :], ends[:, None, :]
+
+    def cross(u: Array, v: Array) -> Array:
+        return u[..., 0] * v[..., 1] - u[..., 1] * v[..., 0]
+
+    d1, d2 = cross(b - a, p - a), cross(b - a, q - a)
+    d3, d4 = cross(q - p, a - p), cross(q - p, b - p)
+    return np.any((d1 * d2 < 0.0) & (d3 * d4 < 0.0), axis=1)
 
 
 def _closest_on_segments(points: Points2, segments: Segments) -> tuple[Array, Points2]:

@@ -53,13 +53,13 @@ class CrossingConfig:
     """A meeting predicted later than this only slows the robot."""
     slow_scale: float = 0.5
     escape_speed: float = 0.4
-    escape_room_m: float = 0.3
+    escape_room_m: float = 0.12
     """Free travel (m) a direction needs before the robot steps that way."""
     lookout_m: float = 5.0
     """Tracks farther than this from the robot are not considered."""
     min_speed: float = 0.2
     """Tracks slower than this (m/s) are not treated as walking."""
-    pause_wait_s: float = 4.0
+    pause_wait_s: float = 2.5
     """Someone seen walking who stopped near the path ahead (a pause at the end of their
     walk, a person about to turn round) is waited for this long before being passed."""
 
@@ -129,7 +129,7 @@ def decide(
             continue
         person = position + times[:, None] * velocity
         stay = np.linalg.norm(person - robot, axis=1)
-        contact = discs + cfg.contact_gap + (0.1 if previous == "giving_way" else 0.0)
+        contact = discs + cfg.contact_gap + (0.03 if previous == "giving_way" else 0.0)
         if stay.min() < contact and float(velocity @ (robot - position)) > 0.0:
             return _give_way(pose, position, velocity, points_base, cfg, int(track["id"]))
         go = np.linalg.norm(person - ahead, axis=1)
@@ -168,10 +168,13 @@ def _give_way(
     side = 1.0 if offset >= 0.0 else -1.0
     options = [side * normal, -side * normal, walk]
     rooms = [_room(points_base, float(pose[2]), option, cfg.robot_radius) for option in options]
-    # away from their line; across it only when they walk nearly straight at the robot
-    order = [0, 2]
+    # away from their line; across it only when they walk nearly straight at the robot;
+    # retreat along their walk only when they would touch the robot where it stands
+    order = [0]
     if abs(offset) < 0.15:
-        order = [0, 1, 2] if rooms[0] >= rooms[1] - 0.5 else [1, 0, 2]
+        order = [0, 1] if rooms[0] >= rooms[1] - 0.5 else [1, 0]
+    if abs(offset) < cfg.robot_radius + cfg.person_radius + 0.03:
+        order.append(2)
     for index in order:
         if rooms[index] > cfg.escape_room_m:
             return CrossingDecision(

@@ -4,10 +4,11 @@ How long a drive *should* have been is measured on the map alone, the way a user
 ruler: the shortest collision-free path of the robot's disc among the map's wall segments.
 It is computed on a fine grid (cells whose centre keeps ``clearance`` from every segment),
 by Dijkstra over the 8-connected cells, and then pulled taut by line of sight (each vertex
-jumps to the farthest later cell it sees with the clearance kept all along, checked on
-the segments exactly, not on the grid). The taut path is within a few millimetres per metre
-of the true any-angle shortest path on indoor maps, and never shorter than a feasible one
-would allow; an 8-connected grid alone would overstate it by up to 8 %.
+jumps to the farthest later cell it sees with the clearance kept all along, then again
+through points along the result, alternately from either end; checked on
+the segments at 2 cm steps, not on the grid). The taut path's corners are cell centres, so
+it overstates the any-angle shortest path by about a centimetre per corner it rounds (under
+1 % on a flat); an 8-connected grid alone would overstate it by up to 8 %.
 
 Pure numpy/scipy; the grid and its graph are built once per map (:class:`ShortestPaths`).
 Frames: world, metres.
@@ -24,6 +25,8 @@ from scipy.sparse.csgraph import dijkstra
 from robocog.geometry import Array, Points2, Segments, point_segment_distance
 
 __all__ = ["ShortestPaths"]
+
+TAUT_PASSES = 5  # line-of-sight pulls, alternately from either end (odd: ends forward)
 
 
 class ShortestPaths:
@@ -92,8 +95,12 @@ class ShortestPaths:
         cells = [b]
         while cells[-1] != a:
             cells.append(int(predecessors[cells[-1]]))
-        raw = np.vstack([start, self.centres[cells[::-1]], goal])
-        return self._taut(raw)
+        path = self._taut(np.vstack([start, self.centres[cells[::-1]], goal]))
+        for _ in range(TAUT_PASSES - 1):
+            # pull again through points along the last result, from the other end: a
+            # corner fixed by one pass is moved by the next
+            path = self._taut(_densify(path[::-1], self.resolution))
+        return path if TAUT_PASSES % 2 else path[::-1]
 
     def length(self, start: Array, goal: Array) -> float | None:
         """Length, metres, of :meth:`path` (None when there is no path)."""
@@ -105,25 +112,38 @@ class ShortestPaths:
     def _visible(self, a: Array, b: Array) -> bool:
         """Whether the straight move a -> b keeps the clearance (1 mm tolerance)."""
         distance = float(np.hypot(*(b - a)))
-        samples = max(2, int(math.ceil(distance / (0.25 * self.resolution))) + 1)
+        samples = max(2, int(math.ceil(distance / (0.4 * self.resolution))) + 1)
         t = np.linspace(0.0, 1.0, samples)[:, None]
         points = a + t * (b - a)
-        return bool(
-            point_segment_distance(points, self.segments).min() >= self.clearance - 1e-3
+        low = np.minimum(a, b) - self.clearance
+        high = np.maximum(a, b) + self.clearance
+        seg = self.segments
+        near = (
+            (np.maximum(seg[:, 0], seg[:, 2]) >= low[0]) & (np.minimum(seg[:, 0], seg[:, 2]) <= high[0])
+            & (np.maximum(seg[:, 1], seg[:, 3]) >= low[1]) & (np.minimum(seg[:, 1], seg[:, 3]) <= high[1])
         )
+        if not near.any():
+            return True
+        return bool(point_segment_distance(points, seg[near]).min() >= self.clearance - 1e-3)
 
     def _taut(self, raw: Points2) -> Points2:
-        """Greedy line-of-sight pulling: from each kept vertex, the farthest one it sees."""
+        """Line-of-sight pulling: from each kept vertex, the farthest later one in sight."""
         kept = [0]
         last = len(raw) - 1
         while kept[-1] != last:
             here = kept[-1]
-            low, high = here + 1, last
-            # the farthest visible vertex: scan back from the end in halving strides
-            step = max(1, (high - low) // 2)
-            candidate = high
-            while candidate > low and not self._visible(raw[here], raw[candidate]):
-                candidate = max(low, candidate - step)
-                step = max(1, step // 2)
+            candidate = last
+            while candidate > here + 1 and not self._visible(raw[here], raw[candidate]):
+                candidate -= 1
             kept.append(candidate)
         return raw[kept]
+
+
+def _densify(path: Points2, spacing: float) -> Points2:
+    """The polyline (N, 2) with points inserted so no hop exceeds ``spacing`` metres."""
+    out = [path[:1]]
+    for a, b in zip(path[:-1], path[1:], strict=True):
+        pieces = max(1, int(math.ceil(float(np.hypot(*(b - a))) / spacing)))
+        t = np.arange(1, pieces + 1)[:, None] / pieces
+        out.append(a + t * (b - a))
+    return np.vstack(out)

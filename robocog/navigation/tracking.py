@@ -277,7 +277,8 @@ class PeopleTracker:
         speed = track.speed
         # a velocity is only believed once the filter has seen a few updates
         settled = track.hits >= cfg.confirm_hits + 2
-        if settled and speed > cfg.moving_speed:
+        # something wider than a person (a box seen from a changing viewpoint) never walks
+        if settled and speed > cfg.moving_speed and track.width <= cfg.person_width:
             if track.fast_since is None:
                 track.fast_since = now
             if not track.moving and now - track.fast_since >= cfg.moving_confirm_s:

@@ -295,6 +295,21 @@
     });
   }
 
+  function drawTracks(tracks) {
+    // the tracker's view: a ring per track, an arrow for 1 s of its velocity when it walks
+    if (!tracks) return;
+    for (const [id, x, y, vx, vy, moving] of tracks) {
+      const [cx, cy] = toCanvas(x, y);
+      ctx.strokeStyle = moving ? COLORS.peopleEdge : COLORS.truth; ctx.lineWidth = 2;
+      ctx.beginPath(); ctx.arc(cx, cy, 0.25 * view.scale, 0, 2 * Math.PI); ctx.stroke();
+      if (moving) {
+        const [ex, ey] = toCanvas(x + vx, y + vy);
+        ctx.beginPath(); ctx.moveTo(cx, cy); ctx.lineTo(ex, ey); ctx.stroke();
+      }
+      ctx.fillStyle = COLORS.truth; ctx.font = "10px sans-serif"; ctx.fillText(String(id), cx + 4, cy - 4);
+    }
+  }
+
   function drawGhost(pose) {
     if (!pose) return;
     const [cx, cy] = toCanvas(pose[0], pose[1]);
@@ -357,6 +372,7 @@
     if (state.pendingGoal && (!goal || goal.x !== state.pendingGoal.x || goal.y !== state.pendingGoal.y)) drawGoal(state.pendingGoal, false);
     const truth = frame.truth || status.truth;
     if (truth) drawPeople(truth.people);
+    drawTracks(frame.tracks || status.tracks);
     drawLaser(frame.scan);
     drawBelief(frame.belief || status.belief);
     drawParticles(frame.particles);
