@@ -57,6 +57,8 @@ MIN_BLOCK_POINTS = 3  # fewer unexplained returns are noise, not an obstacle
 BLOCKED_CONFIRM_S = 1.0  # blocked this long before path_blocked is posted
 STATIC_OBSTACLE_S = 3.0  # an object never seen walking blocks once it stood this long
 STANDING_PERSON_S = 8.0  # someone seen walking blocks only after standing this long
+SAME_PLACE_M = 0.6  # blockers this close to the last ones posted are the same place...
+SAME_PLACE_S = 10.0  # ...and are not posted again this soon (the planner knows them)
 
 
 class BandActor(Actor):
@@ -90,6 +92,7 @@ class BandActor(Actor):
         self._deformed_armed = True
         self._events: Any = None
         self._blocked_since: float | None = None
+        self._last_place: np.ndarray | None = None
         self.blocks_by_people = 0  # band blocked steps whose blockers were all people
 
     def setup(self, ctx: ActorContext) -> None:
@@ -246,6 +249,14 @@ class BandActor(Actor):
         if len(points) < MIN_BLOCK_POINTS:
             self.blocks_by_people += 1
             return  # someone walking (or who just stopped): wait or pass, do not replan
+        centre = points.mean(axis=0)
+        if (
+            self._last_place is not None
+            and np.linalg.norm(centre - self._last_place) < SAME_PLACE_M
+            and ctx.now - self._last_blocked_post < SAME_PLACE_S
+        ):
+            return  # the planner was told of this place and chose this path anyway
+        self._last_place = centre
         self._posted_for = self._path_id
         self._last_blocked_post = ctx.now
         self.blocked_events += 1
