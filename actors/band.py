@@ -65,7 +65,9 @@ class BandActor(Actor):
     name = "band"
     priority = 25  # after the localizer, before the planner (which answers path_blocked)
     writes = ("band/*",)
-    reads = ("belief/pose", "laser/scan", "path/points", "path/id", "node/*", "tf/*")
+    reads = (
+        "belief/pose", "laser/scan", "path/points", "path/id", "people/tracks", "node/*", "tf/*",
+    )
 
     def __init__(self, scenario: Knowledge):
         spec = scenario.band

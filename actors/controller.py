@@ -91,6 +91,7 @@ class ControllerActor(Actor):
         "band/nodes",
         "task/route",
         "task/teleop",
+        "people/tracks",
         "attr/map/*",
         "node/*", "tf/*",
     )

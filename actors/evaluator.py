@@ -29,7 +29,10 @@ from robocog.scenario import Knowledge, World
 class EvaluatorActor(Actor):
     name = "evaluator"
     priority = 90
-    reads = ("truth/*", "belief/pose", "odom/pose", "apriltag/estimate", "cmd/base", "band/length")
+    reads = (
+        "truth/*", "belief/pose", "odom/pose", "apriltag/estimate", "cmd/base", "band/length",
+        "controller/state",
+    )
     writes = ("eval/summary",)
 
     def __init__(self, knowledge: Knowledge, world: World, trace: IO[str] | None = None):
@@ -37,9 +40,9 @@ class EvaluatorActor(Actor):
         self.start = np.asarray(world.start, dtype=float)
         self.metrics = RunMetrics()
         self.navigation = NavigationMetrics(
-            scenario.map.array(),
-            scenario.robot.radius + 0.5 * scenario.map.wall_thickness,
-            scenario.robot.max_speed,
+            knowledge.map.array(),
+            knowledge.robot.radius + 0.5 * knowledge.map.wall_thickness,
+            knowledge.robot.max_speed,
         )
         self._last_tick: float | None = None
         self.trace = trace

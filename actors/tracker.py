@@ -8,7 +8,8 @@ Thin: once per new ``laser/scan`` it takes the returns into the world through th
 Keys written: ``people/tracks`` (list of dicts: ``id``, ``x``, ``y`` metres world, ``vx``,
 ``vy`` m/s, ``speed``, ``moving``, ``moved`` (was ever seen walking: a person, not a box),
 ``static_s`` (standing still this long), ``width`` metres, ``age_s``; confirmed tracks only),
-``people/stats`` (counters). Keys read: ``laser/scan``, the map (``attr/map/*``).
+``people/stats`` (counters). Keys read: ``laser/scan``, ``belief/pose`` and the InnerModel's
+transforms. Built from the scenario's knowledge (the map), never from its world.
 The band (obstacles and what counts as blocked), the controller (crossing policy) and the
 web page read the tracks.
 """
@@ -22,7 +23,7 @@ import numpy as np
 from actors.runtime import Actor, ActorContext
 from robocog.localization.cgr import wall_faces
 from robocog.navigation.tracking import PeopleTracker, TrackerConfig, unexplained
-from robocog.scenario import Scenario
+from robocog.scenario import Knowledge
 
 UNMODELED_M = 0.12  # the same test as the band's and the controller's
 SCAN_MAX_AGE_S = 0.5
@@ -33,9 +34,10 @@ class TrackerActor(Actor):
     priority = 22  # after the localizer (the belief places the scan), before the band
     rate_hz = 20.0
     writes = ("people/*",)
+    reads = ("laser/scan", "belief/pose", "node/*", "tf/*")
 
-    def __init__(self, scenario: Scenario, config: TrackerConfig | None = None) -> None:
-        self.faces = wall_faces(scenario.map.array(), scenario.map.wall_thickness)
+    def __init__(self, knowledge: Knowledge, config: TrackerConfig | None = None) -> None:
+        self.faces = wall_faces(knowledge.map.array(), knowledge.map.wall_thickness)
         self.tracker = PeopleTracker(config)
         self._scan_stamp: float | None = None
         self.scans = 0

@@ -113,7 +113,7 @@ async def run_loaded(scenario: Scenario, path: Path, options: RunOptions) -> Run
             knowledge, options.data_dir, serve_goals=options.http is not None
         )
         actors.extend(actor for actor in (planner, band) if actor is not None)
-        actors.append(TrackerActor(scenario))  # people for the controller, band and page
+        actors.append(TrackerActor(knowledge))  # people for the controller, band and page
         arm = arm_actors(
             knowledge,
             frames.urdf_path,

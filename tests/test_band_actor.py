@@ -142,18 +142,43 @@ def test_an_unmapped_wall_across_the_band_posts_path_blocked_with_its_points(
     box = np.column_stack([np.full(40, 4.0), np.linspace(0.1, 2.9, 40)])
     harness.scan(box)
     harness.step()
+    assert not harness.of("path_blocked")  # blocked, but not for a whole second yet
+    harness.at(1.0).scan(box)
+    harness.step()
     (blocked,) = harness.of("path_blocked")
     points = np.asarray(blocked.data["points"])
     assert blocked.data["path_id"] == 1 and blocked.data["reason"] == "clearance"
+    assert blocked.data["kind"] == "obstacle"
     assert np.allclose(points[:, 0], 4.0, atol=1e-3) and len(points) > 2
-    harness.at(0.05).step()
     harness.at(5.0).scan(box)
     harness.step()
     assert len(harness.of("path_blocked")) == 1  # once per path
     harness.path([[1.0, 1.5], [9.0, 1.5]], path_id=2)
-    harness.at(5.05).step()
+    harness.at(5.05).scan(box)
+    harness.step()
+    assert len(harness.of("path_blocked")) == 1  # the same place, told 4 s ago: not again
+    harness.at(11.5).scan(box)
+    harness.step()
     assert len(harness.of("path_blocked")) == 2
     assert harness.actor.stats()["blocked_events"] == 2
+
+
+def test_someone_walking_across_the_band_is_not_a_blocked_path(harness: Harness) -> None:
+    person = np.array([4.0, 1.5])
+    ring = person + 0.25 * np.column_stack(
+        [np.cos(np.linspace(0, 2 * np.pi, 30)), np.sin(np.linspace(0, 2 * np.pi, 30))]
+    )
+    track = {"id": 7, "x": 4.0, "y": 1.5, "vx": 0.0, "vy": 0.6, "speed": 0.6, "moving": True,
+             "moved": True, "static_s": 0.0, "width": 0.5, "age_s": 3.0}
+    tracker = harness.bb.client("tracker", writes=["people/*"])
+    for step in range(40):
+        t = 0.05 * step
+        tracker.set("people/tracks", [track])
+        harness.at(t).scan(ring)
+        harness.step()
+    assert harness.bb.get("band/state")["blocked"]
+    assert not harness.of("path_blocked")
+    assert harness.actor.stats()["blocked_by_people_steps"] > 0
 
 
 def test_a_squeeze_by_mapped_walls_alone_is_not_posted() -> None:
