@@ -6,6 +6,8 @@ integrates the true distance travelled, and keeps the collision count and the mi
 AprilLoc has an estimate of this very instant (``apriltag/estimate``, stamped with its
 image's time, which AprilLoc puts on this actor's grid) it also scores AprilLoc against
 the truth and the belief against AprilLoc: the paper's evaluation without ground truth.
+Goals, their answers and replans (events) and the controller's mode feed the report's
+``navigation`` block (:class:`robocog.nav_metrics.NavigationMetrics`), measured on the truth.
 The numbers accumulate in :class:`robocog.report.RunMetrics`; ``eval/summary`` carries a
 running summary for the web page. With a trace file it writes one JSON line per tick (with the localizer's state and the faults
 active at that instant). It also keeps the record of injected faults
@@ -23,6 +25,7 @@ from actors.runtime import Actor, ActorContext
 from robocog.fault_report import FaultRecorder
 from robocog.geometry import compose2
 from robocog.messages import Twist
+from robocog.nav_metrics import NavigationMetrics
 from robocog.report import RunMetrics
 from robocog.scenario import Knowledge, World
 
@@ -38,6 +41,7 @@ class EvaluatorActor(Actor):
         "apriltag/estimate",
         "cmd/base",
         "band/length",
+        "controller/state",
     )
     writes = ("eval/summary",)
 
@@ -47,6 +51,12 @@ class EvaluatorActor(Actor):
         self.metrics = RunMetrics()
         self.faults = FaultRecorder(world.faults, world.expect, knowledge.robot.laser.rate_hz)
         self._fault_specs = list(world.faults)
+        self.navigation = NavigationMetrics(
+            knowledge.map.array(),
+            knowledge.robot.radius + 0.5 * knowledge.map.wall_thickness,
+            knowledge.robot.max_speed,
+        )
+        self._last_tick: float | None = None
         self.trace = trace
         self._events: Any = None
         self._last_summary = -np.inf
@@ -72,6 +82,7 @@ class EvaluatorActor(Actor):
             clearance=bb.get("truth/clearance", None),
             time=ctx.now,
             tracking=status.get("state") == "tracking",
+            collisions_at_fault=int(bb.get("truth/collisions_at_fault", 0)),
         )
         self._score_apriltag(ctx, np.asarray(truth), belief)
         events = self._events.drain()
@@ -83,6 +94,12 @@ class EvaluatorActor(Actor):
             status.get("state") == "tracking",
             events,
         )
+        truth_xy = np.asarray(truth, dtype=float)[:2]
+        dt = 0.0 if self._last_tick is None else ctx.now - self._last_tick
+        self._last_tick = ctx.now
+        self.navigation.tick(truth_xy, dt, bb.get("controller/state", None))
+        for event in events:
+            self.navigation.on_event(event.type, event.id, event.data, ctx.now, truth_xy)
         if ctx.now - self._last_summary >= 0.5:
             self._last_summary = ctx.now
             bb.set("eval/summary", self.metrics.summary())

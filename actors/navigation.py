@@ -288,6 +288,7 @@ def navigation_report(planner: Any, band: Any) -> dict[str, Any]:
         block["band_blocked"] = band_stats["blocked_events"]
         block["band_blocked_steps"] = band_stats["blocked_steps"]
         block["band_max_deformation_m"] = band_stats["max_deformation_m"]
+        block["band_blocked_by_people_steps"] = band_stats["blocked_by_people_steps"]
     return {"planner": block}
 
 

@@ -28,9 +28,15 @@ from actors.navigation import navigation_actors, navigation_report
 from actors.runtime import READ_TRUTH, Actor, Runtime, SimClock
 from sim.driver import SimActor
 from actors.task import TaskActor
+from actors.tracker import TrackerActor
 from blackboard import Blackboard
 from robocog.innermodel import build_innermodel, load_robot_frames
-from robocog.report import build_report, save_failures_outcome, write_json_atomic
+from robocog.report import (
+    build_report,
+    navigation_checks,
+    save_failures_outcome,
+    write_json_atomic,
+)
 from robocog.navigation.roadmap_store import default_data_dir
 from robocog.scenario import (
     Scenario,
@@ -130,6 +136,7 @@ async def run_loaded(scenario: Scenario, path: Path, options: RunOptions) -> Run
             knowledge, options.data_dir, serve_goals=options.http is not None
         )
         actors.extend(actor for actor in (planner, band) if actor is not None)
+        actors.append(TrackerActor(knowledge))  # people for the controller, band and page
         arm = arm_actors(
             knowledge,
             frames.urdf_path,
@@ -178,6 +185,7 @@ async def run_loaded(scenario: Scenario, path: Path, options: RunOptions) -> Run
     outcomes = bb.get("task/outcomes", [])
     survived = result.success and all(outcome.get("success") for outcome in outcomes)
     fault_block, fault_checks = evaluator.faults.report(survived)
+    navigation_block = evaluator.navigation.block(result.sim_time_s)
     report = build_report(
         scenario,
         seed,
@@ -192,10 +200,11 @@ async def run_loaded(scenario: Scenario, path: Path, options: RunOptions) -> Run
             "localizer": localizer.report(),
             **({"apriltag": apriltag.report()} if apriltag is not None else {}),
             **navigation_report(planner, band),
+            **({"navigation": navigation_block} if navigation_block["goals"] else {}),
             **arm_block,
             **({"faults": fault_block} if fault_block else {}),
         },
-        extra_checks=arm_checks + fault_checks,
+        extra_checks=arm_checks + fault_checks + navigation_checks(scenario, navigation_block),
     )
     report = save_failures_outcome(report, _save_failures(scenario, planner, arm.arm))
     log.info(

@@ -99,6 +99,7 @@ class PersonSpec(Strict):
     radius: Positive = 0.25
     height: Positive = 1.7
     pause_s: NonNegative = 0.0
+    yields: bool = True  # False: walks its path whatever the robot does (pushes the base)
 
 
 class TagSpec(Strict):
@@ -300,6 +301,7 @@ class PlannerSpec(Strict):
     rrt_max_time_s: Positive = 2.0
     rrt_step_m: Positive = 0.3
     block_s: Positive = 20.0  # a blocked place stays penalised this long
+    person_block_s: Positive = 6.0  # ... when someone standing in the way blocked it
     block_radius_m: Positive = 0.45  # edges passing this close to a blocked point are penalised
     learn_spacing_m: Positive = 0.5
     learn_period_s: Positive = 30.0  # learn the driven poses at least this often
@@ -321,6 +323,10 @@ class ExpectSpec(Strict):
     """Acceptance bounds the run is judged by; omitted bounds are not checked."""
 
     max_collisions: Annotated[int, Field(ge=0)] = 0
+    max_collisions_robot_at_fault: Annotated[int, Field(ge=0)] | None = None
+    max_driven_over_shortest: Positive | None = None  # navigation.driven_over_shortest
+    min_efficiency: Positive | None = None  # navigation.efficiency
+    max_replans_per_goal: NonNegative | None = None  # navigation.replans_per_goal
     localization_mean_m: Positive | None = None
     localization_max_m: Positive | None = None
     localization_mean_yaw_rad: Positive | None = None
