@@ -39,8 +39,10 @@ from robocog.report import (
 )
 from robocog.navigation.roadmap_store import default_data_dir
 from robocog.scenario import (
+    Knowledge,
     Scenario,
     ScenarioError,
+    World,
     bundled_scenarios_dir,
     load_scenario,
     resolve_asset,
@@ -64,6 +66,10 @@ class RunOptions:
     data_dir: Path | None = None  # where roadmaps live; None: the user's data directory
     trials: int | None = None  # arm_experiment: trials per level (--trials), for short runs
     grants: dict[str, set[str]] = field(default_factory=dict)  # capabilities of extra actors
+    record: Path | None = None  # write the Foxglove channels to this MCAP file
+    foxglove: tuple[str, int] | None = None  # serve the Foxglove channels live here
+    foxglove_public: bool = False  # allow a non-loopback --foxglove address
+    stdout: IO[str] | None = None  # where the page/token line goes (default sys.stdout)
 
 
 def run_info(scenario: Scenario, path: Path, data_dir: Path, evaluation: bool = True) -> Any:
@@ -137,6 +143,9 @@ async def run_loaded(scenario: Scenario, path: Path, options: RunOptions) -> Run
         )
         actors.extend(actor for actor in (planner, band) if actor is not None)
         actors.append(TrackerActor(knowledge))  # people for the controller, band and page
+        recorder = _recorder(knowledge, world, frames, options, stack)
+        if recorder is not None:
+            actors.append(recorder)
         arm = arm_actors(
             knowledge,
             frames.urdf_path,
@@ -144,7 +153,8 @@ async def run_loaded(scenario: Scenario, path: Path, options: RunOptions) -> Run
             serve=options.http is not None,
         )
         actors.extend(arm.actors)
-        evaluation = [evaluator, *([arm.recorder] if arm.recorder is not None else [])]
+        evaluation = [evaluator, *([arm.recorder] if arm.recorder is not None else []),
+                      *([recorder] if recorder is not None else [])]
         bridge = None
         if options.http is not None:
             from web.port import Bridge, WebPort
@@ -174,46 +184,49 @@ async def run_loaded(scenario: Scenario, path: Path, options: RunOptions) -> Run
             from web.server import serve
 
             await stack.enter_async_context(
-                serve(bridge.port, *options.http, token=options.token)
+                serve(bridge.port, *options.http, token=options.token,
+                      stream=options.stdout or sys.stdout)
             )
             stack.callback(bridge.close)  # before the server stops: refuse control
         log.info("run_started", scenario=scenario.name, seed=seed, speed=options.speed or "max")
         received: list[int] = []
         stack.callback(_catch_signals(runtime, received))
         result = await runtime.run(options.duration_s or scenario.duration_s)
-    arm_block, arm_checks = arm_report(arm, options.report_path, log)
-    outcomes = bb.get("task/outcomes", [])
-    survived = result.success and all(outcome.get("success") for outcome in outcomes)
-    fault_block, fault_checks = evaluator.faults.report(survived)
-    navigation_block = evaluator.navigation.block(result.sim_time_s)
-    report = build_report(
-        scenario,
-        seed,
-        evaluator.metrics,
-        run_success=result.success,
-        reason=result.reason,
-        sim_time_s=result.sim_time_s,
-        wall_time_s=result.wall_time_s,
-        actors=result.stats,
-        tasks=bb.get("task/outcomes", []),
-        extra={
-            "localizer": localizer.report(),
-            **({"apriltag": apriltag.report()} if apriltag is not None else {}),
-            **navigation_report(planner, band),
-            **({"navigation": navigation_block} if navigation_block["goals"] else {}),
-            **arm_block,
-            **({"faults": fault_block} if fault_block else {}),
-        },
-        extra_checks=arm_checks + fault_checks + navigation_checks(scenario, navigation_block),
-    )
-    report = save_failures_outcome(report, _save_failures(scenario, planner, arm.arm))
-    log.info(
-        "run_finished",
-        success=report["success"],
-        reason=report["reason"],
-        sim_time_s=report["sim_time_s"],
-        wall_time_s=report["wall_time_s"],
-    )
+        arm_block, arm_checks = arm_report(arm, options.report_path, log)
+        outcomes = bb.get("task/outcomes", [])
+        survived = result.success and all(outcome.get("success") for outcome in outcomes)
+        fault_block, fault_checks = evaluator.faults.report(survived)
+        navigation_block = evaluator.navigation.block(result.sim_time_s)
+        report = build_report(
+            scenario,
+            seed,
+            evaluator.metrics,
+            run_success=result.success,
+            reason=result.reason,
+            sim_time_s=result.sim_time_s,
+            wall_time_s=result.wall_time_s,
+            actors=result.stats,
+            tasks=bb.get("task/outcomes", []),
+            extra={
+                "localizer": localizer.report(),
+                **({"apriltag": apriltag.report()} if apriltag is not None else {}),
+                **navigation_report(planner, band),
+                **({"navigation": navigation_block} if navigation_block["goals"] else {}),
+                **arm_block,
+                **({"faults": fault_block} if fault_block else {}),
+            },
+            extra_checks=arm_checks + fault_checks + navigation_checks(scenario, navigation_block),
+        )
+        report = save_failures_outcome(report, _save_failures(scenario, planner, arm.arm))
+        log.info(
+            "run_finished",
+            success=report["success"],
+            reason=report["reason"],
+            sim_time_s=report["sim_time_s"],
+            wall_time_s=report["wall_time_s"],
+        )
+        if recorder is not None:
+            recorder.recorder.report(result.sim_time_s, report)
     if options.report_path is not None:
         write_json_atomic(options.report_path, report)
     return RunOutput(report, bb, runtime, received[0] if received else None)
@@ -264,12 +277,33 @@ def _save_failures(scenario: Scenario, planner: Any, arm: Any) -> list[dict[str,
     return failures
 
 
+def _recorder(
+    knowledge: Knowledge, world: World, frames: Any, options: RunOptions,
+    stack: contextlib.AsyncExitStack,
+) -> Any:
+    """The evaluator-side Foxglove recorder when ``--record`` or ``--foxglove`` asks for one."""
+    if options.record is None and options.foxglove is None:
+        return None
+    from actors.recorder import RecorderActor
+    from robocog.recording import Recorder
+
+    recorder = Recorder(record=options.record, serve=options.foxglove,
+                        public=options.foxglove_public)
+    stack.callback(recorder.close)
+    if options.foxglove is not None:
+        print(f"robocog foxglove: ws://{options.foxglove[0]}:{recorder.port}  "
+              "(Foxglove: Open connection -> Foxglove WebSocket)",
+              file=options.stdout or sys.stdout, flush=True)
+    return RecorderActor(knowledge, world, frames, recorder)
+
+
 class ProgressLine:
     """Prints one status line about once per wall second: sim time, RTF, task, distance."""
 
-    def __init__(self, stream: IO[str] = sys.stderr):
-        self.stream = stream
-        self.tty = stream.isatty()
+    def __init__(self, stream: IO[str] | None = None, *, json_events: bool = False):
+        self.stream = stream or sys.stderr
+        self.json_events = json_events  # a structlog ``progress`` event instead of a text line
+        self.tty = self.stream.isatty() and not json_events
         self._last = (time.perf_counter(), 0.0)  # (wall, sim) of the previous line
         self._printed = False
 
@@ -284,6 +318,11 @@ class ProgressLine:
             f"{status.get('kind', '-')} {status.get('index', 0) + 1}/{status.get('count', 0)}"
             f" {status.get('progress', '')}"
         )
+        if self.json_events:
+            log.info("progress", sim_time_s=round(sim, 3), rtf=round(rtf, 2), task=task.strip(),
+                     distance_m=round(summary.get("distance_m", 0.0), 3),
+                     collisions=summary.get("collisions", 0))
+            return
         line = (
             f"t={sim:8.1f}s  rtf={rtf:6.1f}  task={task.strip():28s}"
             f"  dist={summary.get('distance_m', 0.0):6.1f}m"
