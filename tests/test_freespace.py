@@ -21,12 +21,12 @@ from robocog.navigation.freespace import (
     RoadmapMissing,
     build_prm,
     count_components,
-    learn_path,
     load_graph,
     map_key,
     save_graph,
     shortcut_path,
 )
+from robocog.navigation.learning import learn_path
 from robocog.geometry import box_segments, segment_segment_distance
 from robocog.navigation.planner import (
     GoalOccupied,
@@ -513,8 +513,12 @@ def test_a_long_roadmap_detour_is_refined_by_rrt_and_the_short_way_learned() -> 
         graph.add_edge(i, i + 1, length=math.dist(corners[i], corners[i + 1]))
     planner = GraphPlanner(graph, collision, np.random.default_rng(3))
     start, goal = np.array([3.0, 0.5]), np.array([5.0, 0.5])  # the wall between them
+    detour = planner.plan(start, goal)  # the query answers at once with the roadmap's way
+    assert not detour.used_rrt and detour.length > 9.0 and planner.pending_refinements == 1
+    assert planner.improve()  # the deferred RRT search finds the south door and inserts it
+    assert planner.stats.refinements == 1 and planner.pending_refinements == 0
     refined = planner.plan(start, goal)
-    assert refined.used_rrt and planner.stats.refinements == 1
     assert refined.length < 5.0 and path_is_free(collision, refined.path)  # north: > 9 m
     again = planner.plan(start - [0.2, 0.0], goal)
     assert not again.used_rrt and again.length < 5.5
+    assert not planner.improve() and planner.stats.refinements == 1  # noted once per cells

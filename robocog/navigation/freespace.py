@@ -13,19 +13,17 @@ that is not a search:
   in the same directory, fsync, rename, fsync of the directory) so a killed writer never leaves a
   half file behind; the graph carries the ``map_key`` of the map it was built for, and loading
   it for another map is a typed error, never a silent rebuild that overwrites the file.
-- :func:`insert_path` / :func:`learn_path` add driven or RRT-found paths, which is how islands
-  disappear over time.
+- :func:`resample_polyline` spaces driven or RRT-found paths for insertion; the sparse
+  insertion and consolidation rules live in :mod:`robocog.navigation.learning`.
 - :func:`shortcut_path` prunes a polyline by line of sight, shared by the RRT and the planner.
 """
 
 from __future__ import annotations
 
 import hashlib
-import itertools
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import NamedTuple
 from xml.etree import ElementTree
 
 import networkx as nx
@@ -303,104 +301,6 @@ def build_prm(
     return graph
 
 
-class Learned(NamedTuple):
-    """What :func:`insert_path` / :func:`learn_path` added to the graph."""
-
-    nodes: int
-    edges: int
-    path_nodes: list[int]
-    """Graph node of each kept path point, in path order (new or reused)."""
-
-
-def insert_path(
-    graph: nx.Graph,
-    collision: MapCollision,
-    points: Points2,
-    spacing: float = 0.5,
-    connect_radius: float | None = None,
-    reuse_distance: float | None = None,
-    thin: bool = True,
-) -> Learned:
-    """Add a polyline (N, 2) metres, world, to the roadmap as a chain of nodes and edges.
-
-    The polyline is resampled (:func:`resample_polyline`, every ``spacing`` metres; with
-    ``thin=False`` its own vertices are all kept, so every hop lies on the polyline). A sample
-    within ``reuse_distance`` (default spacing / 2) of an existing node reuses that node, so
-    driving the same route again does not grow the graph. Samples that are not free are
-    skipped. Consecutive samples are joined when their straight edge is free, and every new
-    node is joined to all nodes within ``connect_radius`` (default 2 * spacing) whose edge is
-    free.
-    """
-    samples = resample_polyline(_as_points(points), spacing, thin=thin)
-    samples = samples[collision.points_free(samples)] if len(samples) else samples
-    if len(samples) == 0:
-        return Learned(0, 0, [])
-    reuse = 0.5 * spacing if reuse_distance is None else reuse_distance
-    connect = 2.0 * spacing if connect_radius is None else connect_radius
-    ids, xy = node_positions(graph)
-    tree = cKDTree(xy) if len(ids) else None
-    next_id = max((int(n) for n in graph.nodes), default=-1) + 1
-
-    chain: list[int] = []
-    new_nodes: list[int] = []
-    for point in samples:
-        node = None
-        if tree is not None:
-            dist, row = tree.query(point)
-            if dist <= max(reuse, 1e-9):
-                node = ids[int(row)]
-        if node is None:
-            node = next_id
-            next_id += 1
-            graph.add_node(node, x=float(point[0]), y=float(point[1]))
-            new_nodes.append(node)
-        if not chain or chain[-1] != node:
-            chain.append(node)
-
-    candidates: list[tuple[int, int]] = list(itertools.pairwise(chain))
-    if new_nodes:
-        all_ids, all_xy = node_positions(graph)
-        row_of = {n: r for r, n in enumerate(all_ids)}
-        near_lists = cKDTree(all_xy).query_ball_point(
-            all_xy[[row_of[n] for n in new_nodes]], connect
-        )
-        rows_near: list[list[int]] = np.asarray(near_lists, dtype=object).tolist()
-        for node, near in zip(new_nodes, rows_near, strict=True):
-            candidates.extend((node, all_ids[row]) for row in near)
-    unique = {(min(u, v), max(u, v)) for u, v in candidates if u != v}
-    todo = sorted(edge for edge in unique if not graph.has_edge(*edge))
-    edges_added = _add_free_edges(graph, collision, todo)
-    return Learned(len(new_nodes), edges_added, chain)
-
-
-def learn_path(
-    graph: nx.Graph, collision: MapCollision, poses: Points2, spacing: float = 0.5
-) -> tuple[int, int]:
-    """Learn the robot's traversed poses (N, 2) metres, world, into the roadmap.
-
-    Returns (nodes added, edges added). See :func:`insert_path` for how poses become nodes.
-    """
-    learned = insert_path(graph, collision, poses, spacing=spacing)
-    return learned.nodes, learned.edges
-
-
-def _add_free_edges(
-    graph: nx.Graph, collision: MapCollision, candidates: list[tuple[int, int]]
-) -> int:
-    if not candidates:
-        return 0
-    a = np.array([[graph.nodes[u]["x"], graph.nodes[u]["y"]] for u, _ in candidates])
-    b = np.array([[graph.nodes[v]["x"], graph.nodes[v]["y"]] for _, v in candidates])
-    free = collision.edges_free(a, b)
-    lengths = np.linalg.norm(a - b, axis=1)
-    added = 0
-    for (u, v), ok, length in zip(candidates, free, lengths, strict=True):
-        if ok:
-            graph.add_edge(u, v, length=float(length))
-            added += 1
-    return added
-
-
 def resample_polyline(points: Points2, spacing: float, thin: bool = True) -> Points2:
     """A polyline (N, 2) metres with no hop longer than ``spacing`` metres, ends kept.
 
@@ -514,7 +414,16 @@ def save_graph(graph: nx.Graph, path: str | os.PathLike[str], map_key: str) -> N
         (int(n), {"x": float(d["x"]), "y": float(d["y"])}) for n, d in graph.nodes(data=True)
     )
     out.add_edges_from(
-        (int(u), int(v), {"length": float(d["length"])}) for u, v, d in graph.edges(data=True)
+        (
+            int(u),
+            int(v),
+            {
+                "length": float(d["length"]),
+                "traversed": int(d.get("traversed", 0)),
+                "blocked": int(d.get("blocked", 0)),
+            },
+        )
+        for u, v, d in graph.edges(data=True)
     )
     with atomic_open(target) as handle:
         nx.write_graphml(out, handle)
@@ -564,3 +473,7 @@ def _check_attributes(graph: nx.Graph, source: Path) -> None:
         length = data.get("length")
         if not isinstance(length, float) or not np.isfinite(length) or length < 0.0:
             raise RoadmapCorrupt(f"roadmap file {source}: edge {u}-{v} lacks a valid length")
+        for count in ("traversed", "blocked"):  # learned counts; files before them have none
+            value = data.setdefault(count, 0)
+            if not isinstance(value, int) or value < 0:
+                raise RoadmapCorrupt(f"roadmap file {source}: edge {u}-{v} has a bad {count}")

@@ -6,8 +6,13 @@ a path through the graph. "Nearest" means nearest *reachable*: among the k neare
 nodes in one component, so a wall between the point and its nearest node does not matter.
 When no such pair exists the roadmap has an island between them: RRT-Connect searches from
 the start side to the goal side, and its path is inserted into the graph as nodes and edges,
-joining the islands for good. The node path is found by A* (Euclidean heuristic) and pruned by
-line of sight, which takes it close to the true shortest path.
+joining the islands for good. The node path is one Dijkstra search (scipy, compiled) on a CSR
+copy of the graph from a virtual start node linked to every reachable start node at its
+distance; the goal node is the reachable one that minimises graph distance + the last hop, so
+entry and exit nodes are chosen for the whole path, not for the hops alone. It is pruned by
+line of sight, which takes it close to the true shortest path. Edge costs are the lengths
+scaled by what was learned (:func:`robocog.navigation.learning.edge_cost`: edges often
+blocked cost up to 20 % more).
 
 The interface is Nav2's ``plan(start, goal) -> path`` with typed failures (StartOccupied,
 GoalOccupied, GoalOutsideMap, NoPathFound). Blocked places (the band's ``path_blocked``) are
@@ -19,12 +24,21 @@ When every roadmap path crosses a blocked place, the roadmap may just not know t
 blocked places as point obstacles, and a detour it finds is inserted into the graph like an
 island bridge (``detour_with_rrt``; a failed search is not repeated for the same blocks).
 Likewise, a roadmap path much longer than the straight distance suggests a door the roadmap
-missed: a small RRT search looks for a shorter way and inserts it (``refine_ratio``).
+missed: a small RRT search may find a shorter way (``refine_ratio``). That search rarely pays
+on a dense roadmap and was the query's tail latency (tens of ms), so it is *deferred*: the
+query returns the roadmap path at once and notes the pair (one per start/goal cell of
+``REFINE_CELL_M``, never again for the same cells); :meth:`GraphPlanner.improve`, called when
+the caller is idle, runs one such search and inserts a path at least 10 % shorter.
 
-Pure and synchronous; the graph is mutated in place (RRT insertion, learning), which is the
-point. Lookup structures (KD-tree, components) are cached and rebuilt when the node count
-changes; call :meth:`GraphPlanner.invalidate` after adding or removing edges directly
-(:meth:`GraphPlanner.learn` does it).
+Every RRT search is bounded by iterations only, unless the caller gives a wall-clock cap
+(real-time runs may), so a run in ``--speed max`` does not depend on the machine's load.
+
+Pure and synchronous; the graph is mutated in place (RRT insertion, learning, consolidation),
+which is the point. Inserted paths join the graph by the sparse rule of
+:mod:`robocog.navigation.learning`. Lookup structures (KD-tree, components, CSR adjacency) are
+cached and rebuilt when the node count changes; call :meth:`GraphPlanner.invalidate` after
+adding or removing edges directly (:meth:`GraphPlanner.learn` and
+:meth:`GraphPlanner.consolidate` do it).
 """
 
 from __future__ import annotations
@@ -32,21 +46,30 @@ from __future__ import annotations
 import itertools
 import math
 from dataclasses import dataclass, field
+from typing import Any
 
 import networkx as nx
 import numpy as np
+from scipy.sparse import csr_matrix
+from scipy.sparse.csgraph import connected_components, dijkstra
 from scipy.spatial import cKDTree
 
-from robocog.navigation.freespace import (
-    MapCollision,
-    count_components,
+from robocog.geometry import Array, Points2, point_segment_distance
+from robocog.navigation.freespace import MapCollision, node_positions, shortcut_path
+from robocog.navigation.learning import (
+    STRETCH,
+    Consolidation,
+    consolidate,
+    count_blocked,
+    edge_cost,
     insert_path,
     learn_path,
-    node_positions,
-    shortcut_path,
 )
-from robocog.geometry import Array, Points2, point_segment_distance
 from robocog.navigation.rrt import RRTBudget, rrt_connect
+
+REFINE_CELL_M = 1.0  # refinements are remembered per (start cell, goal cell) of this size
+REFINE_MEMORY = 4096  # at most this many remembered refinement cells
+REFINE_PENDING = 16  # at most this many refinements wait for :meth:`GraphPlanner.improve`
 
 
 class PlanningError(Exception):
@@ -99,6 +122,11 @@ class PlannerStats:
     """RRT searches around blocked places (counted in rrt_calls too)."""
     refinements: int = 0
     """RRT searches for a shorter way than the roadmap's detour (counted in rrt_calls too)."""
+    refinements_inserted: int = 0
+    """Refinements that found a shorter way and inserted it."""
+    consolidations: int = 0
+    nodes_merged: int = 0
+    edges_pruned: int = 0
 
 
 @dataclass
@@ -110,7 +138,13 @@ class _Index:
     xy: Points2
     tree: cKDTree | None
     position: dict[int, tuple[float, float]]
-    component: dict[int, int]
+    row: dict[int, int]  # node id -> row of ids/xy/CSR
+    labels: np.ndarray  # (N,) component label per row
+    indptr: np.ndarray  # CSR of the symmetric adjacency, N rows
+    indices: np.ndarray
+    cost: np.ndarray  # planning cost per CSR entry, metres
+    entries: np.ndarray  # (E, 2) CSR entries of each edge (both directions)
+    edge_of: dict[tuple[int, int], int]  # _key(u, v) -> edge row
     edges: np.ndarray  # (E, 2) node ids
     edge_segments: Points2  # (E, 4) metres
     edge_tree: cKDTree | None  # over edge midpoints
@@ -145,8 +179,9 @@ class GraphPlanner:
     RRT (the blocked places as obstacles, ``detour_budget``) before settling for the blocked
     way; after a failure not again for ``detour_retry_s`` seconds (see :meth:`_detour`).
     refine_ratio, refine_slack, refine_budget: when the roadmap path is longer than
-    refine_ratio x the straight distance + refine_slack metres, try RRT for a shorter way
-    (None: never); see :meth:`_refine`.
+    refine_ratio x the straight distance + refine_slack metres, note the pair for an RRT
+    search for a shorter way in :meth:`improve` (None: never); see :meth:`_refine`.
+    stretch: the sparse-roadmap stretch factor of insertion and consolidation.
     """
 
     def __init__(
@@ -164,6 +199,7 @@ class GraphPlanner:
         refine_ratio: float | None = 1.5,
         refine_slack: float = 0.5,
         refine_budget: RRTBudget | None = None,
+        stretch: float = STRETCH,
     ) -> None:
         self.graph = graph
         self.collision = collision
@@ -176,11 +212,13 @@ class GraphPlanner:
         self.detour_with_rrt = detour_with_rrt
         self.refine_ratio = refine_ratio
         self.refine_slack = refine_slack
-        self.refine_budget = refine_budget or RRTBudget(max_iterations=1500, max_time_s=0.25)
-        self._refined: set[tuple[int, int]] = set()
+        self.refine_budget = refine_budget or RRTBudget(max_iterations=1500)
+        self.stretch = stretch
+        self._refined: dict[tuple[int, int, int, int], None] = {}  # insertion-ordered, bounded
+        self._pending: list[tuple[Array, Array, float, float | None]] = []
         self._index: _Index | None = None
         self._blocks = _Blocks()
-        self.detour_budget = detour_budget or RRTBudget(max_iterations=2000, max_time_s=0.5)
+        self.detour_budget = detour_budget or RRTBudget(max_iterations=2000)
         self.detour_retry_s = detour_retry_s
         self._failed_detour: tuple[tuple[int, float, float], ...] | None = None
         self._detour_after = -math.inf
@@ -190,7 +228,8 @@ class GraphPlanner:
     def plan(self, start: Array, goal: Array, now: float = 0.0) -> PlanResult:
         """Path from start (2,) to goal (2,), metres, world, at time ``now`` seconds.
 
-        Raises StartOccupied, GoalOutsideMap, GoalOccupied or NoPathFound.
+        Raises StartOccupied, GoalOutsideMap, GoalOccupied or NoPathFound. A long detour is
+        noted for :meth:`improve` rather than refined here.
         """
         self.stats.queries += 1
         try:
@@ -237,14 +276,7 @@ class GraphPlanner:
             pair = self._node_pair(start, goal, start_clearance)
             if pair is None:  # pragma: no cover - the inserted path joins both sides
                 raise NoPathFound(_no_path_message(start, goal, "the RRT path did not connect"))
-        try:
-            node_path = self._astar(*pair)
-        except nx.NetworkXNoPath:  # the graph lost edges behind the cache's back
-            self.invalidate()
-            pair = self._node_pair(start, goal, start_clearance)
-            if pair is None:
-                raise NoPathFound(_no_path_message(start, goal, "the roadmap changed")) from None
-            node_path = self._astar(*pair)
+        node_path = pair[0]
         through_blocked = any(
             _key(u, v) in self._blocks.edges for u, v in itertools.pairwise(node_path)
         )
@@ -258,9 +290,7 @@ class GraphPlanner:
         path = shortcut_path(collision, points, start_clearance, places, radii)
         result = PlanResult(path, used_rrt, nodes_added, through_blocked)
         if not through_blocked:
-            better = self._refine(start, goal, start_clearance, result, pair, places, radii)
-            if better is not None:
-                return better
+            self._refine(start, goal, start_clearance, result)
         return result
 
     def reachable_node(self, point: Array, clearance: float | None = None) -> int | None:
@@ -270,7 +300,8 @@ class GraphPlanner:
 
     def components(self) -> int:
         """Number of islands in the roadmap."""
-        return count_components(self.graph)
+        index = self._get_index()
+        return int(index.labels.max()) + 1 if len(index.labels) else 0
 
     def learn(self, poses: Points2, spacing: float = 0.5) -> tuple[int, int]:
         """Learn driven poses (N, 2) metres, world, into the graph; (nodes, edges) added."""
@@ -278,6 +309,40 @@ class GraphPlanner:
         self.stats.nodes_learned += added[0]
         self.invalidate()
         return added
+
+    def consolidate(self, merge_distance: float = 0.25) -> Consolidation:
+        """Merge near-duplicate nodes and drop redundant edges (see
+        :func:`robocog.navigation.learning.consolidate`); blocked edges are forgotten."""
+        done = consolidate(self.graph, self.collision, merge_distance, self.stretch)
+        self.stats.consolidations += 1
+        self.stats.nodes_merged += done.nodes_merged
+        self.stats.edges_pruned += done.edges_dropped
+        self._blocks.edges = {}  # node ids may be gone; the blocked places stay
+        self.invalidate()
+        return done
+
+    def improve(self) -> bool:
+        """Run one deferred refinement (an RRT search bounded by iterations); True when it
+        inserted a shorter way into the graph. Call it when idle."""
+        if not self._pending:
+            return False
+        start, goal, length, start_clearance = self._pending.pop(0)
+        self.stats.rrt_calls += 1
+        self.stats.refinements += 1
+        path = self._rrt(self.collision, start, goal, self.refine_budget, start_clearance)
+        places, radii = self._blocked_places()
+        if path is None or self._crosses(path, places, radii):
+            return False
+        if float(np.linalg.norm(np.diff(path, axis=0), axis=1).sum()) > 0.9 * length:
+            return False
+        learned = self._insert(path)
+        self.stats.refinements_inserted += 1
+        return learned.nodes > 0 or learned.edges > 0
+
+    @property
+    def pending_refinements(self) -> int:
+        """Refinements noted by queries and not yet run by :meth:`improve`."""
+        return len(self._pending)
 
     def invalidate(self) -> None:
         """Drop cached lookups; call after changing node positions of the graph directly."""
@@ -304,8 +369,15 @@ class GraphPlanner:
             return 0
         distance = point_segment_distance(centres, index.edge_segments[rows]).min(axis=0)
         hit = rows[distance < radius]
-        for u, v in index.edges[hit]:
-            self.block_edge(int(u), int(v), until_time)
+        pairs = [(int(u), int(v)) for u, v in index.edges[hit]]
+        for u, v in pairs:
+            self.block_edge(u, v, until_time)
+        count_blocked(self.graph, pairs)  # learned: this edge gets blocked
+        for row, (u, v) in zip(hit, pairs, strict=True):
+            data = self.graph.edges[u, v]
+            index.cost[index.entries[row]] = edge_cost(
+                data["length"], data.get("traversed", 0), data.get("blocked", 0)
+            )
         return len(hit)
 
     def block_edge(self, u: int, v: int, until: float) -> None:
@@ -330,10 +402,23 @@ class GraphPlanner:
             return self._index
         ids, xy = node_positions(self.graph)
         position = {n: (float(x), float(y)) for n, (x, y) in zip(ids, xy, strict=True)}
-        component: dict[int, int] = {}
-        for label, nodes in enumerate(nx.connected_components(self.graph)):
-            component.update(dict.fromkeys(nodes, label))
-        edges = np.array(list(self.graph.edges), dtype=np.int64).reshape(-1, 2)
+        row = {n: r for r, n in enumerate(ids)}
+        data = list(self.graph.edges(data=True))
+        edges = np.array([(u, v) for u, v, _ in data], dtype=np.int64).reshape(-1, 2)
+        cost = np.array(
+            [edge_cost(d["length"], d.get("traversed", 0), d.get("blocked", 0)) for *_, d in data]
+        )
+        n, count = len(ids), len(data)
+        u_row = np.array([row[u] for u, _, _ in data], dtype=np.int64)
+        v_row = np.array([row[v] for _, v, _ in data], dtype=np.int64)
+        heads = np.concatenate([u_row, v_row])
+        order = np.argsort(heads, kind="stable")
+        entries = np.empty(2 * count, dtype=np.int64)
+        entries[order] = np.arange(2 * count)
+        indptr = np.concatenate([[0], np.cumsum(np.bincount(heads, minlength=n))])
+        indices = np.concatenate([v_row, u_row])[order]
+        matrix = csr_matrix((np.ones(len(indices)), indices, indptr), shape=(n, n))
+        _, labels = connected_components(matrix, directed=False)
         segs = np.array(
             [(*position[u], *position[v]) for u, v in edges.tolist()], dtype=float
         ).reshape(-1, 4)
@@ -344,7 +429,13 @@ class GraphPlanner:
             xy=xy,
             tree=cKDTree(xy) if len(ids) else None,
             position=position,
-            component=component,
+            row=row,
+            labels=labels,
+            indptr=indptr,
+            indices=indices,
+            cost=np.concatenate([cost, cost])[order],
+            entries=entries.reshape(2, count).T.copy() if count else np.empty((0, 2), np.int64),
+            edge_of={_key(int(u), int(v)): e for e, (u, v) in enumerate(edges.tolist())},
             edges=edges,
             edge_segments=segs,
             edge_tree=cKDTree(0.5 * (segs[:, :2] + segs[:, 2:])) if len(segs) else None,
@@ -396,19 +487,66 @@ class GraphPlanner:
 
     def _node_pair(
         self, start: Array, goal: Array, start_clearance: float | None
-    ) -> tuple[int, int] | None:
-        """Reachable start and goal nodes in one component, least total distance, or None."""
+    ) -> tuple[list[int], tuple[int, int]] | None:
+        """The node path (ids) and its (start node, goal node), or None when no reachable
+        start node and goal node share a component.
+
+        One Dijkstra run on the CSR adjacency from a virtual source linked to each reachable
+        start node at its straight distance; the goal node minimises the graph distance plus
+        its straight distance to the goal. Blocked edges cost ``blocked_penalty`` more.
+        """
         starts = self._reachable(start, start_clearance)
         goals = self._reachable(goal, None)
         if not starts or not goals:
             return None
-        component = self._get_index().component
-        best: tuple[float, int, int] | None = None
-        for s, ds in starts:
-            for g, dg in goals:
-                if component[s] == component[g] and (best is None or ds + dg < best[0]):
-                    best = (ds + dg, s, g)
-        return None if best is None else (best[1], best[2])
+        index = self._get_index()
+        start_rows = np.array([index.row[s] for s, _ in starts], dtype=np.int64)
+        goal_rows = np.array([index.row[g] for g, _ in goals], dtype=np.int64)
+        shared = np.isin(index.labels[start_rows], index.labels[goal_rows])
+        if not shared.any():
+            return None
+        start_rows = start_rows[shared]
+        start_d = np.array([d for _, d in starts])[shared]
+        n = len(index.ids)
+        cost = index.cost
+        if self._blocks.edges:
+            cost = cost.copy()
+            for key in self._blocks.edges:
+                edge = index.edge_of.get(key)
+                if edge is not None:
+                    cost[index.entries[edge]] += self.blocked_penalty
+        # Row n is the virtual source; scipy drops explicit zeros, so a start node on the
+        # start itself is linked at a tiny positive distance.
+        indptr = np.concatenate([index.indptr, [index.indptr[-1] + len(start_rows)]])
+        matrix = csr_matrix(
+            (
+                np.concatenate([cost, np.maximum(start_d, 1e-9)]),
+                np.concatenate([index.indices, start_rows]),
+                indptr,
+            ),
+            shape=(n + 1, n + 1),
+        )
+        goal_d = np.array([d for _, d in goals])
+        # Most answers lie within a modest detour: search that disc first, then everything.
+        limit = 2.0 * float(np.linalg.norm(goal - start)) + 2.0
+        for bound in (limit, np.inf):
+            distance, predecessor = dijkstra(
+                matrix, directed=True, indices=n, return_predecessors=True, limit=bound
+            )
+            total = distance[goal_rows] + goal_d
+            best = int(np.argmin(total))
+            if total[best] <= bound:
+                break
+        if not np.isfinite(total[best]):
+            return None
+        rows = [int(goal_rows[best])]
+        while True:
+            parent = int(predecessor[rows[-1]])
+            if parent == n or parent < 0:
+                break
+            rows.append(parent)
+        path = [index.ids[r] for r in reversed(rows)]
+        return path, (path[0], path[-1])
 
     def _join_with_rrt(self, start: Array, goal: Array, start_clearance: float | None) -> int:
         """Run RRT-Connect from the start side to the goal side and insert the path."""
@@ -432,17 +570,7 @@ class GraphPlanner:
                     f"({target[0]:.2f}, {target[1]:.2f})",
                 )
             )
-        learned = insert_path(
-            self.graph,
-            self.collision,
-            path,
-            spacing=self.insert_spacing,
-            reuse_distance=0.0,
-            thin=False,
-        )
-        self.invalidate()
-        self.stats.nodes_added += learned.nodes
-        return learned.nodes
+        return int(self._insert(path).nodes)
 
     def _detour(
         self, start: Array, goal: Array, places: Points2, now: float
@@ -480,72 +608,47 @@ class GraphPlanner:
             self._failed_detour = signature
             self._detour_after = now + self.detour_retry_s
             return None
-        learned = insert_path(
-            self.graph, collision, path, spacing=self.insert_spacing, reuse_distance=0.0,
-            thin=False,
-        )
-        self.invalidate()
-        self.stats.nodes_added += learned.nodes
+        learned = self._insert(path)
         return PlanResult(path, used_rrt=True, nodes_added=learned.nodes, through_blocked=False)
 
     def _refine(
-        self,
-        start: Array,
-        goal: Array,
-        start_clearance: float | None,
-        result: PlanResult,
-        pair: tuple[int, int],
-        places: Points2,
-        radii: Array,
-    ) -> PlanResult | None:
-        """RRT-Connect straight from start to goal when the roadmap's way is a long detour.
+        self, start: Array, goal: Array, start_clearance: float | None, result: PlanResult
+    ) -> None:
+        """Note an RRT-Connect search from start to goal when the roadmap's way is a detour.
 
         A roadmap can be connected and still miss a door (no sampled edge passed its neck),
         so its path goes round through another one. When the roadmap path is longer than
-        ``refine_ratio`` x the straight distance + ``refine_slack`` metres, a small RRT search
-        runs; a path at least 10 % shorter is inserted into the graph (so the door is known
-        from now on) and returned. Each pair of roadmap nodes is tried once.
+        ``refine_ratio`` x the straight distance + ``refine_slack`` metres the pair is queued
+        for :meth:`improve` (at most ``REFINE_PENDING`` wait), once per start and goal cell.
         """
-        if self.refine_ratio is None or pair in self._refined:
-            return None
+        if self.refine_ratio is None or len(self._pending) >= REFINE_PENDING:
+            return
         direct = float(np.linalg.norm(goal - start))
         if result.length <= self.refine_ratio * direct + self.refine_slack:
-            return None
-        self._refined.add(pair)
-        budget = self.refine_budget
-        self.stats.rrt_calls += 1
-        self.stats.refinements += 1
-        path = self._rrt(self.collision, start, goal, budget, start_clearance)
-        if path is None or self._crosses(path, places, radii):
-            return None
-        length = float(np.linalg.norm(np.diff(path, axis=0), axis=1).sum())
-        if length > 0.9 * result.length:
-            return None
+            return
+        cells = (*np.floor(start / REFINE_CELL_M).astype(int), *np.floor(goal / REFINE_CELL_M))
+        key = tuple(int(c) for c in cells)
+        if key in self._refined:
+            return
+        self._refined[key] = None  # type: ignore[index]
+        if len(self._refined) > REFINE_MEMORY:
+            del self._refined[next(iter(self._refined))]
+        self._pending.append((start.copy(), goal.copy(), result.length, start_clearance))
+
+    def _insert(self, path: Points2) -> Any:
+        """Insert an RRT path (its own vertices kept, no node reuse) by the sparse rule."""
         learned = insert_path(
-            self.graph, self.collision, path, spacing=self.insert_spacing, reuse_distance=0.0,
+            self.graph,
+            self.collision,
+            path,
+            spacing=self.insert_spacing,
+            reuse_distance=0.0,
             thin=False,
+            stretch=self.stretch,
         )
         self.invalidate()
         self.stats.nodes_added += learned.nodes
-        return PlanResult(path, True, result.nodes_added + learned.nodes, False)
-
-    def _astar(self, source: int, target: int) -> list[int]:
-        position = self._get_index().position
-
-        def heuristic(u: int, v: int) -> float:
-            a, b = position[u], position[v]
-            return math.hypot(a[0] - b[0], a[1] - b[1])
-
-        blocked = self._blocks.edges
-        penalty = self.blocked_penalty
-        if blocked:
-
-            def weight(u: int, v: int, data: dict[str, float]) -> float:
-                extra = penalty if _key(u, v) in blocked else 0.0
-                return data["length"] + extra
-
-            return list(nx.astar_path(self.graph, source, target, heuristic, weight))
-        return list(nx.astar_path(self.graph, source, target, heuristic, "length"))
+        return learned
 
     def _blocked_places(self) -> tuple[Points2, Array]:
         places = self._blocks.places

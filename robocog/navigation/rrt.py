@@ -9,12 +9,15 @@ tuned for "find some free path between two points of a 2D segment map, reproduci
   connect to the new node in a straight run. The whole run is checked in one vectorised
   :meth:`MapCollision.edges_free` call and the free prefix is kept.
 - The search is bounded by ``max_iterations``, which makes a run a function of the rng state
-  alone; ``max_time_s`` is only a safety cap for a pathological map.
+  alone. ``max_time_s`` (wall seconds) is off by default: a wall-clock cap makes the result
+  depend on the machine's load, so only a real-time run may set it (the planner actor does,
+  at ``--speed`` realtime; in ``--speed max`` iterations alone bound every search).
 - The path is pruned by line of sight (:func:`robocog.navigation.freespace.shortcut_path`).
 """
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass
 
@@ -26,10 +29,11 @@ from robocog.geometry import Array, Points2
 
 @dataclass(frozen=True)
 class RRTBudget:
-    """How hard :func:`rrt_connect` may try. step: metres; max_time_s: wall seconds."""
+    """How hard :func:`rrt_connect` may try. step: metres; max_time_s: wall seconds or None
+    (no wall-clock cap: the run depends on the rng alone)."""
 
     max_iterations: int = 3000
-    max_time_s: float = 1.0
+    max_time_s: float | None = None
     step: float = 0.3
     goal_bias: float = 0.1
 
@@ -96,7 +100,7 @@ def rrt_connect(
     goal: Array,
     rng: np.random.Generator,
     max_iterations: int = 3000,
-    max_time_s: float = 1.0,
+    max_time_s: float | None = None,
     step: float = 0.3,
     goal_bias: float = 0.1,
     smooth: bool = True,
@@ -106,7 +110,7 @@ def rrt_connect(
 
     start and goal must be free; ``start_clearance`` (metres) relaxes the check for the first
     hop from the start, like the planner does for a robot that drifted into the margin.
-    Deterministic for a given rng as long as ``max_iterations`` (not ``max_time_s``) ends it.
+    Deterministic for a given rng unless a wall-clock ``max_time_s`` is given and ends it.
     """
     start = np.asarray(start, dtype=float).reshape(2)
     goal = np.asarray(goal, dtype=float).reshape(2)
@@ -117,10 +121,10 @@ def rrt_connect(
     low, high = collision.bounds[:2], collision.bounds[2:]
     capacity = max(256, 2 * max_iterations)
     trees = [_Tree(start, capacity), _Tree(goal, capacity)]
-    deadline = time.perf_counter() + max_time_s
+    deadline = math.inf if max_time_s is None else time.perf_counter() + max_time_s
     path: Points2 | None = None
     for iteration in range(max_iterations):
-        if iteration % 64 == 63 and time.perf_counter() > deadline:
+        if iteration % 64 == 63 and deadline < math.inf and time.perf_counter() > deadline:
             break
         grow, other = trees[iteration % 2], trees[(iteration + 1) % 2]
         sample = other.points[0] if rng.random() < goal_bias else rng.uniform(low, high)
