@@ -32,6 +32,7 @@ import numpy as np
 from actors.runtime import Actor, ActorContext
 from robocog.perception.aprilloc import AprilLocConfig, TagMap, estimate_base_pose
 from robocog.messages import CameraImage, PoseEstimate, frozen_array
+from robocog.running import Quantiles
 from robocog.scenario import Scenario
 from robocog.perception.tags import detect_tags
 
@@ -62,7 +63,7 @@ class AprilLocActor(Actor):
         self._render_ticks = grid * max(1, round(_period(self.tick_hz, spec.rate_hz) / grid))
         self.images = 0
         self.estimates = 0
-        self.detect_ms: list[float] = []
+        self.detect_ms = Quantiles()  # wall ms, constant memory
         self._image_version = 0
         self._expected_stamp: float | None = None
 
@@ -112,13 +113,12 @@ class AprilLocActor(Actor):
         ctx.bb.update(values)
 
     def report(self) -> dict[str, Any]:
-        times = np.asarray(self.detect_ms) if self.detect_ms else np.zeros(1)
         return {
             "images": self.images,
             "estimates": self.estimates,
             "render_hz": round(self.tick_hz / self._render_ticks, 4),
             "size": [self.spec.width, self.spec.height],
-            "detect_ms_p50": round(float(np.percentile(times, 50)), 4),
+            "detect_ms_p50": round(self.detect_ms.percentile(50), 4) if self.detect_ms else 0.0,
         }
 
 

@@ -37,6 +37,7 @@ import numpy as np
 
 from actors.runtime import Actor, ActorContext
 from robocog.localization.cgr import CGRConfig, CGRFilter, UpdateResult, wall_faces
+from robocog.running import Quantiles
 from robocog.geometry import matrix_to_pose2, pose2_to_matrix, relative2
 from robocog.localization.fusion import (
     CONVERGING,
@@ -91,7 +92,7 @@ class LocalizerActor(Actor):
         )
         self.belief = Gaussian2(self.initial.copy(), self.initial_cov.copy())
         self.monitor = LocalizationMonitor(self.monitor_config)
-        self.update_ms: list[float] = []
+        self.update_ms = Quantiles()  # wall ms, constant memory
         self.fused = 0
         self.refused = 0
         self.recoveries = 0
@@ -251,7 +252,6 @@ class LocalizerActor(Actor):
 
     def report(self) -> dict[str, Any]:
         """The localizer's block of the run report (update times are wall-clock)."""
-        times = np.asarray(self.update_ms) if self.update_ms else np.zeros(1)
         status = self.status()
         return {
             "particles": self.cgr_config.particles,
@@ -263,6 +263,6 @@ class LocalizerActor(Actor):
             "lost": status["lost"],
             "recoveries": status["recoveries"],
             "converged_at_s": status["converged_at_s"],
-            "update_ms_p50": round(float(np.percentile(times, 50)), 4),
-            "update_ms_p99": round(float(np.percentile(times, 99)), 4),
+            "update_ms_p50": round(self.update_ms.percentile(50), 4) if self.update_ms else 0.0,
+            "update_ms_p99": round(self.update_ms.percentile(99), 4) if self.update_ms else 0.0,
         }

@@ -11,7 +11,8 @@ planner loads or builds its roadmap in its setup), so no goal is posted into the
 - ``tour`` draws random reachable goals until the robot has travelled ``distance_m`` by its
   belief: nodes of the roadmap's largest component (the InnerModel's ``freespace_base``) at
   least ``min_goal_distance_m`` away and ``goal_clearance_m`` clear of the map beyond the
-  robot's clearance. A refused, unreachable or timed-out goal is replaced by another; after
+  robot's clearance, and away from the unmodeled obstacles the laser has seen
+  (``planner/obstacles``). A refused, unreachable or timed-out goal is replaced by another; after
   ``max_failures`` in a row the tour fails. When the distance is reached the current goal is
   cancelled (``goal_cancel``) and the tour succeeds.
 
@@ -27,9 +28,10 @@ from typing import Any
 import numpy as np
 from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import connected_components
+from scipy.spatial import cKDTree
 
 from actors.band import BandActor
-from actors.planner import PlannerActor
+from actors.planner import OBSTACLE_CELL_M, PlannerActor
 from actors.runtime import ActorContext
 from blackboard import Event
 from robocog.geometry import Array, point_segment_distance
@@ -241,6 +243,14 @@ class TourRunner:
             clearance + self.task.goal_clearance_m
         )
         candidates = nodes[main & clear]
+        # Not where the laser has already seen something the map lacks (a box, a chair):
+        # the robot could not stand there, and the goal would only be given up.
+        seen = np.asarray(bb.get("planner/obstacles", np.empty((0, 2))), dtype=float)
+        if len(seen) and len(candidates):
+            gap, _ = cKDTree(seen.reshape(-1, 2)).query(candidates)
+            away = gap >= clearance + OBSTACLE_CELL_M
+            if away.any():
+                candidates = candidates[away]
         here = self._last
         if here is not None and len(candidates):
             far = np.linalg.norm(candidates - here, axis=1) >= self.task.min_goal_distance_m

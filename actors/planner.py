@@ -25,14 +25,26 @@ It adapts :class:`robocog.navigation.planner.GraphPlanner` to the blackboard:
 - **Goal reached** when the belief is within ``goal_tolerance_m`` of the goal: ``goal_reached``,
   the path is cleared.
 - **Learning**: belief positions are recorded as the robot moves and learned into G_B when a
-  goal ends and at least every ``learn_period_s``; the file is rewritten atomically after
-  learning or an RRT insertion, and at teardown.
+  goal ends and at least every ``learn_period_s``, by the sparse rule of
+  :mod:`robocog.navigation.learning` (bounded links, stretch test); every
+  ``consolidate_period_s`` a grown graph is consolidated (near nodes merged, redundant edges
+  dropped). Deferred refinements (RRT searches for a door the roadmap may miss) run when the
+  actor is idle, one per second at most; one that shortens the current goal's way replans.
+  The file is rewritten atomically after learning, an RRT insertion or a consolidation, and at
+  teardown.
+- **Where goals make no sense**: the points of ``path_blocked`` reports (unmodeled obstacles
+  seen by the laser) are remembered in cells of ``OBSTACLE_CELL_M`` (bounded by the map's
+  area) and published as ``planner/obstacles`` (K, 2) metres world, so a tour does not draw
+  goals where the robot cannot stand.
+- **Bounded memory**: replan latencies are kept as running summaries, the trail is cut at
+  every learning; nothing grows with the length of the run but the (consolidated) graph.
 
 Statistics for the report's ``planner`` block are written to ``planner/stats``.
 """
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -61,6 +73,8 @@ FREESPACE_NODE = "freespace_base"
 GOAL_EVENTS = ("goal", "goal_cancel", "path_blocked")
 TRAIL_STEP_M = 0.1  # a belief position is recorded once the robot moved this far
 GOAL_OCCUPIED_S = 8.0  # an unmapped obstacle on the goal this long makes it unreachable
+OBSTACLE_CELL_M = 0.2  # seen unmodeled obstacles are remembered in cells of this size
+IMPROVE_PERIOD_S = 1.0  # at most one deferred refinement per this many sim seconds
 
 
 def planning_collision(scenario: Scenario) -> MapCollision:
@@ -83,6 +97,26 @@ class _Goal:
     event: Event
     started: float
     occupied_since: float | None = None  # sim time an unmapped obstacle was first on it
+
+
+@dataclass
+class _Running:
+    """Count, mean and max of a stream of numbers, in constant memory."""
+
+    count: int = 0
+    total: float = 0.0
+    peak: float = -math.inf
+
+    def add(self, value: float) -> None:
+        self.count += 1
+        self.total += value
+        self.peak = max(self.peak, value)
+
+    def mean(self) -> float | None:
+        return self.total / self.count if self.count else None
+
+    def max(self) -> float | None:
+        return self.peak if self.count else None
 
 
 @dataclass
@@ -113,8 +147,12 @@ class PlannerActor(Actor):
         self.roadmap_origin: str | None = None
         self.refused: str | None = None
         self.counters = _Counters()
-        self.replan_latency_s: list[float] = []
-        self.replan_wall_ms: list[float] = []
+        self.replan_latency_s = _Running()
+        self.replan_wall_ms = _Running()
+        self._last_consolidate = 0.0
+        self._changes_since_consolidate = 0
+        self._last_improve = 0.0
+        self._obstacle_cells: dict[tuple[int, int], int] = {}
         self._goal: _Goal | None = None
         self._path_id = 0
         self._trail: list[Array] = []
@@ -139,7 +177,8 @@ class PlannerActor(Actor):
         belief = self._belief(ctx)
         if belief is not None:
             self._record(belief)
-        for event in self._events.drain():
+        events = self._events.drain()
+        for event in events:
             if event.type == "goal":
                 self._on_goal(ctx, event, belief)
             elif event.type == "goal_cancel":
@@ -155,6 +194,13 @@ class PlannerActor(Actor):
             self._end_goal(ctx, "goal_reached", "goal reached", belief)
         if ctx.now - self._last_learn >= self.spec.learn_period_s:
             self._learn(ctx)
+        if (
+            self._changes_since_consolidate
+            and ctx.now - self._last_consolidate >= self.spec.consolidate_period_s
+        ):
+            self._consolidate(ctx)
+        elif not events and ctx.now - self._last_improve >= IMPROVE_PERIOD_S:
+            self._improve(ctx, belief)
 
     def teardown(self, ctx: ActorContext) -> None:
         if self._events is not None:
@@ -185,10 +231,10 @@ class PlannerActor(Actor):
             edges=loaded.graph.number_of_edges(),
             message=loaded.message,
         )
+        # Iterations bound every search; the wall-clock cap only when paced to real time.
+        cap = self.spec.rrt_max_time_s if ctx.paced else None
         budget = RRTBudget(
-            max_iterations=self.spec.rrt_max_iterations,
-            max_time_s=self.spec.rrt_max_time_s,
-            step=self.spec.rrt_step_m,
+            max_iterations=self.spec.rrt_max_iterations, max_time_s=cap, step=self.spec.rrt_step_m
         )
         self.planner = GraphPlanner(
             loaded.graph,
@@ -196,6 +242,9 @@ class PlannerActor(Actor):
             ctx.rng,
             rrt_budget=budget,
             insert_spacing=self.spec.learn_spacing_m,
+            detour_budget=RRTBudget(max_iterations=2000, max_time_s=None if cap is None else 0.5),
+            refine_budget=RRTBudget(max_iterations=1500, max_time_s=None if cap is None else 0.25),
+            stretch=self.spec.stretch,
         )
         self.roadmap_origin = loaded.origin
         ctx.bb.set(
@@ -251,6 +300,7 @@ class PlannerActor(Actor):
         if len(points) == 0:
             return
         near_goal = np.linalg.norm(points - goal.xy, axis=1) < self.collision.clearance
+        self._remember_obstacles(ctx, points[~near_goal] if near_goal.any() else points)
         if near_goal.any():
             # A person may just be passing; something still there after a while stays.
             goal.occupied_since = ctx.now if goal.occupied_since is None else goal.occupied_since
@@ -270,8 +320,8 @@ class PlannerActor(Actor):
         self.counters.replans += 1
         began = time.perf_counter()
         if self._plan(ctx, belief, parent=event, replan=True):
-            self.replan_latency_s.append(ctx.now - event.stamp)
-            self.replan_wall_ms.append((time.perf_counter() - began) * 1e3)
+            self.replan_latency_s.add(ctx.now - event.stamp)
+            self.replan_wall_ms.add((time.perf_counter() - began) * 1e3)
 
     # --- planning -------------------------------------------------------------------------
 
@@ -446,8 +496,53 @@ class PlannerActor(Actor):
             )
             self._graph_changed(ctx)
             self._publish_stats(ctx)
+        else:
+            self._dirty = True  # traversal counts were learned: saved at teardown
 
-    def _graph_changed(self, ctx: ActorContext) -> None:
+    def _consolidate(self, ctx: ActorContext) -> None:
+        """Merge near-duplicate nodes and drop redundant edges of the learned graph."""
+        assert self.planner is not None
+        self._last_consolidate = ctx.now
+        self._changes_since_consolidate = 0
+        graph = self.planner.graph
+        before = (graph.number_of_nodes(), graph.number_of_edges())
+        began = time.perf_counter()
+        done = self.planner.consolidate(self.spec.merge_distance_m)
+        ctx.log.info(
+            "roadmap_consolidated",
+            nodes=f"{before[0]}->{graph.number_of_nodes()}",
+            edges=f"{before[1]}->{graph.number_of_edges()}",
+            merged=done.nodes_merged,
+            dropped_edges=done.edges_dropped,
+            wall_ms=round((time.perf_counter() - began) * 1e3, 1),
+        )
+        self._graph_changed(ctx, count=False)
+        self._publish_stats(ctx)
+
+    def _improve(self, ctx: ActorContext, belief: Array | None) -> None:
+        """One deferred refinement; replan the current goal when the graph got a shorter way."""
+        assert self.planner is not None
+        self._last_improve = ctx.now
+        if not self.planner.pending_refinements:
+            return
+        if not self.planner.improve():
+            return
+        self._graph_changed(ctx)
+        if self._goal is not None and belief is not None:
+            self._plan(ctx, belief, parent=self._goal.event, replan=True)
+
+    def _remember_obstacles(self, ctx: ActorContext, points: Points2) -> None:
+        """Keep the cells of laser points the map lacks; publish their centres."""
+        cells = self._obstacle_cells
+        before = len(cells)
+        for key in map(tuple, np.floor(points / OBSTACLE_CELL_M).astype(int).tolist()):
+            cells[key] = cells.get(key, 0) + 1  # bounded: one entry per cell of the map
+        if len(cells) != before:
+            centres = (np.array(list(cells), dtype=float) + 0.5) * OBSTACLE_CELL_M
+            ctx.bb.set("planner/obstacles", centres.reshape(-1, 2))
+
+    def _graph_changed(self, ctx: ActorContext, count: bool = True) -> None:
+        self._changes_since_consolidate += int(count)
         self._dirty = True
         self._save(ctx)
         self._publish_graph(ctx)
@@ -498,11 +593,9 @@ class PlannerActor(Actor):
             "goals_aborted": counters.aborted,
             "path_blocked_events": counters.blocked_events,
             "replans": counters.replans,
-            "replan_latency_s_max": round(max(latency), 6) if latency else None,
-            "replan_latency_s_mean": round(float(np.mean(latency)), 6) if latency else None,
-            "replan_wall_ms_max": (
-                round(max(self.replan_wall_ms), 3) if self.replan_wall_ms else None
-            ),
+            "replan_latency_s_max": _round(latency.max(), 6),
+            "replan_latency_s_mean": _round(latency.mean(), 6),
+            "replan_wall_ms_max": _round(self.replan_wall_ms.max(), 3),
         }
         if planner is not None:
             block.update(
@@ -515,6 +608,11 @@ class PlannerActor(Actor):
                     "edges_learned": self.counters.edges_learned,
                     "rrt_detours": planner.stats.detours,
                     "rrt_refinements": planner.stats.refinements,
+                    "rrt_refinements_inserted": planner.stats.refinements_inserted,
+                    "consolidations": planner.stats.consolidations,
+                    "nodes_merged": planner.stats.nodes_merged,
+                    "edges_pruned": planner.stats.edges_pruned,
+                    "obstacle_cells": len(self._obstacle_cells),
                     "graph_nodes": planner.graph.number_of_nodes(),
                     "graph_edges": planner.graph.number_of_edges(),
                     "graph_components": planner.components(),
@@ -524,3 +622,7 @@ class PlannerActor(Actor):
 
     def _publish_stats(self, ctx: ActorContext) -> None:
         ctx.bb.set("planner/stats", self.stats())
+
+
+def _round(value: float | None, digits: int) -> float | None:
+    return None if value is None else round(value, digits)

@@ -38,6 +38,7 @@ import numpy as np
 import structlog
 
 from blackboard import Blackboard, Client
+from robocog.running import Quantiles
 
 log = structlog.get_logger("robocog.runtime")
 
@@ -74,6 +75,16 @@ class ActorContext:
         """Clock ticks (physics periods) since this actor's previous step."""
         return self._runtime._elapsed_ticks[self.actor.name]
 
+    @property
+    def paced(self) -> bool:
+        """True when sim time is paced to wall time (``--speed`` given), False at max speed.
+
+        Wall-clock caps (e.g. on a search) are allowed only when paced: at max speed a run
+        must not depend on the machine's load.
+        """
+        clock = getattr(self._runtime, "clock", None)  # stand-in runtimes of tests have none
+        return clock is not None and clock.speed is not None
+
     def request_stop(self, success: bool, reason: str) -> None:
         """Ask the runtime to end the run after the current instant."""
         self._runtime.request_stop(success, reason, source=self.actor.name)
@@ -108,19 +119,19 @@ class ActorStats:
     first_step_time: float | None = None
     last_step_time: float | None = None
     last_error: str | None = None
-    step_ms: list[float] = field(default_factory=list)
+    step_ms: Quantiles = field(default_factory=Quantiles)  # constant memory
 
     def summary(self, period_ticks_hz: float) -> dict[str, Any]:
-        samples = np.asarray(self.step_ms) if self.step_ms else np.zeros(1)
+        samples = self.step_ms
         span = (self.last_step_time or 0.0) - (self.first_step_time or 0.0)
         rate = (self.ticks - 1) / span if span > 0 and self.ticks > 1 else 0.0
         return {
             "ticks": self.ticks,
             "rate_hz": round(rate, 3),
             "target_hz": round(period_ticks_hz, 3),
-            "step_ms_p50": round(float(np.percentile(samples, 50)), 4),
-            "step_ms_p99": round(float(np.percentile(samples, 99)), 4),
-            "step_ms_max": round(float(samples.max()), 4),
+            "step_ms_p50": round(samples.percentile(50), 4) if samples else 0.0,
+            "step_ms_p99": round(samples.percentile(99), 4) if samples else 0.0,
+            "step_ms_max": round(samples.max, 4) if samples else 0.0,
             "overruns": self.overruns,
             "restarts": self.restarts,
             "last_error": self.last_error,

@@ -20,6 +20,7 @@ import numpy as np
 
 from robocog.atomic import atomic_open
 from robocog.geometry import wrap_angle
+from robocog.running import Running
 from robocog.scenario import Scenario
 
 REPORT_VERSION = 1
@@ -36,22 +37,30 @@ CONVERGED_M = 0.05  # localization.converged_s: the belief is within this of the
 
 
 class RunMetrics:
-    """Belief and odometry errors against truth, distance, collisions, clearance, events."""
+    """Belief and odometry errors against truth, distance, collisions, clearance, events.
+
+    Every error series is a :class:`robocog.running.Running` (count, mean, std, max, last),
+    not a list: the metrics of a day-long run take the memory of a minute-long one.
+    """
 
     def __init__(self) -> None:
-        self.position_errors: list[float] = []
-        self.yaw_errors: list[float] = []
-        self.odometry_errors: list[float] = []
-        self.odometry_yaw_errors: list[float] = []
+        self.position_errors = Running()
+        self.yaw_errors = Running()
+        self.odometry_errors = Running()
+        self.odometry_yaw_errors = Running()
         self.distance_m = 0.0
         self.collisions = 0
         self.min_clearance_m = math.inf
         self.events: Counter[str] = Counter()
-        self.belief_times: list[float] = []
-        self.apriltag_errors: list[float] = []
-        self.apriltag_yaw_errors: list[float] = []
-        self.belief_vs_apriltag: list[float] = []
-        self.belief_vs_apriltag_yaw: list[float] = []
+        self.apriltag_errors = Running()
+        self.apriltag_yaw_errors = Running()
+        self.belief_vs_apriltag = Running()
+        self.belief_vs_apriltag_yaw = Running()
+        # converged_s, streamed: the time of the first sample after the last one outside
+        self._outside_seen = False  # a sample beyond CONVERGED_M since the start
+        self._after_outside: float | None = None  # stamp of the sample after the last outside
+        self._first_time: float | None = None
+        self._expect_after = False
         self.apriltag_unaligned = 0
         self._last_truth: np.ndarray | None = None
 
@@ -69,9 +78,19 @@ class RunMetrics:
             self.distance_m += float(np.hypot(*(truth[:2] - self._last_truth[:2])))
         self._last_truth = truth.copy()
         if belief is not None:
-            self.position_errors.append(float(np.hypot(*(belief[:2] - truth[:2]))))
+            error = float(np.hypot(*(belief[:2] - truth[:2])))
+            self.position_errors.append(error)
             self.yaw_errors.append(abs(float(wrap_angle(belief[2] - truth[2]))))
-            self.belief_times.append(float(time) if time is not None else float("nan"))
+            stamp = float(time) if time is not None else float("nan")
+            if self._first_time is None:
+                self._first_time = stamp
+            if self._expect_after:
+                self._after_outside = stamp
+                self._expect_after = False
+            if error > CONVERGED_M:
+                self._outside_seen = True
+                self._expect_after = True
+                self._after_outside = None
         if odometry is not None:
             self.odometry_errors.append(float(np.hypot(*(odometry[:2] - truth[:2]))))
             self.odometry_yaw_errors.append(abs(float(wrap_angle(odometry[2] - truth[2]))))
@@ -92,16 +111,14 @@ class RunMetrics:
     def count_events(self, types: Iterable[str]) -> None:
         self.events.update(types)
 
-    def converged_s(self, threshold_m: float = CONVERGED_M) -> float | None:
-        """Sim time from which the belief stayed within ``threshold_m`` of the truth to the
+    def converged_s(self) -> float | None:
+        """Sim time from which the belief stayed within ``CONVERGED_M`` of the truth to the
         end of the run; None if it is not within it at the end."""
-        errors = np.asarray(self.position_errors)
-        if errors.size == 0 or errors[-1] > threshold_m:
+        errors = self.position_errors
+        if not errors or errors.last > CONVERGED_M:
             return None
-        outside = np.flatnonzero(errors > threshold_m)
-        first = 0 if outside.size == 0 else int(outside[-1]) + 1
-        stamp = self.belief_times[first]
-        return round(stamp, 6) if math.isfinite(stamp) else None
+        stamp = self._after_outside if self._outside_seen else self._first_time
+        return round(stamp, 6) if stamp is not None and math.isfinite(stamp) else None
 
     def localization(self) -> dict[str, Any]:
         block = _error_block(self.position_errors, self.yaw_errors)
@@ -121,7 +138,7 @@ class RunMetrics:
 
     def odometry(self) -> dict[str, Any]:
         block = _error_block(self.odometry_errors, self.odometry_yaw_errors)
-        block["final_m"] = round(self.odometry_errors[-1], 6) if self.odometry_errors else None
+        block["final_m"] = round(self.odometry_errors.last, 6) if self.odometry_errors else None
         per_metre = block["final_m"] / self.distance_m if block["final_m"] and self.distance_m > 0.5 else None
         block["final_per_m"] = round(per_metre, 6) if per_metre is not None else None
         return block
@@ -139,18 +156,17 @@ def _finite_or_none(value: float) -> float | None:
     return round(value, 6) if math.isfinite(value) else None
 
 
-def _error_block(position: list[float], yaw: list[float]) -> dict[str, Any]:
+def _error_block(position: Running, yaw: Running) -> dict[str, Any]:
     if not position:
         return {"samples": 0, "mean_m": None, "std_m": None, "max_m": None, "mean_yaw_rad": None,
                 "max_yaw_rad": None}
-    p, y = np.asarray(position), np.asarray(yaw)
     return {
-        "samples": int(p.size),
-        "mean_m": round(float(p.mean()), 6),
-        "std_m": round(float(p.std()), 6),
-        "max_m": round(float(p.max()), 6),
-        "mean_yaw_rad": round(float(y.mean()), 6),
-        "max_yaw_rad": round(float(y.max()), 6),
+        "samples": position.count,
+        "mean_m": round(position.mean, 6),
+        "std_m": round(position.std, 6),
+        "max_m": round(position.max, 6),
+        "mean_yaw_rad": round(yaw.mean, 6),
+        "max_yaw_rad": round(yaw.max, 6),
     }
 
 

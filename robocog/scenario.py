@@ -245,7 +245,8 @@ class TourTask(Strict):
 class PlannerSpec(Strict):
     """The base planner (paper 2.3, 2.5): PRM roadmap G_B, RRT for islands, learning.
 
-    Distances in metres, times in sim seconds (except ``rrt_max_time_s``, a wall-clock cap).
+    Distances in metres, times in sim seconds (except ``rrt_max_time_s``, a wall-clock cap
+    applied only at a paced ``--speed``; at max speed RRT is bounded by iterations alone).
     The robot's planning clearance from a wall's centre line is ``robot.radius`` + half the
     wall thickness + ``margin_m``.
     """
@@ -262,6 +263,9 @@ class PlannerSpec(Strict):
     learn_spacing_m: Positive = 0.5
     learn_period_s: Positive = 30.0  # learn the driven poses at least this often
     goal_tolerance_m: Positive = 0.15  # the goal is reached when the belief is this close
+    consolidate_period_s: Positive = 600.0  # merge/prune the learned roadmap this often
+    merge_distance_m: Positive = 0.25  # consolidation merges nodes closer than this
+    stretch: Annotated[float, Field(ge=1.0, le=3.0)] = 1.15  # sparse-roadmap stretch factor
 
 
 class BandSpec(Strict):
