@@ -73,11 +73,16 @@ def _parser() -> argparse.ArgumentParser:
                      help="arm_experiment: N trials per level instead of the scenario's")
 
     bench = commands.add_parser("bench", help="print benchmark numbers")
-    bench.add_argument("what", choices=["runtime", "transform", "planning", "localization", "http"],
+    bench.add_argument("what",
+                       choices=["runtime", "transform", "planning", "localization", "http", "soak"],
                        help="which benchmark")
     bench.add_argument("--scenario", type=Path, default=None)
     bench.add_argument("--seconds", type=float, default=None,
                        help="sim (runtime) or wall (realtime check) seconds to run")
+    bench.add_argument("--hours", type=float, default=2.0,
+                       help="soak: simulated hours of touring (default 2)")
+    bench.add_argument("--tracemalloc", action="store_true",
+                       help="soak: print the allocation sites that grew most per row (slow)")
 
     armgrid = commands.add_parser("armgrid", help="the arm's free-space grid G_A")
     armgrid.add_argument("action", choices=["build"], help="build the grid and save it")

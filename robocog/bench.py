@@ -1,6 +1,7 @@
 """Benchmarks that print numbers: ``python -m robocog bench WHAT``.
 
-WHAT is runtime, transform, planning or localization.
+WHAT is runtime, transform, planning, localization, http or soak (``--hours H``: a tour of H
+simulated hours with the roadmap, query times, memory and speed printed per half hour).
 
 They measure on this machine and judge nothing; timing targets are checked by reading
 these numbers, never by timed unit tests (shared machines are noisy).
@@ -284,6 +285,12 @@ def main(args: argparse.Namespace) -> int:
         bench_planning(args.scenario)
     elif args.what == "http":
         return bench_http(args.seconds)
+    elif args.what == "soak":
+        from robocog.soak_bench import run_soak
+
+        path = args.scenario or bundled_scenarios_dir() / "apartment_tour.toml"
+        run_soak(path, args.hours, out=lambda line: print(line, flush=True),
+                 trace_memory=args.tracemalloc)
     elif args.what == "localization":
         bench_localization(args.scenario, args.seconds, (10, 30, 100))
     return 0
