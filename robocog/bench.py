@@ -92,9 +92,18 @@ def bench_planning(scenario_path: Path | None) -> None:
     print(f"100 random start/goal pairs; roadmap reused after {result.warmup_rrt_joins} RRT joins "
           f"in 10 warm-up queries ({result.query_used_rrt} timed queries used RRT; "
           f"{result.components_after} components after)")
+    print(f"deferred RRT refinements run between queries (untimed): {result.refinements} "
+          f"({result.refinements_inserted} inserted a shorter way), {result.refine_s * 1e3:.0f} ms")
+    for peer in result.peers:
+        print(f"{peer.name}: roadmap of {peer.roadmap_nodes} milestones built in "
+              f"{peer.build_s:.1f} s (reused by every PRM query)" if peer.roadmap_nodes
+              else f"{peer.name}: a fresh search per pair")
+    if not result.peers:
+        print("OMPL columns: the optional 'ompl' package (extra 'peers') is not importable")
     for row in result.table():
         print("  " + row)
     print(result.verdict())
+    print(f"load average: {open('/proc/loadavg').read().split()[:3]}")
 
     with tempfile.TemporaryDirectory(prefix="robocog-bench-") as folder:
         blocked = bundled_scenarios_dir() / "blocked_door.toml"
