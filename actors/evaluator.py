@@ -20,18 +20,18 @@ from actors.runtime import Actor, ActorContext
 from robocog.geometry import compose2
 from robocog.messages import Twist
 from robocog.report import RunMetrics
-from robocog.scenario import Scenario
+from robocog.scenario import Knowledge, World
 
 
 class EvaluatorActor(Actor):
     name = "evaluator"
     priority = 90
-    reads = ("truth/*",)
+    reads = ("truth/*", "belief/pose", "odom/pose", "apriltag/estimate", "cmd/base", "band/length")
     writes = ("eval/summary",)
 
-    def __init__(self, scenario: Scenario, trace: IO[str] | None = None):
-        self.rate_hz = scenario.sim.evaluator_hz
-        self.start = np.asarray(scenario.robot.start, dtype=float)
+    def __init__(self, knowledge: Knowledge, world: World, trace: IO[str] | None = None):
+        self.rate_hz = knowledge.sim.evaluator_hz
+        self.start = np.asarray(world.start, dtype=float)
         self.metrics = RunMetrics()
         self.trace = trace
         self._events: Any = None
@@ -82,6 +82,8 @@ class EvaluatorActor(Actor):
 
     def teardown(self, ctx: ActorContext) -> None:
         if self._events is not None:
+            # Events of the last instants (after this actor's last step) count too.
+            self.metrics.count_events(event.type for event in self._events.drain())
             self._events.close()
 
     def _write_trace(self, ctx: ActorContext, truth: Any, belief: Any, events: list[Any]) -> None:
