@@ -122,6 +122,8 @@ class EvaluatorActor(Actor):
 
     def teardown(self, ctx: ActorContext) -> None:
         if self._events is not None:
+            # Events of the last instants (after this actor's last step) count too.
+            self.metrics.count_events(event.type for event in self._events.drain())
             self._events.close()
 
     def _write_trace(self, ctx: ActorContext, truth: Any, belief: Any, events: list[Any]) -> None:

@@ -48,6 +48,7 @@ import numpy as np
 
 from actors.runtime import Actor, ActorContext
 from robocog.localization.cgr import CGRConfig, CGRFilter, UpdateResult, wall_faces
+from robocog.running import Quantiles
 from robocog.geometry import compose2, matrix_to_pose2, pose2_to_matrix, relative2, wrap_angle
 from robocog.localization.global_search import (
     Consistency,
@@ -114,7 +115,7 @@ class LocalizerActor(Actor):
         )
         self.belief = Gaussian2(self.initial.copy(), self.initial_cov.copy())
         self.monitor = LocalizationMonitor(self.monitor_config)
-        self.update_ms: list[float] = []
+        self.update_ms = Quantiles()  # wall ms, constant memory
         self.fused = 0
         self.refused = 0
         self.recoveries = 0
@@ -137,7 +138,7 @@ class LocalizerActor(Actor):
         self._consistency: Consistency | None = None
         self.global_searches = 0
         self.global_fixes = 0
-        self.search_ms: list[float] = []
+        self.search_ms_max = 0.0  # wall ms of the slowest whole-map search
         self.last_search_reason = ""
 
     # -- hooks ------------------------------------------------------------------------
@@ -310,7 +311,7 @@ class LocalizerActor(Actor):
             max_range_m=self.cgr_config.max_range_m,
         )
         result = self._search.search(points, np.asarray(scan.ranges), np.asarray(scan.angles))
-        self.search_ms.append(1e3 * (time.perf_counter() - started))
+        self.search_ms_max = max(self.search_ms_max, 1e3 * (time.perf_counter() - started))
         self.global_searches += 1
         self.last_search_reason = result.reason
         best = None if result.best is None else [round(float(v), 3) for v in result.best.pose]
@@ -386,7 +387,6 @@ class LocalizerActor(Actor):
 
     def report(self) -> dict[str, Any]:
         """The localizer's block of the run report (update times are wall-clock)."""
-        times = np.asarray(self.update_ms) if self.update_ms else np.zeros(1)
         status = self.status()
         return {
             "particles": self.cgr_config.particles,
@@ -400,7 +400,7 @@ class LocalizerActor(Actor):
             "converged_at_s": status["converged_at_s"],
             "global_searches": self.global_searches,
             "global_fixes": self.global_fixes,
-            "search_ms_max": round(max(self.search_ms), 3) if self.search_ms else None,
-            "update_ms_p50": round(float(np.percentile(times, 50)), 4),
-            "update_ms_p99": round(float(np.percentile(times, 99)), 4),
+            "search_ms_max": round(self.search_ms_max, 3) if self.global_searches else None,
+            "update_ms_p50": round(self.update_ms.percentile(50), 4) if self.update_ms else 0.0,
+            "update_ms_p99": round(self.update_ms.percentile(99), 4) if self.update_ms else 0.0,
         }

@@ -47,6 +47,7 @@ import numpy as np
 import structlog
 
 from blackboard import AccessError, Blackboard, Client
+from robocog.running import Quantiles
 
 log = structlog.get_logger("robocog.runtime")
 
@@ -97,6 +98,11 @@ class ClockView:
     def now(self) -> float:
         return self._clock.now
 
+    @property
+    def paced(self) -> bool:
+        """True when sim time is paced to wall time (a ``--speed`` was given)."""
+        return self._clock.speed is not None
+
 
 class ActorContext:
     """What an actor's hooks receive, and nothing else: its blackboard client (built from the
@@ -129,6 +135,15 @@ class ActorContext:
     def now(self) -> float:
         """Sim time, seconds."""
         return self._clock.now
+
+    @property
+    def paced(self) -> bool:
+        """True when sim time is paced to wall time (``--speed`` given), False at max speed.
+
+        Wall-clock caps (e.g. on a search) are allowed only when paced: at max speed a run
+        must not depend on the machine's load.
+        """
+        return bool(getattr(self._clock, "paced", False))  # stand-in clocks of tests: max
 
     def request_stop(self, success: bool, reason: str) -> None:
         """Ask the runtime to end the run after the current instant."""
@@ -171,19 +186,19 @@ class ActorStats:
     first_step_time: float | None = None
     last_step_time: float | None = None
     last_error: str | None = None
-    step_ms: list[float] = field(default_factory=list)
+    step_ms: Quantiles = field(default_factory=Quantiles)  # constant memory
 
     def summary(self, period_ticks_hz: float) -> dict[str, Any]:
-        samples = np.asarray(self.step_ms) if self.step_ms else np.zeros(1)
+        samples = self.step_ms
         span = (self.last_step_time or 0.0) - (self.first_step_time or 0.0)
         rate = (self.ticks - 1) / span if span > 0 and self.ticks > 1 else 0.0
         return {
             "ticks": self.ticks,
             "rate_hz": round(rate, 3),
             "target_hz": round(period_ticks_hz, 3),
-            "step_ms_p50": round(float(np.percentile(samples, 50)), 4),
-            "step_ms_p99": round(float(np.percentile(samples, 99)), 4),
-            "step_ms_max": round(float(samples.max()), 4),
+            "step_ms_p50": round(samples.percentile(50), 4) if samples else 0.0,
+            "step_ms_p99": round(samples.percentile(99), 4) if samples else 0.0,
+            "step_ms_max": round(samples.max, 4) if samples else 0.0,
             "overruns": self.overruns,
             "restarts": self.restarts,
             "last_error": self.last_error,

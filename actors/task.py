@@ -167,6 +167,7 @@ class TaskActor(Actor):
     reads = (
         "controller/status",
         "planner/status",
+        "planner/obstacles",
         "belief/pose",
         "arm/state",
         "attr/freespace_base/*",

@@ -115,8 +115,9 @@ def _parser() -> argparse.ArgumentParser:
     add_sweep_parser(commands, _positive_int)
 
     bench = commands.add_parser("bench", help="print benchmark numbers")
-    bench.add_argument("what", choices=["runtime", "transform", "planning", "localization", "http",
-                                "http-attacks"],
+    bench.add_argument("what",
+                       choices=["runtime", "transform", "planning", "localization", "http",
+                                "http-attacks", "soak"],
                        help="which benchmark")
     bench.add_argument("--scenario", type=Path, default=None)
     bench.add_argument("--seconds", type=positive_finite, default=None,
@@ -124,6 +125,10 @@ def _parser() -> argparse.ArgumentParser:
     bench.add_argument("--data-dir", type=Path, default=None, metavar="DIR",
                        help="use (and change) the roadmaps here; default: a temporary folder, "
                             "so a benchmark changes nothing of yours")
+    bench.add_argument("--hours", type=float, default=2.0,
+                       help="soak: simulated hours of touring (default 2)")
+    bench.add_argument("--tracemalloc", action="store_true",
+                       help="soak: print the allocation sites that grew most per row (slow)")
 
     armgrid = commands.add_parser("armgrid", help="the arm's free-space grid G_A")
     armgrid.add_argument("action", choices=["build"], help="build the grid and save it")

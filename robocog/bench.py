@@ -1,6 +1,7 @@
 """Benchmarks that print numbers: ``python -m robocog bench WHAT``.
 
-WHAT is runtime, transform, planning or localization.
+WHAT is runtime, transform, planning, localization, http or soak (``--hours H``: a tour of H
+simulated hours with the roadmap, query times, memory and speed printed per half hour).
 
 They measure on this machine and judge nothing; timing targets are checked by reading
 these numbers, never by timed unit tests (shared machines are noisy). They change nothing
@@ -100,9 +101,18 @@ def bench_planning(scenario_path: Path | None) -> None:
     print(f"100 random start/goal pairs; roadmap reused after {result.warmup_rrt_joins} RRT joins "
           f"in 10 warm-up queries ({result.query_used_rrt} timed queries used RRT; "
           f"{result.components_after} components after)")
+    print(f"deferred RRT refinements run between queries (untimed): {result.refinements} "
+          f"({result.refinements_inserted} inserted a shorter way), {result.refine_s * 1e3:.0f} ms")
+    for peer in result.peers:
+        print(f"{peer.name}: roadmap of {peer.roadmap_nodes} milestones built in "
+              f"{peer.build_s:.1f} s (reused by every PRM query)" if peer.roadmap_nodes
+              else f"{peer.name}: a fresh search per pair")
+    if not result.peers:
+        print("OMPL columns: the optional 'ompl' package (extra 'peers') is not importable")
     for row in result.table():
         print("  " + row)
     print(result.verdict())
+    print(f"load average: {open('/proc/loadavg').read().split()[:3]}")
 
     with tempfile.TemporaryDirectory(prefix="robocog-bench-") as folder:
         blocked = bundled_scenarios_dir() / "blocked_door.toml"
@@ -339,6 +349,12 @@ def _main(args: argparse.Namespace) -> int:
         return bench_http(args.seconds)
     elif args.what == "http-attacks":
         return bench_http_attacks(args.seconds)
+    elif args.what == "soak":
+        from robocog.soak_bench import run_soak
+
+        path = args.scenario or bundled_scenarios_dir() / "apartment_tour.toml"
+        run_soak(path, args.hours, out=lambda line: print(line, flush=True),
+                 trace_memory=args.tracemalloc)
     elif args.what == "localization":
         bench_localization(args.scenario, args.seconds, (10, 30, 100))
     return 0
