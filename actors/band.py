@@ -33,7 +33,7 @@ import numpy as np
 
 from actors.runtime import Actor, ActorContext
 from robocog.navigation.band import BandConfig, BandState, ElasticBand
-from robocog.localization.cgr import wall_faces
+from robocog.mapping.segment_grid import SegmentGrid
 from robocog.geometry import Array, Points2, point_segment_distance
 from robocog.scenario import Scenario
 
@@ -57,9 +57,8 @@ class BandActor(Actor):
             influence_distance=spec.influence_distance_m,
             max_deformation=spec.max_deformation_m,
         )
-        self.faces = wall_faces(scenario.map.array(), scenario.map.wall_thickness)
-        self._face_lo = np.minimum(self.faces[:, :2], self.faces[:, 2:])
-        self._face_hi = np.maximum(self.faces[:, :2], self.faces[:, 2:])
+        self.faces = scenario.map.faces()
+        self._face_index = SegmentGrid(self.faces, cell_m=1.0)
         self.band = ElasticBand(self.config)
         self.deformations = 0
         self.blocked_events = 0
@@ -140,8 +139,8 @@ class BandActor(Actor):
         points = np.vstack([nodes, robot]) if len(nodes) else robot.reshape(1, 2)
         reach = self.config.influence_distance
         lo, hi = points.min(axis=0) - reach, points.max(axis=0) + reach
-        near = np.all(self._face_hi >= lo, axis=1) & np.all(self._face_lo <= hi, axis=1)
-        return self.faces[near]
+        _, near = self._face_index.candidates(lo.reshape(1, 2), hi.reshape(1, 2))
+        return self.faces[np.unique(near)]
 
     # --- outputs --------------------------------------------------------------------------
 

@@ -37,7 +37,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from actors.runtime import Actor, ActorContext
-from robocog.localization.cgr import wall_faces
+from robocog.mapping.segment_grid import SegmentGrid
 from robocog.navigation.controller import ControllerConfig, PathController, front_distance
 from robocog.geometry import apply_transform, point_segment_distance, pose2_to_matrix
 from robocog.messages import Scan, Twist
@@ -103,6 +103,7 @@ class ControllerActor(Actor):
         self._source = ""
         self._base_T_laser: np.ndarray | None = None
         self._faces = np.zeros((0, 4))
+        self._face_index: SegmentGrid | None = None
         self._blocked_since: float | None = None
         self._backoff_until: float | None = None
         self._safety_cache: tuple[int, tuple[float, float, bool]] | None = None
@@ -113,10 +114,9 @@ class ControllerActor(Actor):
         self._events = bb.queue(["stop", "resume"])
         self._controller.reset()
         self._base_T_laser = np.asarray(bb.transform("base_link", "laser_link"))
-        if bb.has("attr/map/segments"):
-            self._faces = wall_faces(
-                np.asarray(bb.get("attr/map/segments")), float(bb.get("attr/map/wall_thickness"))
-            )
+        if bb.has("attr/map/faces"):
+            self._faces = np.asarray(bb.get("attr/map/faces"), dtype=float).reshape(-1, 4)
+            self._face_index = SegmentGrid(self._faces, cell_m=1.0)
         self._blocked_since = self._backoff_until = None
 
     def step(self, ctx: ActorContext) -> None:
@@ -276,8 +276,15 @@ class ControllerActor(Actor):
 
     def _faces_near(self, pose: NDArray[np.float64]) -> NDArray[np.float64]:
         """The wall faces within reach of the lookout (those that can explain a return)."""
-        distance = point_segment_distance(pose[:2], self._faces)[0]
-        return self._faces[distance < LOOKOUT_M + 0.2]
+        reach = LOOKOUT_M + 0.2
+        near = (
+            self._face_index.near(pose[:2], reach)
+            if self._face_index is not None
+            else np.arange(self._faces.shape[0])
+        )
+        faces = self._faces[near]
+        distance = point_segment_distance(pose[:2], faces)[0]
+        return faces[distance < reach]
 
     def _backing_off(self, now: float, scale: float, rear_clear: bool) -> bool:
         """Whether to back off now: blocked for a while, with the sides behind clear."""

@@ -36,7 +36,7 @@ from typing import Any
 import numpy as np
 
 from actors.runtime import Actor, ActorContext
-from robocog.localization.cgr import CGRConfig, CGRFilter, UpdateResult, wall_faces
+from robocog.localization.cgr import CGRConfig, CGRFilter, UpdateResult
 from robocog.geometry import matrix_to_pose2, pose2_to_matrix, relative2
 from robocog.localization.fusion import (
     CONVERGING,
@@ -109,12 +109,9 @@ class LocalizerActor(Actor):
 
     def setup(self, ctx: ActorContext) -> None:
         bb = ctx.bb
-        segments = np.asarray(bb.get("attr/map/segments"), dtype=float)
-        thickness = float(bb.get("attr/map/wall_thickness"))
+        faces = np.asarray(bb.get("attr/map/faces"), dtype=float)
         base_T_laser = matrix_to_pose2(bb.transform("base_link", "laser_link"))
-        self._filter = CGRFilter(
-            wall_faces(segments, thickness), base_T_laser, self.cgr_config, ctx.rng
-        )
+        self._filter = CGRFilter(faces, base_T_laser, self.cgr_config, ctx.rng)
         # After a restart the belief carries on from where it was, with the spread it had.
         self._filter.reset(self.belief.mean, self.belief.cov)
         self._history = OdometryHistory()

@@ -32,7 +32,8 @@ from actors.band import BandActor
 from actors.planner import PlannerActor
 from actors.runtime import ActorContext
 from blackboard import Event
-from robocog.geometry import Array, point_segment_distance
+from robocog.geometry import Array
+from robocog.mapping.segment_grid import SegmentGrid
 from robocog.navigation.roadmap_store import default_data_dir
 from robocog.scenario import NavigateTask, Scenario, TourTask
 
@@ -232,14 +233,16 @@ class TourRunner:
         edges = np.asarray(bb.get(f"attr/{FREESPACE}/edges", np.empty((0, 2))), dtype=np.int64)
         edges = edges.reshape(-1, 2)
         clearance = float(bb.get(f"attr/{FREESPACE}/clearance", 0.0))
-        segments = np.asarray(bb.get("attr/map/segments"), dtype=float).reshape(-1, 4)
+        lines = bb.get("attr/map/obstacle_lines", None)
+        if lines is None:
+            lines = bb.get("attr/map/segments")
+        segments = np.asarray(lines, dtype=float).reshape(-1, 4)
         n = len(nodes)
         adjacency = csr_matrix((np.ones(len(edges)), (edges[:, 0], edges[:, 1])), shape=(n, n))
         _, labels = connected_components(adjacency, directed=False)
         main = labels == np.bincount(labels).argmax()
-        clear = point_segment_distance(nodes, segments).min(axis=1) >= (
-            clearance + self.task.goal_clearance_m
-        )
+        need = clearance + self.task.goal_clearance_m
+        clear = SegmentGrid(segments, cell_m=max(1.0, need)).distance(nodes, need) >= need
         candidates = nodes[main & clear]
         here = self._last
         if here is not None and len(candidates):

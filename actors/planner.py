@@ -39,11 +39,18 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from numpy.typing import NDArray
 
 from actors.runtime import Actor, ActorContext
 from blackboard import Event
 from blackboard.innermodel import NodeType
-from robocog.navigation.freespace import MapCollision, node_positions
+from robocog.mapping.ros_map import OccupancyMap
+from robocog.navigation.freespace import (
+    MapCollision,
+    estimate_free_area,
+    node_positions,
+    prm_node_count,
+)
 from robocog.geometry import Array, Points2
 from robocog.navigation.planner import (
     GoalOccupied,
@@ -66,14 +73,49 @@ GOAL_OCCUPIED_S = 8.0  # an unmapped obstacle on the goal this long makes it unr
 def planning_collision(scenario: Scenario) -> MapCollision:
     """The disc robot against the map as the planner sees it.
 
-    Map segments are wall centre lines, so the robot radius grows by half the wall
-    thickness; ``planner.margin_m`` is the extra clearance paths keep.
+    Hand-written map segments are wall centre lines, so the robot radius grows by half the
+    wall thickness; a ROS map's lines are the wall faces, and only its largest free region
+    counts as free (not the inside of a shelf, nor a pocket outside the building).
+    ``planner.margin_m`` is the extra clearance paths keep.
     """
+    lines, offset = scenario.map.obstacles()
+    occupancy = scenario.map.occupancy
+    region = None
+    if occupancy is not None:
+        region = _RegionTest(occupancy)
     return MapCollision(
-        scenario.map.array(),
-        scenario.robot.radius + 0.5 * scenario.map.wall_thickness,
-        scenario.planner.margin_m,
+        lines, scenario.robot.radius + offset, scenario.planner.margin_m, free_region=region
     )
+
+
+class _RegionTest:
+    """Whether points (N, 2) world lie in the ROS map's largest free region."""
+
+    def __init__(self, occupancy: OccupancyMap) -> None:
+        self._occupancy = occupancy
+        self._region = occupancy.largest_free_region()
+
+    def __call__(self, points: Array) -> NDArray[np.bool_]:
+        cells = self._occupancy.world_to_cell(points)
+        h, w = self._region.shape
+        inside = (cells[:, 0] >= 0) & (cells[:, 0] < w) & (cells[:, 1] >= 0) & (cells[:, 1] < h)
+        out = np.zeros(cells.shape[0], dtype=bool)
+        out[inside] = self._region[cells[inside, 1], cells[inside, 0]]
+        return out
+
+
+def roadmap_size(scenario: Scenario, collision: MapCollision) -> int:
+    """PRM nodes for this map: ``planner.prm_density`` per m^2 of free space, capped at
+    ``planner.prm_nodes`` (or that count itself without a density)."""
+    spec = scenario.planner
+    if spec.prm_density is None:
+        return spec.prm_nodes
+    occupancy = scenario.map.occupancy
+    if occupancy is not None:
+        area = float(occupancy.largest_free_region().sum()) * occupancy.resolution**2
+    else:
+        area = estimate_free_area(collision)
+    return prm_node_count(area, spec.prm_density, spec.prm_nodes)
 
 
 @dataclass
@@ -108,6 +150,7 @@ class PlannerActor(Actor):
         self.spec = scenario.planner
         self.rate_hz = self.spec.rate_hz
         self.collision = planning_collision(scenario)
+        self.prm_nodes = roadmap_size(scenario, self.collision)
         self.store = RoadmapStore(self.collision, data_dir)
         self.planner: GraphPlanner | None = None
         self.roadmap_origin: str | None = None
@@ -170,7 +213,7 @@ class PlannerActor(Actor):
     def _load(self, ctx: ActorContext) -> None:
         try:
             loaded = self.store.load_or_build(
-                self.spec.prm_nodes, ctx.rng, k_neighbors=self.spec.k_neighbors
+                self.prm_nodes, ctx.rng, k_neighbors=self.spec.k_neighbors
             )
         except RoadmapRefused as error:
             self.refused = str(error)

@@ -79,6 +79,14 @@ def _parser() -> argparse.ArgumentParser:
     bench.add_argument("--seconds", type=float, default=None,
                        help="sim (runtime) or wall (realtime check) seconds to run")
 
+    maps = commands.add_parser("map", help="ROS map_server maps")
+    maps.add_argument("action", choices=["import"], help="summarise a map, write a scenario")
+    maps.add_argument("file", type=Path, help="the map's YAML file")
+    maps.add_argument("--out", type=Path, default=None, metavar="FILE.toml",
+                      help="write a runnable scenario skeleton here (never overwritten)")
+    maps.add_argument("--line-tolerance", type=float, default=None, metavar="METRES",
+                      help="line extraction tolerance (default 0.03 m)")
+
     armgrid = commands.add_parser("armgrid", help="the arm's free-space grid G_A")
     armgrid.add_argument("action", choices=["build"], help="build the grid and save it")
     armgrid.add_argument("--data-dir", type=Path, default=None, metavar="DIR",
@@ -190,6 +198,22 @@ def _armgrid(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def _map(args: argparse.Namespace) -> int:
+    from robocog.map_import import import_map
+    from robocog.mapping.ros_map import RosMapError
+
+    tolerance = args.line_tolerance
+    if tolerance is not None and not 0.005 <= tolerance <= 0.5:
+        print(f"robocog: --line-tolerance must be 0.005..0.5 m, got {tolerance:g}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    try:
+        import_map(args.file, args.out, tolerance, sys.stdout)
+    except (RosMapError, FileExistsError) as exc:
+        print(f"robocog: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    return EXIT_OK
+
+
 def _bench(args: argparse.Namespace) -> int:
     from robocog import bench
 
@@ -204,6 +228,8 @@ def main(argv: list[str] | None = None) -> int:
             return _run(args)
         if args.command == "armgrid":
             return _armgrid(args)
+        if args.command == "map":
+            return _map(args)
         return _bench(args)
     except ScenarioError as exc:
         print(f"robocog: {exc}", file=sys.stderr)

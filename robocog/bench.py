@@ -122,7 +122,6 @@ def record_drive(scenario_path: Path, seconds: float) -> dict[str, np.ndarray]:
     """
     from robocog.app import RunOptions, run_scenario
     from actors.runtime import Actor, ActorContext
-    from robocog.localization.cgr import wall_faces
     from robocog.geometry import matrix_to_pose2
 
     rows: list[tuple[float, np.ndarray, np.ndarray, np.ndarray]] = []
@@ -147,10 +146,7 @@ def record_drive(scenario_path: Path, seconds: float) -> dict[str, np.ndarray]:
             if not meta:
                 meta["angles"] = np.array(scan.angles)
                 meta["base_T_laser"] = matrix_to_pose2(bb.transform("base_link", "laser_link"))
-                meta["faces"] = wall_faces(
-                    np.asarray(bb.get("attr/map/segments")),
-                    float(bb.get("attr/map/wall_thickness")),
-                )
+                meta["faces"] = np.asarray(bb.get("attr/map/faces"), dtype=float)
             rows.append(
                 (scan.stamp, np.array(scan.ranges), np.array(bb.get("odom/pose")),
                  np.array(bb.get("truth/pose")))

@@ -77,6 +77,8 @@ def build_innermodel(bb: Blackboard, scenario: Scenario, frames: RobotFrames) ->
         np.eye(4),
         {
             "segments": frozen_array(scenario.map.array()),
+            "faces": frozen_array(scenario.map.faces()),
+            "obstacle_lines": frozen_array(scenario.map.obstacles()[0]),
             "wall_thickness": scenario.map.wall_thickness,
             "wall_height": scenario.map.wall_height,
         },

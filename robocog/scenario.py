@@ -15,9 +15,20 @@ from pathlib import Path
 from typing import Annotated, Any, Literal, get_args
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    PrivateAttr,
+    ValidationError,
+    ValidationInfo,
+    field_validator,
+    model_validator,
+)
 
 from robocog.geometry import box_segments, point_segment_distance
+from robocog.localization.cgr import wall_faces
+from robocog.mapping.ros_map import DEFAULT_LINE_TOLERANCE_M, OccupancyMap, load_ros_map
 
 Finite = Annotated[float, Field(allow_inf_nan=False)]
 Positive = Annotated[float, Field(gt=0.0, allow_inf_nan=False)]
@@ -35,11 +46,22 @@ class Strict(BaseModel):
 
 
 class MapSpec(Strict):
-    """What the robot knows: walls and furniture as 2D segments, metres, world frame."""
+    """What the robot knows: walls and furniture as 2D segments, metres, world frame.
 
-    segments: list[tuple[Finite, Finite, Finite, Finite]] = Field(min_length=1)
+    ``segments`` are wall centre lines (built ``wall_thickness`` thick); ``ros_map`` names a
+    ROS map_server YAML (relative to the scenario file, like the URDF) whose free regions'
+    boundaries, extracted at ``line_tolerance_m``, are the wall *faces* themselves. Either or
+    both may be given.
+    """
+
+    segments: list[tuple[Finite, Finite, Finite, Finite]] = []
+    ros_map: str | None = None
+    line_tolerance_m: Annotated[float, Field(ge=0.005, le=0.5, allow_inf_nan=False)] = (
+        DEFAULT_LINE_TOLERANCE_M
+    )
     wall_thickness: Positive = 0.1
     wall_height: Positive = 1.0
+    _occupancy: OccupancyMap | None = PrivateAttr(default=None)
 
     @field_validator("segments")
     @classmethod
@@ -49,8 +71,56 @@ class MapSpec(Strict):
                 raise ValueError(f"segment {index} has zero length")
         return segments
 
+    @model_validator(mode="after")
+    def _load_ros_map(self, info: ValidationInfo) -> MapSpec:
+        if not self.segments and self.ros_map is None:
+            raise ValueError("give segments, ros_map or both")
+        if self.ros_map is not None:
+            context = info.context if isinstance(info.context, dict) else {}
+            scenario_path = context.get("scenario_path", bundled_scenarios_dir() / "_")
+            path = resolve_asset(scenario_path, self.ros_map)
+            self._occupancy = _cached_ros_map(path, self.line_tolerance_m)
+        return self
+
+    @property
+    def occupancy(self) -> OccupancyMap | None:
+        """The loaded ROS map (grid, line map, fidelity), None without ``ros_map``."""
+        return self._occupancy
+
     def array(self) -> np.ndarray:
-        return np.asarray(self.segments, dtype=float)
+        """(M, 4) the hand-written wall centre lines (possibly none), metres, world."""
+        return np.asarray(self.segments, dtype=float).reshape(-1, 4)
+
+    def faces(self) -> np.ndarray:
+        """(F, 4) the laser-visible surfaces: the centre lines' wall faces and the ROS map's
+        extracted boundaries, metres, world. What CGR, the band and the controller use."""
+        parts = [wall_faces(self.array(), self.wall_thickness)] if self.segments else []
+        if self._occupancy is not None:
+            parts.append(self._occupancy.segments)
+        return np.vstack(parts)
+
+    def obstacles(self) -> tuple[np.ndarray, float]:
+        """The lines a disc robot plans against and how far their surface is from them:
+        the centre lines and half a wall, or, with a ROS map, all faces and 0."""
+        if self._occupancy is None:
+            return self.array(), 0.5 * self.wall_thickness
+        return self.faces(), 0.0
+
+
+_ROS_MAPS: dict[tuple[str, int, float], OccupancyMap] = {}
+
+
+def _cached_ros_map(path: Path, tolerance: float) -> OccupancyMap:
+    """Load a ROS map once per file version and tolerance (the big ones take a second)."""
+    try:
+        stamp = path.stat().st_mtime_ns
+    except OSError:
+        stamp = -1
+    key = (str(path.resolve()), stamp, tolerance)
+    if key not in _ROS_MAPS:
+        _ROS_MAPS.clear() if len(_ROS_MAPS) > 8 else None
+        _ROS_MAPS[key] = load_ros_map(path, tolerance)
+    return _ROS_MAPS[key]
 
 
 class BoxSpec(Strict):
@@ -251,7 +321,8 @@ class PlannerSpec(Strict):
     """
 
     rate_hz: Positive = 20.0
-    prm_nodes: Annotated[int, Field(ge=1, le=50000)] = 800
+    prm_nodes: Annotated[int, Field(ge=1, le=50000)] = 800  # the count, or the cap with a density
+    prm_density: Positive | None = None  # nodes per m^2 of free space (robot centre free)
     k_neighbors: Annotated[int, Field(ge=1, le=100)] = 10
     margin_m: NonNegative = 0.05
     rrt_max_iterations: Annotated[int, Field(ge=1)] = 5000
@@ -472,15 +543,22 @@ class Scenario(Strict):
     @model_validator(mode="after")
     def _robot_starts_in_free_space(self) -> Scenario:
         start = np.asarray(self.robot.start[:2], dtype=float)
-        obstacles = [self.map.array()] + [
+        lines, offset = self.map.obstacles()
+        obstacles = [lines] + [
             box_segments(np.asarray(b.center), np.asarray(b.size), b.yaw) for b in self.world.boxes
         ]
         clearance = float(point_segment_distance(start, np.vstack(obstacles)).min())
-        limit = self.robot.radius + 0.5 * self.map.wall_thickness
+        limit = self.robot.radius + offset
         if clearance < limit:
+            what = "robot radius + half a wall" if offset > 0 else "robot radius"
             raise ValueError(
                 f"robot.start {tuple(self.robot.start[:2])} is {clearance:.3f} m from an "
-                f"obstacle; expected at least {limit:.3f} m (robot radius + half a wall)"
+                f"obstacle; expected at least {limit:.3f} m ({what})"
+            )
+        occupancy = self.map.occupancy
+        if occupancy is not None and not occupancy.is_free(start.reshape(1, 2))[0]:
+            raise ValueError(
+                f"robot.start {tuple(self.robot.start[:2])} is not in a free cell of map.ros_map"
             )
         return self
 
@@ -520,10 +598,17 @@ def _describe(error: dict[str, Any]) -> str:
     )
 
 
-def parse_scenario(data: dict[str, Any], source: str = "<scenario>") -> Scenario:
-    """Validate a scenario mapping; raise ScenarioError naming ``source`` and the key."""
+def parse_scenario(
+    data: dict[str, Any], source: str = "<scenario>", path: str | Path | None = None
+) -> Scenario:
+    """Validate a scenario mapping; raise ScenarioError naming ``source`` and the key.
+
+    ``path``: the scenario file, against which ``map.ros_map`` is resolved (default: the
+    bundled scenarios folder).
+    """
+    context = {"scenario_path": Path(path)} if path is not None else None
     try:
-        return Scenario.model_validate(data)
+        return Scenario.model_validate(data, context=context)
     except ValidationError as exc:
         errors = exc.errors()
         first = _describe(errors[0])
@@ -542,7 +627,7 @@ def load_scenario(path: str | Path) -> Scenario:
         raise ScenarioError(f"{path}: not valid TOML: {exc}") from None
     except UnicodeDecodeError:
         raise ScenarioError(f"{path}: not a UTF-8 text file") from None
-    return parse_scenario(data, str(path))
+    return parse_scenario(data, str(path), path)
 
 
 def resolve_asset(scenario_path: str | Path, relative: str) -> Path:

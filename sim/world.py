@@ -342,7 +342,7 @@ class SimWorld:
 
     def _build_floor(self) -> None:
         collision = self._call(pb.createCollisionShape, pb.GEOM_PLANE)
-        segments = self.scenario.map.array()
+        segments = self.scenario.map.faces()
         low, high = (
             segments.reshape(-1, 2).min(axis=0) - 2.0,
             segments.reshape(-1, 2).max(axis=0) + 2.0,
@@ -358,13 +358,22 @@ class SimWorld:
         self._floor = self._add_static(FLOOR, collision, visual, (0.0, 0.0, 0.0), obstacle=False)
 
     def _build_walls(self) -> None:
-        """Each map segment becomes a wall: wall_thickness x length x wall_height, centred on it."""
+        """Each map segment becomes a wall: wall_thickness x length x wall_height, centred on it.
+
+        A ROS map's not-free cells (occupied and unknown) become walls too, merged into few
+        boxes (``ros_wall_<i>``), so the laser sees the grid at its resolution.
+        """
         spec = self.scenario.map
         for index, (x1, y1, x2, y2) in enumerate(spec.array()):
             length = math.hypot(x2 - x1, y2 - y1)
             center = np.array([0.5 * (x1 + x2), 0.5 * (y1 + y2), 0.5 * spec.wall_height])
             half = np.array([0.5 * length, 0.5 * spec.wall_thickness, 0.5 * spec.wall_height])
             self._box(f"wall_{index}", center, half, math.atan2(y2 - y1, x2 - x1), WALL_COLOUR)
+        if spec.occupancy is not None:
+            for index, (cx, cy, sx, sy, yaw) in enumerate(spec.occupancy.wall_boxes()):
+                center = np.array([cx, cy, 0.5 * spec.wall_height])
+                half = np.array([0.5 * sx, 0.5 * sy, 0.5 * spec.wall_height])
+                self._box(f"ros_wall_{index}", center, half, float(yaw), WALL_COLOUR)
 
     def _build_boxes(self) -> None:
         for index, box in enumerate(self.scenario.world.boxes):
@@ -963,7 +972,13 @@ class SimWorld:
         negative when the base penetrates something.
         """
         nearest = CLEARANCE_RANGE
-        for body in self._obstacles:
+        low, high = self._call(pb.getAABB, self.robot, -1)
+        reach = np.array([CLEARANCE_RANGE, CLEARANCE_RANGE, 0.0])
+        overlapping = self._call(
+            pb.getOverlappingObjects, list(np.asarray(low) - reach), list(np.asarray(high) + reach)
+        )
+        near = {body for body, _ in overlapping or ()}
+        for body in (b for b in self._obstacles if b in near):
             for point in self._call(
                 pb.getClosestPoints, self.robot, body, CLEARANCE_RANGE, linkIndexA=-1
             ):

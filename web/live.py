@@ -279,10 +279,14 @@ class LiveView:
         the planner's: robot radius + half a wall + the scenario's ``planner.margin_m``."""
 
         def build() -> MapContext:
+            spec = self.handle.scenario.map
+            margin = float(getattr(getattr(self.handle.scenario, "planner", None), "margin_m", 0.0))
+            if spec.occupancy is not None:  # a ROS map: its lines are the wall faces
+                return MapContext(spec.faces(), self.radius_m + margin)
             segments = self.bb.get(MAP_SEGMENTS, None)
             if segments is None:
-                segments = self.handle.scenario.map.array()
-            wall = float(self.bb.get(MAP_WALL, self.handle.scenario.map.wall_thickness))
+                segments = spec.array()
+            wall = float(self.bb.get(MAP_WALL, spec.wall_thickness))
             # the planner's own rule: radius + half a wall (segments are centre lines) + margin
             margin = float(getattr(getattr(self.handle.scenario, "planner", None), "margin_m", 0.0))
             return MapContext(np.asarray(segments, dtype=float).reshape(-1, 4),
@@ -296,7 +300,9 @@ class LiveView:
         return {
             "segments": rounded(context.segments, 4),
             "bounds": list(context.bounds),
-            "wall_thickness_m": round(float(self.bb.get(MAP_WALL, 0.1)), 4),
+            "wall_thickness_m": 0.0 if self.handle.scenario.map.occupancy is not None else round(
+                float(self.bb.get(MAP_WALL, 0.1)), 4
+            ),
             "goal_clearance_m": round(context.clearance_m, 4),
         }
 

@@ -11,6 +11,9 @@ makes it cheap, and why this module is shaped the way it is:
   update -- by ray casting the whole map from the weighted mean pose and from the particles
   farthest from it -- and every particle then ray casts against that short list only. This
   keeps the (particles x rays x segments) block small (see :mod:`robocog.localization.raycast`).
+  On a building's map (thousands of lines) that one cast walks a uniform grid of the
+  segments (:class:`robocog.mapping.segment_grid.SegmentGrid`), so it costs what the cells
+  the rays cross hold, not the whole map.
 * **Corrective gradient refinement.** Before weighting, every particle takes a few damped
   Gauss-Newton steps on the robust sum of squared point-to-line residuals, with the
   analytic Jacobian. The proposal then sits near the likelihood peak, so a few tens of
@@ -40,6 +43,11 @@ from numpy.typing import NDArray
 
 from robocog.geometry import Array, Pose2, Segments, box_segments, wrap_angle
 from robocog.localization.raycast import IntArray, raycast, raycast_with_index
+from robocog.mapping.segment_grid import SegmentGrid
+
+INDEX_MIN_SEGMENTS = 400
+"""Maps with more segments than this find the visible lines through a :class:`SegmentGrid`
+(cost: the cells the rays cross); smaller ones are cheaper cast against whole."""
 
 __all__ = [
     "CGRConfig",
@@ -185,6 +193,11 @@ class CGRFilter:
         unit = direction[length > 1e-9] / length[length > 1e-9, None]
         self._normals = np.column_stack([-unit[:, 1], unit[:, 0]])
         self._offsets = np.sum(self._normals * self._segments[:, 0:2], axis=1)
+        self._index = (
+            SegmentGrid(self._segments, cell_m=1.0)
+            if self._segments.shape[0] > INDEX_MIN_SEGMENTS
+            else None
+        )
         self._base_T_laser = np.asarray(base_T_laser, dtype=float).reshape(3)
         self.config = config
         self._rng = rng
@@ -339,9 +352,13 @@ class CGRFilter:
             farthest = farthest[spread[farthest] > self.config.visibility_spread]
             poses = np.vstack([poses, particles[farthest]])
         origins, angles = self._laser_rays(poses, points_base)
-        _, index = raycast_with_index(
-            origins, angles, self._segments, max_range=self.config.max_range_m + 1.0
-        )
+        reach = self.config.max_range_m + 1.0
+        if self._index is not None:
+            _, index = self._index.raycast(
+                np.repeat(origins, angles.shape[1], axis=0), angles.ravel(), max_range=reach
+            )
+        else:
+            _, index = raycast_with_index(origins, angles, self._segments, max_range=reach)
         visible = np.unique(index)
         return visible[visible >= 0]
 

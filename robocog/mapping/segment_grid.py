@@ -175,6 +175,41 @@ class SegmentGrid:
             near = far
         return ranges, index
 
+    def _ray_cells(
+        self, origins: Points2, direction: Points2, near: float, far: float
+    ) -> tuple[IntArray, IntArray]:
+        """(ray, flat cell) pairs: the cells each ray's stretch [near, far] passes through.
+
+        Exact traversal (the cells between consecutive crossings of grid lines), vectorised
+        over rays with a fixed number of crossings per axis; cells off the grid are dropped.
+        """
+        n = origins.shape[0]
+        u = (origins - self.origin) / self.cell_m  # grid units
+        t_near, t_far = near / self.cell_m, far / self.cell_m
+        crossings = int(np.ceil(t_far - t_near)) + 1
+        steps = np.arange(crossings)
+        ts = [np.full((n, 1), t_near), np.full((n, 1), t_far)]
+        for axis in (0, 1):
+            d = direction[:, axis]
+            start = u[:, axis] + t_near * d
+            with np.errstate(divide="ignore", invalid="ignore"):
+                line = np.where(
+                    d[:, None] > 0,
+                    np.floor(start)[:, None] + 1 + steps,
+                    np.ceil(start)[:, None] - 1 - steps,
+                )
+                t = (line - u[:, axis : axis + 1]) / d[:, None]
+            t[~((t > t_near) & (t < t_far))] = t_far
+            ts.append(t)
+        t = np.sort(np.concatenate(ts, axis=1), axis=1)
+        mid = 0.5 * (t[:, :-1] + t[:, 1:])
+        keep = t[:, 1:] - t[:, :-1] > 1e-9
+        cx = np.floor(u[:, 0:1] + mid * direction[:, 0:1]).astype(np.intp)
+        cy = np.floor(u[:, 1:2] + mid * direction[:, 1:2]).astype(np.intp)
+        keep &= (cx >= 0) & (cx < self.shape[0]) & (cy >= 0) & (cy < self.shape[1])
+        ray = np.broadcast_to(np.arange(n)[:, None], keep.shape)[keep]
+        return ray, cx[keep] * self.shape[1] + cy[keep]
+
     def _cast_band(
         self, origins: Points2, direction: Points2, near: float, far: float, min_range: float
     ) -> tuple[Array, IntArray]:
@@ -182,17 +217,10 @@ class SegmentGrid:
         n = origins.shape[0]
         best = np.full(n, np.inf)
         best_id = np.full(n, -1, dtype=np.intp)
-        pieces = max(1, int(np.ceil((far - near) / self.cell_m)))
-        t = near + (far - near) * np.arange(pieces + 1) / pieces
-        ends = origins[:, None, :] + direction[:, None, :] * t[None, :, None]  # (n, pieces+1, 2)
-        lo = np.minimum(ends[:, :-1], ends[:, 1:]).reshape(-1, 2)
-        hi = np.maximum(ends[:, :-1], ends[:, 1:]).reshape(-1, 2)
-        query, seg = self.candidates(lo, hi)
-        if query.shape[0] == 0:
+        owner, cells = self._ray_cells(origins, direction, near, far)
+        ray, seg = self._gather(owner, cells)
+        if ray.shape[0] == 0:
             return best, best_id
-        ray = query // pieces
-        key = np.unique(ray * self.segments.shape[0] + seg)
-        ray, seg = key // self.segments.shape[0], key % self.segments.shape[0]
         s = self.segments[seg]
         ox, oy = origins[ray, 0], origins[ray, 1]
         dx, dy = direction[ray, 0], direction[ray, 1]
@@ -206,9 +234,7 @@ class SegmentGrid:
         if not np.any(ok):
             return best, best_id
         ray, seg, dist = ray[ok], seg[ok], dist[ok]
-        order = np.lexsort((dist, ray))
-        ray, seg, dist = ray[order], seg[order], dist[order]
-        first = np.concatenate([[True], ray[1:] != ray[:-1]])
-        best[ray[first]] = dist[first]
-        best_id[ray[first]] = seg[first]
+        np.minimum.at(best, ray, dist)
+        winner = dist == best[ray]
+        best_id[ray[winner]] = seg[winner]
         return best, best_id

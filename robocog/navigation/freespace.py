@@ -7,7 +7,9 @@ that is not a search:
 
 - :class:`MapCollision` answers "is this point / this straight motion free?" for a disc robot
   against the map's 2D segments, vectorised over N queries, because every caller (PRM build,
-  RRT, planner, shortcut) asks in batches.
+  RRT, planner, shortcut) asks in batches. The segments sit in a uniform grid
+  (:class:`robocog.mapping.segment_grid.SegmentGrid`), so a query measures only the segments
+  near it and a building's map costs what a room's does.
 - :func:`build_prm` samples the roadmap; nodes carry ``x, y`` (metres, world), edges ``length``.
 - :func:`save_graph` / :func:`load_graph` persist it as GraphML. The write is atomic (temp file
   in the same directory, fsync, rename, fsync of the directory) so a killed writer never leaves a
@@ -22,10 +24,11 @@ from __future__ import annotations
 
 import hashlib
 import itertools
+import math
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import NamedTuple
+from typing import Callable, NamedTuple
 from xml.etree import ElementTree
 
 import networkx as nx
@@ -37,6 +40,7 @@ from scipy.spatial import cKDTree
 
 from robocog.atomic import atomic_open
 from robocog.geometry import Array, Points2, Segments, point_segment_distance
+from robocog.mapping.segment_grid import SegmentGrid
 
 Bools = NDArray[np.bool_]
 
@@ -90,13 +94,18 @@ class MapCollision:
     points is free when the swept segment keeps that distance (segment-to-segment distance).
 
     segments: (M, 4) x1, y1, x2, y2 metres, world. robot_radius, margin: metres.
+    free_region: optionally, which points (N, 2) lie in the map's free space at all (an
+    occupancy grid's free cells): a point outside it is never free, however far from a
+    segment (the inside of a shelf whose outline is in the map).
     """
 
     segments: Segments
     robot_radius: float
     margin: float = 0.05
+    free_region: Callable[[Points2], Bools] | None = None
     bounds: Array = field(init=False)
     """(4,) xmin, ymin, xmax, ymax metres: the bounding box of the segments."""
+    grid: SegmentGrid = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
         segs = np.atleast_2d(np.asarray(self.segments, dtype=float)).reshape(-1, 4)
@@ -112,6 +121,8 @@ class MapCollision:
         bounds = np.array([xs.min(), ys.min(), xs.max(), ys.max()])
         bounds.setflags(write=False)
         object.__setattr__(self, "bounds", bounds)
+        cell = max(1.0, 2.0 * (self.robot_radius + self.margin))
+        object.__setattr__(self, "grid", SegmentGrid(segs, cell_m=cell))
 
     @property
     def clearance(self) -> float:
@@ -132,11 +143,18 @@ class MapCollision:
     def distance(self, points: Points2) -> Array:
         """(N,) distance, metres, from each point (N, 2) world to the nearest map segment."""
         p = _as_points(points)
+        out = self._near_distance(p, max(self.clearance, self.grid.cell_m))
+        far = np.flatnonzero(~np.isfinite(out))
+        for lo in range(0, len(far), _CHUNK):  # nothing within a cell: measure them all
+            rows = far[lo : lo + _CHUNK]
+            out[rows] = point_segment_distance(p[rows], self.segments).min(axis=1)
+        return out
+
+    def _near_distance(self, p: Points2, reach: float) -> Array:
+        """(N,) distance to the nearest segment, exact up to ``reach``, inf beyond."""
         out = np.empty(len(p))
         for lo in range(0, len(p), _CHUNK):
-            out[lo : lo + _CHUNK] = point_segment_distance(p[lo : lo + _CHUNK], self.segments).min(
-                axis=1
-            )
+            out[lo : lo + _CHUNK] = self.grid.distance(p[lo : lo + _CHUNK], reach)
         return out
 
     def points_free(self, points: Points2, clearance: float | None = None) -> Bools:
@@ -148,8 +166,10 @@ class MapCollision:
         p = _as_points(points)
         need = self.clearance if clearance is None else clearance
         free = self.inside(p)
+        if self.free_region is not None and np.any(free):
+            free[free] = self.free_region(p[free])
         if np.any(free):
-            free[free] = self.distance(p[free]) >= need
+            free[free] = self._near_distance(p[free], need) >= need
         return free
 
     def edges_free(self, a: Points2, b: Points2, clearance: float | None = None) -> Bools:
@@ -179,15 +199,7 @@ class MapCollision:
         reach = self.clearance
         lo = np.minimum(a, b) - reach
         hi = np.maximum(a, b) + reach
-        seg_lo = np.minimum(segs[:, 0:2], segs[:, 2:4])
-        seg_hi = np.maximum(segs[:, 0:2], segs[:, 2:4])
-        near = (
-            (lo[:, None, 0] <= seg_hi[None, :, 0])
-            & (hi[:, None, 0] >= seg_lo[None, :, 0])
-            & (lo[:, None, 1] <= seg_hi[None, :, 1])
-            & (hi[:, None, 1] >= seg_lo[None, :, 1])
-        )
-        edge_row, seg_row = np.nonzero(near)
+        edge_row, seg_row = self.grid.candidates(lo, hi)
         out = np.full(len(a), np.inf)
         if len(edge_row) == 0:
             return out
@@ -263,6 +275,24 @@ def node_positions(graph: nx.Graph) -> tuple[list[int], Points2]:
 def count_components(graph: nx.Graph) -> int:
     """Number of connected components (islands) of the roadmap; 0 for an empty graph."""
     return nx.number_connected_components(graph) if graph.number_of_nodes() else 0
+
+
+def prm_node_count(free_area_m2: float, density_per_m2: float | None, cap: int) -> int:
+    """How many roadmap nodes a free space of ``free_area_m2`` gets: ``density_per_m2`` per
+    square metre (at least 10), at most ``cap``; without a density, ``cap`` itself."""
+    if density_per_m2 is None:
+        return int(cap)
+    return int(min(cap, max(10, math.ceil(density_per_m2 * free_area_m2))))
+
+
+def estimate_free_area(collision: MapCollision, samples: int = 20000, seed: int = 0) -> float:
+    """Square metres of the bounding box where the robot's centre is free (Monte Carlo,
+    ``samples`` points from a fixed seed, so the same map always gives the same number)."""
+    b = collision.bounds
+    rng = np.random.default_rng(seed)
+    points = rng.uniform(b[:2], b[2:], size=(samples, 2))
+    box = float((b[2] - b[0]) * (b[3] - b[1]))
+    return box * float(collision.points_free(points).mean())
 
 
 def build_prm(

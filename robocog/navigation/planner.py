@@ -464,9 +464,10 @@ class GraphPlanner:
             np.vstack([collision.segments, np.hstack([places, places])]),
             collision.robot_radius,
             collision.margin,
+            collision.free_region,
         )
         # The robot may stand closer to the obstacle than the planning radius; let it leave.
-        room = float(point_segment_distance(start, obstacles.segments).min())
+        room = float(obstacles.distance(start)[0])
         first = min(collision.robot_radius, 0.95 * room)
         if first < 0.5 * collision.robot_radius:
             self._failed_detour = signature
