@@ -69,6 +69,9 @@ TAG_QUAD = (
 # cast with mask WORLD_GROUP, can never hit the robot itself.
 WORLD_GROUP = 0b01
 ROBOT_GROUP = 0b10
+# A ROS map's wall compounds: hit by the robot and by rays (whose own group is bullet's
+# default, 1), never paired with each other -- bullet would test abutting walls every step.
+WALL_GROUP = 0b100
 
 # Contact hysteresis on the signed distance of bullet's contact points (metres): a body
 # starts touching at CONTACT_ON and stops only beyond CONTACT_OFF, so a base resting
@@ -76,6 +79,8 @@ ROBOT_GROUP = 0b10
 CONTACT_ON = 0.0
 CONTACT_OFF = 0.005
 
+ROS_WALL_TILE_M = 2.0  # boxes are grouped into compounds tile by tile of this size
+ROS_WALL_CHUNK = 16  # wall boxes per compound body (bigger compounds lose ray hits in pybullet)
 TAG_STANDOFF = 0.001  # m, wall tags are drawn this far in front of their position (no z-fight)
 PERSON_MARGIN = 0.05  # m, the gap a polite person keeps to the robot's footprint
 CLEARANCE_RANGE = 1.0  # m, min_clearance looks this far and reports it if nothing is closer
@@ -134,6 +139,24 @@ class _ContactTracker:
     touching: set[int] = field(default_factory=set)
     pending: list[str] = field(default_factory=list)
     count: int = 0
+
+
+def _boxes_obj(boxes: Array, height: float) -> str:
+    """Wavefront OBJ text of boxes (B, 5: centre x, y, size x, y, yaw), floor to ``height``."""
+    corners = np.array([[-1, -1], [1, -1], [1, 1], [-1, 1]], dtype=float) * 0.5
+    lines: list[str] = []
+    faces = [(1, 3, 2), (1, 4, 3), (5, 6, 7), (5, 7, 8), (1, 2, 6), (1, 6, 5),
+             (2, 3, 7), (2, 7, 6), (3, 4, 8), (3, 8, 7), (4, 1, 5), (4, 5, 8)]
+    for index, (cx, cy, sx, sy, yaw) in enumerate(boxes):
+        c, s = math.cos(yaw), math.sin(yaw)
+        local = corners * np.array([sx, sy])
+        xy = np.column_stack([cx + c * local[:, 0] - s * local[:, 1],
+                              cy + s * local[:, 0] + c * local[:, 1]])
+        for z in (0.0, height):
+            lines.extend(f"v {x:.4f} {y:.4f} {z:.4f}" for x, y in xy)
+        base = 8 * index
+        lines.extend(f"f {a + base} {b + base} {c_ + base}" for a, b, c_ in faces)
+    return "\n".join(lines) + "\n"
 
 
 def _quaternion_yaw(yaw: float) -> tuple[float, float, float, float]:
@@ -370,10 +393,42 @@ class SimWorld:
             half = np.array([0.5 * length, 0.5 * spec.wall_thickness, 0.5 * spec.wall_height])
             self._box(f"wall_{index}", center, half, math.atan2(y2 - y1, x2 - x1), WALL_COLOUR)
         if spec.occupancy is not None:
-            for index, (cx, cy, sx, sy, yaw) in enumerate(spec.occupancy.wall_boxes()):
-                center = np.array([cx, cy, 0.5 * spec.wall_height])
-                half = np.array([0.5 * sx, 0.5 * sy, 0.5 * spec.wall_height])
-                self._box(f"ros_wall_{index}", center, half, float(yaw), WALL_COLOUR)
+            self._build_ros_walls(spec.occupancy.wall_boxes(), spec.wall_height)
+
+    def _build_ros_walls(self, boxes: Array, height: float) -> None:
+        """The ROS map's wall boxes (B, 5: centre x, y, size x, y, yaw) as a few compound
+        bodies (``ros_walls_<k>``) of up to ROS_WALL_CHUNK boxes each: a thousand separate
+        static bodies make bullet walk a thousand-odd abutting pairs every step, a compound
+        keeps its children in its own tree."""
+        tile = np.floor(boxes[:, 0:2] / ROS_WALL_TILE_M).astype(int)
+        boxes = boxes[np.lexsort((tile[:, 1], tile[:, 0]))]  # neighbours share a compound
+        for index in range(0, boxes.shape[0], ROS_WALL_CHUNK):
+            chunk = boxes[index : index + ROS_WALL_CHUNK]
+            halves = [[0.5 * sx, 0.5 * sy, 0.5 * height] for _, _, sx, sy, _ in chunk]
+            positions = [[cx, cy, 0.5 * height] for cx, cy, _, _, _ in chunk]
+            orientations = [list(_quaternion_yaw(float(yaw))) for *_, yaw in chunk]
+            collision = self._call(
+                pb.createCollisionShapeArray,
+                [pb.GEOM_BOX] * len(chunk),
+                halfExtents=halves,
+                collisionFramePositions=positions,
+                collisionFrameOrientations=orientations,
+            )
+            body = self._add_static(
+                f"ros_walls_{index // ROS_WALL_CHUNK}", collision, -1, (0.0, 0.0, 0.0)
+            )
+            self._call(
+                pb.setCollisionFilterGroupMask, body, -1, WALL_GROUP, WORLD_GROUP | ROBOT_GROUP
+            )
+        # What the camera sees: every box in one triangle mesh on one visual-only body
+        # (pybullet's visual shape arrays take only a few shapes, and each extra body, even
+        # without collision, costs every physics step).
+        mesh = self.asset_dir / "ros_walls.obj"
+        mesh.write_text(_boxes_obj(boxes, height), encoding="utf-8")
+        visual = self._call(
+            pb.createVisualShape, pb.GEOM_MESH, fileName=str(mesh), rgbaColor=list(WALL_COLOUR)
+        )
+        self._add_static("ros_walls_visual", -1, visual, (0.0, 0.0, 0.0), obstacle=False)
 
     def _build_boxes(self) -> None:
         for index, box in enumerate(self.scenario.world.boxes):
@@ -467,7 +522,9 @@ class SimWorld:
             if link not in self._link_index:
                 raise ValueError(f"{urdf}: the simulator needs a link named {link!r}")
         for link in self._link_index.values():
-            self._call(pb.setCollisionFilterGroupMask, self.robot, link, ROBOT_GROUP, WORLD_GROUP)
+            self._call(
+                pb.setCollisionFilterGroupMask, self.robot, link, ROBOT_GROUP, WORLD_GROUP | WALL_GROUP
+            )
         self._call(
             pb.changeDynamics,
             self.robot,
@@ -784,7 +841,7 @@ class SimWorld:
         starts = np.repeat(origin[None, :], len(ends), axis=0)
         # numpy arrays go in faster than lists; numThreads=0 lets bullet use every core
         hits = self._call(
-            pb.rayTestBatch, starts, ends, numThreads=0, collisionFilterMask=WORLD_GROUP
+            pb.rayTestBatch, starts, ends, numThreads=0, collisionFilterMask=WORLD_GROUP | WALL_GROUP
         )
         fractions = np.array([hit[2] if hit[0] >= 0 else np.inf for hit in hits])
         ranges = fractions * laser.max_range_m
