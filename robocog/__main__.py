@@ -73,7 +73,8 @@ def _parser() -> argparse.ArgumentParser:
                      help="arm_experiment: N trials per level instead of the scenario's")
 
     bench = commands.add_parser("bench", help="print benchmark numbers")
-    bench.add_argument("what", choices=["runtime", "transform", "planning", "localization", "http"],
+    bench.add_argument("what", choices=["runtime", "transform", "planning", "localization", "http",
+                                          "scale"],
                        help="which benchmark")
     bench.add_argument("--scenario", type=Path, default=None)
     bench.add_argument("--seconds", type=float, default=None,

@@ -1,6 +1,6 @@
 """Benchmarks that print numbers: ``python -m robocog bench WHAT``.
 
-WHAT is runtime, transform, planning or localization.
+WHAT is runtime, transform, planning, localization, http or scale.
 
 They measure on this machine and judge nothing; timing targets are checked by reading
 these numbers, never by timed unit tests (shared machines are noisy).
@@ -13,6 +13,7 @@ import asyncio
 import time
 import timeit
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -112,13 +113,16 @@ LOCALIZATION_START_STD = np.array([0.3, 0.3, 0.15])  # the spread the filters ar
 LOCALIZATION_SETTLE_S = 2.0  # "tracking" errors are counted after this
 
 
-def record_drive(scenario_path: Path, seconds: float) -> dict[str, np.ndarray]:
+def record_drive(
+    scenario_path: Path, seconds: float, with_report: bool = False
+) -> Any:
     """Run the scenario headless for ``seconds`` of sim time (the whole agent drives its
     route) and record, at every laser scan, the ranges, the odometry and the true pose.
 
     Returns arrays: ``ranges`` (T, K) m, ``angles`` (K,) rad, ``odometry`` (T, 3) and
     ``truth`` (T, 3) (x, y, yaw), ``base_T_laser`` (3,), ``faces`` (M, 4) the map's wall
     faces, ``stamps`` (T,) s. The recorder reads ground truth: a benchmark may, an actor may not.
+    With ``with_report``, returns ``(arrays, report)``: the run's report too.
     """
     from robocog.app import RunOptions, run_scenario
     from actors.runtime import READ_TRUTH, Actor, ActorContext
@@ -160,14 +164,15 @@ def record_drive(scenario_path: Path, seconds: float) -> dict[str, np.ndarray]:
         extra_actors=[Recorder(driver_hz)],
         grants={Recorder.name: {READ_TRUTH}},  # it records the truth for the replay
     )
-    asyncio.run(run_scenario(scenario_path, options))
-    return {
+    output = asyncio.run(run_scenario(scenario_path, options))
+    drive = {
         **meta,
         "stamps": np.array([row[0] for row in rows]),
         "ranges": np.vstack([row[1] for row in rows]),
         "odometry": np.vstack([row[2] for row in rows]),
         "truth": np.vstack([row[3] for row in rows]),
     }
+    return (drive, output.report) if with_report else drive
 
 
 def replay_localization(
@@ -284,6 +289,10 @@ def main(args: argparse.Namespace) -> int:
         bench_planning(args.scenario)
     elif args.what == "http":
         return bench_http(args.seconds)
+    elif args.what == "scale":
+        from robocog.scale_bench import bench_scale
+
+        bench_scale(args.seconds)
     elif args.what == "localization":
         bench_localization(args.scenario, args.seconds, (10, 30, 100))
     return 0

@@ -156,7 +156,15 @@ class OccupancyMap:
         return np.column_stack([centre, size * self.resolution, yaw])
 
     def largest_free_region(self) -> NDArray[np.bool_]:
-        """(H, W) the biggest 8-connected free region."""
+        """(H, W) the biggest 8-connected free region (computed once, read-only)."""
+        if "_largest" in self.__dict__:
+            return self.__dict__["_largest"]
+        region = self._largest_free_region()
+        region.setflags(write=False)
+        self.__dict__["_largest"] = region
+        return region
+
+    def _largest_free_region(self) -> NDArray[np.bool_]:
         count, labels, stats, _ = cv2.connectedComponentsWithStats(
             self.free.astype(np.uint8), connectivity=8
         )

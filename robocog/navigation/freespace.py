@@ -50,6 +50,7 @@ FORMAT_VERSION = 1
 GRAPH_KIND = "robocog.base_roadmap"
 
 _CHUNK = 2048  # queries per vectorised block: bounds the (chunk, M, 2) temporaries
+_BOUND_STEP_M = 0.25  # edges are sampled this densely against MapCollision.distance_bound
 
 
 class RoadmapError(Exception):
@@ -97,12 +98,17 @@ class MapCollision:
     free_region: optionally, which points (N, 2) lie in the map's free space at all (an
     occupancy grid's free cells): a point outside it is never free, however far from a
     segment (the inside of a shelf whose outline is in the map).
+    distance_bound: optionally, an upper bound (N,) metres on each point's distance to the
+    nearest segment, cheap to evaluate (an occupancy grid's distance transform). Edges whose
+    samples come closer than the clearance by this bound are refused without the exact test;
+    the exact test decides the others, so the answers do not change, only their cost.
     """
 
     segments: Segments
     robot_radius: float
     margin: float = 0.05
     free_region: Callable[[Points2], Bools] | None = None
+    distance_bound: Callable[[Points2], Array] | None = None
     bounds: Array = field(init=False)
     """(4,) xmin, ymin, xmax, ymax metres: the bounding box of the segments."""
     grid: SegmentGrid = field(init=False, repr=False)
@@ -183,11 +189,27 @@ class MapCollision:
             raise ValueError(f"edges_free needs a and b of one shape, got {pa.shape}, {pb.shape}")
         need = self.clearance if clearance is None else clearance
         free = self.inside(pa) & self.inside(pb)
+        if self.distance_bound is not None and np.any(free):
+            rows = np.flatnonzero(free)
+            free[rows] = self._bound_allows(pa[rows], pb[rows], need)
         index = np.flatnonzero(free)
         for lo in range(0, len(index), _CHUNK):
             rows = index[lo : lo + _CHUNK]
             free[rows] = self._sweep_distance(pa[rows], pb[rows]) >= need
         return free
+
+    def _bound_allows(self, a: Points2, b: Points2, need: float) -> Bools:
+        """(N,) False where a sample of edge a[i]-b[i] is surely closer than ``need``."""
+        assert self.distance_bound is not None
+        length = np.linalg.norm(b - a, axis=1)
+        counts = np.maximum(2, np.ceil(length / _BOUND_STEP_M).astype(np.intp) + 1)
+        owner = np.repeat(np.arange(len(a)), counts)
+        start = np.cumsum(counts) - counts
+        t = (np.arange(owner.shape[0]) - start[owner]) / (counts[owner] - 1)
+        samples = a[owner] + (b - a)[owner] * t[:, None]
+        low = np.full(len(a), np.inf)
+        np.minimum.at(low, owner, self.distance_bound(samples))
+        return low >= need
 
     def _sweep_distance(self, a: Points2, b: Points2) -> Array:
         """(N,) minimum distance from segments a[i]-b[i] to the map (0 where they cross it).

@@ -33,8 +33,13 @@ import itertools
 import math
 from dataclasses import dataclass, field
 
+from typing import Any
+
 import networkx as nx
 import numpy as np
+from numpy.typing import NDArray
+from scipy.sparse import csr_matrix
+from scipy.sparse.csgraph import dijkstra
 from scipy.spatial import cKDTree
 
 from robocog.navigation.freespace import (
@@ -179,6 +184,7 @@ class GraphPlanner:
         self.refine_budget = refine_budget or RRTBudget(max_iterations=1500, max_time_s=0.25)
         self._refined: set[tuple[int, int]] = set()
         self._index: _Index | None = None
+        self._csr: tuple[tuple[int, int], Any] | None = None
         self._blocks = _Blocks()
         self.detour_budget = detour_budget or RRTBudget(max_iterations=2000, max_time_s=0.5)
         self.detour_retry_s = detour_retry_s
@@ -282,6 +288,7 @@ class GraphPlanner:
     def invalidate(self) -> None:
         """Drop cached lookups; call after changing node positions of the graph directly."""
         self._index = None
+        self._csr = None
 
     # --- blocked edges --------------------------------------------------------------------
 
@@ -531,22 +538,49 @@ class GraphPlanner:
         return PlanResult(path, True, result.nodes_added + learned.nodes, False)
 
     def _astar(self, source: int, target: int) -> list[int]:
-        position = self._get_index().position
+        """Shortest node path by edge length (+ the penalty on blocked edges).
 
-        def heuristic(u: int, v: int) -> float:
-            a, b = position[u], position[v]
-            return math.hypot(a[0] - b[0], a[1] - b[1])
+        Dijkstra over a compressed sparse copy of the graph (scipy, in C): on a building's
+        roadmap of thousands of nodes a Python A* costs tens of milliseconds a query. The copy
+        is rebuilt when the graph's node or edge count changes.
+        """
+        ids, index, lengths, rows, cols = self._sparse()
+        weights = lengths
+        if self._blocks.edges:
+            weights = lengths.copy()
+            position = {n: i for i, n in enumerate(ids)}
+            for u, v in self._blocks.edges:
+                if u in position and v in position:
+                    hit = ((rows == position[u]) & (cols == position[v])) | (
+                        (rows == position[v]) & (cols == position[u])
+                    )
+                    weights[hit] += self.blocked_penalty
+        n = len(ids)
+        matrix = csr_matrix((weights, (rows, cols)), shape=(n, n))
+        src, dst = index[source], index[target]
+        distances, predecessors = dijkstra(
+            matrix, directed=True, indices=src, return_predecessors=True
+        )
+        if not np.isfinite(distances[dst]):
+            raise nx.NetworkXNoPath(f"node {target} not reachable from {source}")
+        order = [dst]
+        while order[-1] != src:
+            order.append(int(predecessors[order[-1]]))
+        return [ids[i] for i in reversed(order)]
 
-        blocked = self._blocks.edges
-        penalty = self.blocked_penalty
-        if blocked:
-
-            def weight(u: int, v: int, data: dict[str, float]) -> float:
-                extra = penalty if _key(u, v) in blocked else 0.0
-                return data["length"] + extra
-
-            return list(nx.astar_path(self.graph, source, target, heuristic, weight))
-        return list(nx.astar_path(self.graph, source, target, heuristic, "length"))
+    def _sparse(self) -> tuple[list[int], dict[int, int], Array, NDArray[np.intp], NDArray[np.intp]]:
+        signature = (self.graph.number_of_nodes(), self.graph.number_of_edges())
+        if self._csr is not None and self._csr[0] == signature:
+            return self._csr[1]
+        ids = list(self.graph.nodes)
+        index = {n: i for i, n in enumerate(ids)}
+        edges = [(index[u], index[v], float(d["length"])) for u, v, d in self.graph.edges(data=True)]
+        table = np.array(edges, dtype=float).reshape(-1, 3)
+        rows = np.concatenate([table[:, 0], table[:, 1]]).astype(np.intp)
+        cols = np.concatenate([table[:, 1], table[:, 0]]).astype(np.intp)
+        lengths = np.concatenate([table[:, 2], table[:, 2]]) + 1e-12
+        self._csr = (signature, (ids, index, lengths, rows, cols))
+        return self._csr[1]
 
     def _blocked_places(self) -> tuple[Points2, Array]:
         places = self._blocks.places
