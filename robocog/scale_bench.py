@@ -48,7 +48,8 @@ prm_nodes = 20000
 [[tasks]]
 kind = "tour"
 distance_m = 1000.0
-min_goal_distance_m = 1.5
+min_goal_distance_m = 1.0
+goal_clearance_m = 0.05  # the small arena's gaps between pillars are narrow
 """
 
 

@@ -101,7 +101,9 @@ class MapSpec(Strict):
     def _load_ros_map(self, info: ValidationInfo) -> MapSpec:
         if not self.segments and self.ros_map is None:
             raise ValueError("give segments, ros_map or both")
-        if self.ros_map is not None:
+        if self.ros_map is not None and self._occupancy is None:
+            # (pydantic runs this again when the spec is put into another model, e.g. the
+            # Knowledge view, without the scenario's context: the loaded map is kept.)
             context = info.context if isinstance(info.context, dict) else {}
             scenario_path = context.get("scenario_path", bundled_scenarios_dir() / "_")
             path = resolve_asset(scenario_path, self.ros_map)
