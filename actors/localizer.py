@@ -47,7 +47,7 @@ from typing import Any
 import numpy as np
 
 from actors.runtime import Actor, ActorContext
-from robocog.localization.cgr import CGRConfig, CGRFilter, UpdateResult, wall_faces
+from robocog.localization.cgr import CGRConfig, CGRFilter, UpdateResult
 from robocog.running import Quantiles
 from robocog.geometry import compose2, matrix_to_pose2, pose2_to_matrix, relative2, wrap_angle
 from robocog.localization.global_search import (
@@ -145,10 +145,9 @@ class LocalizerActor(Actor):
 
     def setup(self, ctx: ActorContext) -> None:
         bb = ctx.bb
-        segments = np.asarray(bb.get("attr/map/segments"), dtype=float)
-        thickness = float(bb.get("attr/map/wall_thickness"))
+        faces = np.asarray(bb.get("attr/map/faces"), dtype=float)
         base_T_laser = matrix_to_pose2(bb.transform("base_link", "laser_link"))
-        self._faces = wall_faces(segments, thickness)
+        self._faces = faces
         self._base_T_laser = np.asarray(base_T_laser, dtype=float)
         self._filter = CGRFilter(self._faces, base_T_laser, self.cgr_config, ctx.rng)
         if self._search is None:

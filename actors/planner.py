@@ -54,12 +54,20 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import cv2
 import numpy as np
+from numpy.typing import NDArray
 
 from actors.runtime import Actor, ActorContext
 from blackboard import Event
 from blackboard.innermodel import NodeType
-from robocog.navigation.freespace import MapCollision, node_positions
+from robocog.mapping.ros_map import OccupancyMap
+from robocog.navigation.freespace import (
+    MapCollision,
+    estimate_free_area,
+    node_positions,
+    prm_node_count,
+)
 from robocog.geometry import Array, Points2
 from robocog.navigation.planner import (
     GoalOccupied,
@@ -85,14 +93,73 @@ IMPROVE_PERIOD_S = 1.0  # at most one deferred refinement per this many sim seco
 def planning_collision(scenario: Knowledge) -> MapCollision:
     """The disc robot against the map as the planner sees it.
 
-    Map segments are wall centre lines, so the robot radius grows by half the wall
-    thickness; ``planner.margin_m`` is the extra clearance paths keep.
+    Hand-written map segments are wall centre lines, so the robot radius grows by half the
+    wall thickness; a ROS map's lines are the wall faces, and only its largest free region
+    counts as free (not the inside of a shelf, nor a pocket outside the building).
+    ``planner.margin_m`` is the extra clearance paths keep.
     """
+    lines, offset = scenario.map.obstacles()
+    occupancy = scenario.map.occupancy
+    if occupancy is None:
+        return MapCollision(lines, scenario.robot.radius + offset, scenario.planner.margin_m)
+    field = _FreeField(occupancy)
     return MapCollision(
-        scenario.map.array(),
-        scenario.robot.radius + 0.5 * scenario.map.wall_thickness,
+        lines,
+        scenario.robot.radius + offset,
         scenario.planner.margin_m,
+        free_region=field.contains,
+        distance_bound=field.bound,
     )
+
+
+class _FreeField:
+    """The ROS map's largest free region and an upper bound on the distance to its lines.
+
+    The bound is the region's distance transform plus the lines' worst deviation from the
+    cell edges (the extraction's fidelity) plus a cell: a point farther inside than that from
+    every not-free cell is at most that far from a line. Outside the region it is that slack.
+    """
+
+    def __init__(self, occupancy: OccupancyMap) -> None:
+        self._occupancy = occupancy
+        self._region = occupancy.largest_free_region()
+        padded = np.pad(self._region.astype(np.uint8), 1)
+        field = cv2.distanceTransform(padded, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)[1:-1, 1:-1]
+        slack = occupancy.fidelity.max_m + occupancy.resolution
+        self._bound = field.astype(float) * occupancy.resolution + slack
+        self._slack = slack
+
+    def _cells(self, points: Array) -> tuple[NDArray[np.intp], NDArray[np.bool_]]:
+        cells = self._occupancy.world_to_cell(points)
+        h, w = self._region.shape
+        inside = (cells[:, 0] >= 0) & (cells[:, 0] < w) & (cells[:, 1] >= 0) & (cells[:, 1] < h)
+        return cells, inside
+
+    def contains(self, points: Array) -> NDArray[np.bool_]:
+        cells, inside = self._cells(points)
+        out = np.zeros(cells.shape[0], dtype=bool)
+        out[inside] = self._region[cells[inside, 1], cells[inside, 0]]
+        return out
+
+    def bound(self, points: Array) -> Array:
+        cells, inside = self._cells(points)
+        out = np.full(cells.shape[0], self._slack)
+        out[inside] = self._bound[cells[inside, 1], cells[inside, 0]]
+        return out
+
+
+def roadmap_size(scenario: Scenario, collision: MapCollision) -> int:
+    """PRM nodes for this map: ``planner.prm_density`` per m^2 of free space, capped at
+    ``planner.prm_nodes`` (or that count itself without a density)."""
+    spec = scenario.planner
+    if spec.prm_density is None:
+        return spec.prm_nodes
+    occupancy = scenario.map.occupancy
+    if occupancy is not None:
+        area = float(occupancy.largest_free_region().sum()) * occupancy.resolution**2
+    else:
+        area = estimate_free_area(collision)
+    return prm_node_count(area, spec.prm_density, spec.prm_nodes)
 
 
 @dataclass
@@ -148,6 +215,7 @@ class PlannerActor(Actor):
         self.spec = scenario.planner
         self.rate_hz = self.spec.rate_hz
         self.collision = planning_collision(scenario)
+        self.prm_nodes = roadmap_size(scenario, self.collision)
         self.store = RoadmapStore(self.collision, data_dir)
         self.planner: GraphPlanner | None = None
         self.roadmap_origin: str | None = None
@@ -243,7 +311,7 @@ class PlannerActor(Actor):
     def _load(self, ctx: ActorContext) -> None:
         try:
             loaded = self.store.load_or_build(
-                self.spec.prm_nodes, ctx.rng, k_neighbors=self.spec.k_neighbors
+                self.prm_nodes, ctx.rng, k_neighbors=self.spec.k_neighbors
             )
         except RoadmapRefused as error:
             self.refused = str(error)

@@ -117,7 +117,7 @@ def _parser() -> argparse.ArgumentParser:
     bench = commands.add_parser("bench", help="print benchmark numbers")
     bench.add_argument("what",
                        choices=["runtime", "transform", "planning", "localization", "http",
-                                "http-attacks", "soak"],
+                                "http-attacks", "soak", "scale"],
                        help="which benchmark")
     bench.add_argument("--scenario", type=Path, default=None)
     bench.add_argument("--seconds", type=positive_finite, default=None,
@@ -129,6 +129,14 @@ def _parser() -> argparse.ArgumentParser:
                        help="soak: simulated hours of touring (default 2)")
     bench.add_argument("--tracemalloc", action="store_true",
                        help="soak: print the allocation sites that grew most per row (slow)")
+
+    maps = commands.add_parser("map", help="ROS map_server maps")
+    maps.add_argument("action", choices=["import"], help="summarise a map, write a scenario")
+    maps.add_argument("file", type=Path, help="the map's YAML file")
+    maps.add_argument("--out", type=Path, default=None, metavar="FILE.toml",
+                      help="write a runnable scenario skeleton here (never overwritten)")
+    maps.add_argument("--line-tolerance", type=float, default=None, metavar="METRES",
+                      help="line extraction tolerance (default 0.03 m)")
 
     armgrid = commands.add_parser("armgrid", help="the arm's free-space grid G_A")
     armgrid.add_argument("action", choices=["build"], help="build the grid and save it")
@@ -282,6 +290,22 @@ def _armgrid(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def _map(args: argparse.Namespace) -> int:
+    from robocog.map_import import import_map
+    from robocog.mapping.ros_map import RosMapError
+
+    tolerance = args.line_tolerance
+    if tolerance is not None and not 0.005 <= tolerance <= 0.5:
+        print(f"robocog: --line-tolerance must be 0.005..0.5 m, got {tolerance:g}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    try:
+        import_map(args.file, args.out, tolerance, sys.stdout)
+    except (RosMapError, FileExistsError) as exc:
+        print(f"robocog: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    return EXIT_OK
+
+
 def _bench(args: argparse.Namespace) -> int:
     from robocog import bench
 
@@ -326,6 +350,8 @@ def _dispatch(args: argparse.Namespace) -> int:
             return sweep_command(args)
         if args.command == "armgrid":
             return _armgrid(args)
+        if args.command == "map":
+            return _map(args)
         return _bench(args)
     except (ScenarioError, BadInput) as exc:
         _fail(str(exc), json_logs)

@@ -1,7 +1,8 @@
 """Benchmarks that print numbers: ``python -m robocog bench WHAT``.
 
-WHAT is runtime, transform, planning, localization, http or soak (``--hours H``: a tour of H
-simulated hours with the roadmap, query times, memory and speed printed per half hour).
+WHAT is runtime, transform, planning, localization, http, http-attacks, soak (``--hours H``:
+a tour of H simulated hours with the roadmap, query times, memory and speed printed per half
+hour) or scale.
 
 They measure on this machine and judge nothing; timing targets are checked by reading
 these numbers, never by timed unit tests (shared machines are noisy). They change nothing
@@ -21,6 +22,7 @@ import time
 import timeit
 from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -131,17 +133,19 @@ LOCALIZATION_START_STD = np.array([0.3, 0.3, 0.15])  # the spread the filters ar
 LOCALIZATION_SETTLE_S = 2.0  # "tracking" errors are counted after this
 
 
-def record_drive(scenario_path: Path, seconds: float) -> dict[str, np.ndarray]:
+def record_drive(
+    scenario_path: Path, seconds: float, with_report: bool = False
+) -> Any:
     """Run the scenario headless for ``seconds`` of sim time (the whole agent drives its
     route) and record, at every laser scan, the ranges, the odometry and the true pose.
 
     Returns arrays: ``ranges`` (T, K) m, ``angles`` (K,) rad, ``odometry`` (T, 3) and
     ``truth`` (T, 3) (x, y, yaw), ``base_T_laser`` (3,), ``faces`` (M, 4) the map's wall
     faces, ``stamps`` (T,) s. The recorder reads ground truth: a benchmark may, an actor may not.
+    With ``with_report``, returns ``(arrays, report)``: the run's report too.
     """
     from robocog.app import RunOptions, run_scenario
     from actors.runtime import READ_TRUTH, Actor, ActorContext
-    from robocog.localization.cgr import wall_faces
     from robocog.geometry import matrix_to_pose2
 
     rows: list[tuple[float, np.ndarray, np.ndarray, np.ndarray]] = []
@@ -166,10 +170,7 @@ def record_drive(scenario_path: Path, seconds: float) -> dict[str, np.ndarray]:
             if not meta:
                 meta["angles"] = np.array(scan.angles)
                 meta["base_T_laser"] = matrix_to_pose2(bb.transform("base_link", "laser_link"))
-                meta["faces"] = wall_faces(
-                    np.asarray(bb.get("attr/map/segments")),
-                    float(bb.get("attr/map/wall_thickness")),
-                )
+                meta["faces"] = np.asarray(bb.get("attr/map/faces"), dtype=float)
             rows.append(
                 (scan.stamp, np.array(scan.ranges), np.array(bb.get("odom/pose")),
                  np.array(bb.get("truth/pose")))
@@ -184,14 +185,15 @@ def record_drive(scenario_path: Path, seconds: float) -> dict[str, np.ndarray]:
         grants={Recorder.name: {READ_TRUTH}},  # it records the truth for the replay
         data_dir=DATA_DIR,
     )
-    asyncio.run(run_scenario(scenario_path, options))
-    return {
+    output = asyncio.run(run_scenario(scenario_path, options))
+    drive = {
         **meta,
         "stamps": np.array([row[0] for row in rows]),
         "ranges": np.vstack([row[1] for row in rows]),
         "odometry": np.vstack([row[2] for row in rows]),
         "truth": np.vstack([row[3] for row in rows]),
     }
+    return (drive, output.report) if with_report else drive
 
 
 def replay_localization(
@@ -355,6 +357,10 @@ def _main(args: argparse.Namespace) -> int:
         path = args.scenario or bundled_scenarios_dir() / "apartment_tour.toml"
         run_soak(path, args.hours, out=lambda line: print(line, flush=True),
                  trace_memory=args.tracemalloc)
+    elif args.what == "scale":
+        from robocog.scale_bench import bench_scale
+
+        bench_scale(args.seconds)
     elif args.what == "localization":
         bench_localization(args.scenario, args.seconds, (10, 30, 100))
     return 0

@@ -62,6 +62,7 @@ TRUTH_PEOPLE = "truth/people"
 TRACKS = "people/tracks"  # the tracker's confirmed tracks (list of dicts, world)
 MAP_SEGMENTS = "attr/map/segments"
 MAP_WALL = "attr/map/wall_thickness"
+MAP_FACES = "attr/map/faces"
 LASER_FRAME = "laser_link"
 
 RTF_WINDOW_S = 3.0
@@ -307,16 +308,22 @@ class LiveView:
         the planner's: robot radius + half a wall + the scenario's ``planner.margin_m``."""
 
         def build() -> MapContext:
+            margin = float(self.info.planner_margin_m)
+            faces = self.bb.get(MAP_FACES, None)
+            if faces is not None and len(faces):
+                # the wall outlines the laser sees (a ROS map's lines are faces already):
+                # a goal needs the robot's radius + the planner's margin from them
+                return MapContext(np.asarray(faces, dtype=float).reshape(-1, 4),
+                                  self.radius_m + margin)
             segments = self.bb.get(MAP_SEGMENTS, None)
             if segments is None:
                 segments = self.info.map_segments
             wall = float(self.bb.get(MAP_WALL, self.info.wall_thickness_m))
             # the planner's own rule: radius + half a wall (segments are centre lines) + margin
-            margin = float(self.info.planner_margin_m)
             return MapContext(np.asarray(segments, dtype=float).reshape(-1, 4),
                               self.radius_m + 0.5 * wall + margin)
 
-        result: MapContext = self._cached("map", (MAP_SEGMENTS, MAP_WALL), build)
+        result: MapContext = self._cached("map", (MAP_FACES, MAP_SEGMENTS, MAP_WALL), build)
         return result
 
     def map_json(self) -> dict[str, Any]:
@@ -324,7 +331,9 @@ class LiveView:
         return {
             "segments": rounded(context.segments, 4),
             "bounds": list(context.bounds),
-            "wall_thickness_m": round(float(self.bb.get(MAP_WALL, 0.1)), 4),
+            "wall_thickness_m": 0.0 if self.handle.scenario.map.occupancy is not None else round(
+                float(self.bb.get(MAP_WALL, 0.1)), 4
+            ),
             "goal_clearance_m": round(context.clearance_m, 4),
         }
 
