@@ -85,7 +85,9 @@ def run_info(scenario: Scenario, path: Path, data_dir: Path, evaluation: bool = 
         evaluation=evaluation,
         robot_radius_m=float(scenario.robot.radius),
         map_segments=scenario.map.array(),
-        wall_thickness_m=float(scenario.map.wall_thickness),
+        # a ROS map's lines are the wall faces themselves: no half wall to add
+        wall_thickness_m=0.0 if scenario.map.occupancy is not None
+        else float(scenario.map.wall_thickness),
         planner_margin_m=float(getattr(planner, "margin_m", 0.0)),
         people_radius_m=tuple(p.radius for p in scenario.world.people) if evaluation else (),
         data_dir=data_dir,

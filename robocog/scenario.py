@@ -730,7 +730,7 @@ class Scenario(Strict):
         from robocog.localization.raycast import raycast
 
         directions = np.linspace(-np.pi, np.pi, 16, endpoint=False)
-        ranges = raycast(np.asarray(point, dtype=float), directions, self.map.array())
+        ranges = raycast(np.asarray(point, dtype=float), directions, self.map.faces())
         return bool(np.all(np.isfinite(ranges)))
 
 

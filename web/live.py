@@ -310,8 +310,8 @@ class LiveView:
         def build() -> MapContext:
             margin = float(self.info.planner_margin_m)
             faces = self.bb.get(MAP_FACES, None)
-            if faces is not None and len(faces):
-                # the wall outlines the laser sees (a ROS map's lines are faces already):
+            if self.info.wall_thickness_m == 0.0 and faces is not None and len(faces):
+                # a ROS map: its lines are the wall faces the laser sees, no half wall to add;
                 # a goal needs the robot's radius + the planner's margin from them
                 return MapContext(np.asarray(faces, dtype=float).reshape(-1, 4),
                                   self.radius_m + margin)
@@ -331,9 +331,7 @@ class LiveView:
         return {
             "segments": rounded(context.segments, 4),
             "bounds": list(context.bounds),
-            "wall_thickness_m": 0.0 if self.handle.scenario.map.occupancy is not None else round(
-                float(self.bb.get(MAP_WALL, 0.1)), 4
-            ),
+            "wall_thickness_m": round(float(self.info.wall_thickness_m), 4),
             "goal_clearance_m": round(context.clearance_m, 4),
         }
 
