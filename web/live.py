@@ -134,6 +134,7 @@ class LiveView:
         self._started_wall = time.perf_counter()
         self.last_web_goal: dict[str, Any] | None = None
         self._status_cache: tuple[tuple[Any, ...], dict[str, Any]] | None = None
+        self.status_builds = 0  # how many status documents were built (a cache key)
 
     # -- time -------------------------------------------------------------------------
 
@@ -415,6 +416,7 @@ class LiveView:
             ),
         }
         self._status_cache = (key, status)
+        self.status_builds += 1
         return status
 
     def hello(self, published: Published, recent_events: int = 50) -> dict[str, Any]:

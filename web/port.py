@@ -7,7 +7,7 @@ loop. That thread never touches the live blackboard or the runtime. It gets a
 
 - **Read what was published.** After every instant of the runtime the bridge
   (:class:`Bridge`, an ``after_instant`` hook of ``actors.runtime.Runtime``, on the agent's
-  loop) publishes a :class:`Published`, at most every 10 ms of wall time: an O(1)
+  loop) publishes a :class:`Published`, at most every 20 ms of wall time: an O(1)
   copy-on-write ``Snapshot`` of the store (its entries are immutable and the store copies
   its dict before the next write, so the snapshot never changes under the reader), the sim
   time, the recent events as a tuple and the access map. The handover is one attribute
@@ -49,7 +49,7 @@ from blackboard.innermodel import jsonable
 EVENT_HISTORY = 500  # events a Published carries (the newest)
 CONTROL_QUEUE = 64  # control requests waiting for the bridge, at most
 DRAIN_PER_STEP = 16  # requests the bridge posts per step, at most
-PUBLISH_MIN_WALL_S = 0.01  # the bridge publishes at most this often (wall time)
+PUBLISH_MIN_WALL_S = 0.02  # the bridge publishes at most this often (wall time)
 ACCESS_PERIOD_S = 1.0  # the access map changes rarely: re-read it this often (wall time)
 
 

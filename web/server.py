@@ -155,6 +155,7 @@ class WebState:
     limits: Limits
     refusals: RefusalLog = field(default_factory=RefusalLog)
     innermodel: tuple[float, int, dict[str, Any]] | None = None
+    status_text: tuple[tuple[Any, ...], str] | None = None
 
 
 STATE = web.AppKey("robocog.web_state", WebState)
@@ -380,17 +381,22 @@ async def index(request: web.Request) -> web.StreamResponse:
 
 
 async def get_status(request: web.Request) -> web.Response:
+    """The status, serialised once per publication and web counters, not per request."""
     state = request.app[STATE]
-    status = {**state.view.status(_published(state))}  # the view's copy is cached
-    status["web"] = {
-        "subscribers": len(state.hub.subscribers),
-        "frames": state.hub.frames,
-        "dropped_subscribers": state.hub.dropped,
-        "frame_bytes": state.hub.frame_bytes,
-        "push_hz": round(1.0 / state.hub.period_s, 3),
+    status = state.view.status(_published(state))  # cached per publication
+    hub = state.hub
+    web_block = {
+        "subscribers": len(hub.subscribers),
+        "frames": hub.frames,
+        "dropped_subscribers": hub.dropped,
+        "frame_bytes": hub.frame_bytes,
+        "push_hz": round(1.0 / hub.period_s, 3),
         "refused": state.refusals.count,
     }
-    return _json(status)
+    key = (state.view.status_builds, *web_block.values())
+    if state.status_text is None or state.status_text[0] != key:
+        state.status_text = (key, dumps({**status, "web": web_block}))
+    return web.Response(text=state.status_text[1], content_type="application/json")
 
 
 def _etag_response(request: web.Request, version: int, build: Callable[[], Any]) -> web.Response:
@@ -552,11 +558,14 @@ def _on_client_message(subscriber: Subscriber, text: str) -> None:
 
 
 def _reject(subscriber: Subscriber, reason: str) -> None:
+    """Answer a malformed message with an error, while the client's backlog has room (a
+    flood of them must not crowd out the frames); past MAX_BAD_MESSAGES close it (1008)."""
     subscriber.bad_messages += 1
-    subscriber.push(message({"type": "error", "reason": reason,
-                             "accepted": {"ping": '{"type": "ping", "id": 1}'}}))
     if subscriber.bad_messages > MAX_BAD_MESSAGES:
         subscriber.drop(WSCloseCode.POLICY_VIOLATION, "too many malformed messages")
+    elif len(subscriber.pending) < subscriber.backlog // 2:
+        subscriber.push(message({"type": "error", "reason": reason,
+                                 "accepted": {"ping": '{"type": "ping", "id": 1}'}}))
 
 
 # -- the application -----------------------------------------------------------------------
