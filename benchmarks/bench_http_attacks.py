@@ -77,20 +77,27 @@ def trickle(port: int, path: bytes, until: float, counts: list[int], i: int) -> 
 
 
 def watch(port: int, until: float, poses: list[tuple[float, list[float]]]) -> None:
+    """Frames' belief poses, (wall, pose); reconnects after any error until ``until``."""
+
     async def main() -> None:
         import aiohttp
 
         async with aiohttp.ClientSession() as session:
-            async with session.ws_connect(f"ws://127.0.0.1:{port}/api/ws",
-                                          max_msg_size=2**24) as ws:
-                while time.perf_counter() < until:
-                    message = await ws.receive(timeout=3.0)
-                    data = json.loads(message.data)
-                    if data["type"] == "frame" and data.get("belief"):
-                        poses.append((time.perf_counter(), data["belief"]["pose"]))
+            while time.perf_counter() < until:
+                try:
+                    async with session.ws_connect(f"ws://127.0.0.1:{port}/api/ws",
+                                                  max_msg_size=2**24) as ws:
+                        while time.perf_counter() < until:
+                            message = await ws.receive(timeout=5.0)
+                            if message.type != aiohttp.WSMsgType.TEXT:
+                                break
+                            data = json.loads(message.data)
+                            if data["type"] == "frame" and data.get("belief"):
+                                poses.append((time.perf_counter(), data["belief"]["pose"]))
+                except (aiohttp.ClientError, TimeoutError, OSError):
+                    await asyncio.sleep(0.1)
 
-    with contextlib.suppress(Exception):
-        asyncio.run(main())
+    asyncio.run(main())
 
 
 def trickles(port: int, seconds: float) -> dict[str, Any]:

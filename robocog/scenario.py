@@ -549,6 +549,7 @@ class ArmKnowledge(Strict):
     head_rate_hz: Positive
     max_joint_speed: Positive
     learn: bool
+    learning_optional: bool
     settle_rad: Positive
     settle_velocity: Positive
     settle_timeout_s: Positive
