@@ -66,7 +66,7 @@ class Robot:
         assert self.ready.wait(60.0), "the endpoint did not come up"
         return self
 
-    def __exit__(self, *exc: Any) -> None:
+    def __exit__(self, *exc: object) -> None:
         self._stop.set()
         self._thread.join(30.0)
 

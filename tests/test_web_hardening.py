@@ -153,7 +153,7 @@ async def test_a_slow_authenticated_body_gets_a_408(smoke_bb: Any) -> None:
 
     async with running_server(smoke_bb) as server:
         raw = await in_thread(slow_body, server)
-    status, headers, body = parse(raw)
+    status, _, body = parse(raw)
     assert status == 408 and "body not received" in body["reason"]
 
 
@@ -178,7 +178,7 @@ async def test_an_unauthenticated_chunked_body_is_refused_from_its_headers(smoke
 
     async with running_server(smoke_bb) as server:
         elapsed, raw = await in_thread(trickle, server)
-    status, headers, body = parse(raw)
+    status, headers, _ = parse(raw)
     assert status == 401 and headers["connection"] == "close"
     assert elapsed < 2.0
 
@@ -209,8 +209,8 @@ async def test_a_compressed_or_lying_body_is_a_json_415(smoke_bb: Any, encoding:
         (b"GET /api/status HTTP/1.1\r\nHost: 127.0.0.1\r\nX-Big: " + b"a" * 9000 + b"\r\n\r\n",
          431),
         (b"GET /" + b"a" * 9000 + b" HTTP/1.1\r\nHost: 127.0.0.1\r\n\r\n", 431),
-        (b"POST /api/stop HTTP/1.1\r\nHost: 127.0.0.1\r\nContent-Length: 5\r\n"
-         b"Transfer-Encoding: chunked\r\n\r\n", 400),
+        ((b"POST /api/stop HTTP/1.1\r\nHost: 127.0.0.1\r\nContent-Length: 5\r\n"
+          b"Transfer-Encoding: chunked\r\n\r\n"), 400),
         (b"GET /api/status HTTP/1.1\r\nHost: 127.0.0.1\r\nContent-Length: -1\r\n\r\n", 400),
     ],
 )
@@ -331,7 +331,8 @@ def test_the_cli_refuses_a_whitespace_token_in_one_line() -> None:
     result = subprocess.run(
         [sys.executable, "-m", "robocog", "run", str(SMOKE), "--http", "127.0.0.1:8080",
          "--token", "   "],
-        capture_output=True, text=True, timeout=60, cwd=Path(__file__).resolve().parent.parent,
+        capture_output=True, text=True, timeout=60, check=False,
+        cwd=Path(__file__).resolve().parent.parent,
     )
     assert result.returncode == 2
     lines = [line for line in result.stderr.splitlines() if line.strip()]

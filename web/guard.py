@@ -189,10 +189,10 @@ class GuardedHandler(RequestHandler):
     def data_received(self, data: bytes) -> None:
         if self.phase == IDLE and data:
             self.phase, self.since = HEADERS, time.monotonic()
-        if self._payload_parser is not None and self.mask_guard is not None and data:
-            if not self.mask_guard.feed(data):
-                self._unmasked()
-                return
+        guarded = self._payload_parser is not None and self.mask_guard is not None and data
+        if guarded and not self.mask_guard.feed(data):  # type: ignore[union-attr]
+            self._unmasked()
+            return
         super().data_received(data)
 
     def set_parser(self, parser: Any, data_received_cb: Any = None) -> None:

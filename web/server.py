@@ -32,8 +32,6 @@ from __future__ import annotations
 import asyncio
 import concurrent.futures
 import contextlib
-import hmac
-import ipaddress
 import secrets
 import socket
 import sys
@@ -42,11 +40,11 @@ import time
 from collections.abc import AsyncIterator, Awaitable, Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import IO, Any, TypeVar
+from typing import IO, Any
 
 import structlog
 from aiohttp import WSCloseCode, WSMsgType, web
-from pydantic import BaseModel, ValidationError
+from pydantic import ValidationError
 
 from web.guard import (
     ConnectionGuard,
@@ -57,9 +55,22 @@ from web.guard import (
     loop_exception_handler,
     one_line,
 )
-from web.hub import Hub, Subscriber, dumps, message, pong
+from web.hub import Hub, Subscriber, message, pong
 from web.live import LiveView, event_json
 from web.port import ControlRefused, WebPort, check_token, innermodel_dict
+from web.requests import (
+    ApiError,
+    RateLimit,
+    ServeError,
+    dumps,
+    is_loopback_host,
+    json_response,
+    open_read,
+    read_body,
+    require_token,
+    validate,
+    validation_error,
+)
 from web.schemas import (
     MAX_BODY_BYTES,
     ArmTargetRequest,
@@ -73,7 +84,6 @@ from web.schemas import (
 log = structlog.get_logger("robocog.web")
 
 STATIC_DIR = Path(__file__).resolve().parent / "static"
-LOOPBACK_NAMES = frozenset({"localhost", "localhost.localdomain", "ip6-localhost"})
 MIN_TOKEN_CHARS = 16  # for a token that guards a non-loopback address
 CONTROL_WAIT_S = 2.0  # how long a control request waits for the run to take it
 
@@ -86,58 +96,6 @@ PAGE_HEADERS = {
     "Referrer-Policy": "no-referrer",
     "Cache-Control": "no-cache",
 }
-
-
-class ServeError(ValueError):
-    """The endpoint cannot be served as asked (an unsafe address, a port in use, a blank
-    token); the message is one line for the CLI to print."""
-
-
-class ApiError(Exception):
-    """An error answered as JSON: ``{"error": code, "reason": ..., "details": [...]}``."""
-
-    def __init__(
-        self, status: int, code: str, reason: str, details: list[Any] | None = None,
-        headers: dict[str, str] | None = None, close: bool = False,
-    ) -> None:
-        super().__init__(reason)
-        self.status, self.code, self.reason = status, code, reason
-        self.details, self.headers, self.close = details, headers, close
-
-
-def is_loopback_host(host: str) -> bool:
-    """Whether ``host`` (a name or an address) is this machine only."""
-    host = host.strip().strip("[]").lower()
-    if host in LOOPBACK_NAMES or host.endswith(".localhost"):
-        return True
-    try:
-        return ipaddress.ip_address(host.split("%")[0]).is_loopback
-    except ValueError:
-        return False
-
-
-def _host_name(host_header: str) -> str:
-    """``"127.0.0.1:8080"`` -> ``"127.0.0.1"``, ``"[::1]:80"`` -> ``"::1"``."""
-    if host_header.startswith("["):
-        return host_header[1 : host_header.find("]")] if "]" in host_header else host_header
-    return host_header.rsplit(":", 1)[0] if host_header.count(":") == 1 else host_header
-
-
-class RateLimit:
-    """A token bucket: ``burst`` requests at once, refilled at ``per_second``."""
-
-    def __init__(self, per_second: float, burst: int) -> None:
-        self.per_second, self.burst = per_second, float(burst)
-        self._tokens, self._last = float(burst), time.monotonic()
-
-    def allow(self) -> bool:
-        now = time.monotonic()
-        self._tokens = min(self.burst, self._tokens + (now - self._last) * self.per_second)
-        self._last = now
-        if self._tokens >= 1.0:
-            self._tokens -= 1.0
-            return True
-        return False
 
 
 @dataclass
@@ -161,107 +119,10 @@ class WebState:
 STATE = web.AppKey("robocog.web_state", WebState)
 
 
-# -- helpers ---------------------------------------------------------------------------
-
-
-def _json(value: Any, status: int = 200, headers: dict[str, str] | None = None) -> web.Response:
-    return web.Response(
-        text=dumps(value), status=status, content_type="application/json", headers=headers
-    )
-
-
-def _bearer(request: web.Request) -> str | None:
-    scheme, _, value = request.headers.get("Authorization", "").partition(" ")
-    return value.strip() if scheme.lower() == "bearer" and value.strip() else None
-
-
-def _token_ok(presented: str | None, token: str) -> bool:
-    return presented is not None and hmac.compare_digest(
-        presented.encode("utf-8", "replace"), token.encode()
-    )
-
-
-def _open_read(request: web.Request) -> bool:
-    """A read without a token: from a loopback peer, addressed to a loopback host name."""
-    remote = request.remote or ""
-    return is_loopback_host(remote) and is_loopback_host(_host_name(request.host))
-
-
-def _require_token(request: web.Request, token: str, *, query: bool = False) -> None:
-    presented = _bearer(request)
-    if presented is None and query:
-        presented = request.query.get("token")
-    if not _token_ok(presented, token):
-        reason = "missing bearer token" if presented is None else "wrong bearer token"
-        raise ApiError(
-            401, "unauthorized",
-            f"{reason}: send 'Authorization: Bearer <token>' (printed at start, or --token)",
-            headers={"WWW-Authenticate": 'Bearer realm="robocog"'},
-        )
-
-
-def _validation_error(exc: ValidationError) -> ApiError:
-    errors = exc.errors(include_url=False, include_context=False, include_input=False)
-    if any(error["type"] == "json_invalid" for error in errors):
-        return ApiError(400, "malformed_json", f"body is not valid JSON: {errors[0]['msg']}")
-    details: list[Any] = [
-        {"loc": [str(part) for part in error["loc"]], "msg": error["msg"], "type": error["type"]}
-        for error in errors
-    ]
-    first = errors[0]
-    where = ".".join(str(part) for part in first["loc"]) or "body"
-    more = f" (and {len(details) - 1} more)" if len(details) > 1 else ""
-    reason = f"{where}: {first['msg'].removeprefix('Value error, ')}{more}"
-    return ApiError(422, "invalid_body", one_line(reason), details)
-
-
-Body = TypeVar("Body", bound=BaseModel)
-
-
-def validate(model: type[Body], body: bytes, context: dict[str, Any] | None = None) -> Body:
-    """``body`` (JSON bytes; empty means ``{}``) as ``model``, or an ApiError (400 / 422)."""
-    try:
-        return model.model_validate_json(body.strip() or b"{}", context=context)
-    except ValidationError as exc:
-        raise _validation_error(exc) from None
-
-
-async def read_body(request: web.Request, limits: Limits) -> bytes:
-    """The body, at most MAX_BODY_BYTES, within ``limits.body_timeout_s``: else 413 / 408 /
-    415 / 400 (each closes the connection, so an unread rest is never read)."""
-    encoding = request.headers.get("Content-Encoding", "identity").strip().lower()
-    if encoding not in ("", "identity"):
-        raise ApiError(415, "unsupported_encoding",
-                       f"Content-Encoding {one_line(encoding, 40)!r} is not accepted: send the "
-                       f"JSON body as it is (at most {MAX_BODY_BYTES} bytes)", close=True)
-    length = request.content_length
-    if length is not None and length > MAX_BODY_BYTES:
-        raise ApiError(413, "body_too_large",
-                       f"body of {length} bytes; the limit is {MAX_BODY_BYTES} bytes", close=True)
-    chunks: list[bytes] = []
-    size = 0
-    try:
-        async with asyncio.timeout(limits.body_timeout_s):
-            while chunk := await request.content.read(MAX_BODY_BYTES + 1 - size):
-                chunks.append(chunk)
-                size += len(chunk)
-                if size > MAX_BODY_BYTES:
-                    raise ApiError(413, "body_too_large",
-                                   f"body larger than {MAX_BODY_BYTES} bytes", close=True)
-    except TimeoutError:
-        raise ApiError(408, "request_timeout",
-                       f"body not received within {limits.body_timeout_s:g} s", close=True) from None
-    except (ApiError, asyncio.CancelledError):
-        raise
-    except Exception as exc:  # noqa: BLE001 - a malformed chunked body, a lying length
-        raise ApiError(400, "bad_body", f"body cannot be read: {one_line(exc)}", close=True) from None
-    return b"".join(chunks)
-
-
 async def _control(request: web.Request) -> tuple[WebState, bytes]:
     """Authorise (from the headers alone), rate-limit, then read a control body."""
     state = request.app[STATE]
-    _require_token(request, state.token)
+    require_token(request, state.token)
     if not state.control_limit.allow():
         raise ApiError(429, "rate_limited", "too many control requests; slow down",
                        headers={"Retry-After": "1"}, close=True)
@@ -287,7 +148,7 @@ async def _post(state: WebState, kind: str, data: dict[str, Any]) -> Any:
 
 
 def _posted(event: Any) -> web.Response:
-    return _json({"accepted": True, "event": event_json(event)}, status=202)
+    return json_response({"accepted": True, "event": event_json(event)}, status=202)
 
 
 def _published(state: WebState) -> Any:
@@ -330,8 +191,8 @@ async def _answer(
     state = request.app[STATE]
     try:
         if request.path.startswith("/api/") and request.method in ("GET", "HEAD"):
-            if not _open_read(request):
-                _require_token(request, state.token, query=request.path == "/api/ws")
+            if not open_read(request):
+                require_token(request, state.token, query=request.path == "/api/ws")
             if not state.read_limit.allow():
                 raise ApiError(429, "rate_limited", "too many requests; slow down",
                                headers={"Retry-After": "1"})
@@ -340,7 +201,7 @@ async def _answer(
         body: dict[str, Any] = {"error": exc.code, "reason": exc.reason}
         if exc.details is not None:
             body["details"] = exc.details
-        response = _json(body, exc.status, exc.headers)
+        response = json_response(body, exc.status, exc.headers)
         status, code, reason = exc.status, exc.code, exc.reason
         if exc.close or exc.status == 401:
             response.force_close()
@@ -356,7 +217,7 @@ async def _answer(
         elif exc.status == 405:
             reason = f"{request.method} is not allowed on {one_line(request.path, 80)}"
         headers = {k: v for k, v in exc.headers.items() if k.lower() in ("allow",)}
-        response = _json({"error": code, "reason": reason}, exc.status, headers)
+        response = json_response({"error": code, "reason": reason}, exc.status, headers)
         status = exc.status
     except (asyncio.CancelledError, ConnectionError):
         raise
@@ -364,7 +225,7 @@ async def _answer(
         log.error("web_handler_failed", path=one_line(request.path, 80),
                   error=one_line(f"{type(exc).__name__}: {exc}"))
         log.debug("web_handler_traceback", exc_info=exc)
-        response = _json({"error": "internal", "reason": "internal error (logged)"}, 500)
+        response = json_response({"error": "internal", "reason": "internal error (logged)"}, 500)
         response.force_close()
         return response
     state.refusals("web_refused", status=status, error=code, peer=request.remote,
@@ -403,7 +264,7 @@ def _etag_response(request: web.Request, version: int, build: Callable[[], Any])
     etag = f'"v{version}"'
     if request.headers.get("If-None-Match") == etag:
         return web.Response(status=304, headers={"ETag": etag})
-    return _json(build(), headers={"ETag": etag, "Cache-Control": "no-cache"})
+    return json_response(build(), headers={"ETag": etag, "Cache-Control": "no-cache"})
 
 
 INNERMODEL_MAX_AGE_S = 0.5  # the whole model is rebuilt at most this often
@@ -444,8 +305,8 @@ async def get_scan(request: web.Request) -> web.Response:
     state.view.use(_published(state))
     scan = state.view.scan()
     if scan is None:
-        return _json({"stamp": None, "frame": "world", "origin": None, "count": 0, "points": []})
-    return _json(scan)
+        return json_response({"stamp": None, "frame": "world", "origin": None, "count": 0, "points": []})
+    return json_response(scan)
 
 
 async def get_events(request: web.Request) -> web.Response:
@@ -461,14 +322,14 @@ async def get_events(request: web.Request) -> web.Response:
     events = [
         e for e in _published(state).events if e.seq > since and (kind is None or e.type == kind)
     ][-limit:]
-    return _json({
+    return json_response({
         "events": [state.port.names.scrub(event_json(e)) for e in events],
         "last_seq": events[-1].seq if events else since,
     })
 
 
 async def get_schema(request: web.Request) -> web.Response:
-    return _json(schemas())
+    return json_response(schemas())
 
 
 async def post_goal(request: web.Request) -> web.Response:
@@ -552,7 +413,7 @@ def _on_client_message(subscriber: Subscriber, text: str) -> None:
     try:
         ping = PingMessage.model_validate_json(text)
     except ValidationError as exc:
-        _reject(subscriber, _validation_error(exc).reason)
+        _reject(subscriber, validation_error(exc).reason)
         return
     subscriber.push(pong(ping.id))
 
