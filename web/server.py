@@ -30,12 +30,10 @@ the agent, and that shapes everything here:
 from __future__ import annotations
 
 import asyncio
-import concurrent.futures
 import contextlib
 import secrets
 import socket
 import sys
-import threading
 import time
 from collections.abc import AsyncIterator, Awaitable, Callable
 from dataclasses import dataclass, field
@@ -46,15 +44,7 @@ import structlog
 from aiohttp import WSCloseCode, WSMsgType, web
 from pydantic import ValidationError
 
-from web.guard import (
-    ConnectionGuard,
-    GuardedHandler,
-    GuardedRunner,
-    Limits,
-    RefusalLog,
-    loop_exception_handler,
-    one_line,
-)
+from web.guard import ConnectionGuard, GuardedHandler, Limits, RefusalLog, one_line
 from web.hub import Hub, Subscriber, message, pong
 from web.live import LiveView, event_json
 from web.port import ControlRefused, WebPort, check_token, innermodel_dict
@@ -80,6 +70,7 @@ from web.schemas import (
     StopRequest,
     schemas,
 )
+from web.serving import ServerThread
 
 log = structlog.get_logger("robocog.web")
 
@@ -527,65 +518,6 @@ def _url(host: str, port: int) -> str:
     return f"http://{shown}:{port}/"
 
 
-class ServerThread:
-    """The endpoint on a thread of its own, with its own event loop.
-
-    ``start()`` returns once it listens (or raises ServeError); ``stop()`` closes every
-    connection and joins the thread.
-    """
-
-    def __init__(self, app: web.Application, host: str, port: int, limits: Limits) -> None:
-        self.app, self.host, self.port, self.limits = app, host, port, limits
-        self.guard = ConnectionGuard(limits, app[STATE].refusals)
-        self._ready: concurrent.futures.Future[int] = concurrent.futures.Future()
-        self._loop: asyncio.AbstractEventLoop | None = None
-        self._stop: asyncio.Event | None = None
-        self._thread = threading.Thread(target=self._main, name="robocog-web", daemon=True)
-
-    def start(self, timeout: float = 30.0) -> int:
-        self._thread.start()
-        return self._ready.result(timeout)
-
-    def stop(self, timeout: float = 5.0) -> None:
-        loop, stop = self._loop, self._stop
-        if loop is not None and stop is not None and not loop.is_closed():
-            with contextlib.suppress(RuntimeError):
-                loop.call_soon_threadsafe(stop.set)
-        self._thread.join(timeout)
-
-    def _main(self) -> None:
-        try:
-            asyncio.run(self._serve())
-        except BaseException as exc:  # noqa: BLE001 - reported to start(), once
-            if not self._ready.done():
-                self._ready.set_exception(exc)
-            else:
-                log.error("web_thread_failed", error=one_line(repr(exc)))
-
-    async def _serve(self) -> None:
-        loop = asyncio.get_running_loop()
-        loop.set_exception_handler(loop_exception_handler(self.guard.refusals))
-        self._loop, self._stop = loop, asyncio.Event()
-        runner = GuardedRunner(self.app, self.guard, access_log=None, handle_signals=False,
-                               shutdown_timeout=1.0)
-        await runner.setup()
-        watchdog = asyncio.create_task(self.guard.watch(), name="web-watchdog")
-        try:
-            site = web.TCPSite(runner, self.host, self.port, backlog=self.limits.accept_backlog)
-            try:
-                await site.start()
-            except OSError as exc:
-                raise ServeError(
-                    f"cannot listen on {self.host}:{self.port}: {exc.strerror or exc}"
-                ) from None
-            bound = int(runner.addresses[0][1]) if runner.addresses else self.port
-            self._ready.set_result(bound)
-            await self._stop.wait()
-        finally:
-            watchdog.cancel()
-            await runner.cleanup()
-
-
 @contextlib.asynccontextmanager
 async def serve(
     port: WebPort,
@@ -623,7 +555,7 @@ async def serve(
     token = token or secrets.token_urlsafe(18)
     limits = limits or Limits()
     app = create_app(port, token=token, push_hz=push_hz, limits=limits)
-    thread = ServerThread(app, host, bind_port, limits)
+    thread = ServerThread(app, host, bind_port, limits, app[STATE].refusals)
     try:
         bound = await asyncio.to_thread(thread.start)
     except BaseException:
