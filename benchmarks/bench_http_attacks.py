@@ -6,6 +6,8 @@ The agent runs in a child process (``bench_http.py``'s: the smoke room driving b
 forth, ``--speed realtime``, ``--http`` on a free loopback port, the endpoint's default
 limits). This process then, one after the other:
 
+0. **Baseline**: sim time / wall time over ``--seconds`` with no client at all (on a
+   shared machine the run may not keep real time by itself).
 1. **Trickles**: two clients stream unauthenticated 1-byte-chunked bodies (``POST
    /api/stop`` and ``/api/goal``, reconnecting whenever the server closes) for
    ``--seconds``, while a WebSocket client watches the frames. Prints sim time / wall time
@@ -210,6 +212,13 @@ def main(argv: list[str] | None = None) -> int:
                 time.sleep(0.2)
             time.sleep(3.0)
             print(f"bench http-attacks: smoke room at --speed realtime; load {os.getloadavg()}")
+            _, before, _ = get_json(port, "/api/status")
+            quiet_wall = time.perf_counter()
+            time.sleep(args.seconds)
+            _, after, _ = get_json(port, "/api/status")
+            quiet = (after["time"]["sim_s"] - before["time"]["sim_s"]) / (
+                time.perf_counter() - quiet_wall)
+            print(f"  no attack (baseline on this machine now): sim/wall {quiet:.3f}")
             t = trickles(port, args.seconds)
             moving = sum(m > 0.05 for m in t["moved_per_s"])
             print(f"  trickles: sim/wall {t['ratio']:.3f} (sim {t['sim']:.2f} s over wall "
