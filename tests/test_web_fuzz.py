@@ -231,7 +231,14 @@ def test_no_request_gets_a_5xx_or_hangs(robot: Robot, raw: bytes) -> None:
 def test_the_control_loop_kept_its_rate_and_nothing_logged_a_traceback(
     robot: Robot,
 ) -> None:
-    """Runs after the fuzz (same module): stop the robot and read its numbers."""
+    """Runs after the fuzz (same module): stop the robot and read its numbers. Run alone,
+    it sends a plain GET to every path first, so it still has requests to judge."""
+    if not STATUSES:
+        for path in PATHS * 2:
+            status, in_time = answer(robot.port, f"GET {path} HTTP/1.1\r\nHost: 127.0.0.1"
+                                     "\r\n\r\n".encode())
+            assert in_time
+            STATUSES[status] += 1
     robot.__exit__(None, None, None)
     sim, wall = robot.sim_wall
     controller = robot.stats["controller"]
