@@ -6,6 +6,8 @@ The agent runs in a child process (``bench_http.py``'s: the smoke room driving b
 forth, ``--speed realtime``, ``--http`` on a free loopback port, the endpoint's default
 limits). This process then, one after the other:
 
+0. **Baseline**: sim time / wall time over ``--seconds`` with no client at all (on a
+   shared machine the run may not keep real time by itself).
 1. **Trickles**: two clients stream unauthenticated 1-byte-chunked bodies (``POST
    /api/stop`` and ``/api/goal``, reconnecting whenever the server closes) for
    ``--seconds``, while a WebSocket client watches the frames. Prints sim time / wall time
@@ -77,20 +79,27 @@ def trickle(port: int, path: bytes, until: float, counts: list[int], i: int) -> 
 
 
 def watch(port: int, until: float, poses: list[tuple[float, list[float]]]) -> None:
+    """Frames' belief poses, (wall, pose); reconnects after any error until ``until``."""
+
     async def main() -> None:
         import aiohttp
 
         async with aiohttp.ClientSession() as session:
-            async with session.ws_connect(f"ws://127.0.0.1:{port}/api/ws",
-                                          max_msg_size=2**24) as ws:
-                while time.perf_counter() < until:
-                    message = await ws.receive(timeout=3.0)
-                    data = json.loads(message.data)
-                    if data["type"] == "frame" and data.get("belief"):
-                        poses.append((time.perf_counter(), data["belief"]["pose"]))
+            while time.perf_counter() < until:
+                try:
+                    async with session.ws_connect(f"ws://127.0.0.1:{port}/api/ws",
+                                                  max_msg_size=2**24) as ws:
+                        while time.perf_counter() < until:
+                            message = await ws.receive(timeout=5.0)
+                            if message.type != aiohttp.WSMsgType.TEXT:
+                                break
+                            data = json.loads(message.data)
+                            if data["type"] == "frame" and data.get("belief"):
+                                poses.append((time.perf_counter(), data["belief"]["pose"]))
+                except (aiohttp.ClientError, TimeoutError, OSError):
+                    await asyncio.sleep(0.1)
 
-    with contextlib.suppress(Exception):
-        asyncio.run(main())
+    asyncio.run(main())
 
 
 def trickles(port: int, seconds: float) -> dict[str, Any]:
@@ -203,6 +212,13 @@ def main(argv: list[str] | None = None) -> int:
                 time.sleep(0.2)
             time.sleep(3.0)
             print(f"bench http-attacks: smoke room at --speed realtime; load {os.getloadavg()}")
+            _, before, _ = get_json(port, "/api/status")
+            quiet_wall = time.perf_counter()
+            time.sleep(args.seconds)
+            _, after, _ = get_json(port, "/api/status")
+            quiet = (after["time"]["sim_s"] - before["time"]["sim_s"]) / (
+                time.perf_counter() - quiet_wall)
+            print(f"  no attack (baseline on this machine now): sim/wall {quiet:.3f}")
             t = trickles(port, args.seconds)
             moving = sum(m > 0.05 for m in t["moved_per_s"])
             print(f"  trickles: sim/wall {t['ratio']:.3f} (sim {t['sim']:.2f} s over wall "

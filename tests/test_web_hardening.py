@@ -153,7 +153,7 @@ async def test_a_slow_authenticated_body_gets_a_408(smoke_bb: Any) -> None:
 
     async with running_server(smoke_bb) as server:
         raw = await in_thread(slow_body, server)
-    status, headers, body = parse(raw)
+    status, _, body = parse(raw)
     assert status == 408 and "body not received" in body["reason"]
 
 
@@ -178,7 +178,7 @@ async def test_an_unauthenticated_chunked_body_is_refused_from_its_headers(smoke
 
     async with running_server(smoke_bb) as server:
         elapsed, raw = await in_thread(trickle, server)
-    status, headers, body = parse(raw)
+    status, headers, _ = parse(raw)
     assert status == 401 and headers["connection"] == "close"
     assert elapsed < 2.0
 
@@ -209,8 +209,8 @@ async def test_a_compressed_or_lying_body_is_a_json_415(smoke_bb: Any, encoding:
         (b"GET /api/status HTTP/1.1\r\nHost: 127.0.0.1\r\nX-Big: " + b"a" * 9000 + b"\r\n\r\n",
          431),
         (b"GET /" + b"a" * 9000 + b" HTTP/1.1\r\nHost: 127.0.0.1\r\n\r\n", 431),
-        (b"POST /api/stop HTTP/1.1\r\nHost: 127.0.0.1\r\nContent-Length: 5\r\n"
-         b"Transfer-Encoding: chunked\r\n\r\n", 400),
+        ((b"POST /api/stop HTTP/1.1\r\nHost: 127.0.0.1\r\nContent-Length: 5\r\n"
+          b"Transfer-Encoding: chunked\r\n\r\n"), 400),
         (b"GET /api/status HTTP/1.1\r\nHost: 127.0.0.1\r\nContent-Length: -1\r\n\r\n", 400),
     ],
 )
@@ -331,7 +331,8 @@ def test_the_cli_refuses_a_whitespace_token_in_one_line() -> None:
     result = subprocess.run(
         [sys.executable, "-m", "robocog", "run", str(SMOKE), "--http", "127.0.0.1:8080",
          "--token", "   "],
-        capture_output=True, text=True, timeout=60, cwd=Path(__file__).resolve().parent.parent,
+        capture_output=True, text=True, timeout=60, check=False,
+        cwd=Path(__file__).resolve().parent.parent,
     )
     assert result.returncode == 2
     lines = [line for line in result.stderr.splitlines() if line.strip()]
@@ -375,19 +376,27 @@ def trickle_forever(port: int, path: bytes, until: float, counts: list[int], i: 
 
 
 def watch_frames(port: int, until: float, poses: list[tuple[float, list[float]]]) -> None:
+    """Frames' belief poses, (wall, pose); reconnects after any error until ``until``."""
+
     async def main() -> None:
         import aiohttp
 
         async with aiohttp.ClientSession() as session:
-            async with session.ws_connect(f"ws://127.0.0.1:{port}/api/ws") as ws:
-                while time.perf_counter() < until:
-                    message = await ws.receive(timeout=2.0)
-                    data = json.loads(message.data)
-                    if data["type"] == "frame" and data.get("belief"):
-                        poses.append((time.perf_counter(), data["belief"]["pose"]))
+            while time.perf_counter() < until:
+                try:
+                    async with session.ws_connect(f"ws://127.0.0.1:{port}/api/ws",
+                                                  max_msg_size=2**24) as ws:
+                        while time.perf_counter() < until:
+                            message = await ws.receive(timeout=5.0)
+                            if message.type != aiohttp.WSMsgType.TEXT:
+                                break
+                            data = json.loads(message.data)
+                            if data["type"] == "frame" and data.get("belief"):
+                                poses.append((time.perf_counter(), data["belief"]["pose"]))
+                except (aiohttp.ClientError, TimeoutError, OSError):
+                    await asyncio.sleep(0.1)
 
-    with contextlib.suppress(Exception):
-        asyncio.run(main())
+    asyncio.run(main())
 
 
 def test_unauthenticated_trickled_bodies_do_not_slow_a_realtime_run() -> None:

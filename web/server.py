@@ -30,36 +30,37 @@ the agent, and that shapes everything here:
 from __future__ import annotations
 
 import asyncio
-import concurrent.futures
 import contextlib
-import hmac
-import ipaddress
 import secrets
 import socket
 import sys
-import threading
 import time
 from collections.abc import AsyncIterator, Awaitable, Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import IO, Any, TypeVar
+from typing import IO, Any
 
 import structlog
 from aiohttp import WSCloseCode, WSMsgType, web
-from pydantic import BaseModel, ValidationError
+from pydantic import ValidationError
 
-from web.guard import (
-    ConnectionGuard,
-    GuardedHandler,
-    GuardedRunner,
-    Limits,
-    RefusalLog,
-    loop_exception_handler,
-    one_line,
-)
-from web.hub import Hub, Subscriber, dumps, message, pong
+from web.guard import ConnectionGuard, GuardedHandler, Limits, RefusalLog, one_line
+from web.hub import Hub, Subscriber, message, pong
 from web.live import LiveView, event_json
 from web.port import ControlRefused, WebPort, check_token, innermodel_dict
+from web.requests import (
+    ApiError,
+    RateLimit,
+    ServeError,
+    dumps,
+    is_loopback_host,
+    json_response,
+    open_read,
+    read_body,
+    require_token,
+    validate,
+    validation_error,
+)
 from web.schemas import (
     MAX_BODY_BYTES,
     ArmTargetRequest,
@@ -69,11 +70,11 @@ from web.schemas import (
     StopRequest,
     schemas,
 )
+from web.serving import ServerThread
 
 log = structlog.get_logger("robocog.web")
 
 STATIC_DIR = Path(__file__).resolve().parent / "static"
-LOOPBACK_NAMES = frozenset({"localhost", "localhost.localdomain", "ip6-localhost"})
 MIN_TOKEN_CHARS = 16  # for a token that guards a non-loopback address
 CONTROL_WAIT_S = 2.0  # how long a control request waits for the run to take it
 
@@ -86,58 +87,6 @@ PAGE_HEADERS = {
     "Referrer-Policy": "no-referrer",
     "Cache-Control": "no-cache",
 }
-
-
-class ServeError(ValueError):
-    """The endpoint cannot be served as asked (an unsafe address, a port in use, a blank
-    token); the message is one line for the CLI to print."""
-
-
-class ApiError(Exception):
-    """An error answered as JSON: ``{"error": code, "reason": ..., "details": [...]}``."""
-
-    def __init__(
-        self, status: int, code: str, reason: str, details: list[Any] | None = None,
-        headers: dict[str, str] | None = None, close: bool = False,
-    ) -> None:
-        super().__init__(reason)
-        self.status, self.code, self.reason = status, code, reason
-        self.details, self.headers, self.close = details, headers, close
-
-
-def is_loopback_host(host: str) -> bool:
-    """Whether ``host`` (a name or an address) is this machine only."""
-    host = host.strip().strip("[]").lower()
-    if host in LOOPBACK_NAMES or host.endswith(".localhost"):
-        return True
-    try:
-        return ipaddress.ip_address(host.split("%")[0]).is_loopback
-    except ValueError:
-        return False
-
-
-def _host_name(host_header: str) -> str:
-    """``"127.0.0.1:8080"`` -> ``"127.0.0.1"``, ``"[::1]:80"`` -> ``"::1"``."""
-    if host_header.startswith("["):
-        return host_header[1 : host_header.find("]")] if "]" in host_header else host_header
-    return host_header.rsplit(":", 1)[0] if host_header.count(":") == 1 else host_header
-
-
-class RateLimit:
-    """A token bucket: ``burst`` requests at once, refilled at ``per_second``."""
-
-    def __init__(self, per_second: float, burst: int) -> None:
-        self.per_second, self.burst = per_second, float(burst)
-        self._tokens, self._last = float(burst), time.monotonic()
-
-    def allow(self) -> bool:
-        now = time.monotonic()
-        self._tokens = min(self.burst, self._tokens + (now - self._last) * self.per_second)
-        self._last = now
-        if self._tokens >= 1.0:
-            self._tokens -= 1.0
-            return True
-        return False
 
 
 @dataclass
@@ -155,112 +104,16 @@ class WebState:
     limits: Limits
     refusals: RefusalLog = field(default_factory=RefusalLog)
     innermodel: tuple[float, int, dict[str, Any]] | None = None
+    status_text: tuple[tuple[Any, ...], str] | None = None
 
 
 STATE = web.AppKey("robocog.web_state", WebState)
 
 
-# -- helpers ---------------------------------------------------------------------------
-
-
-def _json(value: Any, status: int = 200, headers: dict[str, str] | None = None) -> web.Response:
-    return web.Response(
-        text=dumps(value), status=status, content_type="application/json", headers=headers
-    )
-
-
-def _bearer(request: web.Request) -> str | None:
-    scheme, _, value = request.headers.get("Authorization", "").partition(" ")
-    return value.strip() if scheme.lower() == "bearer" and value.strip() else None
-
-
-def _token_ok(presented: str | None, token: str) -> bool:
-    return presented is not None and hmac.compare_digest(
-        presented.encode("utf-8", "replace"), token.encode()
-    )
-
-
-def _open_read(request: web.Request) -> bool:
-    """A read without a token: from a loopback peer, addressed to a loopback host name."""
-    remote = request.remote or ""
-    return is_loopback_host(remote) and is_loopback_host(_host_name(request.host))
-
-
-def _require_token(request: web.Request, token: str, *, query: bool = False) -> None:
-    presented = _bearer(request)
-    if presented is None and query:
-        presented = request.query.get("token")
-    if not _token_ok(presented, token):
-        reason = "missing bearer token" if presented is None else "wrong bearer token"
-        raise ApiError(
-            401, "unauthorized",
-            f"{reason}: send 'Authorization: Bearer <token>' (printed at start, or --token)",
-            headers={"WWW-Authenticate": 'Bearer realm="robocog"'},
-        )
-
-
-def _validation_error(exc: ValidationError) -> ApiError:
-    errors = exc.errors(include_url=False, include_context=False, include_input=False)
-    if any(error["type"] == "json_invalid" for error in errors):
-        return ApiError(400, "malformed_json", f"body is not valid JSON: {errors[0]['msg']}")
-    details: list[Any] = [
-        {"loc": [str(part) for part in error["loc"]], "msg": error["msg"], "type": error["type"]}
-        for error in errors
-    ]
-    first = errors[0]
-    where = ".".join(str(part) for part in first["loc"]) or "body"
-    more = f" (and {len(details) - 1} more)" if len(details) > 1 else ""
-    reason = f"{where}: {first['msg'].removeprefix('Value error, ')}{more}"
-    return ApiError(422, "invalid_body", one_line(reason), details)
-
-
-Body = TypeVar("Body", bound=BaseModel)
-
-
-def validate(model: type[Body], body: bytes, context: dict[str, Any] | None = None) -> Body:
-    """``body`` (JSON bytes; empty means ``{}``) as ``model``, or an ApiError (400 / 422)."""
-    try:
-        return model.model_validate_json(body.strip() or b"{}", context=context)
-    except ValidationError as exc:
-        raise _validation_error(exc) from None
-
-
-async def read_body(request: web.Request, limits: Limits) -> bytes:
-    """The body, at most MAX_BODY_BYTES, within ``limits.body_timeout_s``: else 413 / 408 /
-    415 / 400 (each closes the connection, so an unread rest is never read)."""
-    encoding = request.headers.get("Content-Encoding", "identity").strip().lower()
-    if encoding not in ("", "identity"):
-        raise ApiError(415, "unsupported_encoding",
-                       f"Content-Encoding {one_line(encoding, 40)!r} is not accepted: send the "
-                       f"JSON body as it is (at most {MAX_BODY_BYTES} bytes)", close=True)
-    length = request.content_length
-    if length is not None and length > MAX_BODY_BYTES:
-        raise ApiError(413, "body_too_large",
-                       f"body of {length} bytes; the limit is {MAX_BODY_BYTES} bytes", close=True)
-    chunks: list[bytes] = []
-    size = 0
-    try:
-        async with asyncio.timeout(limits.body_timeout_s):
-            while chunk := await request.content.read(MAX_BODY_BYTES + 1 - size):
-                chunks.append(chunk)
-                size += len(chunk)
-                if size > MAX_BODY_BYTES:
-                    raise ApiError(413, "body_too_large",
-                                   f"body larger than {MAX_BODY_BYTES} bytes", close=True)
-    except TimeoutError:
-        raise ApiError(408, "request_timeout",
-                       f"body not received within {limits.body_timeout_s:g} s", close=True) from None
-    except (ApiError, asyncio.CancelledError):
-        raise
-    except Exception as exc:  # noqa: BLE001 - a malformed chunked body, a lying length
-        raise ApiError(400, "bad_body", f"body cannot be read: {one_line(exc)}", close=True) from None
-    return b"".join(chunks)
-
-
 async def _control(request: web.Request) -> tuple[WebState, bytes]:
     """Authorise (from the headers alone), rate-limit, then read a control body."""
     state = request.app[STATE]
-    _require_token(request, state.token)
+    require_token(request, state.token)
     if not state.control_limit.allow():
         raise ApiError(429, "rate_limited", "too many control requests; slow down",
                        headers={"Retry-After": "1"}, close=True)
@@ -286,7 +139,7 @@ async def _post(state: WebState, kind: str, data: dict[str, Any]) -> Any:
 
 
 def _posted(event: Any) -> web.Response:
-    return _json({"accepted": True, "event": event_json(event)}, status=202)
+    return json_response({"accepted": True, "event": event_json(event)}, status=202)
 
 
 def _published(state: WebState) -> Any:
@@ -329,8 +182,8 @@ async def _answer(
     state = request.app[STATE]
     try:
         if request.path.startswith("/api/") and request.method in ("GET", "HEAD"):
-            if not _open_read(request):
-                _require_token(request, state.token, query=request.path == "/api/ws")
+            if not open_read(request):
+                require_token(request, state.token, query=request.path == "/api/ws")
             if not state.read_limit.allow():
                 raise ApiError(429, "rate_limited", "too many requests; slow down",
                                headers={"Retry-After": "1"})
@@ -339,7 +192,7 @@ async def _answer(
         body: dict[str, Any] = {"error": exc.code, "reason": exc.reason}
         if exc.details is not None:
             body["details"] = exc.details
-        response = _json(body, exc.status, exc.headers)
+        response = json_response(body, exc.status, exc.headers)
         status, code, reason = exc.status, exc.code, exc.reason
         if exc.close or exc.status == 401:
             response.force_close()
@@ -355,7 +208,7 @@ async def _answer(
         elif exc.status == 405:
             reason = f"{request.method} is not allowed on {one_line(request.path, 80)}"
         headers = {k: v for k, v in exc.headers.items() if k.lower() in ("allow",)}
-        response = _json({"error": code, "reason": reason}, exc.status, headers)
+        response = json_response({"error": code, "reason": reason}, exc.status, headers)
         status = exc.status
     except (asyncio.CancelledError, ConnectionError):
         raise
@@ -363,7 +216,7 @@ async def _answer(
         log.error("web_handler_failed", path=one_line(request.path, 80),
                   error=one_line(f"{type(exc).__name__}: {exc}"))
         log.debug("web_handler_traceback", exc_info=exc)
-        response = _json({"error": "internal", "reason": "internal error (logged)"}, 500)
+        response = json_response({"error": "internal", "reason": "internal error (logged)"}, 500)
         response.force_close()
         return response
     state.refusals("web_refused", status=status, error=code, peer=request.remote,
@@ -380,24 +233,29 @@ async def index(request: web.Request) -> web.StreamResponse:
 
 
 async def get_status(request: web.Request) -> web.Response:
+    """The status, serialised once per publication and web counters, not per request."""
     state = request.app[STATE]
-    status = {**state.view.status(_published(state))}  # the view's copy is cached
-    status["web"] = {
-        "subscribers": len(state.hub.subscribers),
-        "frames": state.hub.frames,
-        "dropped_subscribers": state.hub.dropped,
-        "frame_bytes": state.hub.frame_bytes,
-        "push_hz": round(1.0 / state.hub.period_s, 3),
+    status = state.view.status(_published(state))  # cached per publication
+    hub = state.hub
+    web_block = {
+        "subscribers": len(hub.subscribers),
+        "frames": hub.frames,
+        "dropped_subscribers": hub.dropped,
+        "frame_bytes": hub.frame_bytes,
+        "push_hz": round(1.0 / hub.period_s, 3),
         "refused": state.refusals.count,
     }
-    return _json(status)
+    key = (state.view.status_builds, *web_block.values())
+    if state.status_text is None or state.status_text[0] != key:
+        state.status_text = (key, dumps({**status, "web": web_block}))
+    return web.Response(text=state.status_text[1], content_type="application/json")
 
 
 def _etag_response(request: web.Request, version: int, build: Callable[[], Any]) -> web.Response:
     etag = f'"v{version}"'
     if request.headers.get("If-None-Match") == etag:
         return web.Response(status=304, headers={"ETag": etag})
-    return _json(build(), headers={"ETag": etag, "Cache-Control": "no-cache"})
+    return json_response(build(), headers={"ETag": etag, "Cache-Control": "no-cache"})
 
 
 INNERMODEL_MAX_AGE_S = 0.5  # the whole model is rebuilt at most this often
@@ -438,8 +296,8 @@ async def get_scan(request: web.Request) -> web.Response:
     state.view.use(_published(state))
     scan = state.view.scan()
     if scan is None:
-        return _json({"stamp": None, "frame": "world", "origin": None, "count": 0, "points": []})
-    return _json(scan)
+        return json_response({"stamp": None, "frame": "world", "origin": None, "count": 0, "points": []})
+    return json_response(scan)
 
 
 async def get_events(request: web.Request) -> web.Response:
@@ -455,14 +313,14 @@ async def get_events(request: web.Request) -> web.Response:
     events = [
         e for e in _published(state).events if e.seq > since and (kind is None or e.type == kind)
     ][-limit:]
-    return _json({
+    return json_response({
         "events": [state.port.names.scrub(event_json(e)) for e in events],
         "last_seq": events[-1].seq if events else since,
     })
 
 
 async def get_schema(request: web.Request) -> web.Response:
-    return _json(schemas())
+    return json_response(schemas())
 
 
 async def post_goal(request: web.Request) -> web.Response:
@@ -546,17 +404,20 @@ def _on_client_message(subscriber: Subscriber, text: str) -> None:
     try:
         ping = PingMessage.model_validate_json(text)
     except ValidationError as exc:
-        _reject(subscriber, _validation_error(exc).reason)
+        _reject(subscriber, validation_error(exc).reason)
         return
     subscriber.push(pong(ping.id))
 
 
 def _reject(subscriber: Subscriber, reason: str) -> None:
+    """Answer a malformed message with an error, while the client's backlog has room (a
+    flood of them must not crowd out the frames); past MAX_BAD_MESSAGES close it (1008)."""
     subscriber.bad_messages += 1
-    subscriber.push(message({"type": "error", "reason": reason,
-                             "accepted": {"ping": '{"type": "ping", "id": 1}'}}))
     if subscriber.bad_messages > MAX_BAD_MESSAGES:
         subscriber.drop(WSCloseCode.POLICY_VIOLATION, "too many malformed messages")
+    elif len(subscriber.pending) < subscriber.backlog // 2:
+        subscriber.push(message({"type": "error", "reason": reason,
+                                 "accepted": {"ping": '{"type": "ping", "id": 1}'}}))
 
 
 # -- the application -----------------------------------------------------------------------
@@ -657,65 +518,6 @@ def _url(host: str, port: int) -> str:
     return f"http://{shown}:{port}/"
 
 
-class ServerThread:
-    """The endpoint on a thread of its own, with its own event loop.
-
-    ``start()`` returns once it listens (or raises ServeError); ``stop()`` closes every
-    connection and joins the thread.
-    """
-
-    def __init__(self, app: web.Application, host: str, port: int, limits: Limits) -> None:
-        self.app, self.host, self.port, self.limits = app, host, port, limits
-        self.guard = ConnectionGuard(limits, app[STATE].refusals)
-        self._ready: concurrent.futures.Future[int] = concurrent.futures.Future()
-        self._loop: asyncio.AbstractEventLoop | None = None
-        self._stop: asyncio.Event | None = None
-        self._thread = threading.Thread(target=self._main, name="robocog-web", daemon=True)
-
-    def start(self, timeout: float = 30.0) -> int:
-        self._thread.start()
-        return self._ready.result(timeout)
-
-    def stop(self, timeout: float = 5.0) -> None:
-        loop, stop = self._loop, self._stop
-        if loop is not None and stop is not None and not loop.is_closed():
-            with contextlib.suppress(RuntimeError):
-                loop.call_soon_threadsafe(stop.set)
-        self._thread.join(timeout)
-
-    def _main(self) -> None:
-        try:
-            asyncio.run(self._serve())
-        except BaseException as exc:  # noqa: BLE001 - reported to start(), once
-            if not self._ready.done():
-                self._ready.set_exception(exc)
-            else:
-                log.error("web_thread_failed", error=one_line(repr(exc)))
-
-    async def _serve(self) -> None:
-        loop = asyncio.get_running_loop()
-        loop.set_exception_handler(loop_exception_handler(self.guard.refusals))
-        self._loop, self._stop = loop, asyncio.Event()
-        runner = GuardedRunner(self.app, self.guard, access_log=None, handle_signals=False,
-                               shutdown_timeout=1.0)
-        await runner.setup()
-        watchdog = asyncio.create_task(self.guard.watch(), name="web-watchdog")
-        try:
-            site = web.TCPSite(runner, self.host, self.port, backlog=self.limits.accept_backlog)
-            try:
-                await site.start()
-            except OSError as exc:
-                raise ServeError(
-                    f"cannot listen on {self.host}:{self.port}: {exc.strerror or exc}"
-                ) from None
-            bound = int(runner.addresses[0][1]) if runner.addresses else self.port
-            self._ready.set_result(bound)
-            await self._stop.wait()
-        finally:
-            watchdog.cancel()
-            await runner.cleanup()
-
-
 @contextlib.asynccontextmanager
 async def serve(
     port: WebPort,
@@ -753,7 +555,7 @@ async def serve(
     token = token or secrets.token_urlsafe(18)
     limits = limits or Limits()
     app = create_app(port, token=token, push_hz=push_hz, limits=limits)
-    thread = ServerThread(app, host, bind_port, limits)
+    thread = ServerThread(app, host, bind_port, limits, app[STATE].refusals)
     try:
         bound = await asyncio.to_thread(thread.start)
     except BaseException:
