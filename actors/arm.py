@@ -35,7 +35,9 @@ ground truth: what it knows of the hand comes from the joint encoders and the he
   near the current configuration (collision-free, never a jump to another IK branch) and
   sent; ``commanded`` is the FK of what was sent, so an IK miss is not read as arm error. A
   hand tag missing from the image is looked for once more with the hand turned to face the
-  camera (:meth:`ArmActor._peek`).
+  camera (:meth:`ArmActor._peek`). A blank (black) image, a camera blacked out, is not a
+  miss: the arm posts ``arm_camera_blind`` once, waits ``BLIND_RETRY_S`` and asks again,
+  until the image comes back (``arm_camera_restored``) or the reach's time is up.
 - **Learning**: a successful reach remembers its correction for the target's grid cell
   (:meth:`robocog.arm.grid.ArmGrid.remember_correction`), and for this run the configuration
   it ended on; the next reach near it starts from both. The grid, with its corrections, is
@@ -86,6 +88,8 @@ CAMERA_FRAME = "camera_optical_frame"
 BASE_FRAME = "base_link"
 HEAD_JOINTS = ("head_pan_joint", "head_tilt_joint")
 IMAGE_WAIT_S = 0.5  # re-request a camera image not delivered within this (sim seconds)
+BLIND_RETRY_S = 0.5  # a blank (black) image: wait this long, then ask again
+BLIND_LEVEL = 8  # an image whose brightest pixel is below this is blank (camera blacked out)
 
 
 @dataclass(frozen=True)
@@ -139,6 +143,8 @@ class _Reach:
     still_steps: int = 0
     k: Mat4 | None = None  # the IK target last sent (base_link)
     peeking: bool = False  # the motion under way turns the hand tag to the camera
+    blind: bool = False  # the last image was blank: waiting to ask again
+    retry_s: float | None = None  # when to ask again after a blank image
     iterations: int = 0
     first_seen: tuple[float, float] | None = None
     last_seen: tuple[float, float] | None = None
@@ -214,7 +220,7 @@ class ArmActor(Actor):
         self.refused: str | None = None
         self.counters = {"reaches": 0, "succeeded": 0, "failed": 0, "ik_misses": 0,
                          "hand_not_seen": 0, "target_not_seen": 0, "images": 0,
-                         "depth_refusals": 0, "peeks": 0}
+                         "depth_refusals": 0, "peeks": 0, "blind_images": 0}
         self.detect_ms: list[float] = []
         self.plan_ms: list[float] = []
         self._reach: _Reach | None = None
@@ -469,6 +475,12 @@ class ArmActor(Actor):
 
     def _measure(self, ctx: ActorContext, reach: _Reach, q: Array) -> None:
         assert reach.request_s is not None
+        if reach.retry_s is not None:  # after a blank image: wait, then ask again
+            if ctx.now < reach.retry_s - 1e-9:
+                return
+            reach.retry_s = None
+            self._request_image(ctx, reach)
+            return
         image = ctx.bb.get("camera/image", None)
         spec = self.spec
         fresh = (
@@ -480,6 +492,18 @@ class ArmActor(Actor):
             if ctx.now - reach.request_s > IMAGE_WAIT_S:
                 self._request_image(ctx, reach)
             return
+        if int(image.rgb.max()) < BLIND_LEVEL:  # a blacked-out camera: wait and retry
+            self.counters["blind_images"] += 1
+            if not reach.blind:
+                ctx.log.warning("arm_camera_blind", target_id=reach.id)
+                ctx.bb.post("arm_camera_blind", {"target_id": reach.id}, parent=reach.event)
+            reach.blind = True
+            reach.retry_s = ctx.now + BLIND_RETRY_S
+            return
+        if reach.blind:
+            reach.blind = False
+            ctx.log.info("arm_camera_restored", target_id=reach.id)
+            ctx.bb.post("arm_camera_restored", {"target_id": reach.id}, parent=reach.event)
         self.counters["images"] += 1
         began = time.perf_counter()
         found = self._see(image)

@@ -17,8 +17,8 @@ bounds from ``[expect]``:
   start until two seconds after its end; recovered at its end if so.
 * ``actor_crash``: detected at the supervisor's ``actor_failed``, recovered at its
   ``actor_restarted`` (the actor set up again).
-* ``camera_blackout``: detected at the arm's first ``arm_camera_blind`` during it, recovered
-  at its end if the task survives.
+* ``camera_blackout``: detected at the arm's first ``arm_camera_blind`` (a black image: the
+  arm waits and asks again), recovered at its ``arm_camera_restored`` (the next real image).
 
 Every entry also says whether the run's tasks survived. Times are sim seconds.
 """
@@ -97,12 +97,15 @@ class FaultRecorder:
                     elif event.type == "actor_restarted" and record["detected_s"] is not None:
                         record["recovered_s"] = record["recovered_s"] or round(event.stamp, 6)
             elif kind == "camera_blackout":
-                end = at + record["duration_s"]
                 for event in events:
                     if event.type == "arm_camera_blind" and record["detected_s"] is None:
                         record["detected_s"] = round(event.stamp, 6)
-                if record["recovered_s"] is None and now >= end - 1e-9:
-                    record["recovered_s"] = round(end, 6)
+                    elif (
+                        event.type == "arm_camera_restored"
+                        and record["detected_s"] is not None
+                        and record["recovered_s"] is None
+                    ):
+                        record["recovered_s"] = round(event.stamp, 6)
 
     def _kidnap(
         self,
@@ -194,4 +197,6 @@ class FaultRecorder:
             return entry["max_error_m"] <= expect.max_slip_error_m and recovered is not None
         if kind == "actor_crash":
             return detected is not None and recovered is not None
-        return recovered is not None  # camera_blackout: survived it
+        if kind == "camera_blackout":  # not noticed at all is fine: no image was wanted
+            return detected is None or recovered is not None
+        return recovered is not None

@@ -33,6 +33,7 @@ WALL_CLOCK_BLOCK_FIELDS = {
     "arm": ("timing",),  # wall-clock step times, and whether the grid was built or loaded
 }
 CONVERGED_M = 0.05  # localization.converged_s: the belief is within this of the truth
+BELIEF_TASKS = ("route", "navigate", "tour")  # tasks that drive on the localizer's belief
 FIX_M = 0.1  # localization.first_fix_s: tracking and this close to the truth
 CONFIDENT_WRONG_M = 0.5  # localization.confident_wrong_s: tracking, yet this far off the truth
 
@@ -239,7 +240,10 @@ def evaluate_checks(scenario: Scenario, metrics: RunMetrics) -> list[dict[str, A
                 "ok": loc["moved_before_fix_m"] <= expect.max_moved_before_fix_m,
             }
         )
-    if expect.require_confident:
+    require = expect.require_confident
+    if require is None:  # by default when a task drives on the belief
+        require = any(task.kind in BELIEF_TASKS for task in scenario.tasks)
+    if require:
         result.append(
             {
                 "name": "localization.ever_confident",

@@ -327,7 +327,9 @@ class ExpectSpec(Strict):
     max_convergence_s: Positive | None = None  # belief within 0.05 m of truth by then, for good
     # sim seconds the localizer reported tracking with a true error above 0.5 m
     max_confident_wrong_s: NonNegative | None = 0.0
-    require_confident: bool = True  # the localizer must have become confident at least once
+    # the localizer must have become confident at least once; default: when a task drives on
+    # the belief (route, navigate, tour)
+    require_confident: bool | None = None
     max_first_fix_s: Positive | None = None  # first tracking within 0.1 m of the truth by then
     max_moved_before_fix_m: NonNegative | None = None  # ... having moved at most this far
     # Fault bounds (each [[faults]] entry is judged by its kind's bounds; see the README)

@@ -147,7 +147,7 @@ async def test_the_runtime_injects_a_crash_the_supervisor_restarts_from() -> Non
 def fault_reports(tmp_path_factory: pytest.TempPathFactory) -> dict[str, dict]:
     data = tmp_path_factory.mktemp("data")
     reports = {}
-    for name in ("faults_kidnap", "faults_sensors", "faults_wrong_room"):
+    for name in ("faults_kidnap", "faults_sensors", "faults_wrong_room", "faults_camera"):
         output = asyncio.run(run_scenario(SCENARIOS / f"{name}.toml", RunOptions(data_dir=data)))
         reports[name] = output.report
     return reports
@@ -191,3 +191,14 @@ def test_a_belief_in_the_wrong_room_is_not_believed(fault_reports: dict[str, dic
     assert localization["first_fix_s"] <= 20.0
     assert localization["moved_before_fix_m"] < 0.5
     assert fault_reports["faults_wrong_room"]["localizer"]["global_fixes"] >= 1
+
+
+def test_a_camera_blackout_during_a_reach_makes_the_arm_wait_and_retry(
+    fault_reports: dict[str, dict],
+) -> None:
+    report = fault_reports["faults_camera"]
+    (blackout,) = report["faults"]
+    assert blackout["detected_s"] is not None  # the arm saw a black image ...
+    assert blackout["recovered_s"] >= blackout["at_s"] + blackout["duration_s"]  # ... and waited
+    assert report["events"]["arm_camera_blind"] == 1
+    assert report["tasks"][0]["success"]

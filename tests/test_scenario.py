@@ -85,7 +85,7 @@ def _leaves(model: type, prefix: str = "") -> set[str]:
 # not placed here fails this test, so nothing lands in neither view unnoticed.
 WORLD_FIELDS = {
     "robot.start", "world.boxes", "world.people", "arm.level", "arm.backlash_rad",
-    "arm.calibration_seed", "expect",
+    "arm.calibration_seed", "expect", "faults",
 }
 RENAMED = {"world.tags": "tags"}  # the surveyed tag map (the world keeps the true one too)
 
