@@ -27,6 +27,8 @@ It adapts :class:`robocog.navigation.planner.GraphPlanner` to the blackboard:
 - **Learning**: belief positions are recorded as the robot moves and learned into G_B when a
   goal ends and at least every ``learn_period_s``; the file is rewritten atomically after
   learning or an RRT insertion, and at teardown.
+- **Relocalized**: on ``localization_recovered`` the current goal is planned again from the
+  new belief. Belief positions are learned only while the localizer is confident.
 - **Crash and restart**: the goal being served is kept on the blackboard (``planner/goal``:
   the goal event, its position and start time); a setup after a crash forgets the goal it
   had in memory and takes it up from there, planning again from the current belief.
@@ -61,7 +63,7 @@ from robocog.navigation.rrt import RRTBudget
 from robocog.scenario import Knowledge
 
 FREESPACE_NODE = "freespace_base"
-GOAL_EVENTS = ("goal", "goal_cancel", "path_blocked")
+GOAL_EVENTS = ("goal", "goal_cancel", "path_blocked", "localization_recovered")
 TRAIL_STEP_M = 0.1  # a belief position is recorded once the robot moved this far
 GOAL_OCCUPIED_S = 8.0  # an unmapped obstacle on the goal this long makes it unreachable
 
@@ -106,7 +108,7 @@ class PlannerActor(Actor):
     name = "planner"
     priority = 27  # after the band (which posts path_blocked), before the controller
     writes = ("path/*", "planner/*", "goal/current")
-    reads = ("belief/pose", "node/freespace_base")
+    reads = ("belief/pose", "belief/status", "node/freespace_base")
 
     def __init__(self, scenario: Knowledge, data_dir: str | Path):
         self.spec = scenario.planner
@@ -161,8 +163,11 @@ class PlannerActor(Actor):
             self._events.drain()
             return
         belief = self._belief(ctx)
-        if belief is not None:
+        confident = (ctx.bb.get("belief/status", None) or {}).get("confident", True)
+        if belief is not None and confident:
             self._record(belief)
+        elif not confident:
+            self._trail = []  # a belief in doubt is not a driven pose; never learn across it
         for event in self._events.drain():
             if event.type == "goal":
                 self._on_goal(ctx, event, belief)
@@ -170,6 +175,9 @@ class PlannerActor(Actor):
                 self._on_cancel(ctx, event)
             elif event.type == "path_blocked":
                 self._on_blocked(ctx, event, belief)
+            elif event.type == "localization_recovered" and self._goal is not None:
+                # relocalized (after a kidnap, say): the old path starts where the robot is not
+                self._plan(ctx, belief, parent=event, replan=True)
         goal = self._goal
         if (
             goal is not None
