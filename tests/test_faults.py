@@ -12,7 +12,7 @@ import pytest
 
 from actors.runtime import Actor, ActorContext, Runtime, SimClock
 from blackboard import Blackboard
-from robocog.app import RunOptions, run_scenario
+from robocog.app import RunOptions, run_loaded, run_scenario
 from robocog.scenario import ScenarioError, bundled_scenarios_dir, load_scenario, parse_scenario
 from sim.faults import FaultSchedule
 
@@ -202,3 +202,24 @@ def test_a_camera_blackout_during_a_reach_makes_the_arm_wait_and_retry(
     assert blackout["recovered_s"] >= blackout["at_s"] + blackout["duration_s"]  # ... and waited
     assert report["events"]["arm_camera_blind"] == 1
     assert report["tasks"][0]["success"]
+
+
+async def test_in_a_symmetric_room_the_localizer_stays_lost_rather_than_guess(tmp_path: Path) -> None:
+    # A plain 6 x 4 m room seen from near its middle: every pose has a twin turned by pi.
+    # Told nothing (initial_std covers the room), the localizer searches the whole map and
+    # must stay unsure: never tracking, so never confidently wrong.
+    scenario = parse_scenario(
+        {
+            **BASE,
+            "duration_s": 12,
+            "robot": {"start": [2.2, 1.6, 0.3], "belief": [3.0, 2.0, 0.0]},
+            "localization": {"initial_std": [3.0, 2.0, 3.0]},
+            "tasks": [{"kind": "idle", "duration_s": 10.0}],
+        }
+    )
+    output = await run_loaded(scenario, SCENARIOS / "symmetric.toml", RunOptions(data_dir=tmp_path))
+    report = output.report
+    assert report["localization"]["confident_s"] == 0.0
+    assert report["localization"]["confident_wrong_s"] == 0.0
+    assert report["localizer"]["global_searches"] >= 5
+    assert report["localizer"]["global_fixes"] == 0
