@@ -18,7 +18,7 @@ SMOKE = ROOT / "scenarios" / "smoke.toml"
 def robocog(*args: str, cwd: Path = ROOT) -> subprocess.CompletedProcess[str]:
     return subprocess.run(
         [sys.executable, "-m", "robocog", *args],
-        cwd=cwd, capture_output=True, text=True, timeout=120,
+        cwd=cwd, capture_output=True, text=True, timeout=120, check=False,
     )
 
 

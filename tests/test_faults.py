@@ -78,7 +78,7 @@ def test_a_crash_of_an_actor_the_run_does_not_have_exits_2_before_any_work(tmp_p
     done = subprocess.run(
         [sys.executable, "-m", "robocog", "run", str(scenario), "--quiet",
          "--report", str(report), "--trace", str(trace), "--data-dir", str(tmp_path / "d")],
-        cwd=ROOT, capture_output=True, text=True, timeout=120,
+        cwd=ROOT, capture_output=True, text=True, timeout=120, check=False,
     )
     assert done.returncode == 2, done.stderr
     lines = done.stderr.strip().splitlines()

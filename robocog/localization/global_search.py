@@ -408,6 +408,6 @@ __all__ = [
     "Hypothesis",
     "SearchResult",
     "map_extent",
-    "scan_points",
     "scan_consistency",
+    "scan_points",
 ]
