@@ -30,6 +30,40 @@ from robocog.scenario import ScenarioError
 EXIT_OK, EXIT_FAILED, EXIT_BAD_INPUT = 0, 1, 2
 
 
+class Interrupted(BaseException):
+    """SIGINT / SIGTERM outside the run loop (the run itself stops cleanly on its own)."""
+
+    def __init__(self, signum: int) -> None:
+        super().__init__(signum)
+        self.signum = signum
+
+
+def _interrupt(signum: int, _frame: object) -> None:
+    raise Interrupted(signum)
+
+
+def _write_interrupted_report(args: argparse.Namespace, signum: int) -> None:
+    """A signal before the run began (or after it ended): the report still says so."""
+    if args.report is None or (args.report.exists() and _report_is_from_now(args)):
+        return
+    from robocog.report import REPORT_VERSION, write_json_atomic
+
+    try:
+        write_json_atomic(
+            args.report,
+            {"report_version": REPORT_VERSION, "scenario": str(args.scenario), "success": False,
+             "reason": "interrupted", "signal": signum, "sim_time_s": 0.0},
+        )
+    except OSError:
+        pass
+
+
+def _report_is_from_now(args: argparse.Namespace) -> bool:
+    return args.report.stat().st_mtime >= args.started_wall
+
+
+
+
 def _speed(text: str) -> float | None:
     if text == "max":
         return None
@@ -186,9 +220,6 @@ def _run(args: argparse.Namespace) -> int:
     )
     try:
         output = asyncio.run(run_scenario(args.scenario, options))
-    except KeyboardInterrupt:
-        print("robocog: interrupted", file=sys.stderr)
-        return 130
     finally:
         if progress is not None:
             progress.finish()
@@ -238,7 +269,19 @@ def main(argv: list[str] | None = None) -> int:
     configure_logging(json_logs=getattr(args, "log_json", False), quiet=getattr(args, "quiet", False))
     try:
         if args.command == "run":
-            return _run(args)
+            import signal
+            import time
+
+            args.started_wall = time.time()
+            for signum in (signal.SIGINT, signal.SIGTERM):  # the run loop installs its own
+                signal.signal(signum, _interrupt)
+            try:
+                return _run(args)
+            except (Interrupted, KeyboardInterrupt) as exc:
+                signum = exc.signum if isinstance(exc, Interrupted) else signal.SIGINT
+                _write_interrupted_report(args, int(signum))
+                print("robocog: interrupted", file=sys.stderr)
+                return 128 + int(signum)
         if args.command == "armgrid":
             return _armgrid(args)
         return _bench(args)

@@ -190,7 +190,6 @@ def _catch_signals(runtime: Runtime, received: list[int]) -> Callable[[], None]:
     (files are written atomically, so none is left half-written). Only in the main thread.
     """
     loop = asyncio.get_running_loop()
-    installed: list[int] = []
 
     def on_signal(signum: int) -> None:
         if received:
@@ -199,16 +198,19 @@ def _catch_signals(runtime: Runtime, received: list[int]) -> Callable[[], None]:
         log.warning("interrupted", signal=signal.Signals(signum).name, sim_time_s=runtime.now)
         runtime.request_stop(False, "interrupted")
 
+    previous: dict[int, Any] = {}
     for signum in (signal.SIGINT, signal.SIGTERM):
+        handler = signal.getsignal(signum)
         try:
             loop.add_signal_handler(signum, on_signal, signum)
         except (RuntimeError, ValueError, NotImplementedError):  # not the main thread
             continue
-        installed.append(signum)
+        previous[signum] = handler
 
     def restore() -> None:
-        for signum in installed:
+        for signum, handler in previous.items():
             loop.remove_signal_handler(signum)
+            signal.signal(signum, handler if handler is not None else signal.SIG_DFL)
 
     return restore
 

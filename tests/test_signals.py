@@ -89,3 +89,28 @@ def test_a_signal_during_a_run_writes_the_report_and_keeps_the_roadmap(
     collision = planning_collision(load_scenario(KIDNAP).knowledge())
     assert load_graph(roadmap, collision.map_key).number_of_nodes() > 0
     assert list(data.glob(".*.tmp")) == []
+
+
+def test_a_signal_as_the_run_starts_still_exits_143_with_an_interrupted_report(
+    tmp_path: Path,
+) -> None:
+    report = tmp_path / "r.json"
+    process = subprocess.Popen(
+        [sys.executable, "-m", "robocog", "run", str(KIDNAP), "--speed", "realtime",
+         "--report", str(report), "--data-dir", str(tmp_path / "data")],
+        cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )
+    try:
+        assert process.stderr is not None
+        for line in process.stderr:  # signal the moment the run is assembled
+            if "run_started" in line:
+                break
+        process.send_signal(signal.SIGTERM)
+        _, stderr = process.communicate(timeout=60)
+    finally:
+        if process.poll() is None:
+            process.kill()
+    assert process.returncode == 143, stderr[-2000:]
+    assert "Traceback" not in stderr
+    written = json.loads(report.read_text())
+    assert written["success"] is False and written["reason"] == "interrupted"
