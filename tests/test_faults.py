@@ -12,7 +12,7 @@ import pytest
 
 from actors.runtime import Actor, ActorContext, Runtime, SimClock
 from blackboard import Blackboard
-from robocog.app import RunOptions, run_scenario
+from robocog.app import RunOptions, run_loaded, run_scenario
 from robocog.scenario import ScenarioError, bundled_scenarios_dir, load_scenario, parse_scenario
 from sim.faults import FaultSchedule
 
@@ -78,7 +78,7 @@ def test_a_crash_of_an_actor_the_run_does_not_have_exits_2_before_any_work(tmp_p
     done = subprocess.run(
         [sys.executable, "-m", "robocog", "run", str(scenario), "--quiet",
          "--report", str(report), "--trace", str(trace), "--data-dir", str(tmp_path / "d")],
-        cwd=ROOT, capture_output=True, text=True, timeout=120,
+        cwd=ROOT, capture_output=True, text=True, timeout=120, check=False,
     )
     assert done.returncode == 2, done.stderr
     lines = done.stderr.strip().splitlines()
@@ -147,7 +147,7 @@ async def test_the_runtime_injects_a_crash_the_supervisor_restarts_from() -> Non
 def fault_reports(tmp_path_factory: pytest.TempPathFactory) -> dict[str, dict]:
     data = tmp_path_factory.mktemp("data")
     reports = {}
-    for name in ("faults_kidnap", "faults_sensors", "faults_wrong_room"):
+    for name in ("faults_kidnap", "faults_sensors", "faults_wrong_room", "faults_camera"):
         output = asyncio.run(run_scenario(SCENARIOS / f"{name}.toml", RunOptions(data_dir=data)))
         reports[name] = output.report
     return reports
@@ -191,3 +191,35 @@ def test_a_belief_in_the_wrong_room_is_not_believed(fault_reports: dict[str, dic
     assert localization["first_fix_s"] <= 20.0
     assert localization["moved_before_fix_m"] < 0.5
     assert fault_reports["faults_wrong_room"]["localizer"]["global_fixes"] >= 1
+
+
+def test_a_camera_blackout_during_a_reach_makes_the_arm_wait_and_retry(
+    fault_reports: dict[str, dict],
+) -> None:
+    report = fault_reports["faults_camera"]
+    (blackout,) = report["faults"]
+    assert blackout["detected_s"] is not None  # the arm saw a black image ...
+    assert blackout["recovered_s"] >= blackout["at_s"] + blackout["duration_s"]  # ... and waited
+    assert report["events"]["arm_camera_blind"] == 1
+    assert report["tasks"][0]["success"]
+
+
+async def test_in_a_symmetric_room_the_localizer_stays_lost_rather_than_guess(tmp_path: Path) -> None:
+    # A plain 6 x 4 m room seen from near its middle: every pose has a twin turned by pi.
+    # Told nothing (initial_std covers the room), the localizer searches the whole map and
+    # must stay unsure: never tracking, so never confidently wrong.
+    scenario = parse_scenario(
+        {
+            **BASE,
+            "duration_s": 12,
+            "robot": {"start": [2.2, 1.6, 0.3], "belief": [3.0, 2.0, 0.0]},
+            "localization": {"initial_std": [3.0, 2.0, 3.0]},
+            "tasks": [{"kind": "idle", "duration_s": 10.0}],
+        }
+    )
+    output = await run_loaded(scenario, SCENARIOS / "symmetric.toml", RunOptions(data_dir=tmp_path))
+    report = output.report
+    assert report["localization"]["confident_s"] == 0.0
+    assert report["localization"]["confident_wrong_s"] == 0.0
+    assert report["localizer"]["global_searches"] >= 5
+    assert report["localizer"]["global_fixes"] == 0
