@@ -129,7 +129,7 @@ class _FreeField:
         return out
 
 
-def roadmap_size(scenario: Scenario, collision: MapCollision) -> int:
+def roadmap_size(scenario: Knowledge, collision: MapCollision) -> int:
     """PRM nodes for this map: ``planner.prm_density`` per m^2 of free space, capped at
     ``planner.prm_nodes`` (or that count itself without a density)."""
     spec = scenario.planner

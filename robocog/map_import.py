@@ -53,15 +53,23 @@ def summary(occupancy: OccupancyMap) -> list[str]:
     rows, cols = occupancy.free.shape
     fidelity = occupancy.fidelity
     return [
-        f"map {occupancy.path}: {cols} x {rows} cells at {occupancy.resolution:g} m "
-        f"({width:.1f} x {height:.1f} m), mode {occupancy.mode}",
-        f"  free area {occupancy.free_area_m2:.1f} m^2 "
-        f"({100 * occupancy.free.mean():.0f} % of the image)",
-        f"  {occupancy.segments.shape[0]} segments at line tolerance "
-        f"{occupancy.line_tolerance_m:g} m; fidelity over {fidelity.edges} boundary cell edges: "
-        f"mean {fidelity.mean_m * 1000:.1f} mm, max {fidelity.max_m * 1000:.1f} mm",
-        f"  {occupancy.wall_boxes().shape[0]} wall boxes in the simulator; "
-        f"loaded in {occupancy.load_time_s:.2f} s",
+        (
+            f"map {occupancy.path}: {cols} x {rows} cells at {occupancy.resolution:g} m "
+            f"({width:.1f} x {height:.1f} m), mode {occupancy.mode}"
+        ),
+        (
+            f"  free area {occupancy.free_area_m2:.1f} m^2 "
+            f"({100 * occupancy.free.mean():.0f} % of the image)"
+        ),
+        (
+            f"  {occupancy.segments.shape[0]} segments at line tolerance "
+            f"{occupancy.line_tolerance_m:g} m; fidelity over {fidelity.edges} boundary cell "
+            f"edges: mean {fidelity.mean_m * 1000:.1f} mm, max {fidelity.max_m * 1000:.1f} mm"
+        ),
+        (
+            f"  {occupancy.wall_boxes().shape[0]} wall boxes in the simulator; "
+            f"loaded in {occupancy.load_time_s:.2f} s"
+        ),
     ]
 
 

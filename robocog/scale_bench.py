@@ -13,7 +13,6 @@ Numbers from this machine, judged by nobody here: the targets are read off the p
 
 from __future__ import annotations
 
-import asyncio
 import resource
 import tempfile
 import time
@@ -76,10 +75,10 @@ def _roadmap(name: str) -> tuple[float, int, int, float, float]:
     """PRM build seconds, nodes, edges and query p50 / p99 milliseconds on one map."""
     from actors.planner import planning_collision, roadmap_size
     from robocog.map_import import start_pose
+    from robocog.mapping.ros_map import load_ros_map
     from robocog.navigation.freespace import build_prm, node_positions
     from robocog.navigation.planner import GraphPlanner, PlanningError
     from robocog.scenario import parse_scenario
-    from robocog.mapping.ros_map import load_ros_map
 
     path = bundled_scenarios_dir() / "maps" / f"{name}.yaml"
     x, y = start_pose(load_ros_map(path))

@@ -137,6 +137,7 @@ def test_segment_grid_agrees_with_brute_force() -> None:
     ranges, index = grid.raycast(points, angles, max_range=10.0)
     brute, brute_index = raycast_with_index(points, angles[:, None], segs, max_range=10.0)
     assert np.allclose(ranges, brute[:, 0], atol=1e-4)
+    assert np.array_equal(index[np.isfinite(ranges)], brute_index[np.isfinite(ranges), 0])
 
 
 @pytest.mark.parametrize(

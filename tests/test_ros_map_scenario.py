@@ -36,7 +36,7 @@ commands = [{{ vx = 0.25, wz = 0.2, duration_s = {drive} }}]
 
 def cli(*args: str) -> subprocess.CompletedProcess[str]:
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
-    return subprocess.run([sys.executable, "-m", "robocog", *args], cwd=ROOT, env=env,
+    return subprocess.run([sys.executable, "-m", "robocog", *args], check=False, cwd=ROOT, env=env,
                           capture_output=True, text=True, timeout=300)
 
 

@@ -384,7 +384,7 @@ def extract_segments(
     fine = np.repeat(np.repeat(free.astype(np.uint8), 2, axis=0), 2, axis=1)
     mask = np.pad(fine, 1)  # the image border counts as not free
     tolerance_px = 2.0 * tolerance_px
-    count, labels, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
+    _, labels, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
     keep_label = stats[:, cv2.CC_STAT_AREA] >= 4.0 * min_region_px
     keep_label[0] = False
     segments: list[Array] = []

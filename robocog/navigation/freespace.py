@@ -26,9 +26,10 @@ import hashlib
 import itertools
 import math
 import os
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable, NamedTuple
+from typing import NamedTuple
 from xml.etree import ElementTree
 
 import networkx as nx
