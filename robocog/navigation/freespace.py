@@ -51,6 +51,7 @@ FORMAT_VERSION = 1
 GRAPH_KIND = "robocog.base_roadmap"
 
 _CHUNK = 2048  # queries per vectorised block: bounds the (chunk, M, 2) temporaries
+GRID_MIN_SEGMENTS = 300  # maps with more segments are indexed; smaller ones checked whole
 _BOUND_STEP_M = 0.25  # edges are sampled this densely against MapCollision.distance_bound
 
 
@@ -112,7 +113,8 @@ class MapCollision:
     distance_bound: Callable[[Points2], Array] | None = None
     bounds: Array = field(init=False)
     """(4,) xmin, ymin, xmax, ymax metres: the bounding box of the segments."""
-    grid: SegmentGrid = field(init=False, repr=False)
+    grid: SegmentGrid | None = field(init=False, repr=False)
+    """The segments' grid index; None for small maps, where one block over all is cheaper."""
 
     def __post_init__(self) -> None:
         segs = np.atleast_2d(np.asarray(self.segments, dtype=float)).reshape(-1, 4)
@@ -129,7 +131,8 @@ class MapCollision:
         bounds.setflags(write=False)
         object.__setattr__(self, "bounds", bounds)
         cell = max(1.0, 2.0 * (self.robot_radius + self.margin))
-        object.__setattr__(self, "grid", SegmentGrid(segs, cell_m=cell))
+        grid = SegmentGrid(segs, cell_m=cell) if len(segs) > GRID_MIN_SEGMENTS else None
+        object.__setattr__(self, "grid", grid)
 
     @property
     def clearance(self) -> float:
@@ -150,7 +153,8 @@ class MapCollision:
     def distance(self, points: Points2) -> Array:
         """(N,) distance, metres, from each point (N, 2) world to the nearest map segment."""
         p = _as_points(points)
-        out = self._near_distance(p, max(self.clearance, self.grid.cell_m))
+        reach = max(self.clearance, self.grid.cell_m if self.grid is not None else 0.0)
+        out = self._near_distance(p, reach)
         far = np.flatnonzero(~np.isfinite(out))
         for lo in range(0, len(far), _CHUNK):  # nothing within a cell: measure them all
             rows = far[lo : lo + _CHUNK]
@@ -161,7 +165,11 @@ class MapCollision:
         """(N,) distance to the nearest segment, exact up to ``reach``, inf beyond."""
         out = np.empty(len(p))
         for lo in range(0, len(p), _CHUNK):
-            out[lo : lo + _CHUNK] = self.grid.distance(p[lo : lo + _CHUNK], reach)
+            chunk = p[lo : lo + _CHUNK]
+            if self.grid is None:
+                out[lo : lo + _CHUNK] = point_segment_distance(chunk, self.segments).min(axis=1)
+            else:
+                out[lo : lo + _CHUNK] = self.grid.distance(chunk, reach)
         return out
 
     def points_free(self, points: Points2, clearance: float | None = None) -> Bools:
@@ -222,7 +230,18 @@ class MapCollision:
         reach = self.clearance
         lo = np.minimum(a, b) - reach
         hi = np.maximum(a, b) + reach
-        edge_row, seg_row = self.grid.candidates(lo, hi)
+        if self.grid is not None:
+            edge_row, seg_row = self.grid.candidates(lo, hi)
+        else:
+            seg_lo = np.minimum(segs[:, 0:2], segs[:, 2:4])
+            seg_hi = np.maximum(segs[:, 0:2], segs[:, 2:4])
+            near = (
+                (lo[:, None, 0] <= seg_hi[None, :, 0])
+                & (hi[:, None, 0] >= seg_lo[None, :, 0])
+                & (lo[:, None, 1] <= seg_hi[None, :, 1])
+                & (hi[:, None, 1] >= seg_lo[None, :, 1])
+            )
+            edge_row, seg_row = np.nonzero(near)
         out = np.full(len(a), np.inf)
         if len(edge_row) == 0:
             return out
