@@ -275,7 +275,12 @@ class BandActor(Actor):
             },
         )
         ctx.log.info(
-            "path_blocked", reason=state.blocked_reason, points=len(points), path_id=self._path_id
+            "path_blocked",
+            reason=state.blocked_reason,
+            kind=kind,
+            points=len(points),
+            at=[round(float(v), 2) for v in centre],
+            path_id=self._path_id,
         )
 
     def blocking_points(self, state: BandState, laser: Points2) -> Points2:

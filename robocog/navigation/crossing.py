@@ -40,16 +40,16 @@ __all__ = ["CrossingConfig", "CrossingDecision", "decide"]
 class CrossingConfig:
     robot_radius: float = 0.3
     person_radius: float = 0.25
-    pass_gap: float = 0.25
+    pass_gap: float = 0.15
     """Gap (m) between the discs the robot keeps when it drives past someone."""
     contact_gap: float = 0.1
     """Someone predicted to come this close (m, between discs) to the standing robot is
     walking into it."""
-    horizon_s: float = 4.0
+    horizon_s: float = 3.0
     step_s: float = 0.2
     cruise_speed: float = 0.5
     """The speed (m/s) the robot is assumed to drive its path at."""
-    slow_after_s: float = 2.0
+    slow_after_s: float = 1.5
     """A meeting predicted later than this only slows the robot."""
     slow_scale: float = 0.5
     escape_speed: float = 0.4
