@@ -320,11 +320,12 @@ def test_a_drive_only_scenario_runs_without_planner_or_band() -> None:
 def test_a_short_tour_visits_random_goals_until_its_distance(tmp_path: Path) -> None:
     path = SCENARIOS / "blocked_door.toml"
     scenario = load_scenario(path)
-    tour = TourTask(kind="tour", distance_m=12.0, min_goal_distance_m=3.0)
-    scenario = scenario.model_copy(update={"tasks": [tour], "duration_s": 90.0})
+    # 20 m: the first goal drawn may lie behind the shut door, a 12 m detour away
+    tour = TourTask(kind="tour", distance_m=20.0, min_goal_distance_m=3.0)
+    scenario = scenario.model_copy(update={"tasks": [tour], "duration_s": 120.0})
     report = asyncio.run(run_loaded(scenario, path, RunOptions(data_dir=tmp_path))).report
     assert report["success"], report["reason"]
-    assert report["collisions"] == 0 and report["distance_m"] >= 11.0
+    assert report["collisions"] == 0 and report["distance_m"] >= 19.0
     (outcome,) = report["tasks"]
     assert outcome["kind"] == "tour" and outcome["details"]["goals_reached"] >= 1
     assert report["events"]["goal_cancel"] == 1  # the last goal, when the distance was done
