@@ -117,3 +117,19 @@ def test_clusters_and_unexplained_returns() -> None:
     centre = found[0].centre
     assert centre[1] > 1.0  # pushed behind the arc, away from the sensor
     assert math.isclose(centre[0], 0.05, abs_tol=0.05)
+
+
+def test_a_person_lost_for_a_moment_and_found_standing_is_still_a_person() -> None:
+    tracker = PeopleTracker()
+    rng = np.random.default_rng(7)
+    sensor = np.array([0.0, 0.0])
+    for k in range(30):  # walks 3 s
+        person = np.array([1.0 + 0.5 * 0.1 * k, 2.0])
+        tracker.update(scan(sensor, [(person, 0.25)], rng=rng), sensor, 0.1 * k)
+    for k in range(30, 50):  # hidden for 2 s (the track is dropped)
+        tracker.update(np.empty((0, 2)), sensor, 0.1 * k)
+    assert not tracker.confirmed()
+    for k in range(50, 90):  # seen again standing where it stopped
+        tracks = tracker.update(scan(sensor, [(person, 0.25)], rng=rng), sensor, 0.1 * k)
+    (track,) = tracks
+    assert track.moved and not track.moving

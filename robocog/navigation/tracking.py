@@ -24,8 +24,9 @@ Each :meth:`PeopleTracker.update` (one laser scan):
    ``max_missed_s`` (tentative tracks after one miss);
 5. **motion**: a track is *moving* once its filtered speed exceeds ``moving_speed`` for
    ``moving_confirm_s`` and *static* again below ``static_speed`` (hysteresis); ``moved``
-   remembers that it was ever moving (a person, not a box) and ``static_s`` how long it has
-   stood still.
+   remembers that it was ever moving (a person, not a box; a track born where a walking
+   track was just lost inherits it: the same person, seen again) and ``static_s`` how long it
+   has stood still.
 
 Pure numpy/scipy, synchronous, deterministic. Frames: world; units metres, seconds.
 """
@@ -70,6 +71,10 @@ class TrackerConfig:
     moving_confirm_s: float = 0.4
     max_range: float = 8.0
     """Returns farther than this from the sensor are not tracked (m)."""
+    heir_distance: float = 0.8
+    heir_s: float = 3.0
+    """A track born within ``heir_distance`` (m) of where a walking track was lost less than
+    ``heir_s`` ago is taken to be that person again (it keeps ``moved``), not a new box."""
 
 
 @dataclass(frozen=True)
@@ -176,6 +181,7 @@ class PeopleTracker:
         self._now: float | None = None
         self.started = 0
         """Tracks begun so far (tentative ones included)."""
+        self._lost: list[tuple[Array, float]] = []  # (position, time) of lost walking tracks
 
     def update(self, points: Points2, sensor: Array, now: float) -> list[Track]:
         """One scan: unexplained returns (K, 2) world, the sensor's (2,) position, sim time.
@@ -204,7 +210,10 @@ class PeopleTracker:
             missing = now - track.last_seen
             if track.confirmed and missing <= cfg.max_missed_s:
                 kept.append(track)
+            elif track.moved:
+                self._lost.append((track.position, now))
         self.tracks = kept
+        self._lost = [(xy, t) for xy, t in self._lost if now - t <= cfg.heir_s]
         for index, cluster in enumerate(found):
             if index not in taken:
                 self._birth(cluster, now)
@@ -266,9 +275,11 @@ class PeopleTracker:
              cfg.initial_speed_std**2, cfg.initial_speed_std**2]
         )
         state = np.array([cluster.centre[0], cluster.centre[1], 0.0, 0.0])
-        self.tracks.append(
-            Track(self._next_id, state, cov, now, now, cluster.width, still_since=now, stamp=now)
+        track = Track(self._next_id, state, cov, now, now, cluster.width, still_since=now, stamp=now)
+        track.moved = any(
+            np.hypot(*(xy - cluster.centre)) <= cfg.heir_distance for xy, _ in self._lost
         )
+        self.tracks.append(track)
         self._next_id += 1
         self.started += 1
 
