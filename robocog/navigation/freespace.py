@@ -167,6 +167,22 @@ class MapCollision:
             free[rows] = self._sweep_distance(pa[rows], pb[rows]) >= need
         return free
 
+    def edges_clearance(self, a: Points2, b: Points2) -> Array:
+        """(N,) how far the straight motions a[i] -> b[i] (N, 2) metres stay from the map.
+
+        -inf where an end is outside the bounding box; +inf where no segment comes within
+        :attr:`clearance` of the motion. ``edges_clearance(a, b) >= need`` is
+        :meth:`edges_free` with a per-motion ``need`` (metres, at most :attr:`clearance`),
+        so callers with mixed clearances (the robot's start hops and the rest) ask once.
+        """
+        pa, pb = _as_points(a), _as_points(b)
+        out = np.full(len(pa), -np.inf)
+        index = np.flatnonzero(self.inside(pa) & self.inside(pb))
+        for lo in range(0, len(index), _CHUNK):
+            rows = index[lo : lo + _CHUNK]
+            out[rows] = self._sweep_distance(pa[rows], pb[rows])
+        return out
+
     def _sweep_distance(self, a: Points2, b: Points2) -> Array:
         """(N,) minimum distance from segments a[i]-b[i] to the map (0 where they cross it).
 
@@ -368,11 +384,10 @@ def shortcut_path(
         return joined
     n = len(p)
     i, j = np.triu_indices(n, k=1)
-    visible = np.zeros(len(i), dtype=bool)
-    first = i == 0
-    visible[first] = collision.edges_free(p[i[first]], p[j[first]], start_clearance)
-    rest = ~first
-    visible[rest] = collision.edges_free(p[i[rest]], p[j[rest]])
+    need = np.full(len(i), collision.clearance)
+    if start_clearance is not None:
+        need[i == 0] = start_clearance
+    visible = collision.edges_clearance(p[i], p[j]) >= need
     adjacent = j == i + 1
     visible |= adjacent  # the path's own hops stay usable, so a chain always exists
     if obstacles is not None and len(obstacles):

@@ -263,13 +263,12 @@ class GraphPlanner:
         self._blocks.expire(now)
         places, radii = self._blocked_places()
         direct = np.vstack([start, goal])
-        if collision.edges_free(start, goal, start_clearance)[0] and not self._crosses(
-            direct, places, radii
-        ):
+        starts, goals, direct_free = self._reachable_both(start, goal, start_clearance)
+        if direct_free and not self._crosses(direct, places, radii):
             return PlanResult(direct, used_rrt=False, nodes_added=0)
 
         used_rrt, nodes_added = False, 0
-        pair = self._node_pair(start, goal, start_clearance)
+        pair = self._node_pair(start, goal, start_clearance, starts, goals)
         if pair is None:
             nodes_added = self._join_with_rrt(start, goal, start_clearance)
             used_rrt = True
@@ -485,8 +484,44 @@ class GraphPlanner:
                 ]
             k = min(4 * k, n)
 
-    def _node_pair(
+    def _reachable_both(
         self, start: Array, goal: Array, start_clearance: float | None
+    ) -> tuple[list[tuple[int, float]], list[tuple[int, float]], bool]:
+        """Reachable nodes of start and goal and whether the direct motion is free, in one
+        vectorised collision call (the common case); :meth:`_reachable` widens the search
+        for a side that has none among its k nearest."""
+        index = self._get_index()
+        need_start = self.collision.clearance if start_clearance is None else start_clearance
+        if index.tree is None:
+            free = self.collision.edges_clearance(start, goal)[0] >= need_start
+            return [], [], bool(free)
+        k = min(self.k_nearest, len(index.ids))
+        distance, rows = index.tree.query(np.vstack([start, goal]), k=k)
+        distance, rows = distance.reshape(2, -1), rows.reshape(2, -1)
+        a = np.vstack([start, np.repeat(start[None], k, 0), np.repeat(goal[None], k, 0)])
+        b = np.vstack([goal, index.xy[rows[0]], index.xy[rows[1]]])
+        need = np.concatenate([[need_start], np.full(k, need_start),
+                               np.full(k, self.collision.clearance)])  # fmt: skip
+        free = self.collision.edges_clearance(a, b) >= need
+        sides = []
+        for side, point, clearance in ((0, start, start_clearance), (1, goal, None)):
+            ok = free[1 + side * k : 1 + (side + 1) * k]
+            if ok.any():
+                sides.append(
+                    [(index.ids[r], float(d))
+                     for r, d in zip(rows[side][ok], distance[side][ok], strict=True)]
+                )  # fmt: skip
+            else:
+                sides.append(self._reachable(point, clearance))
+        return sides[0], sides[1], bool(free[0])
+
+    def _node_pair(
+        self,
+        start: Array,
+        goal: Array,
+        start_clearance: float | None,
+        starts: list[tuple[int, float]] | None = None,
+        goals: list[tuple[int, float]] | None = None,
     ) -> tuple[list[int], tuple[int, int]] | None:
         """The node path (ids) and its (start node, goal node), or None when no reachable
         start node and goal node share a component.
@@ -495,8 +530,9 @@ class GraphPlanner:
         start node at its straight distance; the goal node minimises the graph distance plus
         its straight distance to the goal. Blocked edges cost ``blocked_penalty`` more.
         """
-        starts = self._reachable(start, start_clearance)
-        goals = self._reachable(goal, None)
+        if starts is None or goals is None:
+            starts = self._reachable(start, start_clearance)
+            goals = self._reachable(goal, None)
         if not starts or not goals:
             return None
         index = self._get_index()
