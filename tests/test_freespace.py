@@ -514,7 +514,7 @@ def test_a_long_roadmap_detour_is_refined_by_rrt_and_the_short_way_learned() -> 
     planner = GraphPlanner(graph, collision, np.random.default_rng(3))
     start, goal = np.array([3.0, 0.5]), np.array([5.0, 0.5])  # the wall between them
     detour = planner.plan(start, goal)  # the query answers at once with the roadmap's way
-    assert not detour.used_rrt and detour.length > 9.0 and planner.pending_refinements == 1
+    assert not detour.used_rrt and detour.length > 6.5 and planner.pending_refinements == 1
     assert planner.improve()  # the deferred RRT search finds the south door and inserts it
     assert planner.stats.refinements == 1 and planner.pending_refinements == 0
     refined = planner.plan(start, goal)

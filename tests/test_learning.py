@@ -131,3 +131,25 @@ def test_learned_counts_raise_the_cost_of_often_blocked_edges_only_a_little() ->
     learn_path(graph, collision, poses + 0.02)  # the same way again: counted, not added
     assert all(d["traversed"] >= 1 for *_, d in graph.edges(data=True))
     assert within(graph, min(graph.nodes), max(graph.nodes), 3.0 * 1.01)
+
+
+def test_tightening_shortens_a_path_round_a_corner_and_keeps_it_free() -> None:
+    from robocog.navigation.tighten import tighten_path
+
+    collision = rooms()
+    # Through the door, by vertices well off the straight way.
+    path = np.array([[2.0, 3.0], [3.5, 2.0], [4.6, 2.0], [5.4, 2.0], [6.5, 2.0], [8.0, 1.0]])
+    assert collision.edges_free(path[:-1], path[1:]).all()
+    tight = tighten_path(collision, path)
+    length = lambda p: float(np.linalg.norm(np.diff(p, axis=0), axis=1).sum())  # noqa: E731
+    assert length(tight) < length(path) - 0.05
+    assert np.array_equal(tight[[0, -1]], path[[0, -1]])
+    assert collision.edges_free(tight[:-1], tight[1:]).all()
+    # A blocked place next to the way is kept clear of.
+    place, radius = np.array([[3.3, 2.55]]), np.array([0.2])
+    kept = tighten_path(collision, path, obstacles=place, obstacle_radius=radius)
+    hops = np.hstack([kept[:-1], kept[1:]])
+    from robocog.geometry import point_segment_distance
+
+    assert (point_segment_distance(place, hops) >= 0.2).all()
+    assert length(kept) < length(path) and collision.edges_free(kept[:-1], kept[1:]).all()

@@ -10,7 +10,8 @@ joining the islands for good. The node path is one Dijkstra search (scipy, compi
 copy of the graph from a virtual start node linked to every reachable start node at its
 distance; the goal node is the reachable one that minimises graph distance + the last hop, so
 entry and exit nodes are chosen for the whole path, not for the hops alone. It is pruned by
-line of sight, which takes it close to the true shortest path. Edge costs are the lengths
+line of sight and pulled tight around the corners it passes (:mod:`robocog.navigation.tighten`),
+which takes it close to the true shortest path. Edge costs are the lengths
 scaled by what was learned (:func:`robocog.navigation.learning.edge_cost`: edges often
 blocked cost up to 20 % more).
 
@@ -66,6 +67,7 @@ from robocog.navigation.learning import (
     learn_path,
 )
 from robocog.navigation.rrt import RRTBudget, rrt_connect
+from robocog.navigation.tighten import tighten_path
 
 REFINE_CELL_M = 1.0  # refinements are remembered per (start cell, goal cell) of this size
 REFINE_MEMORY = 4096  # at most this many remembered refinement cells
@@ -287,6 +289,7 @@ class GraphPlanner:
         points = np.vstack([start, [index.position[n] for n in node_path], goal])
         points = _drop_repeats(points)
         path = shortcut_path(collision, points, start_clearance, places, radii)
+        path = tighten_path(collision, path, start_clearance, places, radii)
         result = PlanResult(path, used_rrt, nodes_added, through_blocked)
         if not through_blocked:
             self._refine(start, goal, start_clearance, result)
