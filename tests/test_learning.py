@@ -153,3 +153,20 @@ def test_tightening_shortens_a_path_round_a_corner_and_keeps_it_free() -> None:
 
     assert (point_segment_distance(place, hops) >= 0.2).all()
     assert length(kept) < length(path) and collision.edges_free(kept[:-1], kept[1:]).all()
+
+
+def test_the_planner_consolidates_and_keeps_its_blocked_places_blocked() -> None:
+    from robocog.navigation.planner import GraphPlanner
+
+    collision = rooms()
+    graph = build_prm(collision, 300, np.random.default_rng(6), k_neighbors=10)
+    planner = GraphPlanner(graph, collision, np.random.default_rng(7), detour_with_rrt=False)
+    door = np.array([[5.0, 2.0]])
+    assert planner.block_edges_near(door, 0.45, until_time=100.0) > 0
+    done = planner.consolidate(merge_distance=0.25)
+    assert done.nodes_merged > 0 and planner.stats.consolidations == 1
+    blocked = planner.blocked_edges(now=0.0)
+    assert blocked and all(graph.has_edge(u, v) for u, v in blocked)
+    result = planner.plan(np.array([2.0, 2.0]), np.array([8.0, 2.0]), now=0.0)
+    assert result.through_blocked  # the door is the only way: used, and said so
+    assert planner.blocked_edges(now=200.0) == []

@@ -314,13 +314,17 @@ class GraphPlanner:
 
     def consolidate(self, merge_distance: float = 0.25) -> Consolidation:
         """Merge near-duplicate nodes and drop redundant edges (see
-        :func:`robocog.navigation.learning.consolidate`); blocked edges are forgotten."""
+        :func:`robocog.navigation.learning.consolidate`); the blocked places still in force
+        block the edges near them again."""
         done = consolidate(self.graph, self.collision, merge_distance, self.stretch)
         self.stats.consolidations += 1
         self.stats.nodes_merged += done.nodes_merged
         self.stats.edges_pruned += done.edges_dropped
-        self._blocks.edges = {}  # node ids may be gone; the blocked places stay
+        self._blocks.edges = {}  # node ids may be gone: block again from the places
         self.invalidate()
+        for centres, radius, until in self._blocks.places:
+            for u, v in self._get_index().edges[self._edges_near(centres, radius)]:
+                self.block_edge(int(u), int(v), until)
         return done
 
     def improve(self) -> bool:
@@ -363,14 +367,7 @@ class GraphPlanner:
             return 0
         self._blocks.places.append((centres, float(radius), float(until_time)))
         index = self._get_index()
-        if index.edge_tree is None:
-            return 0
-        near = index.edge_tree.query_ball_point(centres, radius + index.edge_reach)
-        rows = np.unique(np.concatenate([np.asarray(r, dtype=int) for r in near]))
-        if len(rows) == 0:
-            return 0
-        distance = point_segment_distance(centres, index.edge_segments[rows]).min(axis=0)
-        hit = rows[distance < radius]
+        hit = self._edges_near(centres, radius)
         pairs = [(int(u), int(v)) for u, v in index.edges[hit]]
         for u, v in pairs:
             self.block_edge(u, v, until_time)
@@ -381,6 +378,18 @@ class GraphPlanner:
                 data["length"], data.get("traversed", 0), data.get("blocked", 0)
             )
         return len(hit)
+
+    def _edges_near(self, centres: Points2, radius: float) -> np.ndarray:
+        """Index rows of the edges passing within radius (metres) of any of centres (K, 2)."""
+        index = self._get_index()
+        if index.edge_tree is None:
+            return np.empty(0, dtype=int)
+        near = index.edge_tree.query_ball_point(centres, radius + index.edge_reach)
+        rows = np.unique(np.concatenate([np.asarray(r, dtype=int) for r in near]))
+        if len(rows) == 0:
+            return rows
+        distance = point_segment_distance(centres, index.edge_segments[rows]).min(axis=0)
+        return rows[distance < radius]
 
     def block_edge(self, u: int, v: int, until: float) -> None:
         """Penalise the edge u-v until time ``until`` seconds (the later expiry wins)."""
