@@ -10,7 +10,8 @@ joining the islands for good. The node path is one Dijkstra search (scipy, compi
 copy of the graph from a virtual start node linked to every reachable start node at its
 distance; the goal node is the reachable one that minimises graph distance + the last hop, so
 entry and exit nodes are chosen for the whole path, not for the hops alone. It is pruned by
-line of sight, which takes it close to the true shortest path. Edge costs are the lengths
+line of sight and pulled tight around the corners it passes (:mod:`robocog.navigation.tighten`),
+which takes it close to the true shortest path. Edge costs are the lengths
 scaled by what was learned (:func:`robocog.navigation.learning.edge_cost`: edges often
 blocked cost up to 20 % more).
 
@@ -66,6 +67,7 @@ from robocog.navigation.learning import (
     learn_path,
 )
 from robocog.navigation.rrt import RRTBudget, rrt_connect
+from robocog.navigation.tighten import tighten_path
 
 REFINE_CELL_M = 1.0  # refinements are remembered per (start cell, goal cell) of this size
 REFINE_MEMORY = 4096  # at most this many remembered refinement cells
@@ -263,13 +265,12 @@ class GraphPlanner:
         self._blocks.expire(now)
         places, radii = self._blocked_places()
         direct = np.vstack([start, goal])
-        if collision.edges_free(start, goal, start_clearance)[0] and not self._crosses(
-            direct, places, radii
-        ):
+        starts, goals, direct_free = self._reachable_both(start, goal, start_clearance)
+        if direct_free and not self._crosses(direct, places, radii):
             return PlanResult(direct, used_rrt=False, nodes_added=0)
 
         used_rrt, nodes_added = False, 0
-        pair = self._node_pair(start, goal, start_clearance)
+        pair = self._node_pair(start, goal, start_clearance, starts, goals)
         if pair is None:
             nodes_added = self._join_with_rrt(start, goal, start_clearance)
             used_rrt = True
@@ -288,6 +289,7 @@ class GraphPlanner:
         points = np.vstack([start, [index.position[n] for n in node_path], goal])
         points = _drop_repeats(points)
         path = shortcut_path(collision, points, start_clearance, places, radii)
+        path = tighten_path(collision, path, start_clearance, places, radii)
         result = PlanResult(path, used_rrt, nodes_added, through_blocked)
         if not through_blocked:
             self._refine(start, goal, start_clearance, result)
@@ -312,13 +314,17 @@ class GraphPlanner:
 
     def consolidate(self, merge_distance: float = 0.25) -> Consolidation:
         """Merge near-duplicate nodes and drop redundant edges (see
-        :func:`robocog.navigation.learning.consolidate`); blocked edges are forgotten."""
+        :func:`robocog.navigation.learning.consolidate`); the blocked places still in force
+        block the edges near them again."""
         done = consolidate(self.graph, self.collision, merge_distance, self.stretch)
         self.stats.consolidations += 1
         self.stats.nodes_merged += done.nodes_merged
         self.stats.edges_pruned += done.edges_dropped
-        self._blocks.edges = {}  # node ids may be gone; the blocked places stay
+        self._blocks.edges = {}  # node ids may be gone: block again from the places
         self.invalidate()
+        for centres, radius, until in self._blocks.places:
+            for u, v in self._get_index().edges[self._edges_near(centres, radius)]:
+                self.block_edge(int(u), int(v), until)
         return done
 
     def improve(self) -> bool:
@@ -361,14 +367,7 @@ class GraphPlanner:
             return 0
         self._blocks.places.append((centres, float(radius), float(until_time)))
         index = self._get_index()
-        if index.edge_tree is None:
-            return 0
-        near = index.edge_tree.query_ball_point(centres, radius + index.edge_reach)
-        rows = np.unique(np.concatenate([np.asarray(r, dtype=int) for r in near]))
-        if len(rows) == 0:
-            return 0
-        distance = point_segment_distance(centres, index.edge_segments[rows]).min(axis=0)
-        hit = rows[distance < radius]
+        hit = self._edges_near(centres, radius)
         pairs = [(int(u), int(v)) for u, v in index.edges[hit]]
         for u, v in pairs:
             self.block_edge(u, v, until_time)
@@ -379,6 +378,18 @@ class GraphPlanner:
                 data["length"], data.get("traversed", 0), data.get("blocked", 0)
             )
         return len(hit)
+
+    def _edges_near(self, centres: Points2, radius: float) -> np.ndarray:
+        """Index rows of the edges passing within radius (metres) of any of centres (K, 2)."""
+        index = self._get_index()
+        if index.edge_tree is None:
+            return np.empty(0, dtype=int)
+        near = index.edge_tree.query_ball_point(centres, radius + index.edge_reach)
+        rows = np.unique(np.concatenate([np.asarray(r, dtype=int) for r in near]))
+        if len(rows) == 0:
+            return rows
+        distance = point_segment_distance(centres, index.edge_segments[rows]).min(axis=0)
+        return rows[distance < radius]
 
     def block_edge(self, u: int, v: int, until: float) -> None:
         """Penalise the edge u-v until time ``until`` seconds (the later expiry wins)."""
@@ -485,8 +496,44 @@ class GraphPlanner:
                 ]
             k = min(4 * k, n)
 
-    def _node_pair(
+    def _reachable_both(
         self, start: Array, goal: Array, start_clearance: float | None
+    ) -> tuple[list[tuple[int, float]], list[tuple[int, float]], bool]:
+        """Reachable nodes of start and goal and whether the direct motion is free, in one
+        vectorised collision call (the common case); :meth:`_reachable` widens the search
+        for a side that has none among its k nearest."""
+        index = self._get_index()
+        need_start = self.collision.clearance if start_clearance is None else start_clearance
+        if index.tree is None:
+            free = self.collision.edges_clearance(start, goal)[0] >= need_start
+            return [], [], bool(free)
+        k = min(self.k_nearest, len(index.ids))
+        distance, rows = index.tree.query(np.vstack([start, goal]), k=k)
+        distance, rows = distance.reshape(2, -1), rows.reshape(2, -1)
+        a = np.vstack([start, np.repeat(start[None], k, 0), np.repeat(goal[None], k, 0)])
+        b = np.vstack([goal, index.xy[rows[0]], index.xy[rows[1]]])
+        need = np.concatenate([[need_start], np.full(k, need_start),
+                               np.full(k, self.collision.clearance)])  # fmt: skip
+        free = self.collision.edges_clearance(a, b) >= need
+        sides = []
+        for side, point, clearance in ((0, start, start_clearance), (1, goal, None)):
+            ok = free[1 + side * k : 1 + (side + 1) * k]
+            if ok.any():
+                sides.append(
+                    [(index.ids[r], float(d))
+                     for r, d in zip(rows[side][ok], distance[side][ok], strict=True)]
+                )  # fmt: skip
+            else:
+                sides.append(self._reachable(point, clearance))
+        return sides[0], sides[1], bool(free[0])
+
+    def _node_pair(
+        self,
+        start: Array,
+        goal: Array,
+        start_clearance: float | None,
+        starts: list[tuple[int, float]] | None = None,
+        goals: list[tuple[int, float]] | None = None,
     ) -> tuple[list[int], tuple[int, int]] | None:
         """The node path (ids) and its (start node, goal node), or None when no reachable
         start node and goal node share a component.
@@ -495,8 +542,9 @@ class GraphPlanner:
         start node at its straight distance; the goal node minimises the graph distance plus
         its straight distance to the goal. Blocked edges cost ``blocked_penalty`` more.
         """
-        starts = self._reachable(start, start_clearance)
-        goals = self._reachable(goal, None)
+        if starts is None or goals is None:
+            starts = self._reachable(start, start_clearance)
+            goals = self._reachable(goal, None)
         if not starts or not goals:
             return None
         index = self._get_index()
