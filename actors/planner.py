@@ -277,7 +277,8 @@ class PlannerActor(Actor):
             self._record(belief)
         elif not confident:
             self._trail = []  # a belief in doubt is not a driven pose; never learn across it
-        for event in self._events.drain():
+        events = self._events.drain()
+        for event in events:
             if event.type == "goal":
                 self._on_goal(ctx, event, belief)
             elif event.type == "goal_cancel":

@@ -39,15 +39,15 @@ def read_only_after_build(monkeypatch: pytest.MonkeyPatch) -> list[int]:
 
 
 def test_an_unsaved_roadmap_fails_the_run_and_the_cli_says_which_file(
-    read_only_after_build: list[int], tmp_path: Path, capsys: pytest.CaptureFixture[str]
+    read_only_after_build: list[int], tmp_path: Path, capfd: pytest.CaptureFixture[str]
 ) -> None:
     report = tmp_path / "report.json"
     status = main(["run", str(ISLAND), "--quiet", "--data-dir", str(tmp_path),
                    "--report", str(report)])
-    err = capsys.readouterr().err
+    out = capfd.readouterr().out  # the verdict line is the CLI's result: stdout
     assert read_only_after_build[0] > 1
     assert status == 1
-    (line,) = [line for line in err.splitlines() if line.startswith("robocog:")]
+    (line,) = [line for line in out.splitlines() if line.startswith("robocog:")]
     assert "could not save the roadmap" in line and str(tmp_path) in line
     assert "Read-only file system (EROFS)" in line
     import json
