@@ -13,7 +13,10 @@ precedence each tick:
    so that a route looping through the same rooms is followed pass by pass.
 
 While the localizer is not confident (``belief/status``: converging, or lost) the base is
-held still: driving on an unconverged belief would be driving blind. The advance speed is
+held still: driving on an unconverged belief would be driving blind. So it is while the laser
+is stale (its latest scan older than ``SCAN_STALE_PERIODS`` laser periods: no scans, or a
+driver repeating an old one): the controller posts ``scan_stale`` ``{scan_stamp}`` and
+commands zero at its first tick after, and ``scan_fresh`` when scans come back. The advance speed is
 scaled down, and stopped, by what the laser sees ahead (free travel of the robot's disc,
 :func:`robocog.navigation.controller.front_distance`). Returns the map does not explain (people,
 unmodeled boxes: farther than ``UNMODELED_M`` from every wall face, placed by the belief)
@@ -23,8 +26,15 @@ one whose next step would touch the robot waits. A robot stopped within that rea
 wait for the person forever; so after ``BACKOFF_AFTER_S`` blocked, the robot backs off a
 little along its heading (if the laser shows the sides behind it clear), then resumes.
 
+Along the band, the crossing policy (:mod:`robocog.navigation.crossing`) looks at the
+tracker's moving tracks (``people/tracks``): it slows or stops the advance while someone will
+cross the path ahead (mode ``waiting``), keeps the pace of someone walking ahead, and steps
+the base aside (``giving_way``, a velocity in any direction: the base is omnidirectional)
+from someone who would walk into it even if it stood still; cornered, it stands. Waiting for
+a person does not count toward the back-off, which is for the laser's own stop.
+
 Keys written: ``cmd/base`` (:class:`Twist`), ``controller/state`` (mode string: idle,
-stopped, teleop, holding, following, blocked, backing_off, arrived) and
+stopped, teleop, no_scan, holding, following, blocked, waiting, giving_way, backing_off, arrived) and
 ``controller/status`` (which path, progress, whether its goal is reached, back-offs).
 """
 
@@ -37,8 +47,9 @@ import numpy as np
 from numpy.typing import NDArray
 
 from actors.runtime import Actor, ActorContext
-from robocog.localization.cgr import wall_faces
+from robocog.mapping.segment_grid import SegmentGrid
 from robocog.navigation.controller import ControllerConfig, PathController, front_distance
+from robocog.navigation.crossing import CrossingConfig, CrossingDecision, decide
 from robocog.geometry import apply_transform, point_segment_distance, pose2_to_matrix
 from robocog.messages import Scan, Twist
 from robocog.navigation.route import RouteProgress
@@ -46,6 +57,7 @@ from robocog.scenario import Knowledge
 
 BAND_FRESH_S = 1.0  # band nodes older than this (sim seconds) are not followed
 SCAN_FRESH_S = 0.5  # without a scan this recent, the way ahead counts as blocked
+SCAN_STALE_PERIODS = 2.0  # a scan older than this many laser periods: stop following
 UNMODELED_M = 0.12  # a laser return farther than this from the map is an unmodeled obstacle
 PERSON_MARGIN_M = 0.15  # extra corridor half-width for unmodeled obstacles
 PERSON_STOP_M, PERSON_SLOW_M = 0.25, 0.9  # their stop and slow-down free-travel distances
@@ -54,6 +66,7 @@ BACKOFF_AFTER_S = 2.0  # blocked this long: back off
 BACKOFF_SPEED = 0.15  # m/s, straight back
 BACKOFF_S = 1.5  # for at most this long
 BACKOFF_REAR_CLEAR_M = 0.35  # backing off needs this much free travel straight back
+TRACKS_FRESH_S = 0.5  # people/tracks older than this are not used
 
 
 @dataclass(frozen=True)
@@ -82,6 +95,7 @@ class ControllerActor(Actor):
         "band/nodes",
         "task/route",
         "task/teleop",
+        "people/tracks",
         "attr/map/*",
         "node/*", "tf/*",
     )
@@ -105,6 +119,9 @@ class ControllerActor(Actor):
             )
         self.base_config = base
         self.radius = robot.radius if robot is not None else 0.3
+        laser_hz = robot.laser.rate_hz if robot is not None else 10.0
+        self.scan_stale_s = SCAN_STALE_PERIODS / laser_hz
+        self._scan_stale = False
         self._stopped = False
         self._events: Any = None
         self._controller = PathController(base)
@@ -113,20 +130,27 @@ class ControllerActor(Actor):
         self._source = ""
         self._base_T_laser: np.ndarray | None = None
         self._faces = np.zeros((0, 4))
+        self._face_index: SegmentGrid | None = None
         self._blocked_since: float | None = None
         self._backoff_until: float | None = None
         self._safety_cache: tuple[int, tuple[float, float, bool]] | None = None
         self.backoffs = 0
+        self.crossing_config = CrossingConfig(
+            robot_radius=self.radius,
+            cruise_speed=min(0.5, base.max_speed),
+        )
+        self._crossing = "clear"
+        self._points_base = np.zeros((0, 2))
+        self.crossing_ticks: dict[str, int] = {}
 
     def setup(self, ctx: ActorContext) -> None:
         bb = ctx.bb
         self._events = bb.queue(["stop", "resume"])
         self._controller.reset()
         self._base_T_laser = np.asarray(bb.transform("base_link", "laser_link"))
-        if bb.has("attr/map/segments"):
-            self._faces = wall_faces(
-                np.asarray(bb.get("attr/map/segments")), float(bb.get("attr/map/wall_thickness"))
-            )
+        if bb.has("attr/map/faces"):
+            self._faces = np.asarray(bb.get("attr/map/faces"), dtype=float).reshape(-1, 4)
+            self._face_index = SegmentGrid(self._faces, cell_m=1.0)
         self._blocked_since = self._backoff_until = None
 
     def step(self, ctx: ActorContext) -> None:
@@ -157,7 +181,10 @@ class ControllerActor(Actor):
         path, source, status = self._current_path(ctx)
         if path is None:
             self._controller.reset()
-            return Twist(), "idle", {}
+            return self._standing(ctx)
+        if self._stale_scan(ctx):
+            self._controller.reset()
+            return Twist(), "no_scan", {**status, "waiting_for": "laser"}
         belief = bb.get("belief/pose", None)
         localization = bb.get("belief/status", None) or {}
         if belief is None or not localization.get("confident", True):
@@ -176,7 +203,23 @@ class ControllerActor(Actor):
             self._controller.reset()
             status["goal_reached"] = False
             return Twist(-BACKOFF_SPEED, 0.0, 0.0), "backing_off", status
-        twist = self._controller.command(pose, path, ctx.dt, speed_scale=scale)
+        crossing = self._crossing_now(ctx, pose, path) if source == "band" else None
+        if crossing is not None and crossing.mode != "clear":
+            status["crossing"] = crossing.mode
+            status["crossing_track"] = crossing.track_id
+            if crossing.escape is not None:
+                self._controller.reset()
+                status["goal_reached"] = False
+                c, s = np.cos(pose[2]), np.sin(pose[2])
+                vx = float(c * crossing.escape[0] + s * crossing.escape[1])
+                vy = float(-s * crossing.escape[0] + c * crossing.escape[1])
+                return Twist(vx, vy, 0.0), "giving_way", status
+            if crossing.mode == "cornered":
+                self._controller.reset()
+                status["goal_reached"] = False
+                return Twist(), "waiting", status
+        people_scale = 1.0 if crossing is None else crossing.scale
+        twist = self._controller.command(pose, path, ctx.dt, speed_scale=scale * people_scale)
         progress = self._progress if source == "route" else None
         if self._controller.goal_reached and progress is not None and not progress.reaches_end():
             progress.pass_window_end()  # at a reversal of the route: on to the next leg
@@ -190,9 +233,23 @@ class ControllerActor(Actor):
             mode = "arrived"
         elif scale == 0.0:
             mode = "blocked"
+        elif people_scale == 0.0:
+            mode = "waiting"
         else:
             mode = "following"
         return Twist(twist.vx, twist.vy, twist.wz), mode, status
+
+    def _stale_scan(self, ctx: ActorContext) -> bool:
+        """Whether the latest scan is older than two laser periods; posts the transitions."""
+        scan: Scan | None = ctx.bb.get("laser/scan", None)
+        stale = scan is None or ctx.now - scan.stamp > self.scan_stale_s + 1e-9
+        if stale != self._scan_stale:
+            self._scan_stale = stale
+            stamp = None if scan is None else round(float(scan.stamp), 6)
+            if stale:
+                ctx.log.warning("scan_stale", scan_stamp=stamp)
+            ctx.bb.post("scan_stale" if stale else "scan_fresh", {"scan_stamp": stamp})
+        return stale
 
     def _current_path(
         self, ctx: ActorContext
@@ -249,6 +306,7 @@ class ControllerActor(Actor):
             return self._safety_cache[1]
         assert self._base_T_laser is not None
         points = apply_transform(self._base_T_laser, scan.points())[:, :2]
+        self._points_base = points
         result = self._safety(points, pose)
         self._safety_cache = (version, result)
         return result
@@ -284,10 +342,53 @@ class ControllerActor(Actor):
         rear = front_distance(points * np.array([-1.0, 1.0]), self.radius)
         return clearance, scale, rear > BACKOFF_REAR_CLEAR_M
 
+    def _standing(self, ctx: ActorContext) -> tuple[Twist, str, dict[str, Any]]:
+        """No path: stand, unless someone walks at the robot; then step out of their way."""
+        belief = ctx.bb.get("belief/pose", None)
+        localization = ctx.bb.get("belief/status", None) or {}
+        if belief is None or not localization.get("confident", True):
+            return Twist(), "idle", {}
+        pose = np.asarray(belief.pose, dtype=float)
+        self._safety_now(ctx, pose)  # refreshes the laser points in the base frame
+        crossing = self._crossing_now(ctx, pose, pose[:2].reshape(1, 2))
+        if crossing is None or crossing.escape is None:
+            return Twist(), "idle", {}
+        c, s = np.cos(pose[2]), np.sin(pose[2])
+        vx = float(c * crossing.escape[0] + s * crossing.escape[1])
+        vy = float(-s * crossing.escape[0] + c * crossing.escape[1])
+        status = {"crossing": crossing.mode, "crossing_track": crossing.track_id}
+        return Twist(vx, vy, 0.0), "giving_way", status
+
+    def _crossing_now(
+        self, ctx: ActorContext, pose: NDArray[np.float64], path: NDArray[np.float64]
+    ) -> CrossingDecision | None:
+        """The crossing policy on the tracker's fresh tracks (None without any)."""
+        bb = ctx.bb
+        if not bb.has("people/tracks"):
+            return None
+        entry = bb.entry("people/tracks")
+        if ctx.now - entry.stamp > TRACKS_FRESH_S or not entry.value:
+            self._crossing = "clear"
+            return None
+        decision = decide(
+            pose, path, list(entry.value), self._points_base, self.crossing_config,
+            previous=self._crossing,
+        )
+        self._crossing = decision.mode
+        self.crossing_ticks[decision.mode] = self.crossing_ticks.get(decision.mode, 0) + 1
+        return decision
+
     def _faces_near(self, pose: NDArray[np.float64]) -> NDArray[np.float64]:
         """The wall faces within reach of the lookout (those that can explain a return)."""
-        distance = point_segment_distance(pose[:2], self._faces)[0]
-        return self._faces[distance < LOOKOUT_M + 0.2]
+        reach = LOOKOUT_M + 0.2
+        near = (
+            self._face_index.near(pose[:2], reach)
+            if self._face_index is not None
+            else np.arange(self._faces.shape[0])
+        )
+        faces = self._faces[near]
+        distance = point_segment_distance(pose[:2], faces)[0]
+        return faces[distance < reach]
 
     def _backing_off(self, now: float, scale: float, rear_clear: bool) -> bool:
         """Whether to back off now: blocked for a while, with the sides behind clear."""

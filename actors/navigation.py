@@ -11,7 +11,8 @@ planner loads or builds its roadmap in its setup), so no goal is posted into the
 - ``tour`` draws random reachable goals until the robot has travelled ``distance_m`` by its
   belief: nodes of the roadmap's largest component (the InnerModel's ``freespace_base``) at
   least ``min_goal_distance_m`` away and ``goal_clearance_m`` clear of the map beyond the
-  robot's clearance. A refused, unreachable or timed-out goal is replaced by another; after
+  robot's clearance, and away from the unmodeled obstacles the laser has seen
+  (``planner/obstacles``). A refused, unreachable or timed-out goal is replaced by another; after
   ``max_failures`` in a row the tour fails. When the distance is reached the current goal is
   cancelled (``goal_cancel``) and the tour succeeds.
 
@@ -27,12 +28,14 @@ from typing import Any
 import numpy as np
 from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import connected_components
+from scipy.spatial import cKDTree
 
 from actors.band import BandActor
-from actors.planner import PlannerActor
+from actors.planner import OBSTACLE_CELL_M, PlannerActor
 from actors.runtime import ActorContext
 from blackboard import Event
-from robocog.geometry import Array, point_segment_distance
+from robocog.geometry import Array
+from robocog.mapping.segment_grid import SegmentGrid
 from robocog.navigation.roadmap_store import default_data_dir
 from robocog.scenario import Knowledge, NavigateTask, TourTask
 
@@ -232,15 +235,25 @@ class TourRunner:
         edges = np.asarray(bb.get(f"attr/{FREESPACE}/edges", np.empty((0, 2))), dtype=np.int64)
         edges = edges.reshape(-1, 2)
         clearance = float(bb.get(f"attr/{FREESPACE}/clearance", 0.0))
-        segments = np.asarray(bb.get("attr/map/segments"), dtype=float).reshape(-1, 4)
+        lines = bb.get("attr/map/obstacle_lines", None)
+        if lines is None:
+            lines = bb.get("attr/map/segments")
+        segments = np.asarray(lines, dtype=float).reshape(-1, 4)
         n = len(nodes)
         adjacency = csr_matrix((np.ones(len(edges)), (edges[:, 0], edges[:, 1])), shape=(n, n))
         _, labels = connected_components(adjacency, directed=False)
         main = labels == np.bincount(labels).argmax()
-        clear = point_segment_distance(nodes, segments).min(axis=1) >= (
-            clearance + self.task.goal_clearance_m
-        )
+        need = clearance + self.task.goal_clearance_m
+        clear = SegmentGrid(segments, cell_m=max(1.0, need)).distance(nodes, need) >= need
         candidates = nodes[main & clear]
+        # Not where the laser has already seen something the map lacks (a box, a chair):
+        # the robot could not stand there, and the goal would only be given up.
+        seen = np.asarray(bb.get("planner/obstacles", np.empty((0, 2))), dtype=float)
+        if len(seen) and len(candidates):
+            gap, _ = cKDTree(seen.reshape(-1, 2)).query(candidates)
+            away = gap >= clearance + OBSTACLE_CELL_M
+            if away.any():
+                candidates = candidates[away]
         here = self._last
         if here is not None and len(candidates):
             far = np.linalg.norm(candidates - here, axis=1) >= self.task.min_goal_distance_m
@@ -288,6 +301,7 @@ def navigation_report(planner: Any, band: Any) -> dict[str, Any]:
         block["band_blocked"] = band_stats["blocked_events"]
         block["band_blocked_steps"] = band_stats["blocked_steps"]
         block["band_max_deformation_m"] = band_stats["max_deformation_m"]
+        block["band_blocked_by_people_steps"] = band_stats["blocked_by_people_steps"]
     return {"planner": block}
 
 

@@ -17,7 +17,8 @@ It adapts :class:`robocog.navigation.planner.GraphPlanner` to the blackboard:
   current one (``goal_aborted``); ``goal_cancel`` drops it. Every answer carries ``goal_id``,
   the id of the ``goal`` event, and is posted with that event as parent.
 - **Blocked paths**: on ``path_blocked`` (from the band, with the blocking ``points``) the
-  edges near those points are penalised until ``now + block_s`` (sim time; they reopen) and
+  edges near those points are penalised until ``now + block_s`` (sim time; they reopen;
+  ``person_block_s`` when the event's ``kind`` is ``"person"``, someone standing in the way) and
   the path is replanned from the current belief in the same instant. The latency from the
   ``path_blocked`` stamp to the new ``path_planned`` is recorded in sim time. An obstacle the
   map lacks that still sits on the goal itself ``GOAL_OCCUPIED_S`` after it was first
@@ -25,25 +26,50 @@ It adapts :class:`robocog.navigation.planner.GraphPlanner` to the blackboard:
 - **Goal reached** when the belief is within ``goal_tolerance_m`` of the goal: ``goal_reached``,
   the path is cleared.
 - **Learning**: belief positions are recorded as the robot moves and learned into G_B when a
-  goal ends and at least every ``learn_period_s``; the file is rewritten atomically after
-  learning or an RRT insertion, and at teardown.
+  goal ends and at least every ``learn_period_s``, by the sparse rule of
+  :mod:`robocog.navigation.learning` (bounded links, stretch test); every
+  ``consolidate_period_s`` a grown graph is consolidated (near nodes merged, redundant edges
+  dropped). Deferred refinements (RRT searches for a door the roadmap may miss) run when the
+  actor is idle, one per second at most; one that shortens the current goal's way replans.
+  The file is rewritten atomically after learning, an RRT insertion or a consolidation, and at
+  teardown.
+- **Where goals make no sense**: the points of ``path_blocked`` reports (unmodeled obstacles
+  seen by the laser) are remembered in cells of ``OBSTACLE_CELL_M`` (bounded by the map's
+  area) and published as ``planner/obstacles`` (K, 2) metres world, so a tour does not draw
+  goals where the robot cannot stand.
+- **Bounded memory**: replan latencies are kept as running summaries, the trail is cut at
+  every learning; nothing grows with the length of the run but the (consolidated) graph.
+- **Relocalized**: on ``localization_recovered`` the current goal is planned again from the
+  new belief. Belief positions are learned only while the localizer is confident.
+- **Crash and restart**: the goal being served is kept on the blackboard (``planner/goal``:
+  the goal event, its position and start time); a setup after a crash forgets the goal it
+  had in memory and takes it up from there, planning again from the current belief.
 
 Statistics for the report's ``planner`` block are written to ``planner/stats``.
 """
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import cv2
 import numpy as np
+from numpy.typing import NDArray
 
 from actors.runtime import Actor, ActorContext
 from blackboard import Event
 from blackboard.innermodel import NodeType
-from robocog.navigation.freespace import MapCollision, node_positions
+from robocog.mapping.ros_map import OccupancyMap
+from robocog.navigation.freespace import (
+    MapCollision,
+    estimate_free_area,
+    node_positions,
+    prm_node_count,
+)
 from robocog.geometry import Array, Points2
 from robocog.navigation.planner import (
     GoalOccupied,
@@ -55,25 +81,87 @@ from robocog.navigation.planner import (
 )
 from robocog.navigation.roadmap_store import RoadmapRefused, RoadmapStore
 from robocog.navigation.rrt import RRTBudget
+from robocog.report import os_error_text
 from robocog.scenario import Knowledge
 
 FREESPACE_NODE = "freespace_base"
-GOAL_EVENTS = ("goal", "goal_cancel", "path_blocked")
+GOAL_EVENTS = ("goal", "goal_cancel", "path_blocked", "localization_recovered")
 TRAIL_STEP_M = 0.1  # a belief position is recorded once the robot moved this far
 GOAL_OCCUPIED_S = 8.0  # an unmapped obstacle on the goal this long makes it unreachable
+OBSTACLE_CELL_M = 0.2  # seen unmodeled obstacles are remembered in cells of this size
+IMPROVE_PERIOD_S = 1.0  # at most one deferred refinement per this many sim seconds
 
 
 def planning_collision(scenario: Knowledge) -> MapCollision:
     """The disc robot against the map as the planner sees it.
 
-    Map segments are wall centre lines, so the robot radius grows by half the wall
-    thickness; ``planner.margin_m`` is the extra clearance paths keep.
+    Hand-written map segments are wall centre lines, so the robot radius grows by half the
+    wall thickness; a ROS map's lines are the wall faces, and only its largest free region
+    counts as free (not the inside of a shelf, nor a pocket outside the building).
+    ``planner.margin_m`` is the extra clearance paths keep.
     """
+    lines, offset = scenario.map.obstacles()
+    occupancy = scenario.map.occupancy
+    if occupancy is None:
+        return MapCollision(lines, scenario.robot.radius + offset, scenario.planner.margin_m)
+    field = _FreeField(occupancy)
     return MapCollision(
-        scenario.map.array(),
-        scenario.robot.radius + 0.5 * scenario.map.wall_thickness,
+        lines,
+        scenario.robot.radius + offset,
         scenario.planner.margin_m,
+        free_region=field.contains,
+        distance_bound=field.bound,
     )
+
+
+class _FreeField:
+    """The ROS map's largest free region and an upper bound on the distance to its lines.
+
+    The bound is the region's distance transform plus the lines' worst deviation from the
+    cell edges (the extraction's fidelity) plus a cell: a point farther inside than that from
+    every not-free cell is at most that far from a line. Outside the region it is that slack.
+    """
+
+    def __init__(self, occupancy: OccupancyMap) -> None:
+        self._occupancy = occupancy
+        self._region = occupancy.largest_free_region()
+        padded = np.pad(self._region.astype(np.uint8), 1)
+        field = cv2.distanceTransform(padded, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)[1:-1, 1:-1]
+        slack = occupancy.fidelity.max_m + occupancy.resolution
+        self._bound = field.astype(float) * occupancy.resolution + slack
+        self._slack = slack
+
+    def _cells(self, points: Array) -> tuple[NDArray[np.intp], NDArray[np.bool_]]:
+        cells = self._occupancy.world_to_cell(points)
+        h, w = self._region.shape
+        inside = (cells[:, 0] >= 0) & (cells[:, 0] < w) & (cells[:, 1] >= 0) & (cells[:, 1] < h)
+        return cells, inside
+
+    def contains(self, points: Array) -> NDArray[np.bool_]:
+        cells, inside = self._cells(points)
+        out = np.zeros(cells.shape[0], dtype=bool)
+        out[inside] = self._region[cells[inside, 1], cells[inside, 0]]
+        return out
+
+    def bound(self, points: Array) -> Array:
+        cells, inside = self._cells(points)
+        out = np.full(cells.shape[0], self._slack)
+        out[inside] = self._bound[cells[inside, 1], cells[inside, 0]]
+        return out
+
+
+def roadmap_size(scenario: Knowledge, collision: MapCollision) -> int:
+    """PRM nodes for this map: ``planner.prm_density`` per m^2 of free space, capped at
+    ``planner.prm_nodes`` (or that count itself without a density)."""
+    spec = scenario.planner
+    if spec.prm_density is None:
+        return spec.prm_nodes
+    occupancy = scenario.map.occupancy
+    if occupancy is not None:
+        area = float(occupancy.largest_free_region().sum()) * occupancy.resolution**2
+    else:
+        area = estimate_free_area(collision)
+    return prm_node_count(area, spec.prm_density, spec.prm_nodes)
 
 
 @dataclass
@@ -83,6 +171,26 @@ class _Goal:
     event: Event
     started: float
     occupied_since: float | None = None  # sim time an unmapped obstacle was first on it
+
+
+@dataclass
+class _Running:
+    """Count, mean and max of a stream of numbers, in constant memory."""
+
+    count: int = 0
+    total: float = 0.0
+    peak: float = -math.inf
+
+    def add(self, value: float) -> None:
+        self.count += 1
+        self.total += value
+        self.peak = max(self.peak, value)
+
+    def mean(self) -> float | None:
+        return self.total / self.count if self.count else None
+
+    def max(self) -> float | None:
+        return self.peak if self.count else None
 
 
 @dataclass
@@ -103,25 +211,32 @@ class PlannerActor(Actor):
     name = "planner"
     priority = 27  # after the band (which posts path_blocked), before the controller
     writes = ("path/*", "planner/*", "goal/current")
-    reads = ("belief/pose", "node/freespace_base")
+    reads = ("belief/pose", "belief/status", "node/freespace_base")
 
     def __init__(self, scenario: Knowledge, data_dir: str | Path):
         self.spec = scenario.planner
         self.rate_hz = self.spec.rate_hz
         self.collision = planning_collision(scenario)
+        self.prm_nodes = roadmap_size(scenario, self.collision)
         self.store = RoadmapStore(self.collision, data_dir)
         self.planner: GraphPlanner | None = None
         self.roadmap_origin: str | None = None
         self.refused: str | None = None
         self.counters = _Counters()
-        self.replan_latency_s: list[float] = []
-        self.replan_wall_ms: list[float] = []
+        self.replan_latency_s = _Running()
+        self.replan_wall_ms = _Running()
+        self._last_consolidate = 0.0
+        self._changes_since_consolidate = 0
+        self._last_improve = 0.0
+        self._obstacle_cells: dict[tuple[int, int], int] = {}
         self._goal: _Goal | None = None
         self._path_id = 0
         self._trail: list[Array] = []
         self._last_learn = 0.0
         self._dirty = False
         self._events: Any = None
+        self.save_failure: dict[str, str] | None = None  # the last failed save, until one works
+        self._setups = 0
 
     # --- hooks ----------------------------------------------------------------------------
 
@@ -132,21 +247,47 @@ class PlannerActor(Actor):
         if self.planner is not None:
             self._publish_graph(ctx)
             self._publish_stats(ctx)
+        if self._setups > 0:
+            self._resume(ctx)
+        self._setups += 1
+
+    def _resume(self, ctx: ActorContext) -> None:
+        """After a crash: forget what was in memory, take the goal up from the blackboard.
+
+        ``planner/goal`` holds the goal event being served and when it started; the path
+        counter continues from ``path/id``. The goal is planned again from the belief now.
+        """
+        self._goal = None
+        self._path_id = int(ctx.bb.get("path/id", self._path_id) or 0)
+        saved = ctx.bb.get("planner/goal", None)
+        if saved is None or self.planner is None:
+            return
+        event: Event = saved["event"]
+        self._goal = _Goal(event.id, np.asarray(saved["xy"], dtype=float), event, saved["started"])
+        ctx.log.info("goal_resumed", goal_id=event.id, x=float(saved["xy"][0]), y=float(saved["xy"][1]))
+        self._plan(ctx, self._belief(ctx), parent=event)
 
     def step(self, ctx: ActorContext) -> None:
         if self.planner is None:
             self._events.drain()
             return
         belief = self._belief(ctx)
-        if belief is not None:
+        confident = (ctx.bb.get("belief/status", None) or {}).get("confident", True)
+        if belief is not None and confident:
             self._record(belief)
-        for event in self._events.drain():
+        elif not confident:
+            self._trail = []  # a belief in doubt is not a driven pose; never learn across it
+        events = self._events.drain()
+        for event in events:
             if event.type == "goal":
                 self._on_goal(ctx, event, belief)
             elif event.type == "goal_cancel":
                 self._on_cancel(ctx, event)
             elif event.type == "path_blocked":
                 self._on_blocked(ctx, event, belief)
+            elif event.type == "localization_recovered" and self._goal is not None:
+                # relocalized (after a kidnap, say): the old path starts where the robot is not
+                self._plan(ctx, belief, parent=event, replan=True)
         goal = self._goal
         if (
             goal is not None
@@ -156,6 +297,13 @@ class PlannerActor(Actor):
             self._end_goal(ctx, "goal_reached", "goal reached", belief)
         if ctx.now - self._last_learn >= self.spec.learn_period_s:
             self._learn(ctx)
+        if (
+            self._changes_since_consolidate
+            and ctx.now - self._last_consolidate >= self.spec.consolidate_period_s
+        ):
+            self._consolidate(ctx)
+        elif not events and ctx.now - self._last_improve >= IMPROVE_PERIOD_S:
+            self._improve(ctx, belief)
 
     def teardown(self, ctx: ActorContext) -> None:
         if self._events is not None:
@@ -171,7 +319,7 @@ class PlannerActor(Actor):
     def _load(self, ctx: ActorContext) -> None:
         try:
             loaded = self.store.load_or_build(
-                self.spec.prm_nodes, ctx.rng, k_neighbors=self.spec.k_neighbors
+                self.prm_nodes, ctx.rng, k_neighbors=self.spec.k_neighbors
             )
         except RoadmapRefused as error:
             self.refused = str(error)
@@ -186,10 +334,10 @@ class PlannerActor(Actor):
             edges=loaded.graph.number_of_edges(),
             message=loaded.message,
         )
+        # Iterations bound every search; the wall-clock cap only when paced to real time.
+        cap = self.spec.rrt_max_time_s if ctx.paced else None
         budget = RRTBudget(
-            max_iterations=self.spec.rrt_max_iterations,
-            max_time_s=self.spec.rrt_max_time_s,
-            step=self.spec.rrt_step_m,
+            max_iterations=self.spec.rrt_max_iterations, max_time_s=cap, step=self.spec.rrt_step_m
         )
         self.planner = GraphPlanner(
             loaded.graph,
@@ -197,6 +345,9 @@ class PlannerActor(Actor):
             ctx.rng,
             rrt_budget=budget,
             insert_spacing=self.spec.learn_spacing_m,
+            detour_budget=RRTBudget(max_iterations=2000, max_time_s=None if cap is None else 0.5),
+            refine_budget=RRTBudget(max_iterations=1500, max_time_s=None if cap is None else 0.25),
+            stretch=self.spec.stretch,
         )
         self.roadmap_origin = loaded.origin
         ctx.bb.set(
@@ -228,6 +379,7 @@ class PlannerActor(Actor):
             self._answer(ctx, event, "goal_refused", reason)
             return
         self._goal = _Goal(event.id, goal, event, ctx.now)
+        ctx.bb.set("planner/goal", {"event": event, "xy": goal.copy(), "started": ctx.now})
         ctx.log.info(
             "goal_accepted",
             x=round(float(goal[0]), 3),
@@ -252,6 +404,7 @@ class PlannerActor(Actor):
         if len(points) == 0:
             return
         near_goal = np.linalg.norm(points - goal.xy, axis=1) < self.collision.clearance
+        self._remember_obstacles(ctx, points[~near_goal] if near_goal.any() else points)
         if near_goal.any():
             # A person may just be passing; something still there after a while stays.
             goal.occupied_since = ctx.now if goal.occupied_since is None else goal.occupied_since
@@ -265,14 +418,16 @@ class PlannerActor(Actor):
                     parent=event,
                 )
                 return
-        until = ctx.now + self.spec.block_s
+        # a box stays; a person standing in the way will move on: a shorter penalty
+        hold = self.spec.person_block_s if event.data.get("kind") == "person" else self.spec.block_s
+        until = ctx.now + hold
         blocked = self.planner.block_edges_near(points, self.spec.block_radius_m, until)
         ctx.log.info("path_blocked", points=len(points), edges=blocked, until=round(until, 3))
         self.counters.replans += 1
         began = time.perf_counter()
         if self._plan(ctx, belief, parent=event, replan=True):
-            self.replan_latency_s.append(ctx.now - event.stamp)
-            self.replan_wall_ms.append((time.perf_counter() - began) * 1e3)
+            self.replan_latency_s.add(ctx.now - event.stamp)
+            self.replan_wall_ms.add((time.perf_counter() - began) * 1e3)
 
     # --- planning -------------------------------------------------------------------------
 
@@ -391,7 +546,14 @@ class PlannerActor(Actor):
             "goal_aborted": "aborted",
         }[kind]
         setattr(self.counters, counter, getattr(self.counters, counter) + 1)
-        ctx.bb.update({"path/points": np.empty((0, 2)), "path/goal": None, "goal/current": None})
+        ctx.bb.update(
+            {
+                "path/points": np.empty((0, 2)),
+                "path/goal": None,
+                "goal/current": None,
+                "planner/goal": None,
+            }
+        )
         data: dict[str, Any] = {"reason": reason, "duration_s": round(ctx.now - goal.started, 4)}
         if belief is not None:
             data["belief"] = [round(float(v), 4) for v in belief]
@@ -447,8 +609,53 @@ class PlannerActor(Actor):
             )
             self._graph_changed(ctx)
             self._publish_stats(ctx)
+        else:
+            self._dirty = True  # traversal counts were learned: saved at teardown
 
-    def _graph_changed(self, ctx: ActorContext) -> None:
+    def _consolidate(self, ctx: ActorContext) -> None:
+        """Merge near-duplicate nodes and drop redundant edges of the learned graph."""
+        assert self.planner is not None
+        self._last_consolidate = ctx.now
+        self._changes_since_consolidate = 0
+        graph = self.planner.graph
+        before = (graph.number_of_nodes(), graph.number_of_edges())
+        began = time.perf_counter()
+        done = self.planner.consolidate(self.spec.merge_distance_m)
+        ctx.log.info(
+            "roadmap_consolidated",
+            nodes=f"{before[0]}->{graph.number_of_nodes()}",
+            edges=f"{before[1]}->{graph.number_of_edges()}",
+            merged=done.nodes_merged,
+            dropped_edges=done.edges_dropped,
+            wall_ms=round((time.perf_counter() - began) * 1e3, 1),
+        )
+        self._graph_changed(ctx, count=False)
+        self._publish_stats(ctx)
+
+    def _improve(self, ctx: ActorContext, belief: Array | None) -> None:
+        """One deferred refinement; replan the current goal when the graph got a shorter way."""
+        assert self.planner is not None
+        self._last_improve = ctx.now
+        if not self.planner.pending_refinements:
+            return
+        if not self.planner.improve():
+            return
+        self._graph_changed(ctx)
+        if self._goal is not None and belief is not None:
+            self._plan(ctx, belief, parent=self._goal.event, replan=True)
+
+    def _remember_obstacles(self, ctx: ActorContext, points: Points2) -> None:
+        """Keep the cells of laser points the map lacks; publish their centres."""
+        cells = self._obstacle_cells
+        before = len(cells)
+        for key in map(tuple, np.floor(points / OBSTACLE_CELL_M).astype(int).tolist()):
+            cells[key] = cells.get(key, 0) + 1  # bounded: one entry per cell of the map
+        if len(cells) != before:
+            centres = (np.array(list(cells), dtype=float) + 0.5) * OBSTACLE_CELL_M
+            ctx.bb.set("planner/obstacles", centres.reshape(-1, 2))
+
+    def _graph_changed(self, ctx: ActorContext, count: bool = True) -> None:
+        self._changes_since_consolidate += int(count)
         self._dirty = True
         self._save(ctx)
         self._publish_graph(ctx)
@@ -459,10 +666,16 @@ class PlannerActor(Actor):
             self.store.save(self.planner.graph)
         except OSError as error:
             self.counters.save_errors += 1
-            ctx.log.error("roadmap_save_failed", file=str(self.store.path), error=str(error))
+            self.save_failure = {"file": str(self.store.path), "error": os_error_text(error)}
+            ctx.log.error("roadmap_save_failed", **self.save_failure)
             return
         self._dirty = False
+        self.save_failure = None
         self.counters.saves += 1
+
+    def unsaved(self) -> dict[str, str] | None:
+        """``{"file", "error"}`` when the run ends with learning that could not be saved."""
+        return self.save_failure if self._dirty else None
 
     def _publish_graph(self, ctx: ActorContext) -> None:
         assert self.planner is not None
@@ -491,6 +704,8 @@ class PlannerActor(Actor):
         block: dict[str, Any] = {
             "roadmap": str(self.store.path),
             "roadmap_origin": self.roadmap_origin,
+            "save_errors": self.counters.save_errors,
+            "unsaved": self.unsaved(),
             "refused": self.refused,
             "goals": counters.goals,
             "goals_reached": counters.reached,
@@ -499,11 +714,9 @@ class PlannerActor(Actor):
             "goals_aborted": counters.aborted,
             "path_blocked_events": counters.blocked_events,
             "replans": counters.replans,
-            "replan_latency_s_max": round(max(latency), 6) if latency else None,
-            "replan_latency_s_mean": round(float(np.mean(latency)), 6) if latency else None,
-            "replan_wall_ms_max": (
-                round(max(self.replan_wall_ms), 3) if self.replan_wall_ms else None
-            ),
+            "replan_latency_s_max": _round(latency.max(), 6),
+            "replan_latency_s_mean": _round(latency.mean(), 6),
+            "replan_wall_ms_max": _round(self.replan_wall_ms.max(), 3),
         }
         if planner is not None:
             block.update(
@@ -516,6 +729,11 @@ class PlannerActor(Actor):
                     "edges_learned": self.counters.edges_learned,
                     "rrt_detours": planner.stats.detours,
                     "rrt_refinements": planner.stats.refinements,
+                    "rrt_refinements_inserted": planner.stats.refinements_inserted,
+                    "consolidations": planner.stats.consolidations,
+                    "nodes_merged": planner.stats.nodes_merged,
+                    "edges_pruned": planner.stats.edges_pruned,
+                    "obstacle_cells": len(self._obstacle_cells),
                     "graph_nodes": planner.graph.number_of_nodes(),
                     "graph_edges": planner.graph.number_of_edges(),
                     "graph_components": planner.components(),
@@ -525,3 +743,7 @@ class PlannerActor(Actor):
 
     def _publish_stats(self, ctx: ActorContext) -> None:
         ctx.bb.set("planner/stats", self.stats())
+
+
+def _round(value: float | None, digits: int) -> float | None:
+    return None if value is None else round(value, digits)

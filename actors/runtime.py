@@ -19,9 +19,18 @@ Hooks, and what happens when they fail:
 * ``teardown(ctx)`` runs once at the end of the run (and after a crash). It is shielded
   from cancellation, so a driver can always send zero velocity. Its own errors are logged.
 
-Hooks may be plain functions or coroutines. Per-actor statistics (ticks, achieved rate in
-sim time, step time p50/p99 in wall time, overruns of the real-time period, restarts) are
-published on the blackboard under ``stats/actors``.
+Fault injection (a scenario's ``actor_crash``) is the runtime's own, explicit mechanism:
+:meth:`Runtime.inject_crash` arms a crash for an actor at a sim time, and the actor's first
+step due at or after it raises :class:`InjectedCrash` in its place, handled by the supervisor
+like any other exception. No actor can reach this. Every successful ``setup`` after a crash
+posts ``actor_restarted`` ``{actor, restarts}``.
+
+Hooks may be plain functions or coroutines. Beside the actors, ``after_instant`` callables
+run after every instant (and while paused) on the runtime's loop: the web bridge
+(``web.port.Bridge``) publishes snapshots and posts queued control requests there, so the
+web server needs no actor, no runtime and no store of its own. Per-actor statistics (ticks,
+achieved rate in sim time, step time p50/p99 in wall time, overruns of the real-time period,
+restarts) are published on the blackboard under ``stats/actors``.
 """
 
 from __future__ import annotations
@@ -38,6 +47,7 @@ import numpy as np
 import structlog
 
 from blackboard import AccessError, Blackboard, Client
+from robocog.running import Quantiles
 
 log = structlog.get_logger("robocog.runtime")
 
@@ -49,6 +59,10 @@ def actor_rng(seed: int, name: str) -> np.random.Generator:
 
 READ_TRUTH = "read_truth"  # the named capability to read ``truth/`` keys (evaluation only)
 RESTRICTED_PREFIX = "truth/"
+
+
+class InjectedCrash(RuntimeError):
+    """What an actor 'raises' when the runtime injects a crash (``actor_crash`` fault)."""
 
 
 @dataclass
@@ -84,6 +98,11 @@ class ClockView:
     def now(self) -> float:
         return self._clock.now
 
+    @property
+    def paced(self) -> bool:
+        """True when sim time is paced to wall time (a ``--speed`` was given)."""
+        return self._clock.speed is not None
+
 
 class ActorContext:
     """What an actor's hooks receive, and nothing else: its blackboard client (built from the
@@ -116,6 +135,15 @@ class ActorContext:
     def now(self) -> float:
         """Sim time, seconds."""
         return self._clock.now
+
+    @property
+    def paced(self) -> bool:
+        """True when sim time is paced to wall time (``--speed`` given), False at max speed.
+
+        Wall-clock caps (e.g. on a search) are allowed only when paced: at max speed a run
+        must not depend on the machine's load.
+        """
+        return bool(getattr(self._clock, "paced", False))  # stand-in clocks of tests: max
 
     def request_stop(self, success: bool, reason: str) -> None:
         """Ask the runtime to end the run after the current instant."""
@@ -158,19 +186,19 @@ class ActorStats:
     first_step_time: float | None = None
     last_step_time: float | None = None
     last_error: str | None = None
-    step_ms: list[float] = field(default_factory=list)
+    step_ms: Quantiles = field(default_factory=Quantiles)  # constant memory
 
     def summary(self, period_ticks_hz: float) -> dict[str, Any]:
-        samples = np.asarray(self.step_ms) if self.step_ms else np.zeros(1)
+        samples = self.step_ms
         span = (self.last_step_time or 0.0) - (self.first_step_time or 0.0)
         rate = (self.ticks - 1) / span if span > 0 and self.ticks > 1 else 0.0
         return {
             "ticks": self.ticks,
             "rate_hz": round(rate, 3),
             "target_hz": round(period_ticks_hz, 3),
-            "step_ms_p50": round(float(np.percentile(samples, 50)), 4),
-            "step_ms_p99": round(float(np.percentile(samples, 99)), 4),
-            "step_ms_max": round(float(samples.max()), 4),
+            "step_ms_p50": round(samples.percentile(50), 4) if samples else 0.0,
+            "step_ms_p99": round(samples.percentile(99), 4) if samples else 0.0,
+            "step_ms_max": round(samples.max, 4) if samples else 0.0,
             "overruns": self.overruns,
             "restarts": self.restarts,
             "last_error": self.last_error,
@@ -236,6 +264,7 @@ class _Slot:
     last_tick: int | None = None
     needs_setup: bool = True
     backoff_ticks: int = 0
+    crash_ticks: list[int] = field(default_factory=list)  # injected crashes, pending
     go: asyncio.Event = field(default_factory=asyncio.Event)
     done: asyncio.Event = field(default_factory=asyncio.Event)
     stats: ActorStats = field(default_factory=ActorStats)
@@ -257,6 +286,7 @@ class Runtime:
         progress: Callable[[Runtime], None] | None = None,
         progress_period_s: float = 1.0,
         grants: Mapping[str, Iterable[str]] | None = None,
+        after_instant: Sequence[Callable[[], None]] = (),
     ):
         self.bb = bb
         self.clock = clock
@@ -270,6 +300,7 @@ class Runtime:
         self._switch = StopSwitch()
         self._clock_view = ClockView(clock)
         self._grants = {name: frozenset(caps) for name, caps in (grants or {}).items()}
+        self._after_instant = tuple(after_instant)
         self._crashed = False
         self.paused = False
         self._slots: list[_Slot] = []
@@ -307,6 +338,16 @@ class Runtime:
     def actor_names(self) -> list[str]:
         """The actors in step order."""
         return [slot.actor.name for slot in self._slots]
+
+    def inject_crash(self, name: str, at_s: float) -> None:
+        """Make actor ``name`` raise in its first step at or after sim time ``at_s``."""
+        for slot in self._slots:
+            if slot.actor.name == name:
+                slot.crash_ticks.append(round(at_s * self.clock.tick_hz))
+                slot.crash_ticks.sort()
+                return
+        known = ", ".join(sorted(slot.actor.name for slot in self._slots))
+        raise KeyError(f"no actor named {name!r} in this run (actors: {known})")
 
     def request_stop(self, success: bool, reason: str, source: str = "runtime") -> None:
         self._switch.pull(success, reason, source)
@@ -346,8 +387,10 @@ class Runtime:
                     if self._progress is not None and time.perf_counter() >= next_progress_wall:
                         self._progress(self)
                         next_progress_wall = time.perf_counter() + self._progress_period_s
+                    self._run_after_instant()
                     while self.paused and self._stop is None:
                         await asyncio.sleep(0.05)
+                        self._run_after_instant()
                         self.clock.restart_pacing()
             finally:
                 for slot in self._slots:
@@ -362,6 +405,15 @@ class Runtime:
             wall_time_s=time.perf_counter() - wall_start,
             stats=self.stats(),
         )
+
+    def _run_after_instant(self) -> None:
+        """The ``after_instant`` hooks (the web bridge): short, synchronous, never fatal."""
+        for hook in self._after_instant:
+            try:
+                hook()
+            except Exception as exc:  # noqa: BLE001 - a hook must not end the run
+                log.error("after_instant_failed", hook=getattr(hook, "__qualname__", "?"),
+                          error=f"{type(exc).__name__}: {exc}")
 
     async def _step_once(self, slot: _Slot, tick: int) -> None:
         slot.done.clear()
@@ -383,6 +435,14 @@ class Runtime:
                     if slot.needs_setup:
                         await _call(actor.setup, ctx)
                         slot.needs_setup = False
+                        if slot.stats.restarts:
+                            self._client.post(
+                                "actor_restarted",
+                                {"actor": actor.name, "restarts": slot.stats.restarts},
+                            )
+                    if slot.crash_ticks and tick >= slot.crash_ticks[0]:
+                        at = slot.crash_ticks.pop(0) / self.clock.tick_hz
+                        raise InjectedCrash(f"injected actor_crash (at {at:g} s)")
                     ctx.ticks_elapsed = tick - slot.last_tick if slot.last_tick is not None else 0
                     ctx.dt = ctx.ticks_elapsed / self.clock.tick_hz
                     started = time.perf_counter()

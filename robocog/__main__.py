@@ -5,6 +5,8 @@ table) go to stdout, logs and progress to stderr; ``--log-json`` makes every std
 JSON object (pybullet's native output included, see ``robocog/stdio.py``). Exit status: 0
 success, 1 the run (or a run of the sweep) failed, 2 bad input or usage (a bad scenario file
 names the file and the key in one line; ``--gui`` without a display).
+SIGINT / SIGTERM stop a run cleanly (roadmap and arm grid saved, the report written with
+``success = false, reason = "interrupted"``) and exit with 130 / 143.
 """
 
 from __future__ import annotations
@@ -19,9 +21,51 @@ from typing import NoReturn
 
 import structlog
 
+from robocog.preflight import (
+    BadInput,
+    check_asset,
+    check_data_dir,
+    check_output_file,
+    non_negative_int,
+    positive_finite,
+)
 from robocog.scenario import ScenarioError
 
 EXIT_OK, EXIT_FAILED, EXIT_BAD_INPUT = 0, 1, 2
+
+
+class Interrupted(BaseException):
+    """SIGINT / SIGTERM outside the run loop (the run itself stops cleanly on its own)."""
+
+    def __init__(self, signum: int) -> None:
+        super().__init__(signum)
+        self.signum = signum
+
+
+def _interrupt(signum: int, _frame: object) -> None:
+    raise Interrupted(signum)
+
+
+def _write_interrupted_report(args: argparse.Namespace, signum: int) -> None:
+    """A signal before the run began (or after it ended): the report still says so."""
+    if args.report is None or (args.report.exists() and _report_is_from_now(args)):
+        return
+    from robocog.report import REPORT_VERSION, write_json_atomic
+
+    try:
+        write_json_atomic(
+            args.report,
+            {"report_version": REPORT_VERSION, "scenario": str(args.scenario), "success": False,
+             "reason": "interrupted", "signal": signum, "sim_time_s": 0.0},
+        )
+    except OSError:
+        pass
+
+
+def _report_is_from_now(args: argparse.Namespace) -> bool:
+    return args.report.stat().st_mtime >= args.started_wall
+
+
 
 
 def _speed(text: str) -> float | None:
@@ -48,7 +92,8 @@ def _host_port(text: str) -> tuple[str, int]:
 
 
 class _Parser(argparse.ArgumentParser):
-    """argparse, whose usage errors are one JSON line under ``--log-json`` (exit 2 either way)."""
+    """argparse, but a bad command line is one line (``robocog: error: ...``), or one JSON
+    line under ``--log-json``; exit 2 either way."""
 
     json_errors = False
 
@@ -59,23 +104,25 @@ class _Parser(argparse.ArgumentParser):
             print(json_line("usage_error", "error", message=message, usage=self.format_usage()),
                   file=sys.stderr)
             raise SystemExit(EXIT_BAD_INPUT)
-        super().error(message)
+        print(f"robocog: error: {message} (see {self.prog} --help)", file=sys.stderr)
+        raise SystemExit(EXIT_BAD_INPUT)
 
 
 def _parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="robocog", description=__doc__.splitlines()[0])
-    commands = parser.add_subparsers(dest="command", required=True)
+    commands = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
 
     run = commands.add_parser("run", help="run a scenario headless in pybullet")
     run.add_argument("scenario", type=Path, help="scenario TOML file")
     run.add_argument("--speed", type=_speed, default=None, metavar="max|realtime|FACTOR",
                      help="sim time per wall time (default: max)")
-    run.add_argument("--seed", type=int, default=None, help="override the scenario's seed")
+    run.add_argument("--seed", type=non_negative_int, default=None,
+                     help="override the scenario's seed")
     run.add_argument("--report", type=Path, default=None, metavar="FILE",
                      help="write the JSON report here")
     run.add_argument("--trace", type=Path, default=None, metavar="FILE",
                      help="write one JSON line per evaluator tick here")
-    run.add_argument("--duration", type=float, default=None, metavar="SECONDS",
+    run.add_argument("--duration", type=positive_finite, default=None, metavar="SECONDS",
                      help="override the scenario's sim-time limit")
     run.add_argument("--gui", action="store_true", help="open the pybullet GUI")
     run.add_argument("--http", type=_host_port, default=None, metavar="HOST:PORT",
@@ -102,14 +149,28 @@ def _parser() -> argparse.ArgumentParser:
     add_sweep_parser(commands, _positive_int)
 
     bench = commands.add_parser("bench", help="print benchmark numbers")
-    bench.add_argument("what", choices=["runtime", "transform", "planning", "localization", "http"],
+    bench.add_argument("what",
+                       choices=["runtime", "transform", "planning", "localization", "http",
+                                "http-attacks", "soak", "scale"],
                        help="which benchmark")
     bench.add_argument("--scenario", type=Path, default=None)
-    bench.add_argument("--seconds", type=float, default=None,
+    bench.add_argument("--seconds", type=positive_finite, default=None,
                        help="sim (runtime) or wall (realtime check) seconds to run")
     bench.add_argument("--data-dir", type=Path, default=None, metavar="DIR",
                        help="use (and change) the roadmaps here; default: a temporary folder, "
                             "so a benchmark changes nothing of yours")
+    bench.add_argument("--hours", type=float, default=2.0,
+                       help="soak: simulated hours of touring (default 2)")
+    bench.add_argument("--tracemalloc", action="store_true",
+                       help="soak: print the allocation sites that grew most per row (slow)")
+
+    maps = commands.add_parser("map", help="ROS map_server maps")
+    maps.add_argument("action", choices=["import"], help="summarise a map, write a scenario")
+    maps.add_argument("file", type=Path, help="the map's YAML file")
+    maps.add_argument("--out", type=Path, default=None, metavar="FILE.toml",
+                      help="write a runnable scenario skeleton here (never overwritten)")
+    maps.add_argument("--line-tolerance", type=float, default=None, metavar="METRES",
+                      help="line extraction tolerance (default 0.03 m)")
 
     armgrid = commands.add_parser("armgrid", help="the arm's free-space grid G_A")
     armgrid.add_argument("action", choices=["build"], help="build the grid and save it")
@@ -166,6 +227,18 @@ def configure_logging(*, json_logs: bool, quiet: bool) -> None:
     )
 
 
+def _preflight(args: argparse.Namespace) -> None:
+    """Everything that can be judged before the run: the scenario, its URDF, every output."""
+    from robocog.navigation.roadmap_store import default_data_dir
+    from robocog.scenario import load_scenario, resolve_asset
+
+    scenario = load_scenario(args.scenario)
+    check_asset(resolve_asset(args.scenario, scenario.robot.urdf), "robot.urdf", args.scenario)
+    check_output_file(args.report, "--report")
+    check_output_file(args.trace, "--trace")
+    check_data_dir(args.data_dir or default_data_dir())
+
+
 def _no_display() -> bool:
     """True where a GUI window cannot open (Linux/BSD without X11 or Wayland)."""
     if sys.platform == "darwin" or sys.platform.startswith("win"):
@@ -176,6 +249,16 @@ def _no_display() -> bool:
 def _run(args: argparse.Namespace) -> int:
     from robocog.app import ProgressLine, RunOptions, run_scenario
 
+    _preflight(args)
+
+    from web.port import check_token
+
+    try:
+        given = args.token if args.token is not None else os.environ.get("ROBOCOG_TOKEN")
+        token = check_token(given)
+    except ValueError as exc:
+        print(f"robocog: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
     if args.gui and _no_display():
         print("robocog: --gui needs a display (DISPLAY is not set); run without --gui",
               file=sys.stderr)
@@ -190,7 +273,7 @@ def _run(args: argparse.Namespace) -> int:
         duration_s=args.duration,
         progress=progress,
         http=args.http,
-        token=args.token or os.environ.get("ROBOCOG_TOKEN"),
+        token=token,
         data_dir=args.data_dir,
         trials=args.trials,
         record=args.record,
@@ -199,9 +282,6 @@ def _run(args: argparse.Namespace) -> int:
     )
     try:
         output = asyncio.run(run_scenario(args.scenario, options))
-    except KeyboardInterrupt:
-        print("robocog: interrupted", file=sys.stderr)
-        return 130
     finally:
         if progress is not None:
             progress.finish()
@@ -214,6 +294,8 @@ def _run(args: argparse.Namespace) -> int:
         file=sys.stdout,
         flush=True,
     )
+    if output.signal is not None:
+        return 128 + output.signal  # 130 for SIGINT, 143 for SIGTERM
     return EXIT_OK if report["success"] else EXIT_FAILED
 
 
@@ -233,7 +315,25 @@ def _armgrid(args: argparse.Namespace) -> int:
             print(f"robocog: --resolution must be 0.01..0.5 m, got {args.resolution:g}",
                   file=sys.stderr)
             return EXIT_BAD_INPUT
+    check_asset(urdf, "robot.urdf", args.scenario or urdf)
+    check_data_dir(args.data_dir or default_data_dir())
     build_command(urdf, grid_config(spec), args.data_dir or default_data_dir(), sys.stderr)
+    return EXIT_OK
+
+
+def _map(args: argparse.Namespace) -> int:
+    from robocog.map_import import import_map
+    from robocog.mapping.ros_map import RosMapError
+
+    tolerance = args.line_tolerance
+    if tolerance is not None and not 0.005 <= tolerance <= 0.5:
+        print(f"robocog: --line-tolerance must be 0.005..0.5 m, got {tolerance:g}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    try:
+        import_map(args.file, args.out, tolerance, sys.stdout)
+    except (RosMapError, FileExistsError) as exc:
+        print(f"robocog: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
     return EXIT_OK
 
 
@@ -274,15 +374,29 @@ def _dispatch(args: argparse.Namespace) -> int:
     json_logs = getattr(args, "log_json", False)
     try:
         if args.command == "run":
-            return _run(args)
+            import signal
+            import time
+
+            args.started_wall = time.time()
+            for signum in (signal.SIGINT, signal.SIGTERM):  # the run loop installs its own
+                signal.signal(signum, _interrupt)
+            try:
+                return _run(args)
+            except (Interrupted, KeyboardInterrupt) as exc:
+                signum = exc.signum if isinstance(exc, Interrupted) else signal.SIGINT
+                _write_interrupted_report(args, int(signum))
+                print("robocog: interrupted", file=sys.stderr)
+                return 128 + int(signum)
         if args.command == "sweep":
             from robocog.sweep import sweep_command
 
             return sweep_command(args)
         if args.command == "armgrid":
             return _armgrid(args)
+        if args.command == "map":
+            return _map(args)
         return _bench(args)
-    except ScenarioError as exc:
+    except (ScenarioError, BadInput) as exc:
         _fail(str(exc), json_logs)
         return EXIT_BAD_INPUT
     except Exception as exc:

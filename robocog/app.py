@@ -6,7 +6,10 @@ a whole scenario headless (:func:`run_scenario`), so the CLI and the tests share
 
 from __future__ import annotations
 
+import asyncio
 import contextlib
+import os
+import signal
 import sys
 import time
 from collections.abc import Callable
@@ -25,11 +28,25 @@ from actors.navigation import navigation_actors, navigation_report
 from actors.runtime import READ_TRUTH, Actor, Runtime, SimClock
 from sim.driver import SimActor
 from actors.task import TaskActor
+from actors.tracker import TrackerActor
 from blackboard import Blackboard
 from robocog.innermodel import build_innermodel, load_robot_frames
-from robocog.report import build_report, write_json_atomic
+from robocog.report import (
+    build_report,
+    navigation_checks,
+    save_failures_outcome,
+    write_json_atomic,
+)
 from robocog.navigation.roadmap_store import default_data_dir
-from robocog.scenario import Knowledge, Scenario, World, load_scenario, resolve_asset
+from robocog.scenario import (
+    Knowledge,
+    Scenario,
+    ScenarioError,
+    World,
+    bundled_scenarios_dir,
+    load_scenario,
+    resolve_asset,
+)
 
 log = structlog.get_logger("robocog.app")
 
@@ -55,14 +72,27 @@ class RunOptions:
     stdout: IO[str] | None = None  # where the page/token line goes (default sys.stdout)
 
 
-@dataclass
-class RunHandle:
-    """What the web server sees of a live run."""
+def run_info(scenario: Scenario, path: Path, data_dir: Path, evaluation: bool = True) -> Any:
+    """What the web server may know of the run (``web.port.RunInfo``): a simulation with
+    ground truth (``evaluation``) may show the people's radii; nothing else of the world."""
+    from web.port import RunInfo
 
-    scenario: Scenario
-    blackboard: Blackboard
-    runtime: Runtime
-    evaluation: bool = True  # a simulation with ground truth: the page may show it
+    planner = getattr(scenario, "planner", None)
+    return RunInfo(
+        name=scenario.name,
+        seed=scenario.seed,
+        duration_s=scenario.duration_s,
+        evaluation=evaluation,
+        robot_radius_m=float(scenario.robot.radius),
+        map_segments=scenario.map.array(),
+        # a ROS map's lines are the wall faces themselves: no half wall to add
+        wall_thickness_m=0.0 if scenario.map.occupancy is not None
+        else float(scenario.map.wall_thickness),
+        planner_margin_m=float(getattr(planner, "margin_m", 0.0)),
+        people_radius_m=tuple(p.radius for p in scenario.world.people) if evaluation else (),
+        data_dir=data_dir,
+        asset_dirs=(Path(path).resolve().parent, bundled_scenarios_dir()),
+    )
 
 
 @dataclass
@@ -70,6 +100,7 @@ class RunOutput:
     report: dict[str, Any]
     blackboard: Blackboard
     runtime: Runtime
+    signal: int | None = None  # SIGINT / SIGTERM that ended the run early, if one did
 
 
 async def run_scenario(path: str | Path, options: RunOptions | None = None) -> RunOutput:
@@ -90,13 +121,10 @@ async def run_loaded(scenario: Scenario, path: Path, options: RunOptions) -> Run
     frames = load_robot_frames(resolve_asset(path, scenario.robot.urdf))
     build_innermodel(bb, knowledge, frames)
     async with contextlib.AsyncExitStack() as stack:
-        trace: IO[str] | None = None
-        if options.trace_path is not None:
-            trace = stack.enter_context(open(options.trace_path, "w", encoding="utf-8"))
         # the simulator is given the whole scenario; the evaluator the world it judges by
         sim = SimActor(scenario, path, frames, gui=options.gui)
         stack.callback(sim.close)
-        evaluator = EvaluatorActor(knowledge, world, trace)
+        evaluator = EvaluatorActor(knowledge, world)
         # every algorithm actor is built from the knowledge only
         task = TaskActor(knowledge)
         localizer = LocalizerActor(knowledge)
@@ -116,6 +144,7 @@ async def run_loaded(scenario: Scenario, path: Path, options: RunOptions) -> Run
             knowledge, options.data_dir, serve_goals=options.http is not None
         )
         actors.extend(actor for actor in (planner, band) if actor is not None)
+        actors.append(TrackerActor(knowledge))  # people for the controller, band and page
         recorder = _recorder(knowledge, world, frames, options, stack)
         if recorder is not None:
             actors.append(recorder)
@@ -128,6 +157,14 @@ async def run_loaded(scenario: Scenario, path: Path, options: RunOptions) -> Run
         actors.extend(arm.actors)
         evaluation = [evaluator, *([arm.recorder] if arm.recorder is not None else []),
                       *([recorder] if recorder is not None else [])]
+        bridge = None
+        if options.http is not None:
+            from web.port import Bridge, WebPort
+
+            # the web server's capability: published snapshots and a bounded control queue,
+            # served by the runtime after each instant; the server holds nothing else
+            port = WebPort(run_info(scenario, path, options.data_dir or default_data_dir()))
+            bridge = Bridge(port, bb, bb.client("web", reads=()))
         runtime = Runtime(
             bb,
             actors,
@@ -135,18 +172,33 @@ async def run_loaded(scenario: Scenario, path: Path, options: RunOptions) -> Run
             seed=seed,
             progress=options.progress,
             grants={**{a.name: {READ_TRUTH} for a in evaluation}, **options.grants},
+            after_instant=[bridge.step] if bridge is not None else [],
         )
-        if options.http is not None:
+        for index, fault in enumerate(scenario.faults):
+            if fault.kind == "actor_crash":
+                try:
+                    runtime.inject_crash(fault.actor, fault.at_s)
+                except KeyError as error:
+                    raise ScenarioError(f"{path}: faults[{index}].actor: {error.args[0]}") from None
+        if options.trace_path is not None:  # opened once the run is known to be sound
+            evaluator.trace = stack.enter_context(open(options.trace_path, "w", encoding="utf-8"))
+        if bridge is not None and options.http is not None:
             from web.server import serve
 
-            handle = RunHandle(scenario, bb, runtime)
             await stack.enter_async_context(
-                serve(handle, *options.http, token=options.token,
+                serve(bridge.port, *options.http, token=options.token,
                       stream=options.stdout or sys.stdout)
             )
+            stack.callback(bridge.close)  # before the server stops: refuse control
         log.info("run_started", scenario=scenario.name, seed=seed, speed=options.speed or "max")
+        received: list[int] = []
+        stack.callback(_catch_signals(runtime, received))
         result = await runtime.run(options.duration_s or scenario.duration_s)
         arm_block, arm_checks = arm_report(arm, options.report_path, log)
+        outcomes = bb.get("task/outcomes", [])
+        survived = result.success and all(outcome.get("success") for outcome in outcomes)
+        fault_block, fault_checks = evaluator.faults.report(survived)
+        navigation_block = evaluator.navigation.block(result.sim_time_s)
         report = build_report(
             scenario,
             seed,
@@ -161,10 +213,13 @@ async def run_loaded(scenario: Scenario, path: Path, options: RunOptions) -> Run
                 "localizer": localizer.report(),
                 **({"apriltag": apriltag.report()} if apriltag is not None else {}),
                 **navigation_report(planner, band),
+                **({"navigation": navigation_block} if navigation_block["goals"] else {}),
                 **arm_block,
+                **({"faults": fault_block} if fault_block else {}),
             },
-            extra_checks=arm_checks,
+            extra_checks=arm_checks + fault_checks + navigation_checks(scenario, navigation_block),
         )
+        report = save_failures_outcome(report, _save_failures(scenario, planner, arm.arm))
         log.info(
             "run_finished",
             success=report["success"],
@@ -176,7 +231,54 @@ async def run_loaded(scenario: Scenario, path: Path, options: RunOptions) -> Run
             recorder.recorder.report(result.sim_time_s, report)
     if options.report_path is not None:
         write_json_atomic(options.report_path, report)
-    return RunOutput(report, bb, runtime)
+    return RunOutput(report, bb, runtime, received[0] if received else None)
+
+
+def _catch_signals(runtime: Runtime, received: list[int]) -> Callable[[], None]:
+    """SIGINT / SIGTERM end the run cleanly; returns the function that restores them.
+
+    The first signal asks the runtime to stop after the current instant (``success = false``,
+    ``reason = "interrupted"``): actors tear down as at any end, so the planner saves the
+    roadmap and the arm its grid, and the report is written. A second signal exits at once
+    (files are written atomically, so none is left half-written). Only in the main thread.
+    """
+    loop = asyncio.get_running_loop()
+
+    def on_signal(signum: int) -> None:
+        if received:
+            os._exit(128 + signum)
+        received.append(signum)
+        log.warning("interrupted", signal=signal.Signals(signum).name, sim_time_s=runtime.now)
+        runtime.request_stop(False, "interrupted")
+
+    previous: dict[int, Any] = {}
+    for signum in (signal.SIGINT, signal.SIGTERM):
+        handler = signal.getsignal(signum)
+        try:
+            loop.add_signal_handler(signum, on_signal, signum)
+        except (RuntimeError, ValueError, NotImplementedError):  # not the main thread
+            continue
+        previous[signum] = handler
+
+    def restore() -> None:
+        for signum, handler in previous.items():
+            loop.remove_signal_handler(signum)
+            signal.signal(signum, handler if handler is not None else signal.SIG_DFL)
+
+    return restore
+
+
+def _save_failures(scenario: Scenario, planner: Any, arm: Any) -> list[dict[str, Any]]:
+    """What the run learned but could not write: ``{what, file, error, optional}``."""
+    failures = []
+    unsaved = planner.unsaved() if planner is not None else None
+    if unsaved is not None:
+        failures.append({"what": "roadmap", **unsaved,
+                         "optional": scenario.planner.learning_optional})
+    if arm is not None and arm.save_failure is not None:
+        failures.append({"what": "arm grid", **arm.save_failure,
+                         "optional": scenario.arm.learning_optional})
+    return failures
 
 
 def _recorder(

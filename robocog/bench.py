@@ -1,6 +1,8 @@
 """Benchmarks that print numbers: ``python -m robocog bench WHAT``.
 
-WHAT is runtime, transform, planning or localization.
+WHAT is runtime, transform, planning, localization, http, http-attacks, soak (``--hours H``:
+a tour of H simulated hours with the roadmap, query times, memory and speed printed per half
+hour) or scale.
 
 They measure on this machine and judge nothing; timing targets are checked by reading
 these numbers, never by timed unit tests (shared machines are noisy). They change nothing
@@ -20,6 +22,7 @@ import time
 import timeit
 from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -100,9 +103,18 @@ def bench_planning(scenario_path: Path | None) -> None:
     print(f"100 random start/goal pairs; roadmap reused after {result.warmup_rrt_joins} RRT joins "
           f"in 10 warm-up queries ({result.query_used_rrt} timed queries used RRT; "
           f"{result.components_after} components after)")
+    print(f"deferred RRT refinements run between queries (untimed): {result.refinements} "
+          f"({result.refinements_inserted} inserted a shorter way), {result.refine_s * 1e3:.0f} ms")
+    for peer in result.peers:
+        print(f"{peer.name}: roadmap of {peer.roadmap_nodes} milestones built in "
+              f"{peer.build_s:.1f} s (reused by every PRM query)" if peer.roadmap_nodes
+              else f"{peer.name}: a fresh search per pair")
+    if not result.peers:
+        print("OMPL columns: the optional 'ompl' package (extra 'peers') is not importable")
     for row in result.table():
         print("  " + row)
     print(result.verdict())
+    print(f"load average: {open('/proc/loadavg').read().split()[:3]}")
 
     with tempfile.TemporaryDirectory(prefix="robocog-bench-") as folder:
         blocked = bundled_scenarios_dir() / "blocked_door.toml"
@@ -121,17 +133,19 @@ LOCALIZATION_START_STD = np.array([0.3, 0.3, 0.15])  # the spread the filters ar
 LOCALIZATION_SETTLE_S = 2.0  # "tracking" errors are counted after this
 
 
-def record_drive(scenario_path: Path, seconds: float) -> dict[str, np.ndarray]:
+def record_drive(
+    scenario_path: Path, seconds: float, with_report: bool = False
+) -> Any:
     """Run the scenario headless for ``seconds`` of sim time (the whole agent drives its
     route) and record, at every laser scan, the ranges, the odometry and the true pose.
 
     Returns arrays: ``ranges`` (T, K) m, ``angles`` (K,) rad, ``odometry`` (T, 3) and
     ``truth`` (T, 3) (x, y, yaw), ``base_T_laser`` (3,), ``faces`` (M, 4) the map's wall
     faces, ``stamps`` (T,) s. The recorder reads ground truth: a benchmark may, an actor may not.
+    With ``with_report``, returns ``(arrays, report)``: the run's report too.
     """
     from robocog.app import RunOptions, run_scenario
     from actors.runtime import READ_TRUTH, Actor, ActorContext
-    from robocog.localization.cgr import wall_faces
     from robocog.geometry import matrix_to_pose2
 
     rows: list[tuple[float, np.ndarray, np.ndarray, np.ndarray]] = []
@@ -156,10 +170,7 @@ def record_drive(scenario_path: Path, seconds: float) -> dict[str, np.ndarray]:
             if not meta:
                 meta["angles"] = np.array(scan.angles)
                 meta["base_T_laser"] = matrix_to_pose2(bb.transform("base_link", "laser_link"))
-                meta["faces"] = wall_faces(
-                    np.asarray(bb.get("attr/map/segments")),
-                    float(bb.get("attr/map/wall_thickness")),
-                )
+                meta["faces"] = np.asarray(bb.get("attr/map/faces"), dtype=float)
             rows.append(
                 (scan.stamp, np.array(scan.ranges), np.array(bb.get("odom/pose")),
                  np.array(bb.get("truth/pose")))
@@ -174,14 +185,15 @@ def record_drive(scenario_path: Path, seconds: float) -> dict[str, np.ndarray]:
         grants={Recorder.name: {READ_TRUTH}},  # it records the truth for the replay
         data_dir=DATA_DIR,
     )
-    asyncio.run(run_scenario(scenario_path, options))
-    return {
+    output = asyncio.run(run_scenario(scenario_path, options))
+    drive = {
         **meta,
         "stamps": np.array([row[0] for row in rows]),
         "ranges": np.vstack([row[1] for row in rows]),
         "odometry": np.vstack([row[2] for row in rows]),
         "truth": np.vstack([row[3] for row in rows]),
     }
+    return (drive, output.report) if with_report else drive
 
 
 def replay_localization(
@@ -289,6 +301,15 @@ def bench_http(seconds: float | None) -> int:
     return result
 
 
+def bench_http_attacks(seconds: float | None) -> int:
+    """Trickled bodies, a slowloris and idle sockets against a run at real time."""
+    import runpy
+
+    script = Path(__file__).resolve().parent.parent / "benchmarks" / "bench_http_attacks.py"
+    result: int = runpy.run_path(str(script))["main"](["--seconds", str(seconds or 10.0)])
+    return result
+
+
 @contextlib.contextmanager
 def data_directory(given: Path | None) -> Iterator[Path]:
     """``given``, or a temporary folder (also as ``$XDG_DATA_HOME``) removed afterwards."""
@@ -328,6 +349,18 @@ def _main(args: argparse.Namespace) -> int:
         bench_planning(args.scenario)
     elif args.what == "http":
         return bench_http(args.seconds)
+    elif args.what == "http-attacks":
+        return bench_http_attacks(args.seconds)
+    elif args.what == "soak":
+        from robocog.soak_bench import run_soak
+
+        path = args.scenario or bundled_scenarios_dir() / "apartment_tour.toml"
+        run_soak(path, args.hours, out=lambda line: print(line, flush=True),
+                 trace_memory=args.tracemalloc)
+    elif args.what == "scale":
+        from robocog.scale_bench import bench_scale
+
+        bench_scale(args.seconds)
     elif args.what == "localization":
         bench_localization(args.scenario, args.seconds, (10, 30, 100))
     return 0

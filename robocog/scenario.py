@@ -41,14 +41,28 @@ from pathlib import Path
 from typing import Annotated, Any, Literal, get_args
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    PrivateAttr,
+    ValidationError,
+    ValidationInfo,
+    field_validator,
+    model_validator,
+)
 
 from robocog.geometry import box_segments, point_segment_distance
+from robocog.localization.cgr import wall_faces
+from robocog.mapping.ros_map import DEFAULT_LINE_TOLERANCE_M, OccupancyMap, load_ros_map
 
 Finite = Annotated[float, Field(allow_inf_nan=False)]
 Positive = Annotated[float, Field(gt=0.0, allow_inf_nan=False)]
 NonNegative = Annotated[float, Field(ge=0.0, allow_inf_nan=False)]
 Point = tuple[Finite, Finite]
+# Bounds that keep a run finite: a rate of 1e9 Hz would never end, a laser of 1e-7 degrees
+# would ask for gigabytes. Generous for any real robot.
+Rate = Annotated[float, Field(gt=0.0, le=1000.0, allow_inf_nan=False)]
 PlanarPose = tuple[Finite, Finite, Finite]
 
 
@@ -61,11 +75,22 @@ class Strict(BaseModel):
 
 
 class MapSpec(Strict):
-    """What the robot knows: walls and furniture as 2D segments, metres, world frame."""
+    """What the robot knows: walls and furniture as 2D segments, metres, world frame.
 
-    segments: list[tuple[Finite, Finite, Finite, Finite]] = Field(min_length=1)
+    ``segments`` are wall centre lines (built ``wall_thickness`` thick); ``ros_map`` names a
+    ROS map_server YAML (relative to the scenario file, like the URDF) whose free regions'
+    boundaries, extracted at ``line_tolerance_m``, are the wall *faces* themselves. Either or
+    both may be given.
+    """
+
+    segments: list[tuple[Finite, Finite, Finite, Finite]] = []
+    ros_map: str | None = None
+    line_tolerance_m: Annotated[float, Field(ge=0.005, le=0.5, allow_inf_nan=False)] = (
+        DEFAULT_LINE_TOLERANCE_M
+    )
     wall_thickness: Positive = 0.1
     wall_height: Positive = 1.0
+    _occupancy: OccupancyMap | None = PrivateAttr(default=None)
 
     @field_validator("segments")
     @classmethod
@@ -75,8 +100,58 @@ class MapSpec(Strict):
                 raise ValueError(f"segment {index} has zero length")
         return segments
 
+    @model_validator(mode="after")
+    def _load_ros_map(self, info: ValidationInfo) -> MapSpec:
+        if not self.segments and self.ros_map is None:
+            raise ValueError("give segments, ros_map or both")
+        if self.ros_map is not None and self._occupancy is None:
+            # (pydantic runs this again when the spec is put into another model, e.g. the
+            # Knowledge view, without the scenario's context: the loaded map is kept.)
+            context = info.context if isinstance(info.context, dict) else {}
+            scenario_path = context.get("scenario_path", bundled_scenarios_dir() / "_")
+            path = resolve_asset(scenario_path, self.ros_map)
+            self._occupancy = _cached_ros_map(path, self.line_tolerance_m)
+        return self
+
+    @property
+    def occupancy(self) -> OccupancyMap | None:
+        """The loaded ROS map (grid, line map, fidelity), None without ``ros_map``."""
+        return self._occupancy
+
     def array(self) -> np.ndarray:
-        return np.asarray(self.segments, dtype=float)
+        """(M, 4) the hand-written wall centre lines (possibly none), metres, world."""
+        return np.asarray(self.segments, dtype=float).reshape(-1, 4)
+
+    def faces(self) -> np.ndarray:
+        """(F, 4) the laser-visible surfaces: the centre lines' wall faces and the ROS map's
+        extracted boundaries, metres, world. What CGR, the band and the controller use."""
+        parts = [wall_faces(self.array(), self.wall_thickness)] if self.segments else []
+        if self._occupancy is not None:
+            parts.append(self._occupancy.segments)
+        return np.vstack(parts)
+
+    def obstacles(self) -> tuple[np.ndarray, float]:
+        """The lines a disc robot plans against and how far their surface is from them:
+        the centre lines and half a wall, or, with a ROS map, all faces and 0."""
+        if self._occupancy is None:
+            return self.array(), 0.5 * self.wall_thickness
+        return self.faces(), 0.0
+
+
+_ROS_MAPS: dict[tuple[str, int, float], OccupancyMap] = {}
+
+
+def _cached_ros_map(path: Path, tolerance: float) -> OccupancyMap:
+    """Load a ROS map once per file version and tolerance (the big ones take a second)."""
+    try:
+        stamp = path.stat().st_mtime_ns
+    except OSError:
+        stamp = -1
+    key = (str(path.resolve()), stamp, tolerance)
+    if key not in _ROS_MAPS:
+        _ROS_MAPS.clear() if len(_ROS_MAPS) > 8 else None
+        _ROS_MAPS[key] = load_ros_map(path, tolerance)
+    return _ROS_MAPS[key]
 
 
 class BoxSpec(Strict):
@@ -96,6 +171,7 @@ class PersonSpec(Strict):
     radius: Positive = 0.25
     height: Positive = 1.7
     pause_s: NonNegative = 0.0
+    yields: bool = True  # False: walks its path whatever the robot does (pushes the base)
 
 
 class TagSpec(Strict):
@@ -124,11 +200,11 @@ class OdometryNoise(Strict):
 
 class LaserSpec(Strict):
     fov_deg: Annotated[float, Field(gt=0.0, le=360.0)] = 270.0
-    resolution_deg: Positive = 0.5
+    resolution_deg: Annotated[float, Field(ge=0.01, le=90.0, allow_inf_nan=False)] = 0.5
     min_range_m: NonNegative = 0.05
-    max_range_m: Positive = 10.0
+    max_range_m: Annotated[float, Field(gt=0.0, le=100.0, allow_inf_nan=False)] = 10.0
     noise_std_m: NonNegative = 0.01
-    rate_hz: Positive = 10.0
+    rate_hz: Annotated[float, Field(gt=0.0, le=100.0, allow_inf_nan=False)] = 10.0
 
 
 class RobotSpec(Strict):
@@ -145,9 +221,18 @@ class RobotSpec(Strict):
 
 
 class SimSpec(Strict):
-    physics_hz: Positive = 240.0
-    driver_hz: Positive = 60.0  # base commands, odometry and joint states
-    evaluator_hz: Positive = 10.0
+    physics_hz: Annotated[float, Field(gt=0.0, le=10000.0, allow_inf_nan=False)] = 240.0
+    driver_hz: Rate = 60.0  # base commands, odometry and joint states
+    evaluator_hz: Rate = 10.0
+
+    @model_validator(mode="after")
+    def _rates_within_physics(self) -> SimSpec:
+        for key in ("driver_hz", "evaluator_hz"):
+            if getattr(self, key) > self.physics_hz:
+                raise ValueError(
+                    f"{key} {getattr(self, key):g} Hz exceeds physics_hz {self.physics_hz:g} Hz"
+                )
+        return self
 
 
 class DriveCommand(Strict):
@@ -204,28 +289,36 @@ class LocalizationSpec(Strict):
 
     ``initial_std`` is how uncertain the initial belief is (x, y metres, yaw radians): the
     particles are seeded from it, and the belief counts as converged only once the laser
-    has confirmed it. The lost detector re-seeds around the last good estimate.
+    has confirmed it; when it spans a quarter of the map or more (x and y) the localizer
+    starts with a search of the whole map. When lost, it searches the whole map once per
+    ``global_period_s``. A scan explains a pose when ``min_explained_fraction`` of its rays
+    agree with the map ray cast from it and at most ``max_contradicted_fraction`` see through
+    a wall; only then is the localizer confident.
     """
 
     particles: Annotated[int, Field(ge=1, le=2000)] = 30
     refine: bool = True  # CGR's gradient refinement; false is plain Monte Carlo localization
     refine_iterations: Annotated[int, Field(ge=0, le=50)] = 3
     ray_stride: Annotated[int, Field(ge=1)] = 8  # CGR uses every n-th laser ray
-    rate_hz: Positive | None = None  # odometry integration; default twice the laser's rate
+    rate_hz: Rate | None = None  # odometry integration; default twice the laser's rate
     initial_std: tuple[NonNegative, NonNegative, NonNegative] = (0.05, 0.05, 0.03)
     min_std: tuple[Positive, Positive] = (0.01, 0.005)  # floor of CGR's std (m, rad) in fusion
     max_fusion_std_m: Positive = 0.3  # CGR's estimate is not fused while its spread is larger
     converged_innovation_m: Positive = 0.02  # ... and converged once corrections stay this small
     lost_inlier_fraction: Annotated[float, Field(ge=0.0, le=1.0)] = 0.25
     lost_after_s: Positive = 1.5  # a collapse must last this long to count as lost
-    recovery_std: tuple[Positive, Positive, Positive] = (0.3, 0.3, 0.2)  # first re-seed spread
+    # Global relocalization (when lost, or when initial_std covers the map) and the honest
+    # confidence: a scan must explain this fraction of rays and contradict at most that one.
+    global_period_s: Positive = 1.0  # one whole-map search per this long while lost
+    min_explained_fraction: Annotated[float, Field(ge=0.0, le=1.0)] = 0.5
+    max_contradicted_fraction: Annotated[float, Field(ge=0.0, le=1.0)] = 0.12
 
 
 class AprilLocSpec(Strict):
     """AprilLoc: pose from the wall tags in the head camera, for evaluation only."""
 
     enabled: bool = True  # runs when the world has tags
-    rate_hz: Positive = 1.0  # camera renders per sim second
+    rate_hz: Rate = 1.0  # camera renders per sim second
     width: Annotated[int, Field(ge=16, le=4096)] = 320
     height: Annotated[int, Field(ge=16, le=4096)] = 240
     fov_deg: Annotated[float, Field(gt=1.0, lt=179.0)] = 60.0  # vertical
@@ -267,29 +360,36 @@ class TourTask(Strict):
 class PlannerSpec(Strict):
     """The base planner (paper 2.3, 2.5): PRM roadmap G_B, RRT for islands, learning.
 
-    Distances in metres, times in sim seconds (except ``rrt_max_time_s``, a wall-clock cap).
+    Distances in metres, times in sim seconds (except ``rrt_max_time_s``, a wall-clock cap
+    applied only at a paced ``--speed``; at max speed RRT is bounded by iterations alone).
     The robot's planning clearance from a wall's centre line is ``robot.radius`` + half the
     wall thickness + ``margin_m``.
     """
 
-    rate_hz: Positive = 20.0
-    prm_nodes: Annotated[int, Field(ge=1, le=50000)] = 800
+    rate_hz: Rate = 20.0
+    prm_nodes: Annotated[int, Field(ge=1, le=50000)] = 800  # the count, or the cap with a density
+    prm_density: Positive | None = None  # nodes per m^2 of free space (robot centre free)
     k_neighbors: Annotated[int, Field(ge=1, le=100)] = 10
     margin_m: NonNegative = 0.05
     rrt_max_iterations: Annotated[int, Field(ge=1)] = 5000
     rrt_max_time_s: Positive = 2.0
     rrt_step_m: Positive = 0.3
     block_s: Positive = 20.0  # a blocked place stays penalised this long
+    person_block_s: Positive = 6.0  # ... when someone standing in the way blocked it
     block_radius_m: Positive = 0.45  # edges passing this close to a blocked point are penalised
     learn_spacing_m: Positive = 0.5
     learn_period_s: Positive = 30.0  # learn the driven poses at least this often
     goal_tolerance_m: Positive = 0.15  # the goal is reached when the belief is this close
+    learning_optional: bool = False  # a roadmap that cannot be saved does not fail the run
+    consolidate_period_s: Positive = 600.0  # merge/prune the learned roadmap this often
+    merge_distance_m: Positive = 0.25  # consolidation merges nodes closer than this
+    stretch: Annotated[float, Field(ge=1.0, le=3.0)] = 1.15  # sparse-roadmap stretch factor
 
 
 class BandSpec(Strict):
     """The elastic band under the laser (paper 2.5, Quinlan & Khatib)."""
 
-    rate_hz: Annotated[float, Field(ge=10.0, allow_inf_nan=False)] = 20.0
+    rate_hz: Annotated[float, Field(ge=10.0, le=1000.0, allow_inf_nan=False)] = 20.0
     influence_distance_m: Positive = 0.8
     max_deformation_m: Positive = 1.2  # pushed further off the plan: the band is broken
     deformed_event_m: Positive = 0.25  # a ``band_deformed`` event when deformed beyond this
@@ -300,11 +400,28 @@ class ExpectSpec(Strict):
     """Acceptance bounds the run is judged by; omitted bounds are not checked."""
 
     max_collisions: Annotated[int, Field(ge=0)] = 0
+    max_collisions_robot_at_fault: Annotated[int, Field(ge=0)] | None = None
+    max_driven_over_shortest: Positive | None = None  # navigation.driven_over_shortest
+    min_efficiency: Positive | None = None  # navigation.efficiency
+    max_replans_per_goal: NonNegative | None = None  # navigation.replans_per_goal
     localization_mean_m: Positive | None = None
     localization_max_m: Positive | None = None
     localization_mean_yaw_rad: Positive | None = None
     min_distance_m: NonNegative | None = None
     max_convergence_s: Positive | None = None  # belief within 0.05 m of truth by then, for good
+    # sim seconds the localizer reported tracking with a true error above 0.5 m
+    max_confident_wrong_s: NonNegative | None = 0.0
+    # the localizer must have become confident at least once; default: when a task drives on
+    # the belief (route, navigate, tour)
+    require_confident: bool | None = None
+    max_first_fix_s: Positive | None = None  # first tracking within 0.1 m of the truth by then
+    max_moved_before_fix_m: NonNegative | None = None  # ... having moved at most this far
+    # Fault bounds (each [[faults]] entry is judged by its kind's bounds; see the README)
+    max_lost_detection_s: Positive = 3.0  # kidnap: localization_lost this soon after
+    max_relocalization_s: Positive = 20.0  # kidnap: tracking within 0.1 m this soon after
+    max_moved_while_lost_m: NonNegative = 0.5  # kidnap: the base moves at most this meanwhile
+    max_stale_stop_s: Positive = 0.1  # laser: the controller stops this soon after stale
+    max_slip_error_m: Positive = 0.1  # odometry_slip: belief error bound during and after
 
 
 # ---- arm (issue #5): the [arm] block and the reach / arm_experiment tasks ----------------
@@ -364,10 +481,11 @@ class ArmSpec(Strict):
     level: Annotated[int, Field(ge=0, le=10)] = 0
     backlash_rad: Annotated[float, Field(ge=0.0, le=0.1, allow_inf_nan=False)] = 0.0
     calibration_seed: Annotated[int, Field(ge=0)] | None = None
-    rate_hz: Positive = 30.0
-    head_rate_hz: Positive = 20.0
+    rate_hz: Rate = 30.0
+    head_rate_hz: Rate = 20.0
     max_joint_speed: Positive = 1.0
     learn: bool = True  # remember the servo's corrections per grid cell (saved with the grid)
+    learning_optional: bool = False  # a grid that cannot be saved does not fail the run
     settle_rad: Positive = 0.002  # joints count as arrived within this of their command...
     settle_velocity: Positive = 0.02  # ... and slower than this (rad/s)
     settle_timeout_s: Positive = 2.0
@@ -468,10 +586,58 @@ Task = Annotated[
 ]
 
 
+# ---- faults (issue #12): what goes wrong, injected by the simulator and the runtime ----------
+# World, not knowledge: no algorithm actor is given these; the simulator driver applies the
+# sensor and motion faults, the runtime the actor crash, the evaluator records them.
+
+
+class KidnapFault(Strict):
+    """The robot is carried away: teleported to ``to`` (x, y m, yaw rad, world), nothing told.
+
+    It lands at the first laser instant at or after ``at_s``, so the first scan after it is
+    taken at the new place."""
+
+    kind: Literal["kidnap"]
+    at_s: NonNegative
+    to: PlanarPose
+
+
+class SensorFault(Strict):
+    """No scans (``laser_dropout``), the last scan repeated with its old stamp
+    (``laser_freeze``), or black camera images (``camera_blackout``) for ``duration_s``."""
+
+    kind: Literal["laser_dropout", "laser_freeze", "camera_blackout"]
+    at_s: NonNegative
+    duration_s: Positive
+
+
+class OdometrySlipFault(Strict):
+    """Odometry reports ``scale`` times the true motion for ``duration_s``."""
+
+    kind: Literal["odometry_slip"]
+    at_s: NonNegative
+    duration_s: Positive
+    scale: Annotated[float, Field(gt=0.0, le=10.0, allow_inf_nan=False)]
+
+
+class ActorCrashFault(Strict):
+    """The named actor raises in its first step at or after ``at_s`` (the supervisor's job)."""
+
+    kind: Literal["actor_crash"]
+    at_s: NonNegative
+    actor: str = Field(min_length=1)
+
+
+Fault = Annotated[
+    KidnapFault | SensorFault | OdometrySlipFault | ActorCrashFault,
+    Field(discriminator="kind"),
+]
+
+
 class Scenario(Strict):
     name: str = Field(min_length=1)
     seed: Annotated[int, Field(ge=0)] = 0
-    duration_s: Positive = 600.0
+    duration_s: Annotated[float, Field(gt=0.0, le=1e6, allow_inf_nan=False)] = 600.0
     map: MapSpec
     world: WorldSpec = WorldSpec()
     robot: RobotSpec
@@ -483,6 +649,33 @@ class Scenario(Strict):
     expect: ExpectSpec = ExpectSpec()
     arm: ArmSpec = ArmSpec()
     tasks: list[Task] = Field(min_length=1)
+    faults: list[Fault] = []
+
+    @model_validator(mode="after")
+    def _faults_within_the_run(self) -> Scenario:
+        for index, fault in enumerate(self.faults):
+            if fault.at_s >= self.duration_s:
+                raise ValueError(
+                    f"faults[{index}].at_s {fault.at_s:g} s is not before duration_s "
+                    f"{self.duration_s:g} s"
+                )
+            if isinstance(fault, KidnapFault):
+                clearance = self._clearance(fault.to[:2])
+                limit = self.robot.radius + 0.5 * self.map.wall_thickness
+                if not self._inside_map(fault.to[:2]):
+                    raise ValueError(f"faults[{index}].to {tuple(fault.to[:2])} is outside the map")
+                if clearance < limit:
+                    raise ValueError(
+                        f"faults[{index}].to {tuple(fault.to[:2])} is {clearance:.3f} m from an "
+                        f"obstacle; expected at least {limit:.3f} m (robot radius + half a wall)"
+                    )
+        return self
+
+    def _clearance(self, point: tuple[float, ...]) -> float:
+        obstacles = [self.map.array()] + [
+            box_segments(np.asarray(b.center), np.asarray(b.size), b.yaw) for b in self.world.boxes
+        ]
+        return float(point_segment_distance(np.asarray(point, dtype=float), np.vstack(obstacles)).min())
 
     def knowledge(self) -> Knowledge:
         """What the robot is given (see the module docstring)."""
@@ -509,17 +702,38 @@ class Scenario(Strict):
     @model_validator(mode="after")
     def _robot_starts_in_free_space(self) -> Scenario:
         start = np.asarray(self.robot.start[:2], dtype=float)
-        obstacles = [self.map.array()] + [
+        lines, offset = self.map.obstacles()
+        obstacles = [lines] + [
             box_segments(np.asarray(b.center), np.asarray(b.size), b.yaw) for b in self.world.boxes
         ]
         clearance = float(point_segment_distance(start, np.vstack(obstacles)).min())
-        limit = self.robot.radius + 0.5 * self.map.wall_thickness
+        limit = self.robot.radius + offset
         if clearance < limit:
+            what = "robot radius + half a wall" if offset > 0 else "robot radius"
             raise ValueError(
                 f"robot.start {tuple(self.robot.start[:2])} is {clearance:.3f} m from an "
-                f"obstacle; expected at least {limit:.3f} m (robot radius + half a wall)"
+                f"obstacle; expected at least {limit:.3f} m ({what})"
             )
+        occupancy = self.map.occupancy
+        if occupancy is not None and not occupancy.is_free(start.reshape(1, 2))[0]:
+            raise ValueError(
+                f"robot.start {tuple(self.robot.start[:2])} is not in a free cell of map.ros_map"
+            )
+        for key, point in (("robot.start", self.robot.start), ("robot.belief", self.robot.belief)):
+            if point is not None and not self._inside_map(point[:2]):
+                raise ValueError(
+                    f"{key} {tuple(point[:2])} is outside the map (no wall around it in "
+                    "every direction)"
+                )
         return self
+
+    def _inside_map(self, point: tuple[float, ...]) -> bool:
+        """Whether walls surround ``point`` (x, y) in every one of 16 directions."""
+        from robocog.localization.raycast import raycast
+
+        directions = np.linspace(-np.pi, np.pi, 16, endpoint=False)
+        ranges = raycast(np.asarray(point, dtype=float), directions, self.map.faces())
+        return bool(np.all(np.isfinite(ranges)))
 
 
 # ---- the two views: what the robot knows, what the world is -------------------------------
@@ -547,6 +761,7 @@ class ArmKnowledge(Strict):
     head_rate_hz: Positive
     max_joint_speed: Positive
     learn: bool
+    learning_optional: bool
     settle_rad: Positive
     settle_velocity: Positive
     settle_timeout_s: Positive
@@ -595,6 +810,7 @@ class World(Strict):
     tags: list[TagSpec]  # where the tags really hang
     arm: ArmErrors
     expect: ExpectSpec  # the bounds the evaluator judges by
+    faults: list[Fault] = []  # injected by the simulator and the runtime, judged by the evaluator
 
 
 ARM_WORLD_FIELDS = ("level", "backlash_rad", "calibration_seed")
@@ -648,12 +864,16 @@ def world_of(scenario: Scenario) -> World:
         tags=list(scenario.world.tags),
         arm=ArmErrors(level=arm.level, backlash_rad=arm.backlash_rad, calibration_seed=seed),
         expect=scenario.expect,
+        faults=list(scenario.faults),
     )
 
 
 def _task_kinds() -> frozenset[str]:
-    models = get_args(get_args(Task)[0])
-    return frozenset(get_args(model.model_fields["kind"].annotation)[0] for model in models)
+    """The tags of the task and fault unions (pydantic puts them in error locations)."""
+    models = [*get_args(get_args(Task)[0]), *get_args(get_args(Fault)[0])]
+    return frozenset(
+        kind for model in models for kind in get_args(model.model_fields["kind"].annotation)
+    )
 
 
 def _key_path(location: tuple[Any, ...]) -> str:
@@ -677,7 +897,8 @@ def _describe(error: dict[str, Any]) -> str:
         return f"{key}: unknown key"
     if kind == "union_tag_invalid":
         expected = error.get("ctx", {}).get("expected_tags", "")
-        return f"{key}.kind: unknown task kind {error['input'].get('kind')!r}; expected one of {expected}"
+        what = "fault" if key.startswith("faults") else "task"
+        return f"{key}.kind: unknown {what} kind {error['input'].get('kind')!r}; expected one of {expected}"
     if kind == "union_tag_not_found":
         return f"{key}.kind: required key is missing"
     message = error["msg"].removeprefix("Value error, ")
@@ -686,12 +907,22 @@ def _describe(error: dict[str, Any]) -> str:
     )
 
 
-def parse_scenario(data: dict[str, Any], source: str = "<scenario>") -> Scenario:
-    """Validate a scenario mapping; raise ScenarioError naming ``source`` and the key."""
+def parse_scenario(
+    data: dict[str, Any], source: str = "<scenario>", path: str | Path | None = None
+) -> Scenario:
+    """Validate a scenario mapping; raise ScenarioError naming ``source`` and the key.
+
+    ``path``: the scenario file, against which ``map.ros_map`` is resolved (default: the
+    bundled scenarios folder).
+    """
+    context = {"scenario_path": Path(path)} if path is not None else None
     try:
-        return Scenario.model_validate(data)
+        return Scenario.model_validate(data, context=context)
     except ValidationError as exc:
-        errors = exc.errors()
+        # The most specific error first: an unknown key (a typo) explains the missing key
+        # it implies; a missing key last.
+        rank = {"extra_forbidden": 0, "missing": 2, "union_tag_not_found": 2}
+        errors = sorted(exc.errors(), key=lambda error: rank.get(error["type"], 1))
         first = _describe(errors[0])
         more = f" (and {len(errors) - 1} more)" if len(errors) > 1 else ""
         raise ScenarioError(f"{source}: {first}{more}") from None
@@ -700,6 +931,8 @@ def parse_scenario(data: dict[str, Any], source: str = "<scenario>") -> Scenario
 def load_scenario(path: str | Path) -> Scenario:
     """Read and validate a scenario TOML file."""
     path = Path(path)
+    if path.is_dir():
+        raise ScenarioError(f"{path}: is a directory, not a scenario file")
     if not path.is_file():
         raise ScenarioError(f"{path}: scenario file not found")
     try:
@@ -708,7 +941,7 @@ def load_scenario(path: str | Path) -> Scenario:
         raise ScenarioError(f"{path}: not valid TOML: {exc}") from None
     except UnicodeDecodeError:
         raise ScenarioError(f"{path}: not a UTF-8 text file") from None
-    return parse_scenario(data, str(path))
+    return parse_scenario(data, str(path), path)
 
 
 def resolve_asset(scenario_path: str | Path, relative: str) -> Path:

@@ -273,28 +273,33 @@ def test_the_band_keeps_its_rate_and_step_budget(person_crossing: dict[str, Any]
 
 
 @pytest.fixture(scope="module")
-def blocked_door(tmp_path_factory: pytest.TempPathFactory) -> tuple[dict[str, Any], list[Any]]:
+def blocked_door(
+    tmp_path_factory: pytest.TempPathFactory,
+) -> tuple[dict[str, Any], list[Any], list[Any]]:
     folder = tmp_path_factory.mktemp("blocked_door")
     trace = folder / "trace.jsonl"
-    report = run("blocked_door", folder / "roadmaps", trace_path=trace).report
+    output = run("blocked_door", folder / "roadmaps", trace_path=trace)
     lines = [json.loads(line) for line in trace.read_text().splitlines()]
-    return report, lines
+    blocked = [e.data for e in output.blackboard.recent_events(500) if e.type == "path_blocked"]
+    return output.report, lines, blocked
 
 
 def test_blocked_door_posts_path_blocked_and_replans(
-    blocked_door: tuple[dict[str, Any], list[Any]],
+    blocked_door: tuple[dict[str, Any], list[Any], list[Any]],
 ) -> None:
-    report, _ = blocked_door
+    report, _, blocked = blocked_door
     planner = report["planner"]
     assert report["events"].get("path_blocked", 0) >= 1
+    # the box never walks: the tracker keeps it static and the band reports an obstacle
+    assert blocked and all(data["kind"] == "obstacle" for data in blocked)
     assert planner["replans"] >= 1
     assert planner["replan_latency_s_max"] is not None and planner["replan_latency_s_max"] <= 0.1
 
 
 def test_blocked_door_reaches_the_goal_through_the_other_door(
-    blocked_door: tuple[dict[str, Any], list[Any]],
+    blocked_door: tuple[dict[str, Any], list[Any], list[Any]],
 ) -> None:
-    report, trace = blocked_door
+    report, trace, _ = blocked_door
     assert report["success"], report["reason"]
     assert report["collisions"] == 0
     truth = np.array([line["truth"][:2] for line in trace])
@@ -315,11 +320,12 @@ def test_a_drive_only_scenario_runs_without_planner_or_band() -> None:
 def test_a_short_tour_visits_random_goals_until_its_distance(tmp_path: Path) -> None:
     path = SCENARIOS / "blocked_door.toml"
     scenario = load_scenario(path)
-    tour = TourTask(kind="tour", distance_m=12.0, min_goal_distance_m=3.0)
-    scenario = scenario.model_copy(update={"tasks": [tour], "duration_s": 90.0})
+    # 20 m: the first goal drawn may lie behind the shut door, a 12 m detour away
+    tour = TourTask(kind="tour", distance_m=20.0, min_goal_distance_m=3.0)
+    scenario = scenario.model_copy(update={"tasks": [tour], "duration_s": 120.0})
     report = asyncio.run(run_loaded(scenario, path, RunOptions(data_dir=tmp_path))).report
     assert report["success"], report["reason"]
-    assert report["collisions"] == 0 and report["distance_m"] >= 11.0
+    assert report["collisions"] == 0 and report["distance_m"] >= 19.0
     (outcome,) = report["tasks"]
     assert outcome["kind"] == "tour" and outcome["details"]["goals_reached"] >= 1
     assert report["events"]["goal_cancel"] == 1  # the last goal, when the distance was done

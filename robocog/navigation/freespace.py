@@ -7,14 +7,16 @@ that is not a search:
 
 - :class:`MapCollision` answers "is this point / this straight motion free?" for a disc robot
   against the map's 2D segments, vectorised over N queries, because every caller (PRM build,
-  RRT, planner, shortcut) asks in batches.
+  RRT, planner, shortcut) asks in batches. The segments sit in a uniform grid
+  (:class:`robocog.mapping.segment_grid.SegmentGrid`), so a query measures only the segments
+  near it and a building's map costs what a room's does.
 - :func:`build_prm` samples the roadmap; nodes carry ``x, y`` (metres, world), edges ``length``.
 - :func:`save_graph` / :func:`load_graph` persist it as GraphML. The write is atomic (temp file
   in the same directory, fsync, rename, fsync of the directory) so a killed writer never leaves a
   half file behind; the graph carries the ``map_key`` of the map it was built for, and loading
   it for another map is a typed error, never a silent rebuild that overwrites the file.
-- :func:`insert_path` / :func:`learn_path` add driven or RRT-found paths, which is how islands
-  disappear over time.
+- :func:`resample_polyline` spaces driven or RRT-found paths for insertion; the sparse
+  insertion and consolidation rules live in :mod:`robocog.navigation.learning`.
 - :func:`shortcut_path` prunes a polyline by line of sight, shared by the RRT and the planner.
 """
 
@@ -22,7 +24,9 @@ from __future__ import annotations
 
 import hashlib
 import itertools
+import math
 import os
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import NamedTuple
@@ -37,6 +41,7 @@ from scipy.spatial import cKDTree
 
 from robocog.atomic import atomic_open
 from robocog.geometry import Array, Points2, Segments, point_segment_distance
+from robocog.mapping.segment_grid import SegmentGrid
 
 Bools = NDArray[np.bool_]
 
@@ -46,6 +51,8 @@ FORMAT_VERSION = 1
 GRAPH_KIND = "robocog.base_roadmap"
 
 _CHUNK = 2048  # queries per vectorised block: bounds the (chunk, M, 2) temporaries
+GRID_MIN_SEGMENTS = 300  # maps with more segments are indexed; smaller ones checked whole
+_BOUND_STEP_M = 0.25  # edges are sampled this densely against MapCollision.distance_bound
 
 
 class RoadmapError(Exception):
@@ -90,13 +97,24 @@ class MapCollision:
     points is free when the swept segment keeps that distance (segment-to-segment distance).
 
     segments: (M, 4) x1, y1, x2, y2 metres, world. robot_radius, margin: metres.
+    free_region: optionally, which points (N, 2) lie in the map's free space at all (an
+    occupancy grid's free cells): a point outside it is never free, however far from a
+    segment (the inside of a shelf whose outline is in the map).
+    distance_bound: optionally, an upper bound (N,) metres on each point's distance to the
+    nearest segment, cheap to evaluate (an occupancy grid's distance transform). Edges whose
+    samples come closer than the clearance by this bound are refused without the exact test;
+    the exact test decides the others, so the answers do not change, only their cost.
     """
 
     segments: Segments
     robot_radius: float
     margin: float = 0.05
+    free_region: Callable[[Points2], Bools] | None = None
+    distance_bound: Callable[[Points2], Array] | None = None
     bounds: Array = field(init=False)
     """(4,) xmin, ymin, xmax, ymax metres: the bounding box of the segments."""
+    grid: SegmentGrid | None = field(init=False, repr=False)
+    """The segments' grid index; None for small maps, where one block over all is cheaper."""
 
     def __post_init__(self) -> None:
         segs = np.atleast_2d(np.asarray(self.segments, dtype=float)).reshape(-1, 4)
@@ -112,6 +130,9 @@ class MapCollision:
         bounds = np.array([xs.min(), ys.min(), xs.max(), ys.max()])
         bounds.setflags(write=False)
         object.__setattr__(self, "bounds", bounds)
+        cell = max(1.0, 2.0 * (self.robot_radius + self.margin))
+        grid = SegmentGrid(segs, cell_m=cell) if len(segs) > GRID_MIN_SEGMENTS else None
+        object.__setattr__(self, "grid", grid)
 
     @property
     def clearance(self) -> float:
@@ -132,11 +153,23 @@ class MapCollision:
     def distance(self, points: Points2) -> Array:
         """(N,) distance, metres, from each point (N, 2) world to the nearest map segment."""
         p = _as_points(points)
+        reach = max(self.clearance, self.grid.cell_m if self.grid is not None else 0.0)
+        out = self._near_distance(p, reach)
+        far = np.flatnonzero(~np.isfinite(out))
+        for lo in range(0, len(far), _CHUNK):  # nothing within a cell: measure them all
+            rows = far[lo : lo + _CHUNK]
+            out[rows] = point_segment_distance(p[rows], self.segments).min(axis=1)
+        return out
+
+    def _near_distance(self, p: Points2, reach: float) -> Array:
+        """(N,) distance to the nearest segment, exact up to ``reach``, inf beyond."""
         out = np.empty(len(p))
         for lo in range(0, len(p), _CHUNK):
-            out[lo : lo + _CHUNK] = point_segment_distance(p[lo : lo + _CHUNK], self.segments).min(
-                axis=1
-            )
+            chunk = p[lo : lo + _CHUNK]
+            if self.grid is None:
+                out[lo : lo + _CHUNK] = point_segment_distance(chunk, self.segments).min(axis=1)
+            else:
+                out[lo : lo + _CHUNK] = self.grid.distance(chunk, reach)
         return out
 
     def points_free(self, points: Points2, clearance: float | None = None) -> Bools:
@@ -148,8 +181,10 @@ class MapCollision:
         p = _as_points(points)
         need = self.clearance if clearance is None else clearance
         free = self.inside(p)
+        if self.free_region is not None and np.any(free):
+            free[free] = self.free_region(p[free])
         if np.any(free):
-            free[free] = self.distance(p[free]) >= need
+            free[free] = self._near_distance(p[free], need) >= need
         return free
 
     def edges_free(self, a: Points2, b: Points2, clearance: float | None = None) -> Bools:
@@ -163,11 +198,43 @@ class MapCollision:
             raise ValueError(f"edges_free needs a and b of one shape, got {pa.shape}, {pb.shape}")
         need = self.clearance if clearance is None else clearance
         free = self.inside(pa) & self.inside(pb)
+        if self.distance_bound is not None and np.any(free):
+            rows = np.flatnonzero(free)
+            free[rows] = self._bound_allows(pa[rows], pb[rows], need)
         index = np.flatnonzero(free)
         for lo in range(0, len(index), _CHUNK):
             rows = index[lo : lo + _CHUNK]
             free[rows] = self._sweep_distance(pa[rows], pb[rows]) >= need
         return free
+
+    def _bound_allows(self, a: Points2, b: Points2, need: float) -> Bools:
+        """(N,) False where a sample of edge a[i]-b[i] is surely closer than ``need``."""
+        assert self.distance_bound is not None
+        length = np.linalg.norm(b - a, axis=1)
+        counts = np.maximum(2, np.ceil(length / _BOUND_STEP_M).astype(np.intp) + 1)
+        owner = np.repeat(np.arange(len(a)), counts)
+        start = np.cumsum(counts) - counts
+        t = (np.arange(owner.shape[0]) - start[owner]) / (counts[owner] - 1)
+        samples = a[owner] + (b - a)[owner] * t[:, None]
+        low = np.full(len(a), np.inf)
+        np.minimum.at(low, owner, self.distance_bound(samples))
+        return low >= need
+
+    def edges_clearance(self, a: Points2, b: Points2) -> Array:
+        """(N,) how far the straight motions a[i] -> b[i] (N, 2) metres stay from the map.
+
+        -inf where an end is outside the bounding box; +inf where no segment comes within
+        :attr:`clearance` of the motion. ``edges_clearance(a, b) >= need`` is
+        :meth:`edges_free` with a per-motion ``need`` (metres, at most :attr:`clearance`),
+        so callers with mixed clearances (the robot's start hops and the rest) ask once.
+        """
+        pa, pb = _as_points(a), _as_points(b)
+        out = np.full(len(pa), -np.inf)
+        index = np.flatnonzero(self.inside(pa) & self.inside(pb))
+        for lo in range(0, len(index), _CHUNK):
+            rows = index[lo : lo + _CHUNK]
+            out[rows] = self._sweep_distance(pa[rows], pb[rows])
+        return out
 
     def _sweep_distance(self, a: Points2, b: Points2) -> Array:
         """(N,) minimum distance from segments a[i]-b[i] to the map (0 where they cross it).
@@ -179,15 +246,18 @@ class MapCollision:
         reach = self.clearance
         lo = np.minimum(a, b) - reach
         hi = np.maximum(a, b) + reach
-        seg_lo = np.minimum(segs[:, 0:2], segs[:, 2:4])
-        seg_hi = np.maximum(segs[:, 0:2], segs[:, 2:4])
-        near = (
-            (lo[:, None, 0] <= seg_hi[None, :, 0])
-            & (hi[:, None, 0] >= seg_lo[None, :, 0])
-            & (lo[:, None, 1] <= seg_hi[None, :, 1])
-            & (hi[:, None, 1] >= seg_lo[None, :, 1])
-        )
-        edge_row, seg_row = np.nonzero(near)
+        if self.grid is not None:
+            edge_row, seg_row = self.grid.candidates(lo, hi)
+        else:
+            seg_lo = np.minimum(segs[:, 0:2], segs[:, 2:4])
+            seg_hi = np.maximum(segs[:, 0:2], segs[:, 2:4])
+            near = (
+                (lo[:, None, 0] <= seg_hi[None, :, 0])
+                & (hi[:, None, 0] >= seg_lo[None, :, 0])
+                & (lo[:, None, 1] <= seg_hi[None, :, 1])
+                & (hi[:, None, 1] >= seg_lo[None, :, 1])
+            )
+            edge_row, seg_row = np.nonzero(near)
         out = np.full(len(a), np.inf)
         if len(edge_row) == 0:
             return out
@@ -265,6 +335,24 @@ def count_components(graph: nx.Graph) -> int:
     return nx.number_connected_components(graph) if graph.number_of_nodes() else 0
 
 
+def prm_node_count(free_area_m2: float, density_per_m2: float | None, cap: int) -> int:
+    """How many roadmap nodes a free space of ``free_area_m2`` gets: ``density_per_m2`` per
+    square metre (at least 10), at most ``cap``; without a density, ``cap`` itself."""
+    if density_per_m2 is None:
+        return int(cap)
+    return int(min(cap, max(10, math.ceil(density_per_m2 * free_area_m2))))
+
+
+def estimate_free_area(collision: MapCollision, samples: int = 20000, seed: int = 0) -> float:
+    """Square metres of the bounding box where the robot's centre is free (Monte Carlo,
+    ``samples`` points from a fixed seed, so the same map always gives the same number)."""
+    b = collision.bounds
+    rng = np.random.default_rng(seed)
+    points = rng.uniform(b[:2], b[2:], size=(samples, 2))
+    box = float((b[2] - b[0]) * (b[3] - b[1]))
+    return box * float(collision.points_free(points).mean())
+
+
 def build_prm(
     collision: MapCollision,
     n_nodes: int,
@@ -301,104 +389,6 @@ def build_prm(
         (int(u), int(v), {"length": float(w)}) for (u, v), w in zip(pairs, lengths, strict=True)
     )
     return graph
-
-
-class Learned(NamedTuple):
-    """What :func:`insert_path` / :func:`learn_path` added to the graph."""
-
-    nodes: int
-    edges: int
-    path_nodes: list[int]
-    """Graph node of each kept path point, in path order (new or reused)."""
-
-
-def insert_path(
-    graph: nx.Graph,
-    collision: MapCollision,
-    points: Points2,
-    spacing: float = 0.5,
-    connect_radius: float | None = None,
-    reuse_distance: float | None = None,
-    thin: bool = True,
-) -> Learned:
-    """Add a polyline (N, 2) metres, world, to the roadmap as a chain of nodes and edges.
-
-    The polyline is resampled (:func:`resample_polyline`, every ``spacing`` metres; with
-    ``thin=False`` its own vertices are all kept, so every hop lies on the polyline). A sample
-    within ``reuse_distance`` (default spacing / 2) of an existing node reuses that node, so
-    driving the same route again does not grow the graph. Samples that are not free are
-    skipped. Consecutive samples are joined when their straight edge is free, and every new
-    node is joined to all nodes within ``connect_radius`` (default 2 * spacing) whose edge is
-    free.
-    """
-    samples = resample_polyline(_as_points(points), spacing, thin=thin)
-    samples = samples[collision.points_free(samples)] if len(samples) else samples
-    if len(samples) == 0:
-        return Learned(0, 0, [])
-    reuse = 0.5 * spacing if reuse_distance is None else reuse_distance
-    connect = 2.0 * spacing if connect_radius is None else connect_radius
-    ids, xy = node_positions(graph)
-    tree = cKDTree(xy) if len(ids) else None
-    next_id = max((int(n) for n in graph.nodes), default=-1) + 1
-
-    chain: list[int] = []
-    new_nodes: list[int] = []
-    for point in samples:
-        node = None
-        if tree is not None:
-            dist, row = tree.query(point)
-            if dist <= max(reuse, 1e-9):
-                node = ids[int(row)]
-        if node is None:
-            node = next_id
-            next_id += 1
-            graph.add_node(node, x=float(point[0]), y=float(point[1]))
-            new_nodes.append(node)
-        if not chain or chain[-1] != node:
-            chain.append(node)
-
-    candidates: list[tuple[int, int]] = list(itertools.pairwise(chain))
-    if new_nodes:
-        all_ids, all_xy = node_positions(graph)
-        row_of = {n: r for r, n in enumerate(all_ids)}
-        near_lists = cKDTree(all_xy).query_ball_point(
-            all_xy[[row_of[n] for n in new_nodes]], connect
-        )
-        rows_near: list[list[int]] = np.asarray(near_lists, dtype=object).tolist()
-        for node, near in zip(new_nodes, rows_near, strict=True):
-            candidates.extend((node, all_ids[row]) for row in near)
-    unique = {(min(u, v), max(u, v)) for u, v in candidates if u != v}
-    todo = sorted(edge for edge in unique if not graph.has_edge(*edge))
-    edges_added = _add_free_edges(graph, collision, todo)
-    return Learned(len(new_nodes), edges_added, chain)
-
-
-def learn_path(
-    graph: nx.Graph, collision: MapCollision, poses: Points2, spacing: float = 0.5
-) -> tuple[int, int]:
-    """Learn the robot's traversed poses (N, 2) metres, world, into the roadmap.
-
-    Returns (nodes added, edges added). See :func:`insert_path` for how poses become nodes.
-    """
-    learned = insert_path(graph, collision, poses, spacing=spacing)
-    return learned.nodes, learned.edges
-
-
-def _add_free_edges(
-    graph: nx.Graph, collision: MapCollision, candidates: list[tuple[int, int]]
-) -> int:
-    if not candidates:
-        return 0
-    a = np.array([[graph.nodes[u]["x"], graph.nodes[u]["y"]] for u, _ in candidates])
-    b = np.array([[graph.nodes[v]["x"], graph.nodes[v]["y"]] for _, v in candidates])
-    free = collision.edges_free(a, b)
-    lengths = np.linalg.norm(a - b, axis=1)
-    added = 0
-    for (u, v), ok, length in zip(candidates, free, lengths, strict=True):
-        if ok:
-            graph.add_edge(u, v, length=float(length))
-            added += 1
-    return added
 
 
 def resample_polyline(points: Points2, spacing: float, thin: bool = True) -> Points2:
@@ -468,11 +458,10 @@ def shortcut_path(
         return joined
     n = len(p)
     i, j = np.triu_indices(n, k=1)
-    visible = np.zeros(len(i), dtype=bool)
-    first = i == 0
-    visible[first] = collision.edges_free(p[i[first]], p[j[first]], start_clearance)
-    rest = ~first
-    visible[rest] = collision.edges_free(p[i[rest]], p[j[rest]])
+    need = np.full(len(i), collision.clearance)
+    if start_clearance is not None:
+        need[i == 0] = start_clearance
+    visible = collision.edges_clearance(p[i], p[j]) >= need
     adjacent = j == i + 1
     visible |= adjacent  # the path's own hops stay usable, so a chain always exists
     if obstacles is not None and len(obstacles):
@@ -514,7 +503,16 @@ def save_graph(graph: nx.Graph, path: str | os.PathLike[str], map_key: str) -> N
         (int(n), {"x": float(d["x"]), "y": float(d["y"])}) for n, d in graph.nodes(data=True)
     )
     out.add_edges_from(
-        (int(u), int(v), {"length": float(d["length"])}) for u, v, d in graph.edges(data=True)
+        (
+            int(u),
+            int(v),
+            {
+                "length": float(d["length"]),
+                "traversed": int(d.get("traversed", 0)),
+                "blocked": int(d.get("blocked", 0)),
+            },
+        )
+        for u, v, d in graph.edges(data=True)
     )
     with atomic_open(target) as handle:
         nx.write_graphml(out, handle)
@@ -564,3 +562,7 @@ def _check_attributes(graph: nx.Graph, source: Path) -> None:
         length = data.get("length")
         if not isinstance(length, float) or not np.isfinite(length) or length < 0.0:
             raise RoadmapCorrupt(f"roadmap file {source}: edge {u}-{v} lacks a valid length")
+        for count in ("traversed", "blocked"):  # learned counts; files before them have none
+            value = data.setdefault(count, 0)
+            if not isinstance(value, int) or value < 0:
+                raise RoadmapCorrupt(f"roadmap file {source}: edge {u}-{v} has a bad {count}")
