@@ -316,8 +316,9 @@ class Recorder:
                                     ("tracked/person", tracked, _color(1.0, 0.5, 0.0, 0.8))):
             if rows is None:
                 continue
+            sizes = radius if prefix.startswith("truth") else ()  # tracks: a nominal 0.25 m
             for i, row in enumerate(np.asarray(rows, dtype=float).reshape(-1, 2)):
-                r = radius[i] if i < len(radius) else 0.25
+                r = sizes[i] if i < len(sizes) else 0.25
                 entities.append(fm.SceneEntity(
                     timestamp=stamp(t), frame_id=MAP_FRAME, id=f"{prefix}/{i}",
                     cylinders=[fm.CylinderPrimitive(
