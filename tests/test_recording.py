@@ -216,3 +216,14 @@ async def test_the_live_server_advertises_the_channels_and_streams_scans() -> No
     await run
     assert {"/tf", "/scan", "/belief", "/particles", "/events"} <= set(topics)
     assert binary >= 3
+
+
+def test_people_are_recorded_as_the_truth_and_as_the_tracker_sees_them(recorded) -> None:
+    decode = decoder()
+    _, messages = recorded
+    kinds = collections.Counter(
+        entity.id.split("/")[0]
+        for schema, _, message in messages["/people"]
+        for entity in decode(schema, message.data).entities
+    )
+    assert kinds["truth"] > 0 and kinds["tracked"] > 0, kinds
