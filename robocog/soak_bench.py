@@ -11,9 +11,13 @@ localization mean / max, tour goals reached / given up. AprilLoc (an evaluation-
 estimator) is switched off to save its renders; the localizer, band, controller, people and
 boxes all run as in the scenario.
 
-The probe runs from the runtime's progress callback, between instants, and only reads: the
-live planner's graph is copied before it is queried, so the run itself is the same as without
-the probe (the same seed gives the same tour). ``--tracemalloc`` adds the ten allocation
+The probe runs from the runtime's progress callback, between instants, and only reads the
+blackboard, like the web page: the roadmap from the InnerModel's ``freespace_base`` node
+(rebuilt as a graph of its own before it is queried), ``planner/stats`` (components, RRT
+calls, goals), ``eval/summary`` (distance, collisions, localization). So the run itself is the
+same as without the probe (the same seed gives the same tour). "Gave up" per row is the
+planner's unreachable + refused + aborted goals (a timed-out goal is cancelled, so aborted);
+the totals take the tour's own count from the report. ``--tracemalloc`` adds the ten allocation
 sites that grew most since the previous row (slow: for finding leaks, not for timing).
 """
 
@@ -29,6 +33,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import networkx as nx
 import numpy as np
 
 from robocog.navigation.freespace import MapCollision
@@ -125,39 +130,43 @@ class SoakProbe:
     def __call__(self, runtime: Any) -> None:
         if runtime.now < self._next:
             return
-        planner_actor = runtime.actor("planner")
-        if getattr(planner_actor, "planner", None) is None:
+        status = runtime.bb.get("planner/status", None)
+        if not status or status.get("state") != "ready":
             return  # not set up yet
         began = time.perf_counter()
         self._next = (np.floor(runtime.now / self.period_s) + 1) * self.period_s
-        self.row(runtime, planner_actor)
+        self.row(runtime)
         self._probe_wall = time.perf_counter() - began
 
-    def row(self, runtime: Any, planner_actor: Any) -> None:
-        planner = planner_actor.planner
-        graph = planner.graph
+    def row(self, runtime: Any) -> None:
+        bb = runtime.bb
+        graph = roadmap_graph(bb)
+        stats = bb.get("planner/stats", None) or {}
+        summary = bb.get("eval/summary", None) or {}
         wall = time.perf_counter()
         span_wall = wall - self._wall - self._probe_wall
         rtf = (runtime.now - self._sim) / span_wall if span_wall > 0 and self.rows else float("nan")
         self._wall, self._sim = wall, runtime.now
         queries = self.probe.measure(graph)
         gc.collect()
-        tour = _tour_runner(runtime)
-        metrics = runtime.actor("evaluator").metrics
+        loc_mean = (summary.get("localization") or {}).get("mean_m")
         row = {
             "sim_h": runtime.now / 3600.0,
             "nodes": graph.number_of_nodes(),
             "edges": graph.number_of_edges(),
-            "components": planner.components(),
+            "components": int(stats.get("graph_components", 0)),
             **queries,
-            "rrt_calls": planner.stats.rrt_calls,
+            "rrt_calls": int(stats.get("rrt_calls", 0)),
             "rss_mb": rss_mb(),
             "rtf": rtf,
-            "goals_reached": tour.reached if tour is not None else 0,
-            "goals_given_up": tour.failed_goals if tour is not None else 0,
-            "distance_m": metrics.distance_m,
-            "collisions": metrics.collisions,
-            "loc_mean_mm": metrics.position_errors.mean * 1e3 if metrics.position_errors else 0.0,
+            "goals_reached": int(stats.get("goals_reached", 0)),
+            "goals_given_up": sum(
+                int(stats.get(k, 0))
+                for k in ("goals_unreachable", "goals_refused", "goals_aborted")
+            ),
+            "distance_m": float(summary.get("distance_m", 0.0)),
+            "collisions": int(summary.get("collisions", 0)),
+            "loc_mean_mm": 1e3 * loc_mean if loc_mean is not None else 0.0,
         }
         self.rows.append(row)
         if len(self.rows) == 1:
@@ -182,9 +191,20 @@ class SoakProbe:
         self._snapshot = snapshot
 
 
-def _tour_runner(runtime: Any) -> Any:
-    runners = getattr(runtime.actor("task"), "runners", [])
-    return next((runner for runner in runners if hasattr(runner, "failed_goals")), None)
+def roadmap_graph(bb: Any) -> nx.Graph:
+    """The roadmap as the planner publishes it (``attr/freespace_base``), as a graph with
+    ``x, y`` and ``length`` (learned counts are not published: the probe plans on lengths)."""
+    nodes = np.asarray(bb.get("attr/freespace_base/nodes", np.empty((0, 2))), dtype=float)
+    edges = np.asarray(bb.get("attr/freespace_base/edges", np.empty((0, 2))), dtype=np.int64)
+    edges = edges.reshape(-1, 2)
+    graph: nx.Graph = nx.Graph()
+    graph.add_nodes_from((i, {"x": float(x), "y": float(y)}) for i, (x, y) in enumerate(nodes))
+    lengths = np.linalg.norm(nodes[edges[:, 0]] - nodes[edges[:, 1]], axis=1)
+    graph.add_edges_from(
+        (int(u), int(v), {"length": float(w)})
+        for (u, v), w in zip(edges, lengths, strict=True)
+    )
+    return graph
 
 
 def run_soak(
@@ -225,11 +245,14 @@ def run_soak(
     with tempfile.TemporaryDirectory(prefix="robocog-soak-") as folder:
         options = RunOptions(speed=None, data_dir=Path(folder), progress=probe)
         output = asyncio.run(run_loaded(scenario, scenario_path, options))
-        probe.row(output.runtime, output.runtime.actor("planner"))
+        probe.row(output.runtime)
     wall = time.perf_counter() - began
     report = output.report
     loc = report["localization"]
-    reached, failed = probe.rows[-1]["goals_reached"], probe.rows[-1]["goals_given_up"]
+    tour = next((t for t in report.get("tasks", []) if t.get("kind") == "tour"), None)
+    details = (tour or {}).get("details") or {}
+    reached = int(details.get("goals_reached", probe.rows[-1]["goals_reached"]))
+    failed = int(details.get("goals_failed", probe.rows[-1]["goals_given_up"]))
     given = reached + failed
     planner = report.get("planner", {})
     out(
