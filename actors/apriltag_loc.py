@@ -30,6 +30,7 @@ from typing import Any
 import numpy as np
 
 from actors.runtime import Actor, ActorContext
+from robocog.keys import EVALUATION
 from robocog.perception.aprilloc import AprilLocConfig, TagMap, estimate_base_pose
 from robocog.messages import CameraImage, PoseEstimate, frozen_array
 from robocog.scenario import Knowledge
@@ -38,7 +39,7 @@ from robocog.perception.tags import detect_tags
 
 class AprilLocActor(Actor):
     name = "apriltag_loc"
-    priority = 40
+    stage = EVALUATION  # evaluation only: it never touches the belief
     writes = ("apriltag/*",)
     reads = ("camera/image", "node/*", "tf/*")
 

@@ -58,6 +58,7 @@ from typing import Any
 import numpy as np
 
 from actors.runtime import Actor, ActorContext
+from robocog.keys import CONTROL
 from blackboard import Event
 from blackboard.innermodel import NodeType
 from robocog.arm.experiment import (
@@ -73,6 +74,7 @@ from robocog.arm.grid import ArmGrid, ArmGridMissing, ArmPlanningError
 from robocog.arm.grid_store import ArmGridRefused, ArmGridStore, LoadedArmGrid, grid_config
 from robocog.geometry import Array, Mat4, invert_transform, make_transform, rot_axis
 from robocog.arm.kinematics import ARM_JOINTS, ArmKinematics, IKResult, pose_error
+from robocog.arm.motion import JointTrajectory, ik_near
 from robocog.scenario import Knowledge
 from robocog.arm.servo import ServoConfig, VisualServo
 from robocog.perception.tag_depth import refine_with_depth
@@ -84,36 +86,6 @@ CAMERA_FRAME = "camera_optical_frame"
 BASE_FRAME = "base_link"
 HEAD_JOINTS = ("head_pan_joint", "head_tilt_joint")
 IMAGE_WAIT_S = 0.5  # re-request a camera image not delivered within this (sim seconds)
-IK_SPREAD_RAD = (0.15, 0.4)
-MAX_IK_JUMP_RAD = 1.0  # a servo correction never moves a joint further than this (rad)  # spreads of the restarts seeded around the current configuration
-
-
-@dataclass(frozen=True)
-class JointTrajectory:
-    """Straight joint-space segments through ``configs`` (N, 7) rad, timed from ``start_s``
-    (sim seconds) so that on each segment the joint that moves most goes at ``speed``."""
-
-    configs: Array
-    times: Array  # (N,) seconds from start_s at each configuration
-
-    @classmethod
-    def through(cls, configs: Array, speed: float) -> JointTrajectory:
-        configs = np.atleast_2d(np.asarray(configs, dtype=float))
-        steps = np.abs(np.diff(configs, axis=0)).max(axis=1) if len(configs) > 1 else np.zeros(0)
-        return cls(configs, np.concatenate([[0.0], np.cumsum(steps / speed)]))
-
-    @property
-    def duration_s(self) -> float:
-        return float(self.times[-1])
-
-    def at(self, elapsed_s: float) -> Array:
-        """The configuration ``elapsed_s`` seconds after the start (the last one after the end)."""
-        if elapsed_s >= self.times[-1]:
-            return self.configs[-1].copy()
-        index = int(np.searchsorted(self.times, elapsed_s, side="right")) - 1
-        span = self.times[index + 1] - self.times[index]
-        fraction = 0.0 if span <= 0.0 else (elapsed_s - self.times[index]) / span
-        return self.configs[index] + fraction * (self.configs[index + 1] - self.configs[index])
 
 
 @dataclass
@@ -174,8 +146,8 @@ def freespace_attributes(grid: ArmGrid, path: Path) -> dict[str, Any]:
 
 class ArmActor(Actor):
     name = "arm"
-    priority = 32  # after the task (10) that posts targets and the controller, before the head
-    writes = ("cmd/joints/arm", "arm/*")
+    stage = CONTROL
+    writes = ("cmd/joints/arm", "arm/*", "attr/freespace_arm/*")
     reads = ("joints/state", "head/status", "camera/image", "node/*", "tf/*")
 
     def __init__(
@@ -618,43 +590,8 @@ class ArmActor(Actor):
         return np.vstack([q, solution.q]), solution
 
     def _ik_near(self, target: Mat4, q_seed: Array, *, anywhere: bool = False) -> IKResult | None:
-        """Collision-free IK for ``target`` near ``q_seed``, or None if every answer collides.
-
-        From ``q_seed`` first; on a miss, from restarts seeded around it (and, when
-        ``anywhere``, from random ones). The arm is redundant and its calibration error is
-        another on another IK branch, where the servo would start over: so the answer is the
-        success that moves no joint more than MAX_IK_JUMP_RAD, else the best near miss
-        (flagged by ``success``; the servo measures against what was sent), and only when
-        nothing is near, the answer that moves least. ``anywhere`` (a new reach) takes the
-        first success.
-        """
-        kin = self.kin
-        result = kin.ik(target, q_init=q_seed, random_restarts=0, collision_free=True)
-        if result.success:
-            return result
-        rng = np.random.default_rng(0)
-        tries = [result]
-        for spread in IK_SPREAD_RAD:
-            for _ in range(4):
-                seed = kin.clip(q_seed + rng.normal(0.0, spread, kin.n_joints))
-                tries.append(kin.ik(target, q_init=seed, random_restarts=0, collision_free=True))
-        if anywhere:
-            tries.append(kin.ik(target, random_restarts=10, collision_free=True, rng=rng))
-        free = [r for r in tries if not kin.in_collision(r.q)]
-        successes = [r for r in free if r.success]
-        if anywhere and successes:
-            return successes[0]
-
-        def jump(r: IKResult) -> float:
-            return float(np.max(np.abs(r.q - q_seed)))
-
-        near = [r for r in successes if jump(r) <= MAX_IK_JUMP_RAD]
-        if near:
-            return min(near, key=jump)
-        near_misses = [r for r in free if jump(r) <= MAX_IK_JUMP_RAD]
-        if near_misses:
-            return min(near_misses, key=_score)
-        return min(successes or free, key=jump) if free else None
+        """Collision-free IK near ``q_seed`` (the policy: :func:`robocog.arm.motion.ik_near`)."""
+        return ik_near(self.kin, target, q_seed, anywhere=anywhere)
 
     # --- output -----------------------------------------------------------------------------
 
@@ -776,6 +713,3 @@ class ArmActor(Actor):
             "grid_load_s": round(self.grid_load_s, 3),
         }
 
-
-def _score(result: IKResult) -> float:
-    return result.pos_err + 0.1 * result.rot_err

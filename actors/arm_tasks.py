@@ -28,6 +28,7 @@ from typing import Any
 from actors.arm import ArmActor
 from actors.head import HeadActor
 from actors.runtime import Actor, ActorContext
+from robocog.keys import EVALUATION
 from blackboard import Event
 from robocog.arm.experiment import (
     TrialRecord,
@@ -306,7 +307,7 @@ class ArmRecorderActor(Actor):
     """Files every arm trial with its true errors (see the module docstring)."""
 
     name = "arm_recorder"
-    priority = 95
+    stage = EVALUATION
     rate_hz = 1.0
     reads = ("truth/hand", "truth/target")
     writes = ("arm_eval/*",)

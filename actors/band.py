@@ -32,6 +32,7 @@ from typing import Any
 import numpy as np
 
 from actors.runtime import Actor, ActorContext
+from robocog.keys import PLANNING
 from robocog.navigation.band import BandConfig, BandState, ElasticBand
 from robocog.localization.cgr import wall_faces
 from robocog.geometry import Array, Points2, point_segment_distance
@@ -45,7 +46,7 @@ EMPTY = np.empty((0, 2))
 
 class BandActor(Actor):
     name = "band"
-    priority = 25  # after the localizer, before the planner (which answers path_blocked)
+    stage = PLANNING
     writes = ("band/*",)
     reads = ("belief/pose", "laser/scan", "path/points", "path/id", "node/*", "tf/*")
 

@@ -37,6 +37,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from actors.runtime import Actor, ActorContext
+from robocog.keys import CONTROL
 from robocog.localization.cgr import wall_faces
 from robocog.navigation.controller import ControllerConfig, PathController, front_distance
 from robocog.geometry import apply_transform, point_segment_distance, pose2_to_matrix
@@ -72,7 +73,7 @@ class RouteRequest:
 
 class ControllerActor(Actor):
     name = "controller"
-    priority = 30
+    stage = CONTROL
     rate_hz = 20.0
     writes = ("cmd/base", "controller/*")
     reads = (

@@ -17,6 +17,7 @@ from typing import IO, Any
 import numpy as np
 
 from actors.runtime import Actor, ActorContext
+from robocog.keys import EVALUATION
 from robocog.geometry import compose2
 from robocog.messages import Twist
 from robocog.report import RunMetrics
@@ -25,7 +26,7 @@ from robocog.scenario import Knowledge, World
 
 class EvaluatorActor(Actor):
     name = "evaluator"
-    priority = 90
+    stage = EVALUATION
     reads = ("truth/*", "belief/pose", "odom/pose", "apriltag/estimate", "cmd/base", "band/length")
     writes = ("eval/summary",)
 

@@ -22,6 +22,7 @@ from typing import Any
 import numpy as np
 
 from actors.runtime import Actor, ActorContext
+from robocog.keys import CONTROL
 from robocog.geometry import Array, invert_transform
 from robocog.urdf import UrdfModel, parse_urdf
 
@@ -62,7 +63,7 @@ class HeadActor(Actor):
     """Commands the head to look at the arm's ``look_at`` point (see the module docstring)."""
 
     name = "head"
-    priority = 35  # after the arm (32), so a new point is taken up in the same instant
+    stage = CONTROL
     writes = ("cmd/joints/head", "head/*")
     reads = ("arm/state",)
 

@@ -36,6 +36,7 @@ from typing import Any
 import numpy as np
 
 from actors.runtime import Actor, ActorContext
+from robocog.keys import ESTIMATION
 from robocog.localization.cgr import CGRConfig, CGRFilter, UpdateResult, wall_faces
 from robocog.geometry import matrix_to_pose2, pose2_to_matrix, relative2
 from robocog.localization.fusion import (
@@ -62,7 +63,7 @@ MAX_RESEED_DOUBLINGS = 3
 
 class LocalizerActor(Actor):
     name = "localizer"
-    priority = 20
+    stage = ESTIMATION
     writes = ("belief/*", "tf/base_link", "localizer/*")
     reads = ("odom/pose", "laser/scan", "attr/map/*", "node/*", "tf/*")
 

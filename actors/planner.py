@@ -41,10 +41,11 @@ from typing import Any
 import numpy as np
 
 from actors.runtime import Actor, ActorContext
+from robocog.keys import PLANNING
 from blackboard import Event
 from blackboard.innermodel import NodeType
 from robocog.navigation.freespace import MapCollision, node_positions
-from robocog.geometry import Array, Points2
+from robocog.geometry import Array, Points2, wall_clearance
 from robocog.navigation.planner import (
     GoalOccupied,
     GoalOutsideMap,
@@ -71,7 +72,7 @@ def planning_collision(scenario: Knowledge) -> MapCollision:
     """
     return MapCollision(
         scenario.map.array(),
-        scenario.robot.radius + 0.5 * scenario.map.wall_thickness,
+        wall_clearance(scenario.robot.radius, scenario.map.wall_thickness),
         scenario.planner.margin_m,
     )
 
@@ -101,8 +102,8 @@ class _Counters:
 
 class PlannerActor(Actor):
     name = "planner"
-    priority = 27  # after the band (which posts path_blocked), before the controller
-    writes = ("path/*", "planner/*", "goal/current")
+    stage = PLANNING
+    writes = ("path/*", "planner/*", "goal/current", "attr/freespace_base/*")
     reads = ("belief/pose", "node/freespace_base")
 
     def __init__(self, scenario: Knowledge, data_dir: str | Path):

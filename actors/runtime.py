@@ -4,7 +4,9 @@ Why lockstep: the simulator is an actor too, so the only way to make a run a pur
 of its seed is to let sim time advance only after every actor due at that instant has
 stepped. The clock counts integer ticks of the physics period, so rates never drift by
 floating-point accumulation; each actor is due every ``round(physics_hz / rate_hz)`` ticks.
-Within one instant actors step in ``priority`` order (the driver first, the evaluator last).
+Within one instant actors step in data-flow order: by ``stage`` (sensors, mission,
+estimation, planning, control, evaluation) and by their place in the stage, both from the
+one table ``robocog.keys.PIPELINE``.
 
 Each actor runs as its own asyncio task inside one task group: the clock hands it a tick
 and waits until it reports the step done. Nothing outlives the run.
@@ -38,6 +40,7 @@ import numpy as np
 import structlog
 
 from blackboard import AccessError, Blackboard, Client
+from robocog.keys import CONTROL, ESTIMATION, EVALUATION, MISSION, PLANNING, SENSORS, step_rank
 
 log = structlog.get_logger("robocog.runtime")
 
@@ -134,7 +137,8 @@ class Actor:
 
     name: str = "actor"
     rate_hz: float = 10.0
-    priority: int = 50  # lower steps first within one instant
+    stage: str | None = None  # a stage of robocog.keys.PIPELINE; None: from ``priority``
+    priority: int = 50  # only for actors without a stage (older code): see legacy_stage()
     writes: Sequence[str] = ()
     reads: Sequence[str] = ()
 
@@ -274,7 +278,7 @@ class Runtime:
         self.paused = False
         self._slots: list[_Slot] = []
         names: set[str] = set()
-        for actor in sorted(actors, key=lambda a: a.priority):
+        for actor in sorted(actors, key=step_key):
             if actor.name in names:
                 raise ValueError(f"two actors are named {actor.name!r}")
             names.add(actor.name)
@@ -431,6 +435,20 @@ class Runtime:
             return
         backoff = self.backoff_s * 2 ** (stats.restarts - 1)
         slot.backoff_ticks = max(1, round(backoff * self.clock.tick_hz))
+
+
+def legacy_stage(priority: int) -> str:
+    """The stage of an actor that sets only the old ``priority`` (0 driver ... 90 evaluator)."""
+    for bound, stage in ((10, SENSORS), (20, MISSION), (25, ESTIMATION), (30, PLANNING),
+                         (40, CONTROL)):
+        if priority < bound:
+            return stage
+    return EVALUATION
+
+
+def step_key(actor: Actor) -> tuple[int, int]:
+    """Where ``actor`` steps within one instant (robocog.keys.PIPELINE)."""
+    return step_rank(actor.name, actor.stage or legacy_stage(actor.priority))
 
 
 async def _call(hook: Callable[[ActorContext], Any], ctx: ActorContext) -> None:

@@ -18,6 +18,7 @@ from actors.arm_tasks import make_arm_runner
 from actors.controller import RouteRequest
 from actors.navigation import make_navigation_runner
 from actors.runtime import Actor, ActorContext
+from robocog.keys import MISSION
 from robocog.messages import Twist, frozen_array
 from robocog.scenario import DriveTask, IdleTask, Knowledge, RouteTask
 
@@ -161,7 +162,7 @@ def make_runner(task: Any, scenario: Knowledge, index: int = 0) -> TaskRunner:
 
 class TaskActor(Actor):
     name = "task"
-    priority = 10
+    stage = MISSION
     rate_hz = 20.0
     writes = ("task/status", "task/outcomes", "task/teleop", "task/route")
     reads = (

@@ -105,19 +105,23 @@ class _View:
     def _note_route(self, target: str, source: str) -> None:
         """Hook for client-bound snapshots: a transform reads both nodes and the edges between."""
 
+    def _reveal(self, key: str, entry: Entry) -> Entry:
+        """Hook for client-bound snapshots: what the client is shown of an entry."""
+        return entry
+
     def get(self, key: str, default: Any = _MISSING) -> Any:
         """The key's value; ``default`` if absent, or KeyError if no default is given."""
         self._note_read(key)
         entry = self._entries.get(key)
         if entry is not None:
-            return entry.value
+            return self._reveal(key, entry).value
         if default is _MISSING:
             raise KeyError(key)
         return default
 
     def entry(self, key: str) -> Entry:
         self._note_read(key)
-        return self._entries[key]
+        return self._reveal(key, self._entries[key])
 
     def has(self, key: str) -> bool:
         self._note_read(key)
@@ -175,6 +179,9 @@ class Snapshot(_View):
     def _note_pattern(self, pattern: str) -> None:
         if self._client is not None:
             self._client._note_pattern(pattern)
+
+    def _reveal(self, key: str, entry: Entry) -> Entry:
+        return entry if self._client is None else self._client._reveal(key, entry)
 
     def _note_route(self, target: str, source: str) -> None:
         if self._client is not None:
@@ -236,6 +243,8 @@ class Blackboard(_View):
         self._prefix_versions: dict[str, int] = {}
         self._waiters: dict[_Waiter, None] = {}
         self._tree = FrameTree()
+        self._write_watchers: list[Callable[[float, str, str, Any], None]] = []
+        self._poison: tuple[frozenset[str], Callable[[Any], Any]] | None = None
         root = NodeInfo(ROOT, NodeType.TRANSFORM, None)
         self._commit(STORE, {node_key(ROOT): root, tf_key(ROOT): IDENTITY})
 
@@ -284,6 +293,15 @@ class Blackboard(_View):
     def activity(self) -> list[tuple[float, str, str, str]]:
         """Recent ``(stamp, client, "read" | "write", key)``: every write, restricted reads."""
         return list(self._activity)
+
+    def watch_writes(self, callback: Callable[[float, str, str, Any], None]) -> None:
+        """Call ``callback(stamp, writer, key, value)`` on every write (for honesty checks)."""
+        self._write_watchers.append(callback)
+
+    def poison_restricted(self, trusted: Iterable[str], poison: Callable[[Any], Any]) -> None:
+        """From now on every client not in ``trusted`` that reads a restricted key gets
+        ``poison(value)`` instead of the value (the dynamic honesty test's second run)."""
+        self._poison = (frozenset(trusted), poison)
 
     def readers_of(self, key_prefix: str) -> set[str]:
         """Clients that ever read a key starting with ``key_prefix`` (``"truth/"``)."""
@@ -460,6 +478,8 @@ class Blackboard(_View):
                 entries[key] = Entry(value, version, now, writer)
                 changed.append(key)
             self._activity.append((now, writer, "write", key))
+            for watcher in self._write_watchers:
+                watcher(now, writer, key, value)
         if changed:
             self._version = version
             self._bump_prefixes(changed, version)
@@ -626,13 +646,24 @@ class Client:
         self._note_read(tf_key(name))
         self._note_pattern(attr_prefix(name) + "*")
 
+    def _reveal(self, key: str, entry: Entry) -> Entry:
+        poison = self._board._poison
+        if poison is None or self.name in poison[0] or not key.startswith(self._restricted):
+            return entry
+        return Entry(poison[1](entry.value), entry.version, entry.stamp, entry.writer)
+
     def get(self, key: str, default: Any = _MISSING) -> Any:
         self._note_read(key)
-        return self._board.get(key, default)
+        entry = self._board._entries.get(key)
+        if entry is not None:
+            return self._reveal(key, entry).value
+        if default is _MISSING:
+            raise KeyError(key)
+        return default
 
     def entry(self, key: str) -> Entry:
         self._note_read(key)
-        return self._board.entry(key)
+        return self._reveal(key, self._board._entries[key])
 
     def has(self, key: str) -> bool:
         self._note_read(key)

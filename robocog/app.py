@@ -26,6 +26,7 @@ from actors.runtime import READ_TRUTH, Actor, Runtime, SimClock
 from sim.driver import SimActor
 from actors.task import TaskActor
 from blackboard import Blackboard
+from robocog.honesty import HonestyProbe, redacted
 from robocog.innermodel import build_innermodel, load_robot_frames
 from robocog.report import build_report, write_json_atomic
 from robocog.navigation.roadmap_store import default_data_dir
@@ -49,6 +50,7 @@ class RunOptions:
     data_dir: Path | None = None  # where roadmaps live; None: the user's data directory
     trials: int | None = None  # arm_experiment: trials per level (--trials), for short runs
     grants: dict[str, set[str]] = field(default_factory=dict)  # capabilities of extra actors
+    honesty: HonestyProbe | None = None  # record algorithm outputs; poison=True: a lying world
 
 
 @dataclass
@@ -93,6 +95,11 @@ async def run_loaded(scenario: Scenario, path: Path, options: RunOptions) -> Run
         sim = SimActor(scenario, path, frames, gui=options.gui)
         stack.callback(sim.close)
         evaluator = EvaluatorActor(knowledge, world, trace)
+        judged = scenario  # for the report's bounds, after the run
+        if options.honesty is not None and options.honesty.poison:
+            # the honesty test's second run: from here on the world is a lie (robocog.honesty)
+            scenario = redacted(scenario)
+            world = scenario.truth()
         # every algorithm actor is built from the knowledge only
         task = TaskActor(knowledge)
         localizer = LocalizerActor(knowledge)
@@ -120,6 +127,8 @@ async def run_loaded(scenario: Scenario, path: Path, options: RunOptions) -> Run
         )
         actors.extend(arm.actors)
         evaluation = [evaluator, *([arm.recorder] if arm.recorder is not None else [])]
+        if options.honesty is not None:
+            options.honesty.attach(bb, {sim.name, *(a.name for a in evaluation)})
         runtime = Runtime(
             bb,
             actors,
@@ -137,7 +146,7 @@ async def run_loaded(scenario: Scenario, path: Path, options: RunOptions) -> Run
         result = await runtime.run(options.duration_s or scenario.duration_s)
     arm_block, arm_checks = arm_report(arm, options.report_path, log)
     report = build_report(
-        scenario,
+        judged,
         seed,
         evaluator.metrics,
         run_success=result.success,

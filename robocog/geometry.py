@@ -4,6 +4,15 @@ Two layers, as in spatialmath: functions on arrays here, no pose classes. A plan
 ``(x, y, yaw)`` in metres and radians; a spatial pose is a 4x4 homogeneous matrix named by
 what it maps, ``world_T_base`` takes points in the base frame into the world frame. Angles
 are wrapped to (-pi, pi]. Everything is vectorised over leading axes where it says so.
+
+The planar distance rules live here once, for every user (planner, band, controller,
+scenario checks, the web page): the distance from points to segments
+(:func:`closest_on_segments`, :func:`point_segment_distance`, and the row-by-row
+:func:`paired_point_segment_distance2`), one segment crossing rule (:func:`segments_cross`:
+touching counts, collinear pairs are left to the endpoint distances, which are exact there),
+and the clearance a disc robot needs from a map segment (:func:`wall_clearance`: map
+segments are wall centre lines, so the robot radius grows by half the wall thickness, plus
+any margin).
 """
 
 from __future__ import annotations
@@ -114,8 +123,14 @@ def relative2(a: Pose2, b: Pose2) -> Pose2:
     return np.array([c * dx + s * dy, -s * dx + c * dy, wrap_angle(b[2] - a[2])])
 
 
-def point_segment_distance(points: Points2, segments: Segments) -> Array:
-    """Distances (N, M) from each of N points to each of M segments, metres."""
+def wall_clearance(robot_radius: float, wall_thickness: float, margin: float = 0.0) -> float:
+    """Metres a disc robot's centre must keep from a map segment (a wall's centre line):
+    its radius + half the wall thickness + ``margin``."""
+    return robot_radius + 0.5 * wall_thickness + margin
+
+
+def closest_on_segments(points: Points2, segments: Segments) -> tuple[Array, Array]:
+    """Distances (N, M), metres, and closest points (N, M, 2) from N points to M segments."""
     points = np.atleast_2d(np.asarray(points, dtype=float))
     segments = np.atleast_2d(np.asarray(segments, dtype=float))
     a = segments[None, :, 0:2]
@@ -124,22 +139,44 @@ def point_segment_distance(points: Points2, segments: Segments) -> Array:
     length2 = np.maximum(np.sum(ab * ab, axis=-1), 1e-18)
     t = np.clip(np.sum(ap * ab, axis=-1) / length2, 0.0, 1.0)
     closest = a + t[..., None] * ab
-    return np.linalg.norm(points[:, None, :] - closest, axis=-1)
+    return np.linalg.norm(points[:, None, :] - closest, axis=-1), closest
+
+
+def point_segment_distance(points: Points2, segments: Segments) -> Array:
+    """Distances (N, M) from each of N points to each of M segments, metres."""
+    return closest_on_segments(points, segments)[0]
+
+
+def paired_point_segment_distance2(points: Points2, a: Points2, b: Points2) -> Array:
+    """(P,) squared distance from points[i] to segment a[i]-b[i] (row by row), metres^2."""
+    ab = b - a
+    length2 = np.maximum(np.einsum("ij,ij->i", ab, ab), 1e-18)
+    t = np.clip(np.einsum("ij,ij->i", points - a, ab) / length2, 0.0, 1.0)
+    delta = points - (a + t[:, None] * ab)
+    return np.einsum("ij,ij->i", delta, delta)
+
+
+def segments_cross(p0: Array, p1: Array, q0: Array, q1: Array) -> NDArray[np.bool_]:
+    """True where segment p0-p1 crosses or touches q0-q1 (arrays (..., 2), broadcast).
+
+    Collinear pairs count as not crossing: whoever needs a distance takes it from the
+    endpoint distances, which are exact for them (and 0 when they overlap)."""
+
+    def orient(a: Array, b: Array, c: Array) -> Array:
+        return (b[..., 0] - a[..., 0]) * (c[..., 1] - a[..., 1]) - (b[..., 1] - a[..., 1]) * (
+            c[..., 0] - a[..., 0]
+        )
+
+    d1, d2 = orient(q0, q1, p0), orient(q0, q1, p1)
+    d3, d4 = orient(p0, p1, q0), orient(p0, p1, q1)
+    return (d1 * d2 <= 0.0) & (d3 * d4 <= 0.0) & ~((d1 == 0.0) & (d2 == 0.0))
 
 
 def segments_intersect(p: Segments, q: Segments) -> NDArray[np.bool_]:
-    """(N, M) boolean: does segment p[i] properly or touchingly cross segment q[j]."""
+    """(N, M) boolean: does segment p[i] cross or touch segment q[j] (:func:`segments_cross`)."""
     p = np.atleast_2d(np.asarray(p, dtype=float))[:, None, :]
     q = np.atleast_2d(np.asarray(q, dtype=float))[None, :, :]
-
-    def orient(ax: Array, ay: Array, bx: Array, by: Array, cx: Array, cy: Array) -> Array:
-        return (bx - ax) * (cy - ay) - (by - ay) * (cx - ax)
-
-    d1 = orient(q[..., 0], q[..., 1], q[..., 2], q[..., 3], p[..., 0], p[..., 1])
-    d2 = orient(q[..., 0], q[..., 1], q[..., 2], q[..., 3], p[..., 2], p[..., 3])
-    d3 = orient(p[..., 0], p[..., 1], p[..., 2], p[..., 3], q[..., 0], q[..., 1])
-    d4 = orient(p[..., 0], p[..., 1], p[..., 2], p[..., 3], q[..., 2], q[..., 3])
-    return (d1 * d2 <= 0.0) & (d3 * d4 <= 0.0)
+    return segments_cross(p[..., 0:2], p[..., 2:4], q[..., 0:2], q[..., 2:4])
 
 
 def segment_segment_distance(p: Segments, q: Segments) -> Array:

@@ -43,7 +43,7 @@ from typing import Annotated, Any, Literal, get_args
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
-from robocog.geometry import box_segments, point_segment_distance
+from robocog.geometry import box_segments, point_segment_distance, wall_clearance
 
 Finite = Annotated[float, Field(allow_inf_nan=False)]
 Positive = Annotated[float, Field(gt=0.0, allow_inf_nan=False)]
@@ -509,7 +509,7 @@ class Scenario(Strict):
             box_segments(np.asarray(b.center), np.asarray(b.size), b.yaw) for b in self.world.boxes
         ]
         clearance = float(point_segment_distance(start, np.vstack(obstacles)).min())
-        limit = self.robot.radius + 0.5 * self.map.wall_thickness
+        limit = wall_clearance(self.robot.radius, self.map.wall_thickness)
         if clearance < limit:
             raise ValueError(
                 f"robot.start {tuple(self.robot.start[:2])} is {clearance:.3f} m from an "

@@ -28,6 +28,7 @@ from typing import Any
 import numpy as np
 
 from actors.runtime import Actor, ActorContext
+from robocog.keys import SENSORS
 from robocog.arm.experiment import event_to_pose, target_T_markers
 from robocog.geometry import compose2
 from robocog.innermodel import RobotFrames, joint_node_transforms
@@ -37,8 +38,8 @@ from robocog.scenario import Scenario
 
 class SimActor(Actor):
     name = "sim"
-    priority = 0
-    reads = ("cmd/base", "cmd/joints/*")
+    stage = SENSORS
+    reads = ("cmd/base", "cmd/joints/arm", "cmd/joints/head")
 
     def __init__(
         self,

@@ -144,7 +144,7 @@ def test_an_update_with_60_nodes_and_a_full_scan_is_quick() -> None:
     times = []
     for _ in range(20):
         band.set_path(path)
-        start = time.perf_counter()
+        start = time.process_time()  # CPU time: a machine shared with other jobs passes too
         band.update(ROBOT, scan, walls)
-        times.append(time.perf_counter() - start)
+        times.append(time.process_time() - start)
     assert np.median(times) < 0.02  # target 5 ms; loose here so a busy CI machine passes

@@ -511,7 +511,9 @@ def test_a_long_roadmap_detour_is_refined_by_rrt_and_the_short_way_learned() -> 
     graph.add_nodes_from((i, {"x": x, "y": y}) for i, (x, y) in enumerate(corners))
     for i in range(len(corners) - 1):
         graph.add_edge(i, i + 1, length=math.dist(corners[i], corners[i + 1]))
-    planner = GraphPlanner(graph, collision, np.random.default_rng(3))
+    # the iteration cap ends the search, not the wall-clock safety cap (a loaded machine)
+    budget = RRTBudget(max_iterations=1500, max_time_s=60.0)
+    planner = GraphPlanner(graph, collision, np.random.default_rng(3), refine_budget=budget)
     start, goal = np.array([3.0, 0.5]), np.array([5.0, 0.5])  # the wall between them
     refined = planner.plan(start, goal)
     assert refined.used_rrt and planner.stats.refinements == 1

@@ -11,8 +11,8 @@ from blackboard import Blackboard
 
 
 class Counter(Actor):
-    def __init__(self, name: str, rate_hz: float, priority: int = 50, log: list | None = None):
-        self.name, self.rate_hz, self.priority = name, rate_hz, priority
+    def __init__(self, name: str, rate_hz: float, stage: str = "control", log: list | None = None):
+        self.name, self.rate_hz, self.stage = name, rate_hz, stage
         self.writes = (f"{name}/*",)
         self.times: list[float] = []
         self.log = log
@@ -74,12 +74,33 @@ async def test_actors_step_at_their_rates_in_sim_time() -> None:
     assert runtime.stats()["slow"]["rate_hz"] == pytest.approx(10.0, rel=1e-6)
 
 
-async def test_actors_due_at_the_same_instant_step_in_priority_order() -> None:
+async def test_actors_due_at_the_same_instant_step_in_data_flow_order() -> None:
     order: list[tuple[float, str]] = []
-    actors = [Counter("late", 10.0, 90, order), Counter("early", 10.0, 0, order), StopAt(0.5)]
+    actors = [
+        Counter("judge", 10.0, "evaluation", order),
+        Counter("drive", 10.0, "control", order),
+        Counter("sense", 10.0, "sensors", order),
+        Counter("plan", 10.0, "planning", order),
+        StopAt(0.5),
+    ]
     await run(actors, 1.0)
     at_zero = [name for t, name in order if t == 0.0]
-    assert at_zero == ["early", "late"]
+    assert at_zero == ["sense", "plan", "drive", "judge"]
+
+
+async def test_the_pipeline_table_orders_known_actors_within_a_stage() -> None:
+    order: list[tuple[float, str]] = []
+    head, arm = Counter("head", 10.0, "control", order), Counter("arm", 10.0, "control", order)
+    await run([head, arm, StopAt(0.5)], 1.0)
+    assert [name for t, name in order if t == 0.0] == ["arm", "head"]  # robocog.keys.PIPELINE
+
+
+async def test_an_actor_with_only_the_old_priority_gets_a_stage_from_it() -> None:
+    from actors.runtime import legacy_stage
+
+    assert [legacy_stage(p) for p in (0, 10, 20, 27, 35, 90)] == [
+        "sensors", "mission", "estimation", "planning", "control", "evaluation"
+    ]
 
 
 async def test_the_run_fails_when_the_time_limit_is_reached() -> None:

@@ -30,6 +30,7 @@ import structlog
 
 from blackboard import Event
 from blackboard.innermodel import jsonable
+from robocog.geometry import wall_clearance
 from web.schemas import MapContext
 
 if TYPE_CHECKING:  # only the type: the web must not depend on how a run is assembled
@@ -286,7 +287,7 @@ class LiveView:
             # the planner's own rule: radius + half a wall (segments are centre lines) + margin
             margin = float(getattr(getattr(self.handle.scenario, "planner", None), "margin_m", 0.0))
             return MapContext(np.asarray(segments, dtype=float).reshape(-1, 4),
-                              self.radius_m + 0.5 * wall + margin)
+                              wall_clearance(self.radius_m, wall, margin))
 
         result: MapContext = self._cached("map", (MAP_SEGMENTS, MAP_WALL), build)
         return result

@@ -37,6 +37,7 @@ from robocog.geometry import (
     Array,
     Points2,
     Segments,
+    closest_on_segments,
     point_segment_distance,
 )
 
@@ -289,7 +290,7 @@ class _Obstacles:
             np.minimum.at(right, rows[~side], dist[~side])
             right[on] = 0.0
         if len(self.segments):
-            distance, closest = _closest_on_segments(nodes, self.segments)
+            distance, closest = closest_on_segments(nodes, self.segments)
             side = np.einsum("nmj,nj->nm", closest - nodes[:, None, :], normal) > 0.0
             left = np.minimum(left, np.where(side, distance, np.inf).min(axis=1))
             right = np.minimum(right, np.where(side, np.inf, distance).min(axis=1))
@@ -318,16 +319,6 @@ class _Obstacles:
         if len(self.segments):
             best = min(best, float(point_segment_distance(samples, self.segments).min()))
         return best
-
-
-def _closest_on_segments(points: Points2, segments: Segments) -> tuple[Array, Points2]:
-    """(N, M) distances and (N, M, 2) closest points from points (N, 2) to segments (M, 4)."""
-    a = segments[None, :, 0:2]
-    ab = segments[None, :, 2:4] - a
-    length2 = np.maximum(np.sum(ab * ab, axis=-1), 1e-18)
-    t = np.clip(np.sum((points[:, None, :] - a) * ab, axis=-1) / length2, 0.0, 1.0)
-    closest = a + t[..., None] * ab
-    return np.linalg.norm(points[:, None, :] - closest, axis=-1), closest
 
 
 def _polyline_segments(points: Points2) -> Segments:

@@ -36,7 +36,14 @@ from scipy.sparse.csgraph import shortest_path
 from scipy.spatial import cKDTree
 
 from robocog.atomic import atomic_open
-from robocog.geometry import Array, Points2, Segments, point_segment_distance
+from robocog.geometry import (
+    Array,
+    Points2,
+    Segments,
+    paired_point_segment_distance2,
+    point_segment_distance,
+    segments_cross,
+)
 
 Bools = NDArray[np.bool_]
 
@@ -195,13 +202,13 @@ class MapCollision:
         q0, q1 = segs[seg_row, 0:2], segs[seg_row, 2:4]
         d2 = np.minimum.reduce(
             [
-                _pair_distance2(p0, q0, q1),
-                _pair_distance2(p1, q0, q1),
-                _pair_distance2(q0, p0, p1),
-                _pair_distance2(q1, p0, p1),
+                paired_point_segment_distance2(p0, q0, q1),
+                paired_point_segment_distance2(p1, q0, q1),
+                paired_point_segment_distance2(q0, p0, p1),
+                paired_point_segment_distance2(q1, p0, p1),
             ]
         )
-        d2[_pair_cross(p0, p1, q0, q1)] = 0.0
+        d2[segments_cross(p0, p1, q0, q1)] = 0.0
         np.minimum.at(out, edge_row, np.sqrt(d2))
         return out
 
@@ -218,27 +225,6 @@ class MapCollision:
             if count >= n:
                 return np.vstack(kept)[:n]
         raise ValueError(f"found only {count} of {n} free points: is the map all obstacle?")
-
-
-def _pair_distance2(points: Points2, a: Points2, b: Points2) -> Array:
-    """(P,) squared distance from points[i] to segment a[i]-b[i]."""
-    ab = b - a
-    length2 = np.maximum(np.einsum("ij,ij->i", ab, ab), 1e-18)
-    t = np.clip(np.einsum("ij,ij->i", points - a, ab) / length2, 0.0, 1.0)
-    delta = points - (a + t[:, None] * ab)
-    return np.einsum("ij,ij->i", delta, delta)
-
-
-def _pair_cross(p0: Points2, p1: Points2, q0: Points2, q1: Points2) -> Bools:
-    """(P,) True where segment p0[i]-p1[i] crosses or touches q0[i]-q1[i]."""
-
-    def orient(a: Points2, b: Points2, c: Points2) -> Array:
-        return (b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1]) - (b[:, 1] - a[:, 1]) * (c[:, 0] - a[:, 0])
-
-    d1, d2 = orient(q0, q1, p0), orient(q0, q1, p1)
-    d3, d4 = orient(p0, p1, q0), orient(p0, p1, q1)
-    # Collinear pairs (d1 = d2 = 0) are left to the endpoint distances, which are exact there.
-    return (d1 * d2 <= 0.0) & (d3 * d4 <= 0.0) & ~((d1 == 0.0) & (d2 == 0.0))
 
 
 def _as_points(points: Points2) -> Points2:
