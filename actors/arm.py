@@ -74,8 +74,10 @@ from robocog.arm.grid import ArmGrid, ArmGridMissing, ArmPlanningError
 from robocog.arm.grid_store import ArmGridRefused, ArmGridStore, LoadedArmGrid, grid_config
 from robocog.geometry import Array, Mat4, invert_transform, make_transform, rot_axis
 from robocog.arm.kinematics import ARM_JOINTS, ArmKinematics, IKResult, pose_error
-from robocog.arm.motion import JointTrajectory, ik_near
+from robocog.arm.motion import JointTrajectory
 from robocog.scenario import Knowledge
+from robocog.arm.calibration import CalibratingServo, CalibrationEstimate
+from robocog.arm.ik_policy import ik_near
 from robocog.arm.servo import ServoConfig, VisualServo
 from robocog.perception.tag_depth import refine_with_depth
 from robocog.perception.tags import BLACK_FRACTION, HAND_TAG_ID, detect_tags
@@ -104,7 +106,7 @@ class _Reach:
     goal_q: Array | None = None  # encoder targets of the current motion's end
     ik_q: Array | None = None  # the IK solution last sent
     correction: Mat4 | None = None
-    servo: VisualServo | None = None
+    servo: VisualServo | CalibratingServo | None = None
     target_markers: int = 0  # target markers the servo's target was seen with
     request_s: float | None = None
     settle_start_s: float = 0.0
@@ -170,7 +172,9 @@ class ArmActor(Actor):
             tol_rad=self.spec.servo.tol_rad,
             max_iterations=self.spec.servo.max_iterations,
             gain=self.spec.servo.gain,
+            update=self.spec.servo.update,
         )
+        self._calibration: CalibrationEstimate | None = None  # learned, when learning is on
         self.grasp_T_tag = grasp_T_hand_tag(self.urdf_path)
         self.tag_T_grasp = invert_transform(self.grasp_T_tag)
         self.target_T_markers = target_T_markers(self.urdf_path)
@@ -284,6 +288,7 @@ class ArmActor(Actor):
     def _on_event(self, ctx: ActorContext, event: Event) -> None:
         if event.type == "arm_forget":
             self._learned_q.clear()
+            self._calibration = None
             if self.grid is not None and self.grid.corrections:
                 self.grid.corrections.clear()
                 self._dirty = True
@@ -476,7 +481,10 @@ class ArmActor(Actor):
             within = errors[0] <= self.servo_config.tol_m and errors[1] <= self.servo_config.tol_rad
             self._finish(ctx, within, "open loop" if within else "open loop: not within tolerance")
             return
-        result = reach.servo.update(seen_hand, commanded=commanded)
+        if isinstance(reach.servo, CalibratingServo):
+            result = reach.servo.update(seen_hand, reach.ik_q)
+        else:
+            result = reach.servo.update(seen_hand, commanded=commanded)
         reach.iterations += 1
         reach.last_seen = (result.trans_err, result.rot_err)
         if reach.iterations == 1 and not peeked:
@@ -517,6 +525,18 @@ class ArmActor(Actor):
         if target is None:
             self.counters["target_not_seen"] += 1
             target = reach.target
+        if self.servo_config.update == "model":
+            # the calibration estimate carries over: only the target changes
+            if isinstance(reach.servo, CalibratingServo):
+                reach.servo.retarget(target)
+                return
+            prior = self._calibration if reach.correction is not None or reach.learn else None
+            reach.servo = CalibratingServo(self.kin, self.servo_config, prior)
+            assert reach.ik_q is not None and self.grid is not None
+            cell = self.grid.nearest_cell(target[:3, 3])
+            seeds = list(self.grid.cell_configs(cell)) if cell is not None else []
+            reach.servo.start(target, reach.ik_q, seeds)
+            return
         correction = reach.correction if reach.servo is None else reach.servo.correction
         left = max(1, self.servo_config.max_iterations - reach.iterations)
         reach.servo = VisualServo(replace(self.servo_config, max_iterations=left))
@@ -554,7 +574,10 @@ class ArmActor(Actor):
     def _servo_motion(self, ctx: ActorContext, reach: _Reach, q: Array, k: Mat4) -> None:
         """Send the servo's next IK target: solved near the current configuration."""
         assert reach.ik_q is not None and reach.goal_q is not None
-        solution = self._ik_near(k, reach.ik_q)
+        seed = reach.ik_q
+        if isinstance(reach.servo, CalibratingServo) and reach.servo.next_q is not None:
+            seed = reach.servo.next_q  # k is its nominal FK: IK from there returns it
+        solution = self._ik_near(k, seed)
         if solution is None:
             self._finish(ctx, False, "no collision-free IK solution for the corrected target")
             return
@@ -590,7 +613,7 @@ class ArmActor(Actor):
         return np.vstack([q, solution.q]), solution
 
     def _ik_near(self, target: Mat4, q_seed: Array, *, anywhere: bool = False) -> IKResult | None:
-        """Collision-free IK near ``q_seed`` (the policy: :func:`robocog.arm.motion.ik_near`)."""
+        """Collision-free IK for ``target`` near ``q_seed`` (:func:`robocog.arm.ik_policy.ik_near`)."""
         return ik_near(self.kin, target, q_seed, anywhere=anywhere)
 
     # --- output -----------------------------------------------------------------------------
@@ -654,6 +677,8 @@ class ArmActor(Actor):
         learned = False
         if success and reach.learn and reach.servo is not None and self.grid is not None:
             cell = self.grid.nearest_cell(reach.target[:3, 3])
+            if isinstance(reach.servo, CalibratingServo):
+                self._calibration = reach.servo.estimate
             if cell is not None:
                 self.grid.remember_correction(cell, reach.servo.correction)
                 if reach.ik_q is not None:
@@ -712,4 +737,3 @@ class ArmActor(Actor):
             ),
             "grid_load_s": round(self.grid_load_s, 3),
         }
-

@@ -1,4 +1,4 @@
-"""The arm's motion policy (robocog/arm/motion.py): trajectory timing and IK near a seed."""
+"""The arm's motion: trajectory timing (robocog/arm/motion.py), IK near a seed (ik_policy.py)."""
 
 from __future__ import annotations
 
@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 
 from robocog.arm.kinematics import ArmKinematics
-from robocog.arm.motion import MAX_IK_JUMP_RAD, JointTrajectory, ik_near, largest_joint_move
+from robocog.arm.ik_policy import MAX_IK_JUMP_RAD, ik_near, joint_jump
+from robocog.arm.motion import JointTrajectory
 from robocog.geometry import make_transform
 
 URDF = Path(__file__).resolve().parent.parent / "scenarios" / "robots" / "ursus.urdf"
@@ -46,14 +47,14 @@ def test_a_target_the_seed_already_solves_is_answered_from_the_seed(kin, free_q)
     target = kin.fk(free_q)
     result = ik_near(kin, target, free_q)
     assert result is not None and result.success
-    assert largest_joint_move(result, free_q) < 0.05
+    assert joint_jump(result, free_q) < 0.05
 
 
 def test_a_nearby_target_is_reached_without_jumping_to_another_branch(kin, free_q) -> None:
     target = kin.fk(free_q) @ make_transform(translation=np.array([0.03, -0.02, 0.02]))
     result = ik_near(kin, target, free_q)
     assert result is not None and result.success and not kin.in_collision(result.q)
-    assert largest_joint_move(result, free_q) <= MAX_IK_JUMP_RAD
+    assert joint_jump(result, free_q) <= MAX_IK_JUMP_RAD
 
 
 def test_the_same_question_gets_the_same_answer(kin, free_q) -> None:
