@@ -45,6 +45,10 @@ Answers: ``arm_measured`` per camera measurement ``{target_id, iteration, seen_m
 stamp}`` and, when a reach ends, ``arm_result`` (also ``arm/result``) ``{target_id, success,
 reason, iterations, seen_m, seen_rad, open_seen_m, open_seen_rad, time_s, target_markers, ...}``,
 ``target_id`` being the id of the ``arm_target`` event, which is also each answer's parent.
+
+Long: the reach state machine (move, settle, measure, servo, peek) is one
+sequence over shared state; the algorithms it drives are in ``robocog/arm/``
+(grid, servo, calibration, IK policy, trajectory timing) and ``robocog/perception/``.
 """
 
 from __future__ import annotations

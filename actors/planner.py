@@ -29,6 +29,9 @@ It adapts :class:`robocog.navigation.planner.GraphPlanner` to the blackboard:
   learning or an RRT insertion, and at teardown.
 
 Statistics for the report's ``planner`` block are written to ``planner/stats``.
+
+Long: goal handling, replanning on ``path_blocked``, learning and the roadmap's
+publication share the planner's state; the algorithms are in ``robocog/navigation/``.
 """
 
 from __future__ import annotations

@@ -448,7 +448,8 @@ def legacy_stage(priority: int) -> str:
 
 def step_key(actor: Actor) -> tuple[int, int]:
     """Where ``actor`` steps within one instant (robocog.keys.PIPELINE)."""
-    return step_rank(actor.name, actor.stage or legacy_stage(actor.priority))
+    stage = getattr(actor, "stage", None)  # duck-typed actors (tests) may not subclass Actor
+    return step_rank(actor.name, stage or legacy_stage(getattr(actor, "priority", 50)))
 
 
 async def _call(hook: Callable[[ActorContext], Any], ctx: ActorContext) -> None:

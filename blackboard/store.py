@@ -22,6 +22,10 @@ stream). The choices that matter for the hot loop:
 
 Not thread-safe, by design: the runtime drives everything from one asyncio loop. Sim time
 (``now``) is set by the runtime through ``set_time()``; the store never reads a clock.
+
+Long: the store, its snapshots and its clients share the entry dict and the
+access registry on the hot path; they are kept together so that no other module needs
+their internals.
 """
 
 from __future__ import annotations

@@ -30,6 +30,9 @@ spec field lands in exactly one view, see ``tests/test_scenario.py``).
 An omitted ``robot.belief`` is not the truth: it becomes the start plus an error drawn from
 ``localization.initial_std`` (what a person clicking "here is the robot" gives), seeded by
 the scenario's seed, so the same scenario gives the same belief.
+
+Long: the whole scenario schema and its two views are kept in one module, so
+that every key of the README's scenario table is found in one place.
 """
 
 from __future__ import annotations

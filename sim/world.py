@@ -1,4 +1,4 @@
-"""The simulated world in pybullet: the one module of the project that imports pybullet.
+"""The simulated world in pybullet (the ``sim/`` package is the only one that imports it).
 
 :class:`SimWorld` builds the world a :class:`~robocog.scenario.Scenario` describes (floor,
 map walls, unmodeled boxes, walking people, wall AprilTags and the robot from its URDF) and
@@ -21,17 +21,20 @@ Shaped by three choices:
 * One client per world. Every pybullet call names ``physicsClientId``, so several worlds
   (tests, batch runs) live in one process without seeing each other.
 
+The class is assembled from parts, one module each, so none grows past a screenful of
+concerns: :mod:`sim.people` (walking people), :mod:`sim.sensors` (odometry, laser,
+camera), :mod:`sim.arm_errors` (the arm's injected calibration errors, the target
+markers), :mod:`sim.truth` (contacts, true poses, clearance); constants and small helpers
+are in :mod:`sim.scene`. This module builds the world and steps it.
+
 Frames: world is x, y on the floor, z up; the robot frame is ``base_link`` (origin on the
 floor at the base centre, x forward, y left). Units are SI: metres, radians, seconds.
 """
 
 from __future__ import annotations
 
-import bisect
-import itertools
 import math
 import tempfile
-from dataclasses import dataclass, field
 from pathlib import Path
 from types import TracebackType
 from typing import Self
@@ -40,164 +43,47 @@ import numpy as np
 import pybullet as pb
 from numpy.typing import NDArray
 
-from robocog.arm.experiment import (
-    TARGET_PLATE_M,
-    TARGET_TAG_IDS,
-    ArmCalibration,
-    perturbed_urdf_text,
-)
+from robocog.arm.experiment import ArmCalibration
 from robocog.geometry import (
     Mat4,
     invert_transform,
     make_transform,
-    relative2,
     rot_z,
-    wrap_angle,
 )
-from robocog.scenario import PersonSpec, Scenario, resolve_asset
+from robocog.scenario import Scenario, resolve_asset
 from robocog.perception.tags import BLACK_FRACTION, HAND_TAG_ID, write_tag_texture
+from sim.arm_errors import ArmErrorsMixin
+from sim.people import PeopleMixin
+from sim.scene import (
+    BASE_LINK,
+    BOX_COLOUR,
+    CAMERA_OPTICAL_FRAME,
+    Colour,
+    FLOOR,
+    FLOOR_COLOUR,
+    GRASP_FRAME,
+    GRAVITY,
+    HAND_TAG_LINK,
+    JOINT_POSITION_GAIN,
+    LASER_LINK,
+    ROBOT_GROUP,
+    TAG_QUAD,
+    WALL_COLOUR,
+    WORLD_GROUP,
+    _ContactTracker,
+    _Person,
+    _matrix_to_quaternion,
+    _pose_matrix,
+    _quaternion_yaw,
+    camera_intrinsics,
+    wall_tag_pose,
+)
+from sim.sensors import SensorsMixin
+from sim.truth import TruthMixin
 
 Array = NDArray[np.float64]
-
-GRAVITY = 9.81  # m/s^2
-FLOOR = "floor"
-TAG_QUAD = (
-    Path(__file__).resolve().parent.parent / "scenarios" / "robots" / "meshes" / "tag_plate.obj"
-)
-
-# Collision filter groups: a robot link collides with the world only, and a laser ray,
-# cast with mask WORLD_GROUP, can never hit the robot itself.
-WORLD_GROUP = 0b01
-ROBOT_GROUP = 0b10
-
-# Contact hysteresis on the signed distance of bullet's contact points (metres): a body
-# starts touching at CONTACT_ON and stops only beyond CONTACT_OFF, so a base resting
-# against a wall is one contact, not a chatter of them.
-CONTACT_ON = 0.0
-CONTACT_OFF = 0.005
-
-TAG_STANDOFF = 0.001  # m, wall tags are drawn this far in front of their position (no z-fight)
-PERSON_MARGIN = 0.05  # m, the gap a polite person keeps to the robot's footprint
-CLEARANCE_RANGE = 1.0  # m, min_clearance looks this far and reports it if nothing is closer
-
-CAMERA_NEAR = 0.03  # m, camera clipping planes
-CAMERA_FAR = 25.0
-
-# Link names the simulator relies on (scenarios/robots/ursus.urdf)
-BASE_LINK = "base_link"
-LASER_LINK = "laser_link"
-CAMERA_OPTICAL_FRAME = "camera_optical_frame"
-GRASP_FRAME = "grasp_frame"
-HAND_TAG_LINK = "hand_tag_link"
-HAND_TAG_PLATE = 0.08  # m, side of the hand's tag plate in the URDF
-JOINT_POSITION_GAIN = 1.0  # bullet's position-motor gain: a joint settles in a few steps
-HIDDEN = (0.0, 0.0, -50.0)  # where the target marker waits, out of every view
-
-Colour = tuple[float, float, float, float]
-WALL_COLOUR: Colour = (0.80, 0.78, 0.72, 1.0)
-BOX_COLOUR: Colour = (0.55, 0.38, 0.22, 1.0)
-PERSON_COLOUR: Colour = (0.85, 0.45, 0.35, 1.0)
-FLOOR_COLOUR: Colour = (0.45, 0.45, 0.47, 1.0)
-
-
-@dataclass
-class _Person:
-    """A walking cylinder's state: arc length ``s`` along its polyline, walking direction."""
-
-    body: int
-    spec: PersonSpec
-    path: list[tuple[float, float]]  # K vertices, metres, world
-    cumulative: list[float]  # K arc lengths at the vertices, metres
-    s: float = 0.0
-    direction: float = 1.0
-    pause_left: float = 0.0
-    waiting: bool = False
-
-    @property
-    def length(self) -> float:
-        return self.cumulative[-1]
-
-    def point_at(self, s: float) -> tuple[float, float]:
-        """World (x, y) at arc length ``s`` (metres) along the path (plain floats: hot path)."""
-        cumulative = self.cumulative
-        index = min(max(bisect.bisect_right(cumulative, s) - 1, 0), len(cumulative) - 2)
-        start, end = cumulative[index], cumulative[index + 1]
-        t = (s - start) / (end - start) if end > start else 0.0
-        (x1, y1), (x2, y2) = self.path[index], self.path[index + 1]
-        return x1 + t * (x2 - x1), y1 + t * (y2 - y1)
-
-
-@dataclass
-class _ContactTracker:
-    """Rising edges of robot contacts, with hysteresis (see CONTACT_ON / CONTACT_OFF)."""
-
-    touching: set[int] = field(default_factory=set)
-    pending: list[str] = field(default_factory=list)
-    count: int = 0
-
-
-def _quaternion_yaw(yaw: float) -> tuple[float, float, float, float]:
-    return (0.0, 0.0, math.sin(0.5 * yaw), math.cos(0.5 * yaw))
-
-
-def _matrix_to_quaternion(rotation: Array) -> tuple[float, float, float, float]:
-    """(x, y, z, w) of a 3x3 rotation matrix (Shepperd's method, numerically safe)."""
-    m = rotation
-    trace = m[0, 0] + m[1, 1] + m[2, 2]
-    if trace > 0.0:
-        s = 2.0 * math.sqrt(trace + 1.0)
-        return ((m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s, (m[1, 0] - m[0, 1]) / s, 0.25 * s)
-    i = int(np.argmax(np.diag(m)))
-    j, k = (i + 1) % 3, (i + 2) % 3
-    s = 2.0 * math.sqrt(1.0 + m[i, i] - m[j, j] - m[k, k])
-    q = [0.0, 0.0, 0.0, 0.0]
-    q[i] = 0.25 * s
-    q[j] = (m[j, i] + m[i, j]) / s
-    q[k] = (m[k, i] + m[i, k]) / s
-    q[3] = (m[k, j] - m[j, k]) / s
-    return (q[0], q[1], q[2], q[3])
-
-
-def _pose_matrix(position: tuple[float, ...], orientation: tuple[float, ...]) -> Mat4:
-    """4x4 from a pybullet (position, quaternion xyzw) pair."""
-    rotation = np.asarray(pb.getMatrixFromQuaternion(orientation)).reshape(3, 3)
-    return make_transform(rotation, np.asarray(position))
-
-
-def wall_tag_pose(position: tuple[float, float, float], yaw: float) -> Mat4:
-    """world_T_tag of the wall tag a TagSpec describes: centre ``position``, facing ``yaw``.
-
-    The tag's z is the horizontal facing direction, its y is world up (the tag stands
-    upright) and its x = y cross z is to the right of a viewer facing the tag. The plate is
-    drawn TAG_STANDOFF in front of ``position`` (so a tag placed on a wall's face is not
-    lost in it), and this pose is the drawn one.
-    """
-    z_axis = np.array([math.cos(yaw), math.sin(yaw), 0.0])
-    y_axis = np.array([0.0, 0.0, 1.0])
-    centre = np.asarray(position, dtype=float) + TAG_STANDOFF * z_axis
-    return make_transform(np.column_stack([np.cross(y_axis, z_axis), y_axis, z_axis]), centre)
-
-
-def camera_intrinsics(width: int, height: int, fov_deg: float) -> Array:
-    """The pinhole K (3x3, pixels) of :meth:`SimWorld.render_camera` at this size and fov.
-
-    ``fov_deg`` is the *vertical* field of view (pybullet's convention); pixels are square,
-    so ``fx = fy = (height / 2) / tan(fov / 2)``. The principal point is where pybullet's
-    tiny renderer puts the optical axis in OpenCV pixel coordinates (integers at the
-    points the rasteriser samples): ``cx = width / 2``, ``cy = height / 2 - 1``. The
-    renderer samples each pixel at its corner, not its centre, and its flip to top-down rows
-    shifts by one more row; both were measured by rendering edges at known sub-pixel
-    positions (tests/test_sim_world.py checks it).
-
-    The projection matrix that goes with it is ``pb.computeProjectionMatrixFOV(fov_deg,
-    width / height, near, far)``: its [0, 0] element is ``2 fx / width`` and [1, 1] is
-    ``2 fy / height``, with the axis through the image centre.
-    """
-    focal = 0.5 * height / math.tan(math.radians(fov_deg) / 2.0)
-    return np.array([[focal, 0.0, width / 2.0], [0.0, focal, height / 2.0 - 1.0], [0.0, 0.0, 1.0]])
-
-
-class SimWorld:
+__all__ = ["SimWorld", "camera_intrinsics", "wall_tag_pose"]  # the simulator's entry points
+class SimWorld(PeopleMixin, SensorsMixin, ArmErrorsMixin, TruthMixin):
     """A pybullet world built from a scenario, stepped explicitly.
 
     scenario: the validated scenario; scenario_path: its file (assets such as the URDF are
@@ -371,27 +257,6 @@ class SimWorld:
             center = np.array([box.center[0], box.center[1], 0.5 * box.height])
             half = 0.5 * np.array([box.size[0], box.size[1], box.height])
             self._box(f"box_{index}", center, half, box.yaw, BOX_COLOUR)
-
-    def _build_people(self) -> None:
-        for index, spec in enumerate(self.scenario.world.people):
-            collision = self._call(
-                pb.createCollisionShape, pb.GEOM_CYLINDER, radius=spec.radius, height=spec.height
-            )
-            visual = self._call(
-                pb.createVisualShape,
-                pb.GEOM_CYLINDER,
-                radius=spec.radius,
-                length=spec.height,
-                rgbaColor=list(PERSON_COLOUR),
-            )
-            path = [(float(x), float(y)) for x, y in spec.path]
-            cumulative = [0.0]
-            for (x1, y1), (x2, y2) in itertools.pairwise(path):
-                cumulative.append(cumulative[-1] + math.hypot(x2 - x1, y2 - y1))
-            body = self._add_static(
-                f"person_{index}", collision, visual, (*path[0], 0.5 * spec.height)
-            )
-            self._people.append(_Person(body, spec, path, cumulative))
 
     def _texture(self, tag_id: int) -> int:
         if tag_id not in self._textures:
@@ -631,341 +496,3 @@ class SimWorld:
                 )
             result[name] = (position, state[1])
         return result
-
-    def true_joint_positions(self) -> dict[str, float]:
-        """The joints' true angles (rad) by name: what the links do, not what encoders say."""
-        indices = [self._joint_index[name] for name in self.joint_names]
-        states = self._call(pb.getJointStates, self.robot, indices)
-        return {name: state[0] for name, state in zip(self.joint_names, states, strict=True)}
-
-    # ---- arm calibration errors (issue #5, paper 3.2) -----------------------------------
-
-    def _robot_urdf(self) -> Path:
-        """The URDF bullet loads: the scenario's, or a copy with displaced arm joint origins
-        (written to the asset folder) when the calibration has any. pinocchio, and so the
-        arm's planning model, always reads the scenario's nominal file."""
-        if not np.any(self.arm_calibration.displacements):
-            return self._urdf
-        path = self.asset_dir / f"robot-arm-level{self.arm_calibration.level}.urdf"
-        path.write_text(perturbed_urdf_text(self._urdf, self.arm_calibration), encoding="utf-8")
-        return path
-
-    def set_arm_calibration(self, level: int, backlash_rad: float | None = None) -> None:
-        """Inject the calibration errors of ``level`` (and ``backlash_rad``, default unchanged).
-
-        The robot is reloaded from a re-perturbed URDF where it stands: the base keeps its
-        pose and velocity, every joint keeps its encoder reading and its command, the arm
-        jumps to where the new errors put it. Deterministic: the errors of a level are drawn
-        from the scenario's calibration seed (:meth:`ArmCalibration.draw`).
-        """
-        readings = {name: position for name, (position, _) in self.joint_states().items()}
-        commands = {name: self._commands.get(name, readings[name]) for name in self.joint_names}
-        world_T_base = self._world_T_base()
-        linear, angular = self._call(pb.getBaseVelocity, self.robot)
-        self._body_names.pop(self.robot, None)
-        self._call(pb.removeBody, self.robot)
-        backlash = self.arm_calibration.backlash_rad if backlash_rad is None else backlash_rad
-        self.arm_calibration = ArmCalibration.draw(level, self._calibration_seed, backlash)
-        self._build_robot(self._robot_urdf(), world_T_base)
-        for name, reading in readings.items():
-            true = reading + self.arm_calibration.offset_of(name)
-            self._call(pb.resetJointState, self.robot, self._joint_index[name], true, 0.0)
-        self._commands = {}
-        self.set_joint_targets(commands)
-        self._call(pb.resetBaseVelocity, self.robot, linear, angular)
-        self._contacts.touching = set()
-
-    # ---- the target marker (world set-up for the arm experiment) ------------------------
-
-    def show_target_markers(self, world_T_markers: dict[int, Mat4] | None) -> None:
-        """Draw the target's marker tags (tag id -> pose of its tag frame, world), each a
-        TARGET_PLATE_M plate, visual only: nothing collides with them. None hides them."""
-        for tag_id in TARGET_TAG_IDS:
-            if tag_id not in self._markers:
-                visual = self._call(
-                    pb.createVisualShape,
-                    pb.GEOM_MESH,
-                    fileName=str(TAG_QUAD),
-                    meshScale=[TARGET_PLATE_M, TARGET_PLATE_M, 1.0],
-                    rgbaColor=[1.0, 1.0, 1.0, 1.0],
-                )
-                body = self._add_static(f"target_{tag_id}", -1, visual, HIDDEN, obstacle=False)
-                self._call(pb.changeVisualShape, body, -1, textureUniqueId=self._texture(tag_id))
-                self._markers[tag_id] = body
-            pose = None if world_T_markers is None else world_T_markers.get(tag_id)
-            if pose is None:
-                self._call(pb.resetBasePositionAndOrientation, self._markers[tag_id], HIDDEN,
-                           (0.0, 0.0, 0.0, 1.0))
-                continue
-            self._call(
-                pb.resetBasePositionAndOrientation,
-                self._markers[tag_id],
-                np.asarray(pose)[:3, 3].tolist(),
-                _matrix_to_quaternion(np.asarray(pose)[:3, :3]),
-            )
-
-    @property
-    def target_tag_size(self) -> float:
-        """Side of a target marker's black square, metres."""
-        return TARGET_PLATE_M * BLACK_FRACTION
-
-    # ---- odometry ---------------------------------------------------------------------
-
-    def odometry_delta(self) -> tuple[float, float, float]:
-        """(dx, dy, dyaw) of the base since the last call, in the robot frame at that call.
-
-        The true relative motion plus seeded noise from ``robot.odometry_noise`` (all in
-        metres and radians). With ``d`` the distance and ``|dyaw|`` the turn of this
-        interval and ``u`` the unit direction of motion:
-
-        * translation: ``(dx, dy) * (1 + bias_scale) + u * N(0, translation_per_m**2 * d)``;
-        * rotation: ``dyaw * (1 + bias_scale) + N(0, rotation_per_rad**2 * |dyaw| +
-          rotation_per_m**2 * d)``.
-
-        Variances grow linearly with distance and turn, so the error after travelling
-        ``D`` metres has std ``translation_per_m * sqrt(D)`` whatever the call rate (one
-        metre gives exactly the configured std). All parameters zero: the exact motion.
-        """
-        now = self.true_pose()
-        delta = relative2(self._odometry_pose, now)
-        self._odometry_pose = now
-        noise = self.robot_spec.odometry_noise
-        dx, dy, dyaw = delta
-        distance = math.hypot(dx, dy)
-        turn = abs(dyaw)
-        scale = 1.0 + noise.bias_scale
-        dx, dy, dyaw = dx * scale, dy * scale, dyaw * scale
-        translation_var = noise.translation_per_m**2 * distance
-        if translation_var > 0.0:
-            error = self.rng.normal(0.0, math.sqrt(translation_var))
-            dx, dy = dx + error * delta[0] / distance, dy + error * delta[1] / distance
-        rotation_var = noise.rotation_per_rad**2 * turn + noise.rotation_per_m**2 * distance
-        if rotation_var > 0.0:
-            dyaw += self.rng.normal(0.0, math.sqrt(rotation_var))
-        return float(dx), float(dy), float(dyaw)
-
-    # ---- laser ------------------------------------------------------------------------
-
-    def _make_laser_angles(self) -> Array:
-        laser = self.robot_spec.laser
-        if laser.fov_deg >= 360.0:
-            count = round(360.0 / laser.resolution_deg)
-            return np.radians(-180.0 + laser.resolution_deg * np.arange(count))
-        count = math.floor(laser.fov_deg / laser.resolution_deg + 1e-9) + 1
-        return np.radians(-0.5 * laser.fov_deg + laser.resolution_deg * np.arange(count))
-
-    @property
-    def laser_angles(self) -> Array:
-        """(K,) beam angles in the laser frame, radians, counter-clockwise from its x axis."""
-        return self._laser_angles.copy()
-
-    def scan(self) -> tuple[Array, Array]:
-        """One laser scan: (ranges (K,) metres, angles (K,) radians) in ``laser_link``.
-
-        Rays are cast in the laser's xy plane from its origin out to ``max_range_m``; they
-        hit walls, boxes and people, never the robot (collision filter mask). A range gets
-        Gaussian noise of ``noise_std_m``; a ray with no return, or whose noisy range falls
-        below ``min_range_m`` or beyond ``max_range_m``, reads ``inf``.
-        """
-        laser = self.robot_spec.laser
-        world_T_laser = self.true_link_pose(LASER_LINK)
-        origin = world_T_laser[:3, 3]
-        directions = self._laser_directions @ world_T_laser[:3, :3].T
-        ends = origin + laser.max_range_m * directions
-        starts = np.repeat(origin[None, :], len(ends), axis=0)
-        # numpy arrays go in faster than lists; numThreads=0 lets bullet use every core
-        hits = self._call(
-            pb.rayTestBatch, starts, ends, numThreads=0, collisionFilterMask=WORLD_GROUP
-        )
-        fractions = np.array([hit[2] if hit[0] >= 0 else np.inf for hit in hits])
-        ranges = fractions * laser.max_range_m
-        if laser.noise_std_m > 0.0:
-            ranges = ranges + self.rng.normal(0.0, laser.noise_std_m, ranges.shape)
-        ranges[(ranges < laser.min_range_m) | (ranges > laser.max_range_m)] = np.inf
-        return ranges, self._laser_angles.copy()
-
-    # ---- camera -----------------------------------------------------------------------
-
-    camera_intrinsics = staticmethod(camera_intrinsics)
-
-    def render_camera(
-        self, width: int = 640, height: int = 480, fov_deg: float = 60.0
-    ) -> tuple[NDArray[np.uint8], NDArray[np.float32]]:
-        """Render the head camera from ``camera_optical_frame`` (tiny renderer, no shadows).
-
-        Returns (rgb (H, W, 3) uint8, depth (H, W) float32 metres along the optical axis,
-        ``inf`` where nothing is within CAMERA_FAR). ``fov_deg`` is vertical; the matching
-        K is :func:`camera_intrinsics` (width, height, fov_deg).
-        """
-        world_T_optical = self.true_link_pose(CAMERA_OPTICAL_FRAME)
-        # OpenGL's camera looks down -z with y up: the optical frame turned about its x
-        world_T_gl = world_T_optical @ np.diag([1.0, -1.0, -1.0, 1.0])
-        view = invert_transform(world_T_gl).T.reshape(-1)  # column-major, as OpenGL
-        projection = pb.computeProjectionMatrixFOV(fov_deg, width / height, CAMERA_NEAR, CAMERA_FAR)
-        _, _, rgba, depth_buffer, _ = self._call(
-            pb.getCameraImage,
-            width,
-            height,
-            view.tolist(),
-            projection,
-            shadow=0,
-            renderer=pb.ER_TINY_RENDERER,
-            flags=pb.ER_NO_SEGMENTATION_MASK,
-        )
-        rgb = np.asarray(rgba, dtype=np.uint8).reshape(height, width, 4)[:, :, :3].copy()
-        buffer = np.asarray(depth_buffer, dtype=np.float64).reshape(height, width)
-        depth = CAMERA_FAR * CAMERA_NEAR / (CAMERA_FAR - (CAMERA_FAR - CAMERA_NEAR) * buffer)
-        depth[buffer >= 1.0 - 1e-7] = np.inf
-        return rgb, depth.astype(np.float32)
-
-    # ---- people -----------------------------------------------------------------------
-
-    def _walk_people(self, robot_xy: Array) -> None:
-        """Advance each person one physics step along its path, back and forth.
-
-        Polite: a person whose step would end within (its radius + robot.radius +
-        PERSON_MARGIN) of the robot's centre, and closer than it is now, waits instead;
-        stepping away from the robot is always allowed, so nobody is stuck for good.
-        At either end of the path a person turns round after ``pause_s`` seconds.
-        """
-        keep = self.robot_spec.radius + PERSON_MARGIN
-        robot_x, robot_y = float(robot_xy[0]), float(robot_xy[1])
-        for person in self._people:
-            if person.pause_left > 0.0:
-                person.pause_left -= self.physics_dt
-                continue
-            s_next = person.s + person.direction * person.spec.speed * self.physics_dt
-            at_end = s_next >= person.length or s_next <= 0.0
-            s_next = min(max(s_next, 0.0), person.length)
-            here, there = person.point_at(person.s), person.point_at(s_next)
-            gap_now = math.hypot(here[0] - robot_x, here[1] - robot_y)
-            gap_next = math.hypot(there[0] - robot_x, there[1] - robot_y)
-            limit = keep + person.spec.radius
-            person.waiting = gap_next < limit and gap_next <= gap_now
-            if person.waiting:
-                continue
-            person.s = s_next
-            self._call(
-                pb.resetBasePositionAndOrientation,
-                person.body,
-                [there[0], there[1], 0.5 * person.spec.height],
-                [0.0, 0.0, 0.0, 1.0],
-            )
-            if at_end:
-                person.direction = -person.direction
-                person.pause_left = person.spec.pause_s
-
-    def people_positions(self) -> Array:
-        """(N, 2) true positions of the people, metres, world, in scenario order."""
-        if not self._people:
-            return np.zeros((0, 2))
-        return np.array([person.point_at(person.s) for person in self._people])
-
-    def people_waiting(self) -> list[bool]:
-        """Whether each person held still in the last step to keep clear of the robot."""
-        return [person.waiting for person in self._people]
-
-    # ---- contacts ---------------------------------------------------------------------
-
-    def _record_contacts(self) -> None:
-        """Contact bookkeeping after a physics step: rising edges and blocking normals."""
-        closest: dict[int, float] = {}
-        normals: list[tuple[float, float]] = []
-        for point in self._call(pb.getContactPoints, bodyA=self.robot):
-            other, distance = point[2], point[8]
-            if other == self._floor:
-                continue
-            closest[other] = min(distance, closest.get(other, math.inf))
-            normal_x, normal_y = point[7][0], point[7][1]  # on the obstacle, toward the robot
-            horizontal = math.hypot(normal_x, normal_y)
-            if distance <= CONTACT_OFF and horizontal > 0.3:
-                normals.append((normal_x / horizontal, normal_y / horizontal))
-        self._blocking_normals = normals
-        tracker = self._contacts
-        started = {body for body, distance in closest.items() if distance <= CONTACT_ON}
-        held = {body for body in tracker.touching if closest.get(body, math.inf) <= CONTACT_OFF}
-        for body in sorted(started - tracker.touching):
-            tracker.pending.append(self._body_names.get(body, f"body_{body}"))
-            tracker.count += 1
-        tracker.touching = started | held
-
-    def new_contacts(self) -> list[str]:
-        """Names of bodies the robot started touching since the last call (floor excluded).
-
-        Names are ``wall_<i>`` (map segment i), ``box_<i>``, ``person_<i>``, in the order
-        the contacts began; a body touched, released and touched again appears twice.
-        """
-        contacts, self._contacts.pending = self._contacts.pending, []
-        return contacts
-
-    @property
-    def collision_count(self) -> int:
-        """Contacts begun since construction (every rising edge, floor excluded)."""
-        return self._contacts.count
-
-    # ---- ground truth (evaluator only) -------------------------------------------------
-
-    def _world_T_base(self) -> Mat4:
-        position, orientation = self._call(pb.getBasePositionAndOrientation, self.robot)
-        # pybullet reports the base's centre-of-mass frame; base_link is offset from it
-        return _pose_matrix(position, orientation) @ self._com_T_base
-
-    def true_pose(self) -> Array:
-        """(x, y, yaw) of base_link in the world: metres, radians in (-pi, pi]."""
-        world_T_base = self._world_T_base()
-        yaw = math.atan2(world_T_base[1, 0], world_T_base[0, 0])
-        return np.array([world_T_base[0, 3], world_T_base[1, 3], wrap_angle(yaw)])
-
-    def true_base_transform(self) -> Mat4:
-        """world_T_base (4x4), including any roll, pitch and height."""
-        return self._world_T_base()
-
-    def true_velocity(self) -> Array:
-        """(vx, vy, wz) of base_link in the robot frame: m/s and rad/s, measured."""
-        linear, angular = self._call(pb.getBaseVelocity, self.robot)
-        world_T_base = self._world_T_base()
-        com_offset = world_T_base[:3, :3] @ self._base_T_com[:3, 3]
-        origin_velocity = np.asarray(linear) - np.cross(np.asarray(angular), com_offset)
-        robot_frame = world_T_base[:3, :3].T @ origin_velocity
-        return np.array([robot_frame[0], robot_frame[1], angular[2]])
-
-    def true_link_pose(self, link: str) -> Mat4:
-        """world_T_link (4x4) of any robot link by URDF name."""
-        if link not in self._link_index:
-            raise KeyError(f"unknown link {link!r}")
-        index = self._link_index[link]
-        if index < 0:
-            return self._world_T_base()
-        state = self._call(pb.getLinkState, self.robot, index, computeForwardKinematics=True)
-        return _pose_matrix(state[4], state[5])  # the URDF link frame, not its inertial frame
-
-    def true_hand_pose(self) -> Mat4:
-        """world_T_grasp (4x4): the grasp_frame at the centre of the palm."""
-        return self.true_link_pose(GRASP_FRAME)
-
-    def true_hand_tag_pose(self) -> Mat4:
-        """world_T_tag (4x4) of the hand's tag (tag frame as in robocog.perception.tags)."""
-        return self.true_link_pose(HAND_TAG_LINK)
-
-    @property
-    def hand_tag_size(self) -> float:
-        """Side of the hand tag's black square, metres (the plate is HAND_TAG_PLATE)."""
-        return HAND_TAG_PLATE * BLACK_FRACTION
-
-    def wall_tag_poses(self) -> dict[int, Mat4]:
-        """world_T_tag (4x4) of each wall tag by id."""
-        return {tag.id: wall_tag_pose(tag.position, tag.yaw) for tag in self.scenario.world.tags}
-
-    def min_clearance(self) -> float:
-        """Distance (m) from the base's collision shape to the nearest wall, box or person.
-
-        Looks CLEARANCE_RANGE metres out and returns that much when nothing is nearer;
-        negative when the base penetrates something.
-        """
-        nearest = CLEARANCE_RANGE
-        for body in self._obstacles:
-            for point in self._call(
-                pb.getClosestPoints, self.robot, body, CLEARANCE_RANGE, linkIndexA=-1
-            ):
-                nearest = min(nearest, point[8])
-        return float(nearest)

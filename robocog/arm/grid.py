@@ -47,6 +47,9 @@ key                 shape        meaning
 
 Loading never modifies the file: a broken file raises :class:`ArmGridCorrupt`, a file for
 another robot, grid configuration or format raises :class:`ArmGridMismatch`.
+
+Long: the grid's build, its graph and its path search share the cell layout and
+the configuration arrays; split, each half would need the other's internals.
 """
 
 from __future__ import annotations

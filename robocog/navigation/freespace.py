@@ -16,6 +16,9 @@ that is not a search:
 - :func:`insert_path` / :func:`learn_path` add driven or RRT-found paths, which is how islands
   disappear over time.
 - :func:`shortcut_path` prunes a polyline by line of sight, shared by the RRT and the planner.
+
+Long: the map collision model and the roadmap built on it share the segment
+index; the roadmap's file format lives in ``roadmap_store.py``.
 """
 
 from __future__ import annotations

@@ -25,6 +25,9 @@ Pure and synchronous; the graph is mutated in place (RRT insertion, learning), w
 point. Lookup structures (KD-tree, components) are cached and rebuilt when the node count
 changes; call :meth:`GraphPlanner.invalidate` after adding or removing edges directly
 (:meth:`GraphPlanner.learn` does it).
+
+Long: one planner class (graph search, RRT joins and detours, blocked edges,
+learning) whose parts share the roadmap index; the RRT itself is ``rrt.py``.
 """
 
 from __future__ import annotations
