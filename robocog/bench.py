@@ -27,7 +27,7 @@ def bench_transform() -> None:
     path = bundled_scenarios_dir() / "smoke.toml"
     scenario = load_scenario(path)
     bb = Blackboard()
-    build_innermodel(bb, scenario, load_robot_frames(resolve_asset(path, scenario.robot.urdf)))
+    build_innermodel(bb, scenario.knowledge(), load_robot_frames(resolve_asset(path, scenario.robot.urdf)))
     points = np.random.default_rng(0).uniform(-5, 5, size=(1000, 3))
     for target, source in (("world", "laser_link"), ("world", "camera_optical_frame")):
         bb.transform(target, source, points)
