@@ -137,8 +137,8 @@ class Cheat(Actor):
 
 def test_an_actor_that_reads_the_truth_is_caught(tmp_path: Path, grid_dir: Path) -> None:
     honest, lied = HonestyProbe(), HonestyProbe(poison=True)
-    run("blocked_door", honest, tmp_path, grid_dir, extra=[Cheat()])
-    run("blocked_door", lied, tmp_path, grid_dir, extra=[Cheat()])
+    run("smoke", honest, tmp_path, grid_dir, extra=[Cheat()])
+    run("smoke", lied, tmp_path, grid_dir, extra=[Cheat()])
     difference = first_difference(honest.writes, lied.writes)
     assert difference is not None and "cheat/pose" in difference
 
