@@ -47,6 +47,10 @@ Answers: ``arm_measured`` per camera measurement ``{target_id, iteration, seen_m
 stamp}`` and, when a reach ends, ``arm_result`` (also ``arm/result``) ``{target_id, success,
 reason, iterations, seen_m, seen_rad, open_seen_m, open_seen_rad, time_s, target_markers, ...}``,
 ``target_id`` being the id of the ``arm_target`` event, which is also each answer's parent.
+
+Long: the reach state machine (move, settle, measure, servo, peek) is one
+sequence over shared state; the algorithms it drives are in ``robocog/arm/``
+(grid, servo, calibration, IK policy, trajectory timing) and ``robocog/perception/``.
 """
 
 from __future__ import annotations
@@ -60,6 +64,7 @@ from typing import Any
 import numpy as np
 
 from actors.runtime import Actor, ActorContext
+from robocog.keys import CONTROL
 from blackboard import Event
 from blackboard.innermodel import NodeType
 from robocog.arm.experiment import (
@@ -75,6 +80,7 @@ from robocog.arm.grid import ArmGrid, ArmGridMissing, ArmPlanningError
 from robocog.arm.grid_store import ArmGridRefused, ArmGridStore, LoadedArmGrid, grid_config
 from robocog.geometry import Array, Mat4, invert_transform, make_transform, rot_axis
 from robocog.arm.kinematics import ARM_JOINTS, ArmKinematics, IKResult, pose_error
+from robocog.arm.motion import JointTrajectory
 from robocog.report import os_error_text
 from robocog.scenario import Knowledge
 from robocog.arm.calibration import CalibratingServo, CalibrationEstimate
@@ -91,34 +97,6 @@ HEAD_JOINTS = ("head_pan_joint", "head_tilt_joint")
 IMAGE_WAIT_S = 0.5  # re-request a camera image not delivered within this (sim seconds)
 BLIND_RETRY_S = 0.5  # a blank (black) image: wait this long, then ask again
 BLIND_LEVEL = 8  # an image whose brightest pixel is below this is blank (camera blacked out)
-
-
-@dataclass(frozen=True)
-class JointTrajectory:
-    """Straight joint-space segments through ``configs`` (N, 7) rad, timed from ``start_s``
-    (sim seconds) so that on each segment the joint that moves most goes at ``speed``."""
-
-    configs: Array
-    times: Array  # (N,) seconds from start_s at each configuration
-
-    @classmethod
-    def through(cls, configs: Array, speed: float) -> JointTrajectory:
-        configs = np.atleast_2d(np.asarray(configs, dtype=float))
-        steps = np.abs(np.diff(configs, axis=0)).max(axis=1) if len(configs) > 1 else np.zeros(0)
-        return cls(configs, np.concatenate([[0.0], np.cumsum(steps / speed)]))
-
-    @property
-    def duration_s(self) -> float:
-        return float(self.times[-1])
-
-    def at(self, elapsed_s: float) -> Array:
-        """The configuration ``elapsed_s`` seconds after the start (the last one after the end)."""
-        if elapsed_s >= self.times[-1]:
-            return self.configs[-1].copy()
-        index = int(np.searchsorted(self.times, elapsed_s, side="right")) - 1
-        span = self.times[index + 1] - self.times[index]
-        fraction = 0.0 if span <= 0.0 else (elapsed_s - self.times[index]) / span
-        return self.configs[index] + fraction * (self.configs[index + 1] - self.configs[index])
 
 
 @dataclass
@@ -181,8 +159,8 @@ def freespace_attributes(grid: ArmGrid, path: Path) -> dict[str, Any]:
 
 class ArmActor(Actor):
     name = "arm"
-    priority = 32  # after the task (10) that posts targets and the controller, before the head
-    writes = ("cmd/joints/arm", "arm/*")
+    stage = CONTROL
+    writes = ("cmd/joints/arm", "arm/*", "attr/freespace_arm/*")
     reads = ("joints/state", "head/status", "camera/image", "node/*", "tf/*")
 
     def __init__(

@@ -40,6 +40,7 @@ from typing import Any
 import numpy as np
 
 from actors.runtime import Actor, ActorContext
+from robocog.keys import PLANNING
 from robocog.navigation.band import BandConfig, BandState, ElasticBand
 from robocog.mapping.segment_grid import SegmentGrid
 from robocog.geometry import Array, Points2, point_segment_distance
@@ -63,7 +64,7 @@ SAME_PLACE_S = 10.0  # ...and are not posted again this soon (the planner knows 
 
 class BandActor(Actor):
     name = "band"
-    priority = 25  # after the localizer, before the planner (which answers path_blocked)
+    stage = PLANNING
     writes = ("band/*",)
     reads = (
         "belief/pose", "laser/scan", "path/points", "path/id", "people/tracks", "node/*", "tf/*",

@@ -47,6 +47,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from actors.runtime import Actor, ActorContext
+from robocog.keys import CONTROL
 from robocog.mapping.segment_grid import SegmentGrid
 from robocog.navigation.controller import ControllerConfig, PathController, front_distance
 from robocog.navigation.crossing import CrossingConfig, CrossingDecision, decide
@@ -85,7 +86,7 @@ class RouteRequest:
 
 class ControllerActor(Actor):
     name = "controller"
-    priority = 30
+    stage = CONTROL
     rate_hz = 20.0
     writes = ("cmd/base", "controller/*")
     reads = (

@@ -23,6 +23,7 @@ import numpy as np
 
 from actors.runtime import Actor, ActorContext
 from robocog.fault_report import FaultRecorder
+from robocog.keys import EVALUATION
 from robocog.geometry import compose2
 from robocog.messages import Twist
 from robocog.nav_metrics import NavigationMetrics
@@ -32,7 +33,7 @@ from robocog.scenario import Knowledge, World
 
 class EvaluatorActor(Actor):
     name = "evaluator"
-    priority = 90
+    stage = EVALUATION
     reads = (
         "truth/*",
         "belief/pose",

@@ -47,6 +47,7 @@ from typing import Any
 import numpy as np
 
 from actors.runtime import Actor, ActorContext
+from robocog.keys import ESTIMATION
 from robocog.localization.cgr import CGRConfig, CGRFilter, UpdateResult
 from robocog.running import Quantiles
 from robocog.geometry import compose2, matrix_to_pose2, pose2_to_matrix, relative2, wrap_angle
@@ -85,7 +86,7 @@ FIX_STD = (0.08, 0.08, 0.04)  # belief spread (m, m, rad) right after a global f
 
 class LocalizerActor(Actor):
     name = "localizer"
-    priority = 20
+    stage = ESTIMATION
     writes = ("belief/*", "tf/base_link", "localizer/*")
     reads = ("odom/pose", "laser/scan", "attr/map/*", "node/*", "tf/*")
 

@@ -46,6 +46,9 @@ It adapts :class:`robocog.navigation.planner.GraphPlanner` to the blackboard:
   had in memory and takes it up from there, planning again from the current belief.
 
 Statistics for the report's ``planner`` block are written to ``planner/stats``.
+
+Long: goal handling, replanning on ``path_blocked``, learning and the roadmap's
+publication share the planner's state; the algorithms are in ``robocog/navigation/``.
 """
 
 from __future__ import annotations
@@ -61,6 +64,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from actors.runtime import Actor, ActorContext
+from robocog.keys import PLANNING
 from blackboard import Event
 from blackboard.innermodel import NodeType
 from robocog.mapping.ros_map import OccupancyMap
@@ -70,7 +74,7 @@ from robocog.navigation.freespace import (
     node_positions,
     prm_node_count,
 )
-from robocog.geometry import Array, Points2
+from robocog.geometry import Array, Points2, wall_clearance
 from robocog.navigation.planner import (
     GoalOccupied,
     GoalOutsideMap,
@@ -209,8 +213,8 @@ class _Counters:
 
 class PlannerActor(Actor):
     name = "planner"
-    priority = 27  # after the band (which posts path_blocked), before the controller
-    writes = ("path/*", "planner/*", "goal/current")
+    stage = PLANNING  # after the band (which posts path_blocked), before the controller
+    writes = ("path/*", "planner/*", "goal/current", "attr/freespace_base/*")
     reads = ("belief/pose", "belief/status", "node/freespace_base")
 
     def __init__(self, scenario: Knowledge, data_dir: str | Path):

@@ -30,6 +30,7 @@ from sim.driver import SimActor
 from actors.task import TaskActor
 from actors.tracker import TrackerActor
 from blackboard import Blackboard
+from robocog.honesty import HonestyProbe, redacted
 from robocog.innermodel import build_innermodel, load_robot_frames
 from robocog.report import (
     build_report,
@@ -70,6 +71,7 @@ class RunOptions:
     foxglove: tuple[str, int] | None = None  # serve the Foxglove channels live here
     foxglove_public: bool = False  # allow a non-loopback --foxglove address
     stdout: IO[str] | None = None  # where the page/token line goes (default sys.stdout)
+    honesty: HonestyProbe | None = None  # record algorithm outputs; poison=True: a lying world
 
 
 def run_info(scenario: Scenario, path: Path, data_dir: Path, evaluation: bool = True) -> Any:
@@ -125,6 +127,11 @@ async def run_loaded(scenario: Scenario, path: Path, options: RunOptions) -> Run
         sim = SimActor(scenario, path, frames, gui=options.gui)
         stack.callback(sim.close)
         evaluator = EvaluatorActor(knowledge, world)
+        judged = scenario  # for the report's bounds, after the run
+        if options.honesty is not None and options.honesty.poison:
+            # the honesty test's second run: from here on the world is a lie (robocog.honesty)
+            scenario = redacted(scenario)
+            world = scenario.truth()
         # every algorithm actor is built from the knowledge only
         task = TaskActor(knowledge)
         localizer = LocalizerActor(knowledge)
@@ -157,6 +164,8 @@ async def run_loaded(scenario: Scenario, path: Path, options: RunOptions) -> Run
         actors.extend(arm.actors)
         evaluation = [evaluator, *([arm.recorder] if arm.recorder is not None else []),
                       *([recorder] if recorder is not None else [])]
+        if options.honesty is not None:
+            options.honesty.attach(bb, {sim.name, *(a.name for a in evaluation)})
         bridge = None
         if options.http is not None:
             from web.port import Bridge, WebPort
@@ -200,7 +209,7 @@ async def run_loaded(scenario: Scenario, path: Path, options: RunOptions) -> Run
         fault_block, fault_checks = evaluator.faults.report(survived)
         navigation_block = evaluator.navigation.block(result.sim_time_s)
         report = build_report(
-            scenario,
+            judged,
             seed,
             evaluator.metrics,
             run_success=result.success,
@@ -217,7 +226,7 @@ async def run_loaded(scenario: Scenario, path: Path, options: RunOptions) -> Run
                 **arm_block,
                 **({"faults": fault_block} if fault_block else {}),
             },
-            extra_checks=arm_checks + fault_checks + navigation_checks(scenario, navigation_block),
+            extra_checks=arm_checks + fault_checks + navigation_checks(judged, navigation_block),
         )
         report = save_failures_outcome(report, _save_failures(scenario, planner, arm.arm))
         log.info(

@@ -35,6 +35,7 @@ from typing import Any
 import numpy as np
 
 from actors.runtime import Actor, ActorContext
+from robocog.keys import SENSORS
 from robocog.arm.experiment import event_to_pose, target_T_markers
 from robocog.geometry import compose2
 from robocog.innermodel import RobotFrames, joint_node_transforms
@@ -45,8 +46,8 @@ from sim.faults import FaultSchedule
 
 class SimActor(Actor):
     name = "sim"
-    priority = 0
-    reads = ("cmd/base", "cmd/joints/*")
+    stage = SENSORS
+    reads = ("cmd/base", "cmd/joints/arm", "cmd/joints/head")
 
     def __init__(
         self,

@@ -35,6 +35,7 @@ import structlog
 
 from blackboard import Event, Snapshot
 from blackboard.innermodel import jsonable
+from robocog.geometry import wall_clearance
 from web.port import Published, WebPort, snapshot_transform
 from web.schemas import MapContext
 
@@ -322,7 +323,7 @@ class LiveView:
             wall = float(self.bb.get(MAP_WALL, self.info.wall_thickness_m))
             # the planner's own rule: radius + half a wall (segments are centre lines) + margin
             return MapContext(np.asarray(segments, dtype=float).reshape(-1, 4),
-                              self.radius_m + 0.5 * wall + margin)
+                              wall_clearance(self.radius_m, wall, margin))
 
         result: MapContext = self._cached("map", (MAP_FACES, MAP_SEGMENTS, MAP_WALL), build)
         return result

@@ -37,7 +37,9 @@ from robocog.geometry import (
     Array,
     Points2,
     Segments,
+    closest_on_segments,
     point_segment_distance,
+    segments_intersect,
 )
 
 
@@ -156,7 +158,7 @@ class ElasticBand:
             nodes = self._relax(nodes, obstacles)
         nodes = self._reduce(nodes, obstacles)
         nodes = _resample(nodes, cfg.max_gap, cfg.min_gap)
-        if len(obstacles.segments) and _crossing(nodes[:-1], nodes[1:], obstacles.segments).any():
+        if len(obstacles.segments) and segments_intersect(np.hstack([nodes[:-1], nodes[1:]]), obstacles.segments).any():
             # the band was dragged through a map wall (pushed around a door jamb by someone
             # walking through the door): start it again from the plan, from the robot on
             segments = _polyline_segments(self._path)
@@ -239,7 +241,7 @@ class ElasticBand:
         if len(obstacles.segments):
             # a node never steps through a map wall: pushed hard from one side (a person
             # next to the band), it would cross a thin wall and be pushed on from the other
-            step[_crossing(inner, inner + step, obstacles.segments)] = 0.0
+            step[segments_intersect(np.hstack([inner, inner + step]), obstacles.segments).any(axis=1)] = 0.0
         out = nodes.copy()
         out[1:-1] = inner + step
         return out
@@ -305,7 +307,7 @@ class _Obstacles:
             np.minimum.at(right, rows[~side], dist[~side])
             right[on] = 0.0
         if len(self.segments):
-            distance, closest = _closest_on_segments(nodes, self.segments)
+            distance, closest = closest_on_segments(nodes, self.segments)
             side = np.einsum("nmj,nj->nm", closest - nodes[:, None, :], normal) > 0.0
             left = np.minimum(left, np.where(side, distance, np.inf).min(axis=1))
             right = np.minimum(right, np.where(side, np.inf, distance).min(axis=1))
@@ -334,29 +336,6 @@ class _Obstacles:
         if len(self.segments):
             best = min(best, float(point_segment_distance(samples, self.segments).min()))
         return best
-
-
-def _crossing(starts: Points2, ends: Points2, segments: Segments) -> Array:
-    """(N,) whether each move starts[i] -> ends[i] (N, 2) properly crosses a segment (M, 4)."""
-    a, b = segments[None, :, 0:2], segments[None, :, 2:4]
-    p, q = starts[:, None, :], ends[:, None, :]
-
-    def cross(u: Array, v: Array) -> Array:
-        return u[..., 0] * v[..., 1] - u[..., 1] * v[..., 0]
-
-    d1, d2 = cross(b - a, p - a), cross(b - a, q - a)
-    d3, d4 = cross(q - p, a - p), cross(q - p, b - p)
-    return np.any((d1 * d2 < 0.0) & (d3 * d4 < 0.0), axis=1)
-
-
-def _closest_on_segments(points: Points2, segments: Segments) -> tuple[Array, Points2]:
-    """(N, M) distances and (N, M, 2) closest points from points (N, 2) to segments (M, 4)."""
-    a = segments[None, :, 0:2]
-    ab = segments[None, :, 2:4] - a
-    length2 = np.maximum(np.sum(ab * ab, axis=-1), 1e-18)
-    t = np.clip(np.sum((points[:, None, :] - a) * ab, axis=-1) / length2, 0.0, 1.0)
-    closest = a + t[..., None] * ab
-    return np.linalg.norm(points[:, None, :] - closest, axis=-1), closest
 
 
 def _polyline_segments(points: Points2) -> Segments:

@@ -40,6 +40,9 @@ which is the point. Inserted paths join the graph by the sparse rule of
 cached and rebuilt when the node count changes; call :meth:`GraphPlanner.invalidate` after
 adding or removing edges directly (:meth:`GraphPlanner.learn` and
 :meth:`GraphPlanner.consolidate` do it).
+
+Long: one planner class (graph search, RRT joins and detours, blocked edges,
+learning) whose parts share the roadmap index; the RRT itself is ``rrt.py``.
 """
 
 from __future__ import annotations
