@@ -16,6 +16,7 @@ from typing import Any
 
 import numpy as np
 
+from robocog.keys import EVALUATION
 from actors.runtime import Actor, ActorContext
 from robocog.geometry import compose2, relative2
 from robocog.recording import (
@@ -36,7 +37,7 @@ TRACKED_PEOPLE_KEY = "people/tracks"  # (N, >=2) x, y in the world, if a tracker
 
 class RecorderActor(Actor):
     name = "recorder"
-    priority = 96  # after the evaluator and the arm recorder: this instant is on the board
+    stage = EVALUATION  # after the evaluator and the arm recorder: this instant is on the board
     reads = (
         "truth/*",  # needs the run's READ_TRUTH grant, like the evaluator
         "tf/*", "odom/pose", "laser/scan", "belief/pose", "localizer/particles", "path/points",

@@ -33,6 +33,9 @@ run after every instant (and while paused) on the runtime's loop: the web bridge
 web server needs no actor, no runtime and no store of its own. Per-actor statistics (ticks,
 achieved rate in sim time, step time p50/p99 in wall time, overruns of the real-time period,
 restarts) are published on the blackboard under ``stats/actors``.
+
+Long: the clock, the supervisor, the statistics and declared access are one lifecycle of an
+actor; splitting them would spread one state machine over several modules.
 """
 
 from __future__ import annotations

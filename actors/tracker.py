@@ -20,6 +20,7 @@ from typing import Any
 
 import numpy as np
 
+from robocog.keys import PLANNING
 from actors.runtime import Actor, ActorContext
 from robocog.localization.cgr import wall_faces
 from robocog.navigation.tracking import PeopleTracker, TrackerConfig, unexplained
@@ -31,7 +32,7 @@ SCAN_MAX_AGE_S = 0.5
 
 class TrackerActor(Actor):
     name = "tracker"
-    priority = 22  # after the localizer (the belief places the scan), before the band
+    stage = PLANNING  # after the localizer (the belief places the scan), before the band
     rate_hz = 20.0
     writes = ("people/*",)
     reads = ("laser/scan", "belief/pose", "node/*", "tf/*")

@@ -73,56 +73,60 @@ class Key:
 FRAMES_WRITER = "each node's owner"
 KEYS: tuple[Key, ...] = (
     # -- sensors: the simulator (on a robot: the drivers) -----------------------------------
-    Key("odom/pose", "ndarray (3,)", "sim", ("localizer", "evaluator"),
+    Key("odom/pose", "ndarray (3,)", "sim", ("localizer", "evaluator", "recorder"),
         "odometry pose `(x, y, yaw)` in the odometry frame, noisy"),
-    Key("laser/scan", "Scan", "sim", ("localizer", "controller", "band"),
+    Key("laser/scan", "Scan", "sim", ("localizer", "tracker", "controller", "band", "recorder"),
         "`Scan(stamp, ranges, angles)` in the laser frame, metres"),
     Key("joints/state", "dict[str, float]", "sim", ("arm",), "measured joint angles, rad"),
-    Key("camera/image", "CameraImage", "sim", ("arm", "apriltag_loc"),
+    Key("camera/image", "CameraImage", "sim", ("arm", "apriltag_loc", "recorder"),
         "head camera image rendered on a `camera_request` event"),
     Key("tf/<joint>", "Mat4", "sim", (), "the robot's joint transforms in the InnerModel"),
-    Key("truth/*", "various", "sim", ("evaluator", "arm_recorder"),
+    Key("truth/*", "various", "sim", ("evaluator", "arm_recorder", "recorder"),
         "ground truth: `truth/pose`, `collisions`, `clearance`, `people`; with the arm "
         "`truth/hand` (the true hand pose with each rendered image), `truth/target`, "
         "`truth/arm_calibration` (the injected errors). Read only with the `read_truth` "
         "capability"),
     # -- the InnerModel -------------------------------------------------------------------
     Key("node/*", "NodeInfo", "blackboard",
-        ("localizer", "controller", "band", "planner", "apriltag_loc", "arm"),
+        ("localizer", "tracker", "controller", "band", "planner", "apriltag_loc", "arm"),
         "the InnerModel's nodes (type, parent); added by each node's owner"),
-    Key("tf/*", "Mat4", FRAMES_WRITER, ("localizer", "controller", "band", "apriltag_loc", "arm"),
+    Key("tf/*", "Mat4", FRAMES_WRITER,
+        ("localizer", "tracker", "controller", "band", "apriltag_loc", "arm", "recorder"),
         "parent -> node transforms; `transform()` reads every edge between two frames"),
     Key("attr/map/*", "segments (N, 4), floats", "world", ("localizer", "controller", "task"),
         "the map node: wall segments (metres, world), `wall_thickness`, `wall_height`"),
     # -- estimation -----------------------------------------------------------------------
     Key("tf/base_link", "Mat4", "localizer", (), "the belief as world -> robot"),
     Key("belief/*", "PoseEstimate, dict", "localizer",
-        ("controller", "band", "planner", "task", "evaluator"),
+        ("tracker", "controller", "band", "planner", "task", "evaluator", "recorder"),
         "`belief/pose` (with covariance), `belief/status`: `state` (converging, tracking, "
         "lost), `confident`, spreads, counters"),
-    Key("localizer/*", "ndarray (P, 3)", "localizer", (), "`localizer/particles`: the CGR particles"),
+    Key("localizer/*", "ndarray (P, 3)", "localizer", ("recorder",), "`localizer/particles`: the CGR particles"),
+    Key("people/*", "list[dict], dict", "tracker", ("controller", "band", "recorder"),
+        "`people/tracks`: the tracked unmapped objects, `id`, `x`, `y` (m, world), `vx`, `vy` "
+        "(m/s), `speed`, `moving`, `moved`, `static_s`, `width`, `age_s`; `people/stats`"),
     # -- mission --------------------------------------------------------------------------
     Key("task/status", "dict", "task", (), "what runs: kind, index, count, progress"),
     Key("task/outcomes", "list[dict]", "task", (), "what ended, with details"),
     Key("task/teleop", "Twist or None", "task", ("controller",), "open-loop drive commands"),
     Key("task/route", "RouteRequest", "task", ("controller",), "the route to follow"),
     # -- planning -------------------------------------------------------------------------
-    Key("path/*", "ndarray (N, 2), ...", "planner", ("band",),
+    Key("path/*", "ndarray (N, 2), ...", "planner", ("band", "recorder"),
         "`path/points` the planned path (world), `path/goal`, `path/id`"),
     Key("planner/*", "dict", "planner", ("task",),
         "`planner/status` (ready / refused), `planner/stats` (the report's counters)",
         wall_clock=("message", "replan_wall_ms_max")),
-    Key("goal/current", "dict or None", "planner", (), "the goal being served"),
-    Key("attr/freespace_base/*", "ndarray", "planner", ("task",),
+    Key("goal/current", "dict or None", "planner", ("recorder",), "the goal being served"),
+    Key("attr/freespace_base/*", "ndarray", "planner", ("task", "recorder"),
         "G_B in the InnerModel: node `freespace_base` with `nodes (N, 2)`, `edges (E, 2)` "
         "(row indices), `components`, `clearance`"),
-    Key("band/*", "ndarray (N, 2), float, dict", "band", ("controller", "evaluator"),
+    Key("band/*", "ndarray (N, 2), float, dict", "band", ("controller", "evaluator", "recorder"),
         "`band/nodes` the elastic band (world; first node the robot; empty without a path), "
         "`band/length`, `band/state` (blocked / deformation), `band/stats`"),
     # -- control --------------------------------------------------------------------------
     Key("cmd/base", "Twist", "controller", ("sim", "evaluator"),
         "base velocity `Twist(vx, vy, wz)`, robot frame"),
-    Key("controller/*", "str, dict", "controller", ("task",),
+    Key("controller/*", "str, dict", "controller", ("task", "evaluator"),
         "`controller/state` (idle, teleop, holding, following, blocked, backing_off, "
         "arrived), `controller/status` (which path, progress, `goal_reached`)"),
     Key("cmd/joints/arm", "dict[str, float]", "arm", ("sim",),
@@ -130,7 +134,7 @@ KEYS: tuple[Key, ...] = (
     Key("arm/*", "dict", "arm", ("task", "head"),
         "`arm/state`: `ready`, `phase`, the reach's `target_id` and `look_at` point; "
         "`arm/result`: the last reach's answer"),
-    Key("attr/freespace_arm/*", "ndarray", "arm", (),
+    Key("attr/freespace_arm/*", "ndarray", "arm", ("recorder",),
         "G_A: node `freespace_arm` under `base_link` with `nodes (N, 3)`, `edges (E, 2)`, "
         "`resolution`, `coverage`, `corrections`, `file`"),
     Key("cmd/joints/head", "dict[str, float]", "head", ("sim",),

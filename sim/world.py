@@ -23,6 +23,11 @@ Shaped by three choices:
 
 Frames: world is x, y on the floor, z up; the robot frame is ``base_link`` (origin on the
 floor at the base centre, x forward, y left). Units are SI: metres, radians, seconds.
+
+Long: the scene, the people, the sensors, the arm's injected errors and the truth share one
+pybullet client and one set of body ids; a split into parts was made but did not survive the
+parallel changes of this turn (people that do not yield, faults, ROS-map walls) and is left
+for a later change.
 """
 
 from __future__ import annotations

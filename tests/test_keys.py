@@ -16,9 +16,12 @@ from actors.head import HeadActor
 from actors.localizer import LocalizerActor
 from actors.planner import PlannerActor
 from actors.runtime import RESTRICTED_PREFIX, Actor
+from actors.recorder import RecorderActor
 from actors.task import TaskActor
+from actors.tracker import TrackerActor
 from robocog import keys
 from robocog.innermodel import load_robot_frames
+from robocog.recording import Recorder
 from robocog.scenario import bundled_scenarios_dir, load_scenario
 from sim.driver import SimActor
 
@@ -45,6 +48,8 @@ def actors(tmp_path_factory: pytest.TempPathFactory) -> list[Actor]:
         AprilLocActor(knowledge),
         EvaluatorActor(knowledge, world),
         ArmRecorderActor(),
+        TrackerActor(knowledge),
+        RecorderActor(knowledge, world, frames, Recorder()),
     ]
 
 
@@ -89,7 +94,7 @@ def test_only_evaluation_actors_read_the_truth(actors: list[Actor]) -> None:
         if any(p.startswith(RESTRICTED_PREFIX) or p == "*" for p in actor.reads):
             assert actor.stage == keys.EVALUATION, actor.name
     truth = keys.entry_for("truth/*")
-    assert truth is not None and set(truth.readers) == {"evaluator", "arm_recorder"}
+    assert truth is not None and set(truth.readers) == {"evaluator", "arm_recorder", "recorder"}
 
 
 def test_every_actor_has_a_stage_and_a_place_in_the_pipeline(actors: list[Actor]) -> None:
@@ -100,8 +105,8 @@ def test_every_actor_has_a_stage_and_a_place_in_the_pipeline(actors: list[Actor]
         assert actor.name in members, f"{actor.name} has stage {actor.stage}, PIPELINE {stage}"
     order = sorted(actors, key=lambda a: keys.step_rank(a.name, a.stage))
     assert [a.name for a in order] == [
-        "sim", "task", "localizer", "band", "planner", "controller", "arm", "head",
-        "apriltag_loc", "evaluator", "arm_recorder",
+        "sim", "task", "localizer", "tracker", "band", "planner", "controller", "arm", "head",
+        "apriltag_loc", "evaluator", "arm_recorder", "recorder",
     ]
 
 

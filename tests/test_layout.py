@@ -21,7 +21,7 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
-SUBSYSTEMS = ("localization", "navigation", "arm", "perception")
+SUBSYSTEMS = ("localization", "navigation", "arm", "perception", "mapping")
 SHARED_LEAVES = {"robocog.geometry", "robocog.atomic", "robocog.messages", "robocog.urdf"}
 INTERNALS = {"_board", "_runtime", "_entries", "_slots", "_access", "_tree", "_switch", "_grants"}
 RUNTIME_PUBLIC = {"Actor", "ActorContext", "READ_TRUTH"}

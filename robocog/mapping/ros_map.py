@@ -30,6 +30,9 @@ below), so the laser sees the map at its resolution without one body per cell.
 Frames: image pixel (column c, row r) with row 0 at the top; the map frame has x along the
 columns and y up the rows from the image's bottom edge; world = origin (x, y, yaw) o map.
 Metres and radians. No pybullet, no clocks but the load timer.
+
+Long: map_server's reading rules, the boundary tracing and the box decomposition share the
+one grid representation and are tested together.
 """
 
 from __future__ import annotations
