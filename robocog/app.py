@@ -183,7 +183,7 @@ async def run_loaded(scenario: Scenario, path: Path, options: RunOptions) -> Run
             grants={**{a.name: {READ_TRUTH} for a in evaluation}, **options.grants},
             after_instant=[bridge.step] if bridge is not None else [],
         )
-        for index, fault in enumerate(scenario.faults):
+        for index, fault in enumerate(judged.faults):  # the world's, never the redacted one
             if fault.kind == "actor_crash":
                 try:
                     runtime.inject_crash(fault.actor, fault.at_s)

@@ -137,6 +137,7 @@ def redacted(scenario: Scenario) -> Scenario:
             "calibration_seed": (scenario.arm.calibration_seed or scenario.seed) + 1,
         }
     )
+    faults = [fault.model_copy(update={"at_s": fault.at_s + 0.7}) for fault in scenario.faults]
     expect = scenario.expect.model_copy(
         update={name: None for name in type(scenario.expect).model_fields if name != "max_collisions"}
     )
@@ -146,6 +147,7 @@ def redacted(scenario: Scenario) -> Scenario:
             "world": world.model_copy(update={"boxes": boxes, "people": people, "tags": tags}),
             "arm": arm,
             "expect": expect,
+            "faults": faults,
         }
     )
 
