@@ -57,7 +57,7 @@ class BandActor(Actor):
             influence_distance=spec.influence_distance_m,
             max_deformation=spec.max_deformation_m,
         )
-        self.faces = wall_faces(scenario.map.array(), scenario.map.wall_thickness)
+        self.faces = wall_faces(scenario.map.known_segments(), scenario.map.wall_thickness)
         self._face_lo = np.minimum(self.faces[:, :2], self.faces[:, 2:])
         self._face_hi = np.maximum(self.faces[:, :2], self.faces[:, 2:])
         self.band = ElasticBand(self.config)

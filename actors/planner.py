@@ -70,7 +70,7 @@ def planning_collision(scenario: Scenario) -> MapCollision:
     thickness; ``planner.margin_m`` is the extra clearance paths keep.
     """
     return MapCollision(
-        scenario.map.array(),
+        scenario.map.known_segments(),
         scenario.robot.radius + 0.5 * scenario.map.wall_thickness,
         scenario.planner.margin_m,
     )

@@ -76,7 +76,7 @@ def build_innermodel(bb: Blackboard, scenario: Scenario, frames: RobotFrames) ->
         ROOT,
         np.eye(4),
         {
-            "segments": frozen_array(scenario.map.array()),
+            "segments": frozen_array(scenario.map.known_segments()),
             "wall_thickness": scenario.map.wall_thickness,
             "wall_height": scenario.map.wall_height,
         },

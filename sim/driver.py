@@ -10,13 +10,16 @@ Keys written: ``odom/pose`` (x, y, yaw in the odometry frame, integrated from no
 increments), ``laser/scan`` (:class:`robocog.messages.Scan`, at the laser's rate),
 ``joints/state`` (name -> measured angle, rad), ``camera/image``, the transforms of the
 robot's movable joints in the InnerModel, and ``truth/*``.
-Keys read: ``cmd/base`` (:class:`Twist`), ``cmd/joints/*`` (name -> target angle).
+Keys read: ``cmd/base`` (:class:`Twist`), ``cmd/joints/{head,arm,gripper}`` (name -> target
+angle, rad, or finger opening, m).
 Events handled: ``camera_request`` (render the head camera at the next step);
 ``arm_calibration`` ``{level, backlash_rad?}`` (inject that level's calibration errors into
 the simulated arm, :meth:`SimWorld.set_arm_calibration`; answered by ``arm_calibrated``
 ``{level}``); ``target_marker`` ``{x, y, z, roll, pitch, yaw, frame: "base_link"}`` (world
 set-up of the arm experiment: draw the target's two visual-only marker tags for that hand pose, and
-publish it as ``truth/target``; ``{"hide": true}`` removes it).
+publish it as ``truth/target``; ``{"hide": true}`` removes it); ``object_place`` ``{name, x, y,
+yaw?}`` (world set-up of a bring trial: stand the object there on its table; the new place is
+world truth, published with the others as ``truth/objects`` name -> {pose, touches_robot}).
 Events posted: ``collision`` (the robot started touching a body, as a bumper would tell).
 """
 
@@ -88,7 +91,7 @@ class SimActor(Actor):
                 asset_dir=self.asset_dir,
             )
         self._camera_requests = ctx.bb.queue(["camera_request"])
-        self._arm_events = ctx.bb.queue(["arm_calibration", "target_marker"])
+        self._arm_events = ctx.bb.queue(["arm_calibration", "target_marker", "object_place"])
         ctx.bb.set("truth/arm_calibration", self._world.arm_calibration.as_dict())
         self._publish(ctx, scan=True)
 
@@ -99,7 +102,7 @@ class SimActor(Actor):
         command = ctx.bb.get("cmd/base", Twist())
         world.set_base_command(command.vx, command.vy, command.wz)
         targets: dict[str, float] = {}
-        for key in ("cmd/joints/head", "cmd/joints/arm"):
+        for key in ("cmd/joints/head", "cmd/joints/arm", "cmd/joints/gripper"):
             targets.update(ctx.bb.get(key, {}))
         if targets:
             world.set_joint_targets(targets)
@@ -147,6 +150,12 @@ class SimActor(Actor):
             values["laser/scan"] = Scan(ctx.now, frozen_array(ranges), frozen_array(angles))
             values["truth/people"] = frozen_array(world.people_positions())
             values["truth/clearance"] = float(world.min_clearance())
+            if world.object_names():
+                values["truth/objects"] = {
+                    name: {"pose": frozen_array(world.true_object_pose(name)),
+                           "touches_robot": world.object_touches_robot(name)}
+                    for name in world.object_names()
+                }
         ctx.bb.update(values)
         for body in world.new_contacts():
             ctx.bb.post("collision", {"with": body})
@@ -160,6 +169,14 @@ class SimActor(Actor):
             world.set_arm_calibration(level, None if backlash is None else float(backlash))
             ctx.bb.set("truth/arm_calibration", world.arm_calibration.as_dict())
             ctx.bb.post("arm_calibrated", {"level": level}, parent=event)
+            return
+        if event.type == "object_place":
+            try:
+                world.place_object(str(event.data["name"]),
+                                   (float(event.data["x"]), float(event.data["y"])),
+                                   float(event.data.get("yaw", 0.0)))
+            except (KeyError, ValueError, TypeError) as error:
+                ctx.log.warning("object_place_refused", error=str(error))
             return
         if event.data.get("hide") or event.data.get("frame", "base_link") != "base_link":
             world.show_target_markers(None)

@@ -98,6 +98,8 @@ WALL_COLOUR: Colour = (0.80, 0.78, 0.72, 1.0)
 BOX_COLOUR: Colour = (0.55, 0.38, 0.22, 1.0)
 PERSON_COLOUR: Colour = (0.85, 0.45, 0.35, 1.0)
 FLOOR_COLOUR: Colour = (0.45, 0.45, 0.47, 1.0)
+TABLE_COLOUR: Colour = (0.62, 0.50, 0.36, 1.0)
+FINGER_FRICTION = 1.2
 
 
 @dataclass
@@ -252,6 +254,9 @@ class SimWorld:
             self._build_boxes()
             self._build_people()
             self._build_wall_tags()
+            self._build_tables()
+            self._objects: dict[str, int] = {}  # graspable objects (issue #10): name -> body
+            self._build_objects()
             self._urdf = resolve_asset(scenario_path, self.robot_spec.urdf)
             arm = scenario.arm
             self._calibration_seed = (
@@ -393,6 +398,61 @@ class SimWorld:
             )
             self._people.append(_Person(body, spec, path, cumulative))
 
+    def _build_tables(self) -> None:
+        """Each map table is a solid box from the floor up to its height (an obstacle)."""
+        for table in self.scenario.map.tables:
+            center = np.array([table.center[0], table.center[1], 0.5 * table.height])
+            half = 0.5 * np.array([table.size[0], table.size[1], table.height])
+            body = self._box(f"table_{table.name}", center, half, table.yaw, TABLE_COLOUR)
+            self._call(pb.changeDynamics, body, -1, lateralFriction=0.8)
+
+    def _build_objects(self) -> None:
+        """Each world object is a dynamic cylinder standing on its table (contact and
+        friction only: nothing ever glues it to the hand)."""
+        for item in self.scenario.world.objects:
+            collision = self._call(
+                pb.createCollisionShape, pb.GEOM_CYLINDER, radius=item.radius, height=item.height
+            )
+            visual = self._call(
+                pb.createVisualShape, pb.GEOM_CYLINDER, radius=item.radius, length=item.height,
+                rgbaColor=[*item.color, 1.0],
+            )
+            body = self._call(
+                pb.createMultiBody, baseMass=item.mass, baseCollisionShapeIndex=collision,
+                baseVisualShapeIndex=visual, basePosition=[0.0, 0.0, -10.0],
+            )
+            self._body_names[body] = f"object_{item.name}"
+            self._call(pb.setCollisionFilterGroupMask, body, -1, WORLD_GROUP,
+                       WORLD_GROUP | ROBOT_GROUP)
+            self._call(pb.changeDynamics, body, -1, lateralFriction=1.0, spinningFriction=0.002,
+                       rollingFriction=0.0005, restitution=0.0)
+            self._objects[item.name] = body
+            self.place_object(item.name, item.position, item.yaw)
+
+    def place_object(self, name: str, position: tuple[float, float] | Array, yaw: float = 0.0) -> None:
+        """World set-up: stand object ``name`` upright at ``position`` (world x, y) on its
+        table (the table it was specified on), at rest."""
+        item = self.scenario.world.object(name)
+        table = self.scenario.map.table(item.on) if item is not None else None
+        if item is None or table is None:
+            raise KeyError(f"unknown object {name!r}")
+        z = table.height + 0.5 * item.height + 0.0005
+        self._call(pb.resetBasePositionAndOrientation, self._objects[name],
+                   [float(position[0]), float(position[1]), z], _quaternion_yaw(yaw))
+        self._call(pb.resetBaseVelocity, self._objects[name], [0.0, 0.0, 0.0], [0.0, 0.0, 0.0])
+
+    def true_object_pose(self, name: str) -> Mat4:
+        """world_T_object (4x4) of an object's centre (evaluator and world set-up only)."""
+        position, orientation = self._call(pb.getBasePositionAndOrientation, self._objects[name])
+        return _pose_matrix(position, orientation)
+
+    def object_touches_robot(self, name: str) -> bool:
+        """Whether the object is in contact with any robot link (evaluator only)."""
+        return bool(self._call(pb.getContactPoints, bodyA=self._objects[name], bodyB=self.robot))
+
+    def object_names(self) -> list[str]:
+        return list(self._objects)
+
     def _texture(self, tag_id: int) -> int:
         if tag_id not in self._textures:
             png = write_tag_texture(tag_id, self.asset_dir)
@@ -470,6 +530,10 @@ class SimWorld:
             angularDamping=0.0,
             restitution=0.0,
         )
+        for name in ("finger_left_link", "finger_right_link"):
+            if name in self._link_index:
+                self._call(pb.changeDynamics, self.robot, self._link_index[name],
+                           lateralFriction=FINGER_FRICTION, spinningFriction=0.01)
         base_info = self._call(pb.getDynamicsInfo, self.robot, -1)
         self._base_T_com = _pose_matrix(base_info[3], base_info[4])
         self._com_T_base = invert_transform(self._base_T_com)
@@ -871,10 +935,11 @@ class SimWorld:
         """Contact bookkeeping after a physics step: rising edges and blocking normals."""
         closest: dict[int, float] = {}
         normals: list[tuple[float, float]] = []
+        objects = set(self._objects.values())
         for point in self._call(pb.getContactPoints, bodyA=self.robot):
             other, distance = point[2], point[8]
-            if other == self._floor:
-                continue
+            if other == self._floor or other in objects:
+                continue  # the floor, and the things the robot handles, are no collisions
             closest[other] = min(distance, closest.get(other, math.inf))
             normal_x, normal_y = point[7][0], point[7][1]  # on the obstacle, toward the robot
             horizontal = math.hypot(normal_x, normal_y)

@@ -281,7 +281,7 @@ class LiveView:
         def build() -> MapContext:
             segments = self.bb.get(MAP_SEGMENTS, None)
             if segments is None:
-                segments = self.handle.scenario.map.array()
+                segments = self.handle.scenario.map.known_segments()
             wall = float(self.bb.get(MAP_WALL, self.handle.scenario.map.wall_thickness))
             # the planner's own rule: radius + half a wall (segments are centre lines) + margin
             margin = float(getattr(getattr(self.handle.scenario, "planner", None), "margin_m", 0.0))
