@@ -9,7 +9,9 @@ It adapts :class:`robocog.navigation.planner.GraphPlanner` to the blackboard:
   ``nodes`` (N, 2) metres world, ``edges`` (E, 2) row indices into ``nodes``, ``components``,
   ``clearance``), refreshed whenever the graph changes. ``planner/status`` says ``ready``:
   task runners wait for it before posting goals (a readiness handshake).
-- **Goals** arrive as ``goal`` events ``{x, y}`` (task runners, the web page). A goal outside
+- **Goals** arrive as ``goal`` events ``{x, y}`` or ``{x, y, yaw}`` (task runners, the web
+  page; with ``yaw`` the base must also stand at that heading: ``path/heading``, which the
+  controller docks to, and the goal is reached only within DOCK_TOLERANCE_M / _RAD). A goal outside
   the map or too close to a map obstacle is answered by ``goal_refused`` with a reason; else a
   path is planned from the *belief* (``belief/pose``, never the truth) and written as
   ``path/points`` (N, 2) metres world, ``path/goal``, ``path/id``; ``path_planned`` follows.
@@ -33,6 +35,7 @@ Statistics for the report's ``planner`` block are written to ``planner/stats``.
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -44,7 +47,8 @@ from actors.runtime import Actor, ActorContext
 from blackboard import Event
 from blackboard.innermodel import NodeType
 from robocog.navigation.freespace import MapCollision, node_positions
-from robocog.geometry import Array, Points2
+from robocog.geometry import Array, Points2, wrap_angle
+from robocog.navigation.controller import DOCK_TOLERANCE_M, DOCK_TOLERANCE_RAD
 from robocog.navigation.planner import (
     GoalOccupied,
     GoalOutsideMap,
@@ -82,6 +86,7 @@ class _Goal:
     xy: Array
     event: Event
     started: float
+    yaw: float | None = None  # the final heading, rad, world (None: any)
     occupied_since: float | None = None  # sim time an unmapped obstacle was first on it
 
 
@@ -147,11 +152,7 @@ class PlannerActor(Actor):
             elif event.type == "path_blocked":
                 self._on_blocked(ctx, event, belief)
         goal = self._goal
-        if (
-            goal is not None
-            and belief is not None
-            and (np.linalg.norm(belief - goal.xy) <= self.spec.goal_tolerance_m)
-        ):
+        if goal is not None and belief is not None and self._reached(ctx, goal, belief):
             self._end_goal(ctx, "goal_reached", "goal reached", belief)
         if ctx.now - self._last_learn >= self.spec.learn_period_s:
             self._learn(ctx)
@@ -226,7 +227,17 @@ class PlannerActor(Actor):
             ctx.log.warning("goal_refused", x=float(goal[0]), y=float(goal[1]), reason=reason)
             self._answer(ctx, event, "goal_refused", reason)
             return
-        self._goal = _Goal(event.id, goal, event, ctx.now)
+        yaw = event.data.get("yaw")
+        if yaw is not None:
+            try:
+                yaw = float(yaw)
+            except (TypeError, ValueError):
+                yaw = math.nan
+            if not math.isfinite(yaw):
+                self._answer(ctx, event, "goal_refused", "yaw must be a finite number, rad")
+                return
+            yaw = wrap_angle(yaw)
+        self._goal = _Goal(event.id, goal, event, ctx.now, yaw)
         ctx.log.info(
             "goal_accepted",
             x=round(float(goal[0]), 3),
@@ -323,6 +334,7 @@ class PlannerActor(Actor):
             {
                 "path/points": path,
                 "path/goal": goal.xy.copy(),
+                "path/heading": goal.yaw,
                 "path/id": self._path_id,
                 "goal/current": goal.xy.copy(),
             }
@@ -390,7 +402,8 @@ class PlannerActor(Actor):
             "goal_aborted": "aborted",
         }[kind]
         setattr(self.counters, counter, getattr(self.counters, counter) + 1)
-        ctx.bb.update({"path/points": np.empty((0, 2)), "path/goal": None, "goal/current": None})
+        ctx.bb.update({"path/points": np.empty((0, 2)), "path/goal": None, "goal/current": None,
+                       "path/heading": None})
         data: dict[str, Any] = {"reason": reason, "duration_s": round(ctx.now - goal.started, 4)}
         if belief is not None:
             data["belief"] = [round(float(v), 4) for v in belief]
@@ -418,6 +431,17 @@ class PlannerActor(Actor):
         ctx.bb.post(kind, payload, parent=parent or goal_event)
 
     # --- learning and the graph -----------------------------------------------------------
+
+    def _reached(self, ctx: ActorContext, goal: _Goal, belief: Array) -> bool:
+        """Within ``goal_tolerance_m``; a goal with a heading also needs the controller's
+        docking to have stood the base on it (within DOCK_TOLERANCE_M and _RAD)."""
+        distance = float(np.linalg.norm(belief - goal.xy))
+        if goal.yaw is None:
+            return distance <= self.spec.goal_tolerance_m
+        estimate = ctx.bb.get("belief/pose", None)
+        yaw = float(estimate.pose[2])
+        return (distance <= DOCK_TOLERANCE_M + 0.005
+                and abs(wrap_angle(yaw - goal.yaw)) <= DOCK_TOLERANCE_RAD + 0.01)
 
     def _belief(self, ctx: ActorContext) -> Array | None:
         estimate = ctx.bb.get("belief/pose", None)

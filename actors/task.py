@@ -19,7 +19,7 @@ from actors.controller import RouteRequest
 from actors.navigation import make_navigation_runner
 from actors.runtime import Actor, ActorContext
 from robocog.messages import Twist, frozen_array
-from robocog.scenario import DriveTask, IdleTask, RouteTask, Scenario
+from robocog.scenario import BringTask, DriveTask, IdleTask, RouteTask, Scenario
 
 
 @dataclass(frozen=True)
@@ -143,7 +143,13 @@ class RouteRunner:
         return f"{self._progress:.1f}/{self.task.length_m():.1f} m"
 
 
-def make_runner(task: Any, scenario: Scenario, index: int = 0) -> TaskRunner:
+def make_runner(task: Any, scenario: Scenario, index: int = 0,
+                urdf_path: str | None = None) -> TaskRunner:
+    if isinstance(task, BringTask):
+        from actors.bring import BringRunner
+        from robocog.scenario import resolve_asset
+
+        return BringRunner(task, scenario, urdf_path or resolve_asset(".", scenario.robot.urdf))
     if isinstance(task, DriveTask):
         return DriveRunner(task)
     if isinstance(task, IdleTask):
@@ -163,11 +169,12 @@ class TaskActor(Actor):
     name = "task"
     priority = 10
     rate_hz = 20.0
-    writes = ("task/status", "task/outcomes", "task/teleop", "task/route")
+    writes = ("task/status", "task/outcomes", "task/teleop", "task/route", "task/look_at",
+              "cmd/joints/gripper", "bring/*")
 
-    def __init__(self, scenario: Scenario):
+    def __init__(self, scenario: Scenario, urdf_path: str | None = None):
         self.runners = [
-            make_runner(task, scenario, index) for index, task in enumerate(scenario.tasks)
+            make_runner(task, scenario, index, urdf_path) for index, task in enumerate(scenario.tasks)
         ]
         self.outcomes: list[TaskOutcome] = []
         self._index = -1

@@ -18,6 +18,7 @@ import structlog
 
 from actors.apriltag_loc import AprilLocActor
 from actors.arm_tasks import arm_actors, arm_report, with_trials
+from actors.bring_eval import bring_recorder, bring_report
 from actors.controller import ControllerActor
 from actors.evaluator import EvaluatorActor
 from actors.localizer import LocalizerActor
@@ -89,7 +90,7 @@ async def run_loaded(scenario: Scenario, path: Path, options: RunOptions) -> Run
             trace = stack.enter_context(open(options.trace_path, "w", encoding="utf-8"))
         sim = SimActor(scenario, path, frames, gui=options.gui)
         stack.callback(sim.close)
-        task = TaskActor(scenario)
+        task = TaskActor(scenario, str(frames.urdf_path))
         evaluator = EvaluatorActor(scenario, trace)
         localizer = LocalizerActor(scenario)
         actors: list[Actor] = [
@@ -115,6 +116,9 @@ async def run_loaded(scenario: Scenario, path: Path, options: RunOptions) -> Run
             serve=options.http is not None,
         )
         actors.extend(arm.actors)
+        bring = bring_recorder(scenario)
+        if bring is not None:
+            actors.append(bring)
         runtime = Runtime(
             bb,
             actors,
@@ -130,6 +134,7 @@ async def run_loaded(scenario: Scenario, path: Path, options: RunOptions) -> Run
         log.info("run_started", scenario=scenario.name, seed=seed, speed=options.speed or "max")
         result = await runtime.run(options.duration_s or scenario.duration_s)
     arm_block, arm_checks = arm_report(arm, options.report_path, log)
+    bring_block, bring_checks = bring_report(bring)
     report = build_report(
         scenario,
         seed,
@@ -145,8 +150,9 @@ async def run_loaded(scenario: Scenario, path: Path, options: RunOptions) -> Run
             **({"apriltag": apriltag.report()} if apriltag is not None else {}),
             **navigation_report(planner, band),
             **arm_block,
+            **bring_block,
         },
-        extra_checks=arm_checks,
+        extra_checks=arm_checks + bring_checks,
     )
     log.info(
         "run_finished",

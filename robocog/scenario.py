@@ -310,13 +310,14 @@ class AprilLocSpec(Strict):
 class NavigateTask(Strict):
     """Go to each goal in turn (world frame, metres), planned on the roadmap G_B.
 
-    Each goal is posted as a ``goal`` event for the planner; the task fails when a goal is
+    Each goal is posted as a ``goal`` event for the planner (a third number is the final
+    heading, rad: the base then docks to stand within a few cm and degrees of it); the task fails when a goal is
     refused (outside the map, inside an obstacle) or unreachable, or takes longer than
     ``goal_timeout_s`` sim seconds (default: no limit but the scenario's duration).
     """
 
     kind: Literal["navigate"]
-    goals: list[Point] = Field(min_length=1)
+    goals: list[Point | PlanarPose] = Field(min_length=1)  # [x, y] or [x, y, yaw]
     goal_timeout_s: Positive | None = None
 
 

@@ -136,6 +136,7 @@ class SimActor(Actor):
             "joints/state": joints,
             "truth/pose": frozen_array(world.true_pose()),
             "truth/collisions": world.collision_count,
+            "truth/base_collisions": world.base_collision_count,
         }
         moved = {
             name: q for name, q in joints.items()
@@ -157,8 +158,9 @@ class SimActor(Actor):
                     for name in world.object_names()
                 }
         ctx.bb.update(values)
-        for body in world.new_contacts():
-            ctx.bb.post("collision", {"with": body})
+        bodies = world.new_contacts()
+        for body, link in zip(bodies, world.last_contact_links, strict=False):
+            ctx.bb.post("collision", {"with": body, "link": link})
 
     def _on_arm_event(self, ctx: ActorContext, event: Any) -> None:
         """World set-up for arm work: calibration errors, the target marker."""

@@ -136,6 +136,8 @@ class _ContactTracker:
     touching: set[int] = field(default_factory=set)
     pending: list[str] = field(default_factory=list)
     count: int = 0
+    base_count: int = 0  # of those, contacts begun by the base itself (not the arm)
+    links: list[str] = field(default_factory=list)  # the robot link of each pending contact
 
 
 def _quaternion_yaw(yaw: float) -> tuple[float, float, float, float]:
@@ -503,6 +505,7 @@ class SimWorld:
         )
         self._body_names[self.robot] = "robot"
         self._link_index = {BASE_LINK: -1}
+        self.last_contact_links: list[str] = []
         self.joint_names: list[str] = []  # movable joints, in URDF (pybullet index) order
         self._joint_index: dict[str, int] = {}
         self._joint_limits: dict[str, tuple[float, float, float, float]] = {}
@@ -534,6 +537,7 @@ class SimWorld:
             if name in self._link_index:
                 self._call(pb.changeDynamics, self.robot, self._link_index[name],
                            lateralFriction=FINGER_FRICTION, spinningFriction=0.01)
+        self._link_names = {index: name for name, index in self._link_index.items()}
         base_info = self._call(pb.getDynamicsInfo, self.robot, -1)
         self._base_T_com = _pose_matrix(base_info[3], base_info[4])
         self._com_T_base = invert_transform(self._base_T_com)
@@ -936,11 +940,17 @@ class SimWorld:
         closest: dict[int, float] = {}
         normals: list[tuple[float, float]] = []
         objects = set(self._objects.values())
+        base_touching: set[int] = set()
+        self._touching_link: dict[int, int] = {}
         for point in self._call(pb.getContactPoints, bodyA=self.robot):
             other, distance = point[2], point[8]
             if other == self._floor or other in objects:
                 continue  # the floor, and the things the robot handles, are no collisions
             closest[other] = min(distance, closest.get(other, math.inf))
+            if point[3] == -1 and distance <= CONTACT_ON:
+                base_touching.add(other)
+            if distance <= CONTACT_ON:
+                self._touching_link[other] = point[3]
             normal_x, normal_y = point[7][0], point[7][1]  # on the obstacle, toward the robot
             horizontal = math.hypot(normal_x, normal_y)
             if distance <= CONTACT_OFF and horizontal > 0.3:
@@ -951,7 +961,9 @@ class SimWorld:
         held = {body for body in tracker.touching if closest.get(body, math.inf) <= CONTACT_OFF}
         for body in sorted(started - tracker.touching):
             tracker.pending.append(self._body_names.get(body, f"body_{body}"))
+            tracker.links.append(self._link_names.get(self._touching_link.get(body, -1), "?"))
             tracker.count += 1
+            tracker.base_count += body in base_touching
         tracker.touching = started | held
 
     def new_contacts(self) -> list[str]:
@@ -961,7 +973,13 @@ class SimWorld:
         the contacts began; a body touched, released and touched again appears twice.
         """
         contacts, self._contacts.pending = self._contacts.pending, []
+        self.last_contact_links, self._contacts.links = self._contacts.links, []
         return contacts
+
+    @property
+    def base_collision_count(self) -> int:
+        """Contacts begun by the base link (not the arm or head) since construction."""
+        return self._contacts.base_count
 
     @property
     def collision_count(self) -> int:

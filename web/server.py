@@ -504,7 +504,7 @@ async def get_schema(request: web.Request) -> web.Response:
 async def post_goal(request: web.Request) -> web.Response:
     state, body = await _control_body(request)
     goal = validate(GoalRequest, body, {"map": state.view.map_context()})
-    event = state.client.post("goal", {"x": goal.x, "y": goal.y})
+    event = state.client.post("goal", goal.event_data())
     state.view.last_web_goal = {"x": goal.x, "y": goal.y, "source": "web", "event": event.id}
     log.info("web_goal", x=goal.x, y=goal.y, event_id=event.id)
     return _posted(event)
