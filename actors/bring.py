@@ -68,7 +68,7 @@ from robocog.arm.fetch import (
 )
 from robocog.geometry import Mat4, invert_transform, make_transform
 from robocog.perception.objects import ObjectEstimate, detect_object
-from robocog.scenario import BringTask, ObjectModel, Scenario
+from robocog.scenario import BringTask, Knowledge, ObjectModel
 from robocog.urdf import parse_urdf
 
 FINGERS = ("finger_left_joint", "finger_right_joint")
@@ -108,11 +108,10 @@ class BringRunner:
 
     kind = "bring"
 
-    def __init__(self, task: BringTask, scenario: Scenario, urdf_path: str | Path):
+    def __init__(self, task: BringTask, scenario: Knowledge, urdf_path: str | Path):
         self.task = task
-        world_object = scenario.world.object(task.object)
-        assert world_object is not None  # checked by the scenario
-        self.model: ObjectModel = world_object.model()  # knowledge: name, shape, size, colour
+        # knowledge: the object's name, shape, size and colour (checked by the scenario)
+        self.model: ObjectModel = next(o for o in scenario.objects if o.name == task.object)
         tables = {t.name: t for t in scenario.map.tables}
         self.tables = {name: Table(tuple(t.center), tuple(t.size), t.yaw, t.height)
                        for name, t in tables.items()}

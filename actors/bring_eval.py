@@ -19,14 +19,14 @@ import numpy as np
 
 from actors.runtime import Actor, ActorContext
 from blackboard import Event
-from robocog.scenario import BringTask, Scenario
+from robocog.scenario import BringTask, Knowledge, World
 
 
-def jitter_position(scenario: Scenario, task: BringTask, rng: np.random.Generator) -> tuple[float, float]:
+def jitter_position(knowledge: Knowledge, world: World, task: BringTask,
+                    rng: np.random.Generator) -> tuple[float, float]:
     """A spot within ``jitter_m`` of the object's scenario position, on its table (world)."""
-    item = scenario.world.object(task.object)
-    assert item is not None
-    table = scenario.map.table(item.on)
+    item = _object(world, task.object)
+    table = knowledge.map.table(item.on)
     assert table is not None
     for _ in range(100):
         radius = task.jitter_m * math.sqrt(rng.uniform())
@@ -51,11 +51,12 @@ class BringRecorderActor(Actor):
     reads = ("truth/*",)
     writes = ("bring_eval/*",)
 
-    def __init__(self, scenario: Scenario, task: BringTask):
-        self.scenario = scenario
+    def __init__(self, knowledge: Knowledge, world: World, task: BringTask):
+        self.knowledge = knowledge
+        self.world = world
         self.task = task
         self.records: list[dict[str, Any]] = []
-        self._rng = np.random.default_rng([scenario.seed, 10])
+        self._rng = np.random.default_rng([knowledge.seed, 10])
         self._unsubscribe: Callable[[], None] | None = None
         self._client: Any = None
         self._base_collisions_at_start = 0
@@ -85,19 +86,18 @@ class BringRecorderActor(Actor):
         if event.type == "bring_trial_started":
             self._base_collisions_at_start = int(bb.get("truth/base_collisions", 0) or 0)
             if int(event.data.get("trial", 0)) > 0:
-                spot = jitter_position(self.scenario, self.task, self._rng)
+                spot = jitter_position(self.knowledge, self.world, self.task, self._rng)
                 self._placed = spot
                 bb.post("object_place", {"name": self.task.object, "x": spot[0], "y": spot[1]})
             else:
-                item = self.scenario.world.object(self.task.object)
-                self._placed = None if item is None else tuple(item.position)
+                self._placed = tuple(_object(self.world, self.task.object).position)
             return
         self.records.append(self._judge(event.data))
 
     def _judge(self, data: Any) -> dict[str, Any]:
         bb = self._client
         truth = (bb.get("truth/objects", None) or {}).get(self.task.object)
-        to = self.scenario.map.table(self.task.to)
+        to = self.knowledge.map.table(self.task.to)
         assert to is not None
         record: dict[str, Any] = {
             "trial": int(data.get("trial", len(self.records))),
@@ -118,12 +118,11 @@ class BringRecorderActor(Actor):
         pose = np.asarray(truth["pose"])
         error = float(math.hypot(pose[0, 3] - self.task.place[0], pose[1, 3] - self.task.place[1]))
         tilt = tilt_of(pose)
-        item = self.scenario.world.object(self.task.object)
-        assert item is not None
+        item = _object(self.world, self.task.object)
         on_table = to.contains(pose[:2, 3]) and abs(pose[2, 3] - (to.height + 0.5 * item.height)) < 0.02
         in_hand = bool(truth["touches_robot"])
         # dropped: the object is neither on the from table where it was nor on the to table
-        source = self.scenario.map.table(self.task.from_)
+        source = self.knowledge.map.table(self.task.from_)
         on_source = source is not None and source.contains(pose[:2, 3]) and abs(
             pose[2, 3] - (source.height + 0.5 * item.height)) < 0.02
         dropped = not (on_table or on_source or in_hand)
@@ -193,7 +192,14 @@ def bring_report(recorder: BringRecorderActor | None) -> tuple[dict[str, Any], l
     return {"bring": block}, checks
 
 
-def bring_recorder(scenario: Scenario) -> BringRecorderActor | None:
+def bring_recorder(knowledge: Knowledge, world: World) -> BringRecorderActor | None:
     """The recorder of the scenario's (first) bring task, None without one."""
-    task = next((t for t in scenario.tasks if isinstance(t, BringTask)), None)
-    return None if task is None else BringRecorderActor(scenario, task)
+    task = next((t for t in knowledge.tasks if isinstance(t, BringTask)), None)
+    return None if task is None else BringRecorderActor(knowledge, world, task)
+
+
+def _object(world: World, name: str) -> Any:
+    item = next((o for o in world.objects if o.name == name), None)
+    if item is None:
+        raise KeyError(f"no object named {name!r} in the world")
+    return item

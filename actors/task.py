@@ -19,7 +19,7 @@ from actors.controller import RouteRequest
 from actors.navigation import make_navigation_runner
 from actors.runtime import Actor, ActorContext
 from robocog.messages import Twist, frozen_array
-from robocog.scenario import BringTask, DriveTask, IdleTask, RouteTask, Scenario
+from robocog.scenario import BringTask, DriveTask, IdleTask, Knowledge, RouteTask
 
 
 @dataclass(frozen=True)
@@ -143,7 +143,7 @@ class RouteRunner:
         return f"{self._progress:.1f}/{self.task.length_m():.1f} m"
 
 
-def make_runner(task: Any, scenario: Scenario, index: int = 0,
+def make_runner(task: Any, scenario: Knowledge, index: int = 0,
                 urdf_path: str | None = None) -> TaskRunner:
     if isinstance(task, BringTask):
         from actors.bring import BringRunner
@@ -171,8 +171,22 @@ class TaskActor(Actor):
     rate_hz = 20.0
     writes = ("task/status", "task/outcomes", "task/teleop", "task/route", "task/look_at",
               "cmd/joints/gripper", "bring/*")
+    reads = (
+        "controller/status",
+        "planner/status",
+        "belief/pose",
+        "arm/state",
+        "attr/freespace_base/*",
+        "attr/map/*",
+        # the bring task: the fingers' and head's joints, the head, the camera, the arm grid
+        "joints/state",
+        "head/status",
+        "camera/image",
+        "attr/freespace_arm/*",
+        "tf/*",
+    )
 
-    def __init__(self, scenario: Scenario, urdf_path: str | None = None):
+    def __init__(self, scenario: Knowledge, urdf_path: str | None = None):
         self.runners = [
             make_runner(task, scenario, index, urdf_path) for index, task in enumerate(scenario.tasks)
         ]
