@@ -132,7 +132,9 @@ class BringRunner:
         self._trial: _Trial | None = None
         self._phase = "idle"
         self._result: tuple[bool, str, dict[str, Any]] | None = None
-        self._in_hand = np.zeros(2)  # the held object's offset from the pinch point (m)
+        # the held object's axis is PINCH_SHORT_M ahead of the pinch point (the grasp is taken
+        # short of it): the place puts the object, not the pinch point, on ``place``
+        self._in_hand = np.array([PINCH_SHORT_M, 0.0])
 
     # --- the TaskRunner protocol -------------------------------------------------------------
 
@@ -394,9 +396,6 @@ class BringRunner:
                                              "reason": check.reason, "gap_m": round(gap, 4)})
             if check.ok:
                 self.memory_approach = self._belief()  # learned: where to stand next time
-                # where the object sits in the hand (base_link xy, from the pinch point): the
-                # place puts the object, not the pinch point, on ``place``
-                self._in_hand = seen.position[:2] - poses["lift"][:2, 3]
                 return True
             trial.reason = f"grasp {attempt + 1}: {check.reason}"
             yield from self._gripper(OPEN_M, 0.6)

@@ -61,8 +61,10 @@ class BringRecorderActor(Actor):
         self._client: Any = None
         self._base_collisions_at_start = 0
         self._placed: tuple[float, float] | None = None
+        self._log: Any = None
 
     def setup(self, ctx: ActorContext) -> None:
+        self._log = ctx.log
         if self._unsubscribe is None:
             self._client = ctx.bb
             self._unsubscribe = ctx.bb.subscribe(
@@ -92,7 +94,12 @@ class BringRecorderActor(Actor):
             else:
                 self._placed = tuple(_object(self.world, self.task.object).position)
             return
-        self.records.append(self._judge(event.data))
+        record = self._judge(event.data)
+        self.records.append(record)
+        if self._log is not None:
+            self._log.info("bring_trial_judged", trial=record["trial"], success=record["success"],
+                           reason=record["reason"], place_error_m=record["place_error_m"],
+                           time_s=record["time_s"], phases=record["phases"])
 
     def _judge(self, data: Any) -> dict[str, Any]:
         bb = self._client

@@ -183,6 +183,7 @@ class TaskActor(Actor):
         "head/status",
         "camera/image",
         "attr/freespace_arm/*",
+        "node/*",
         "tf/*",
     )
 
