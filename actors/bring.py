@@ -50,7 +50,6 @@ from actors.arm_tasks import arm_ready
 from actors.navigation import GOAL_ANSWERS, planner_ready
 from actors.planner import planning_collision
 from actors.runtime import ActorContext
-from blackboard import Event
 from robocog.arm.experiment import pose_to_event
 from robocog.arm.fetch import (
     PINCH_SHORT_M,
@@ -66,7 +65,7 @@ from robocog.arm.fetch import (
     to_world,
     tuck_pose,
 )
-from robocog.geometry import Mat4, invert_transform, make_transform
+from robocog.geometry import Mat4, invert_transform
 from robocog.perception.objects import ObjectEstimate, detect_object
 from robocog.scenario import BringTask, Knowledge, ObjectModel
 from robocog.urdf import parse_urdf
@@ -229,7 +228,7 @@ class BringRunner:
         the camera's view; the table is beyond its reach)."""
         yield from self._gripper(OPEN_M * 0.6, 0.0)
         if self.memory_approach is not None:
-            pose = self._backed_off(self.memory_approach)
+            pose = self._backed_off(self.memory_approach)  # learned: where the last fetch stood
         else:
             pose = self._viewing_pose(self.source)
         reached = yield from self._goto(pose)  # the arm as it was: tucked, or hanging
@@ -281,7 +280,7 @@ class BringRunner:
             return None
         if self.memory_approach is None or np.linalg.norm(choice.pose[:2] - self.memory_approach[:2]) > 0.03:
             trial.replaces += 1  # not where the last fetch stood
-        yield from self._tuck(from_home=True)
+        yield from self._tuck(from_home=True)  # here the table is beyond the arm's reach
         if not (yield from self._goto(choice.pose)):
             trial.reason = "the approach pose was not reached"
             return None

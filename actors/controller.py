@@ -37,7 +37,9 @@ import numpy as np
 from numpy.typing import NDArray
 
 from actors.runtime import Actor, ActorContext
+from robocog.geometry import apply_transform, point_segment_distance, pose2_to_matrix
 from robocog.localization.cgr import wall_faces
+from robocog.messages import Scan, Twist
 from robocog.navigation.controller import (
     DOCK_RADIUS_M,
     ControllerConfig,
@@ -45,8 +47,6 @@ from robocog.navigation.controller import (
     dock_command,
     front_distance,
 )
-from robocog.geometry import apply_transform, point_segment_distance, pose2_to_matrix
-from robocog.messages import Scan, Twist
 from robocog.navigation.route import RouteProgress
 from robocog.scenario import Knowledge
 

@@ -46,9 +46,9 @@ import numpy as np
 from actors.runtime import Actor, ActorContext
 from blackboard import Event
 from blackboard.innermodel import NodeType
-from robocog.navigation.freespace import MapCollision, node_positions
 from robocog.geometry import Array, Points2, wrap_angle
 from robocog.navigation.controller import DOCK_TOLERANCE_M, DOCK_TOLERANCE_RAD
+from robocog.navigation.freespace import MapCollision, node_positions
 from robocog.navigation.planner import (
     GoalOccupied,
     GoalOutsideMap,

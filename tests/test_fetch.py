@@ -38,7 +38,7 @@ def test_the_approach_pose_puts_the_cup_in_the_grasp_band_from_free_floor(cup) -
     choice = approach_pose(COUNTER, cup, 0.42, _free_north_of_the_counter,
                            arm_covered=lambda p: covered.append(p) or True, start_xy=(2.0, 2.0))
     assert choice is not None
-    x, y, yaw = choice.pose
+    _x, y, yaw = choice.pose
     assert _free_north_of_the_counter(choice.pose[:2])
     assert abs(math.remainder(yaw + math.pi / 2, 2 * math.pi)) < 1e-9  # facing the counter
     local = to_base(choice.pose, cup)

@@ -634,3 +634,39 @@ async def test_leaving_serve_closes_the_websockets_promptly(handle: RunHandle) -
         await asyncio.wait_for(reader, 2.0)
     assert ws.close_code == WSCloseCode.GOING_AWAY
     assert elapsed < 1.5
+
+
+def test_the_page_gets_tables_objects_the_arm_phase_and_a_camera_thumbnail() -> None:
+    """BringMe on the page: the map's tables, the object's truth (ghost) and belief, the arm's
+    phase and a head-camera thumbnail at most once per sim second."""
+    from robocog.messages import CameraImage
+    from web.live import LiveView
+
+    path = bundled_scenarios_dir() / "bringme.toml"
+    scenario = load_scenario(path)
+    frames = load_robot_frames(resolve_asset(path, scenario.robot.urdf))
+    bb = Blackboard()
+    build_innermodel(bb, scenario.knowledge(), frames)
+    bb.set_time(3.2)
+    sim = bb.client("sim", writes=("truth/*", "camera/image"))
+    sim.update({
+        "truth/objects": {"cup": {"pose": frozen_array(np.eye(4) + np.pad([[7.5], [0.53], [0.9]],
+                                                                          ((0, 1), (3, 0)))),
+                                  "touches_robot": False}},
+        "camera/image": CameraImage(3.0, np.zeros((480, 640, 3), np.uint8),
+                                    np.ones((480, 640), np.float32), frozen_array(np.eye(3))),
+    })
+    bb.client("arm", writes=("arm/*",)).set("arm/state", {"ready": True, "phase": "measuring"})
+    bb.client("task", writes=("bring/*",)).set("bring/seen", {"world": [7.51, 0.52],
+                                                              "confidence": 0.9})
+    view = LiveView(RunHandle(scenario, bb, Runtime(bb, [], SimClock(240.0)), True))
+    tables = {t["name"]: t for t in view.map_json()["tables"]}
+    assert tables["kitchen_counter"]["size"] == [3.0, 0.6]
+    status = view.status()
+    assert status["objects"] == [{"name": "cup", "x": 7.5, "y": 0.53, "in_hand": False}]
+    manipulation = status["manipulation"]
+    assert manipulation["arm_phase"] == "measuring"
+    assert manipulation["seen"]["world"] == [7.51, 0.52]
+    assert manipulation["thumbnail"] and manipulation["thumbnail"] == view.manipulation()["thumbnail"]
+    hidden = LiveView(RunHandle(scenario, bb, Runtime(bb, [], SimClock(240.0)), False))
+    assert "objects" not in hidden.status()  # no truth without evaluation

@@ -56,6 +56,11 @@ PLANNER_STATUS = "planner/status"
 BAND_STATE = "band/state"
 TRUTH_POSE = "truth/pose"
 TRUTH_PEOPLE = "truth/people"
+TRUTH_OBJECTS = "truth/objects"
+ARM_STATE = "arm/state"
+SEEN = "bring/seen"  # the bring task's latest markerless estimate (world xy in "world")
+CAMERA = "camera/image"
+THUMBNAIL_PERIOD_S = 1.0  # sim seconds between head-camera thumbnails
 MAP_SEGMENTS = "attr/map/segments"
 MAP_WALL = "attr/map/wall_thickness"
 LASER_FRAME = "laser_link"
@@ -128,6 +133,7 @@ class LiveView:
         self._started_wall = time.perf_counter()
         self.last_web_goal: dict[str, Any] | None = None
         self._status_cache: tuple[tuple[Any, ...], dict[str, Any]] | None = None
+        self._thumb: tuple[int, str | None] | None = None  # (sim-second slot, JPEG base64)
 
     # -- time -------------------------------------------------------------------------
 
@@ -291,9 +297,52 @@ class LiveView:
         result: MapContext = self._cached("map", (MAP_SEGMENTS, MAP_WALL), build)
         return result
 
+    def manipulation(self) -> dict[str, Any] | None:
+        """The arm's phase, the bring task's estimate of the object, a head-camera thumbnail
+        (a 160 px JPEG as base64, renewed at most once per THUMBNAIL_PERIOD_S of sim time)."""
+        state = self.bb.get(ARM_STATE, None)
+        seen = self.bb.get(SEEN, None)
+        if state is None and seen is None:
+            return None
+        return {
+            "arm_phase": None if state is None else state.get("phase"),
+            "seen": None if seen is None else {"world": seen.get("world"),
+                                               "confidence": seen.get("confidence")},
+            "thumbnail": self._thumbnail(),
+        }
+
+    def _thumbnail(self) -> str | None:
+        image = self.bb.get(CAMERA, None)
+        if image is None:
+            return None
+        slot = math.floor(float(image.stamp) / THUMBNAIL_PERIOD_S)
+        if self._thumb is not None and self._thumb[0] == slot:
+            return self._thumb[1]
+        import base64
+
+        import cv2
+
+        rgb = np.asarray(image.rgb)
+        small = cv2.resize(rgb, (160, max(1, round(160 * rgb.shape[0] / rgb.shape[1]))))
+        ok, jpeg = cv2.imencode(".jpg", small[:, :, ::-1], [cv2.IMWRITE_JPEG_QUALITY, 70])
+        text = base64.b64encode(jpeg.tobytes()).decode("ascii") if ok else None
+        self._thumb = (slot, text)
+        return text
+
+    def truth_objects(self) -> list[dict[str, Any]] | None:
+        objects = self.bb.get(TRUTH_OBJECTS, None) if self.evaluation else None
+        if not objects:
+            return None
+        return [{"name": name, "x": round(float(np.asarray(o["pose"])[0, 3]), 4),
+                 "y": round(float(np.asarray(o["pose"])[1, 3]), 4),
+                 "in_hand": bool(o.get("touches_robot"))} for name, o in objects.items()]
+
     def map_json(self) -> dict[str, Any]:
         context = self.map_context()
+        tables = getattr(self.handle.scenario.map, "tables", [])
         return {
+            "tables": [{"name": t.name, "center": list(t.center), "size": list(t.size),
+                        "yaw": t.yaw, "height": t.height} for t in tables],
             "segments": rounded(context.segments, 4),
             "bounds": list(context.bounds),
             "wall_thickness_m": round(float(self.bb.get(MAP_WALL, 0.1)), 4),
@@ -346,7 +395,8 @@ class LiveView:
 
     def _truth_sections(self) -> dict[str, Callable[[], Any]]:
         """What only an evaluated simulation may show: the truth and the judge's summary."""
-        return {"truth": self.truth, "eval": lambda: jsonable(self.bb.get(EVAL, None))}
+        return {"truth": self.truth, "eval": lambda: jsonable(self.bb.get(EVAL, None)),
+                "objects": self.truth_objects}
 
     def time_json(self) -> dict[str, Any]:
         return {
@@ -385,6 +435,7 @@ class LiveView:
                     "navigation": self.navigation,
                     "actors": self.actors,
                     "events": lambda: [event_json(e) for e in self.bb.recent_events(20)],
+                    "manipulation": self.manipulation,
                     **(self._truth_sections() if self.evaluation else {}),
                 }
             ),
@@ -420,6 +471,7 @@ class LiveView:
                     "controller": self.controller,
                     "navigation": self.navigation,
                     "task": lambda: jsonable(self.bb.get(TASK, None)),
+                    "manipulation": self.manipulation,
                     **(self._truth_sections() if self.evaluation else {}),
                     **({"actors": self.actors} if with_actors else {}),
                 }
