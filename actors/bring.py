@@ -63,6 +63,7 @@ from robocog.arm.fetch import (
     in_reach,
     to_base,
     to_world,
+    carry_pose,
     tuck_pose,
 )
 from robocog.geometry import Mat4, invert_transform
@@ -410,9 +411,14 @@ class BringRunner:
     # --- carry and place ---------------------------------------------------------------------------
 
     def _carry(self, trial: _Trial) -> Wait:
-        result = yield from self._tuck()
+        """Back away from the table with the object lifted, turn the hand in (the carrying
+        pose, inside the footprint: nothing sticks out while driving), drive to LOOK_BACK_M
+        behind the ``to`` table's approach pose, raise the hand to the ready pose there (the
+        table beyond its reach) and dock. The finger gap is watched all the way."""
+        yield from self._goto(self._backed_off(self._belief()), watch_grip=True)
+        result = yield from self._stow()
         if not result.get("success"):
-            trial.reason = f"tuck: {result.get('reason')}"
+            trial.reason = f"carrying pose: {result.get('reason')}"
             return False
         choice = approach_pose(self.target, self.task.place, self.standoff, self._base_free,
                                self._arm_covered, self._belief()[:2],
@@ -420,13 +426,22 @@ class BringRunner:
         if choice is None:
             trial.reason = "no base pose puts the place point in reach"
             return False
-        reached = yield from self._goto(choice.pose, watch_grip=True)
+        reached = yield from self._goto(self._backed_off(choice.pose), watch_grip=True)
+        if reached:
+            result = yield from self._arm(tuck_pose(), direct=True, anywhere=True, servo=False,
+                                          measure=False)
+            reached = bool(result.get("success")) and (
+                yield from self._goto(choice.pose, watch_grip=True))
         if not holding(self._gap(), self.model.radius):
             trial.reason = "dropped while carrying (the fingers closed)"
             return False
         if not reached:
             trial.reason = "the to table was not reached"
         return reached
+
+    def _stow(self) -> Wait:
+        return (yield from self._arm(carry_pose(), direct=True, anywhere=True, servo=False,
+                                     measure=False))
 
     def _place(self, trial: _Trial) -> Wait:
         local = to_base(self._belief(), self.task.place) - self._in_hand
@@ -447,6 +462,8 @@ class BringRunner:
         yield from self._arm(up, self.target, direct=True, keep_correction=True, servo=False, measure=False)
         yield from self._gripper(OPEN_M * 0.6, 0.0)
         yield from self._tuck()
+        yield from self._goto(self._backed_off(self._belief()))  # away from the table ...
+        yield from self._stow()  # ... then the hand in, for driving
         return True
 
     def _recover(self) -> Wait:
@@ -455,6 +472,8 @@ class BringRunner:
         self._ctx.bb.post("goal_cancel", {})
         yield from self._gripper(OPEN_M, 0.6)
         yield from self._tuck()
+        yield from self._goto(self._backed_off(self._belief()))
+        yield from self._stow()
 
     # --- helpers: arm, gripper, base -----------------------------------------------------------------
 

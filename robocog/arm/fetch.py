@@ -171,10 +171,16 @@ def _horizontal_hand(yaw_deg: float, position: Sequence[float]) -> Mat4:
 
 
 def tuck_pose() -> Mat4:
-    """base_T_pinch of the carrying pose: the grasp's own orientation, high above the grasp
-    band (above any table), so that every move between it and a table is a short direct
-    one. The object is then 0.55 m ahead of the base's centre, 0.25 m to its right."""
+    """base_T_pinch of the ready pose: the grasp's own orientation, high above the grasp band
+    (above any table), so that every move between it and a table is a short direct one. The
+    hand is then 0.55 m ahead of the base's centre: it is taken only next to a table."""
     return _horizontal_hand(0.0, (0.50, -0.25, 1.15))
+
+
+def carry_pose() -> Mat4:
+    """base_T_pinch of the carrying pose, for driving: the hand turned 150 deg in, in front of
+    the torso, the object upright within the base's footprint and above any table."""
+    return _horizontal_hand(150.0, (0.25, -0.05, 1.1))
 
 
 @dataclass(frozen=True)
