@@ -162,6 +162,7 @@ class SimActor(Actor):
         bodies = world.new_contacts()
         for body, link in zip(bodies, world.last_contact_links, strict=False):
             ctx.bb.post("collision", {"with": body, "link": link})
+            ctx.log.warning("collision", body=body, link=link)
 
     def _on_arm_event(self, ctx: ActorContext, event: Any) -> None:
         """World set-up for arm work: calibration errors, the target marker."""
