@@ -460,10 +460,11 @@ class BringRunner:
         up = poses["grasp"].copy()
         up[2, 3] += PREGRASP_UP_M
         yield from self._arm(up, self.target, direct=True, keep_correction=True, servo=False, measure=False)
+        # away from the table with the hand held above the object (a big arm motion here
+        # could sweep through it), then the hand in, for driving
+        yield from self._goto(self._backed_off(self._belief()))
         yield from self._gripper(OPEN_M * 0.6, 0.0)
-        yield from self._tuck()
-        yield from self._goto(self._backed_off(self._belief()))  # away from the table ...
-        yield from self._stow()  # ... then the hand in, for driving
+        yield from self._stow()
         return True
 
     def _recover(self) -> Wait:

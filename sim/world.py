@@ -426,7 +426,7 @@ class SimWorld:
             self._body_names[body] = f"object_{item.name}"
             self._call(pb.setCollisionFilterGroupMask, body, -1, WORLD_GROUP,
                        WORLD_GROUP | ROBOT_GROUP)
-            self._call(pb.changeDynamics, body, -1, lateralFriction=1.0, spinningFriction=0.002,
+            self._call(pb.changeDynamics, body, -1, lateralFriction=1.0, spinningFriction=0.3,
                        rollingFriction=0.0005, restitution=0.0)
             self._objects[item.name] = body
             self.place_object(item.name, item.position, item.yaw)
@@ -535,8 +535,11 @@ class SimWorld:
         )
         for name in ("finger_left_link", "finger_right_link"):
             if name in self._link_index:
+                # torsional friction too: a cylinder held by two flat fingers would otherwise
+                # pivot freely about the line through the two contacts
                 self._call(pb.changeDynamics, self.robot, self._link_index[name],
-                           lateralFriction=FINGER_FRICTION, spinningFriction=0.01)
+                           lateralFriction=FINGER_FRICTION, spinningFriction=0.3,
+                           frictionAnchor=1)
         self._link_names = {index: name for name, index in self._link_index.items()}
         base_info = self._call(pb.getDynamicsInfo, self.robot, -1)
         self._base_T_com = _pose_matrix(base_info[3], base_info[4])

@@ -138,10 +138,12 @@ def test_a_dropped_cup_is_noticed_from_the_finger_encoders_in_the_simulator() ->
         assert not holding(gap, 0.035) and gap < 0.01
 
 
-def test_one_bring_trial_in_the_apartment_fetches_and_places_the_cup(tmp_path: Path) -> None:
+def test_one_bring_trial_fetches_the_cup_and_places_it_upright(tmp_path: Path) -> None:
+    """The single-trial run of the suite: scenarios/bring_small.toml (one room, level-3 arm
+    with backlash), ``--trials 1``; judged by the evaluator on the truth."""
     from robocog.app import RunOptions, run_scenario
 
-    output = asyncio.run(run_scenario(ROOT / "scenarios" / "bringme.toml",
+    output = asyncio.run(run_scenario(ROOT / "scenarios" / "bring_small.toml",
                                       RunOptions(data_dir=tmp_path, trials=1)))
     report = output.report
     bring = report["bring"]
