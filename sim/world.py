@@ -78,6 +78,8 @@ CONTACT_OFF = 0.005
 
 TAG_STANDOFF = 0.001  # m, wall tags are drawn this far in front of their position (no z-fight)
 PERSON_MARGIN = 0.05  # m, the gap a polite person keeps to the robot's footprint
+LINK_RADIUS = 0.05  # m, an arm link's half thickness beyond its frame origin
+EXTENT_EVERY = 24  # physics steps between updates of the robot's horizontal extent
 CLEARANCE_RANGE = 1.0  # m, min_clearance looks this far and reports it if nothing is closer
 
 CAMERA_NEAR = 0.03  # m, camera clipping planes
@@ -541,6 +543,9 @@ class SimWorld:
                            lateralFriction=FINGER_FRICTION, spinningFriction=0.3,
                            frictionAnchor=1)
         self._link_names = {index: name for name, index in self._link_index.items()}
+        self._arm_link_indices = [index for name, index in self._link_index.items()
+                                  if name.startswith(("arm_link_", "hand", "finger"))]
+        self._robot_extent = self.robot_spec.radius
         base_info = self._call(pb.getDynamicsInfo, self.robot, -1)
         self._base_T_com = _pose_matrix(base_info[3], base_info[4])
         self._com_T_base = invert_transform(self._base_T_com)
@@ -570,6 +575,8 @@ class SimWorld:
         """
         for _ in range(n_steps):
             world_T_base = self._world_T_base()
+            if self._people and self._steps % EXTENT_EVERY == 0:
+                self._robot_extent = self._horizontal_extent(world_T_base)
             self._walk_people(world_T_base[:2, 3])
             self._drive_base(world_T_base)
             self._call(pb.stepSimulation)
@@ -894,12 +901,12 @@ class SimWorld:
     def _walk_people(self, robot_xy: Array) -> None:
         """Advance each person one physics step along its path, back and forth.
 
-        Polite: a person whose step would end within (its radius + robot.radius +
-        PERSON_MARGIN) of the robot's centre, and closer than it is now, waits instead;
+        Polite: a person whose step would end within (its radius + the robot's horizontal
+        extent (its footprint radius, or its arm held out) + PERSON_MARGIN) of the robot's centre, and closer than it is now, waits instead;
         stepping away from the robot is always allowed, so nobody is stuck for good.
         At either end of the path a person turns round after ``pause_s`` seconds.
         """
-        keep = self.robot_spec.radius + PERSON_MARGIN
+        keep = self._robot_extent + PERSON_MARGIN
         robot_x, robot_y = float(robot_xy[0]), float(robot_xy[1])
         for person in self._people:
             if person.pause_left > 0.0:
@@ -925,6 +932,16 @@ class SimWorld:
             if at_end:
                 person.direction = -person.direction
                 person.pause_left = person.spec.pause_s
+
+    def _horizontal_extent(self, world_T_base: Mat4) -> float:
+        """How far the robot reaches from its centre in the floor plane (m): the footprint
+        radius, or farther where the arm sticks out (link origins plus LINK_RADIUS), so that a
+        polite person keeps clear of an arm held out, not only of the base."""
+        states = self._call(pb.getLinkStates, self.robot, self._arm_link_indices)
+        centre = world_T_base[:2, 3]
+        reach = max((math.hypot(st[4][0] - centre[0], st[4][1] - centre[1]) for st in states),
+                    default=0.0)
+        return max(self.robot_spec.radius, reach + LINK_RADIUS)
 
     def people_positions(self) -> Array:
         """(N, 2) true positions of the people, metres, world, in scenario order."""

@@ -158,3 +158,28 @@ def test_one_bring_trial_fetches_the_cup_and_places_it_upright(tmp_path: Path) -
     # honesty: only the evaluator side read the truth
     assert output.blackboard.readers_of("truth/") <= {"evaluator", "arm_recorder", "bring_recorder"}
     assert "task" not in output.blackboard.readers_of("truth/")
+
+
+def test_polite_people_keep_clear_of_an_arm_held_out() -> None:
+    """A person waits for the robot's horizontal extent (its arm held out), not only its base."""
+    from robocog.arm.kinematics import ARM_JOINTS
+    from robocog.scenario import parse_scenario
+    from sim.world import SimWorld
+
+    scene = {
+        "name": "reach_out",
+        "map": {"segments": [[-3, -3, 3, -3], [3, -3, 3, 3], [3, 3, -3, 3], [-3, 3, -3, -3]]},
+        "world": {"people": [{"path": [[0.3, -2.5], [0.3, 2.5]], "speed": 0.8}]},
+        "robot": {"start": [0.0, 0.0, 0.0]},
+        "tasks": [{"kind": "idle", "duration_s": 1}],
+    }
+    with SimWorld(parse_scenario(scene), ROOT / "scenarios" / "x.toml",
+                  rng=np.random.default_rng(0)) as world:
+        world.step(48)
+        assert world._robot_extent == pytest.approx(0.3)  # the arm hangs inside the footprint
+        world.set_joint_targets(dict(zip(ARM_JOINTS, [0.0, 1.5, 0.0, 0.0, 0.0, 0.0, 0.0])))
+        world.step(480)
+        assert world._robot_extent > 0.5  # held straight out in front
+        world.step(240 * 8)
+        gap = np.linalg.norm(world.people_positions()[0] - world.true_pose()[:2])
+        assert gap >= world._robot_extent + 0.25  # it waited clear of the arm
