@@ -37,17 +37,17 @@ import argparse
 import sys
 import tempfile
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, replace
-from pathlib import Path
 
 import numpy as np
 
-from robocog.arm.calibration import CalibratedArm, CalibratingServo, CalibrationEstimate
+from robocog.arm.calibration import CalibratingServo, CalibrationEstimate
 from robocog.arm.experiment import ArmCalibration, sample_targets
 from robocog.arm.grid import ArmGrid, ArmGridConfig, ArmPlanningError, build_grid
 from robocog.arm.ik_policy import ik_near
-from robocog.arm.kinematics import ArmKinematics, pose_error
-from robocog.arm.servo import ServoConfig, VisualServo
+from robocog.arm.kinematics import ArmKinematics, IKResult, pose_error
+from robocog.arm.servo import ServoConfig, ServoStep, VisualServo
 from robocog.geometry import Array, Mat4, make_transform, rot_axis
 from robocog.scenario import bundled_scenarios_dir, load_scenario
 
@@ -90,6 +90,35 @@ class BacklashArm:
         return q + self.lag
 
 
+def _servo_loop(
+    kin: ArmKinematics,
+    target: Mat4,
+    q_sent: Array,
+    calibration: ArmCalibration,
+    rng: np.random.Generator,
+    noise: tuple[float, float],
+    backlash: BacklashArm,
+    measure: Callable[[Mat4, Array], ServoStep],
+    next_solution: Callable[[Mat4, Array], IKResult | None],
+) -> tuple[Outcome, Array]:
+    """Measure the perturbed hand at ``q_sent``, let the servo decide, send its next target;
+    until the servo is done (or no IK solution is left). Success is judged on the truth."""
+    iterations = 0
+    while True:
+        hand = kin.perturbed_fk(backlash.move(q_sent), calibration.offsets,
+                                calibration.displacements)
+        step = measure(noisy(hand, rng, *noise), q_sent)
+        iterations += 1
+        true_m, true_rad = pose_error(hand, target)
+        if step.done or step.next_k is None:
+            ok = true_m <= SUCCESS_M and true_rad <= SUCCESS_RAD and step.success
+            return Outcome(ok, iterations, true_m, true_rad), q_sent
+        solution = next_solution(step.next_k, q_sent)
+        if solution is None:
+            return Outcome(False, iterations, true_m, true_rad), q_sent
+        q_sent = solution.q
+
+
 def reach(
     kin: ArmKinematics,
     grid: ArmGrid,
@@ -112,22 +141,12 @@ def reach(
         solution = ik_near(kin, k, q, anywhere=True)
         if solution is None:
             return Outcome(False, 0, np.inf, np.inf), q, servo
-    q_sent = solution.q
-    iterations = 0
-    while True:
-        q_true = backlash.move(q_sent)
-        hand = kin.perturbed_fk(q_true, calibration.offsets, calibration.displacements)
-        step = servo.update(noisy(hand, rng, *noise), commanded=kin.fk(q_sent))
-        iterations += 1
-        if step.done or step.next_k is None:
-            true_m, true_rad = pose_error(hand, target)
-            ok = true_m <= SUCCESS_M and true_rad <= SUCCESS_RAD and step.success
-            return Outcome(ok, iterations, true_m, true_rad), q_sent, servo
-        solution = ik_near(kin, step.next_k, q_sent)
-        if solution is None:
-            true_m, true_rad = pose_error(hand, target)
-            return Outcome(False, iterations, true_m, true_rad), q_sent, servo
-        q_sent = solution.q
+    outcome, q_end = _servo_loop(
+        kin, target, solution.q, calibration, rng, noise, backlash,
+        lambda seen, sent: servo.update(seen, commanded=kin.fk(sent)),
+        lambda k_next, sent: ik_near(kin, k_next, sent),
+    )
+    return outcome, q_end, servo
 
 
 def reach_model(
@@ -148,31 +167,23 @@ def reach_model(
     seen_target = noisy(target, rng, *noise)
     cell = grid.nearest_cell(seen_target[:3, 3])
     seeds = list(grid.cell_configs(cell)) if cell is not None else []
-    k, q_first = servo.start(seen_target, q, seeds)
+    k, _ = servo.start(seen_target, q, seeds)
     try:
-        path = grid.plan(q, k)
-        solution = ik_near(kin, k, path.final.q)
+        solution = ik_near(kin, k, grid.plan(q, k).final.q)
     except ArmPlanningError:
         solution = ik_near(kin, k, q, anywhere=True)
     if solution is None:
         return Outcome(False, 0, np.inf, np.inf), q, servo
-    q_sent = solution.q
-    iterations = 0
-    while True:
-        q_true = backlash.move(q_sent)
-        hand = kin.perturbed_fk(q_true, calibration.offsets, calibration.displacements)
-        step = servo.update(noisy(hand, rng, *noise), q_sent)
-        iterations += 1
-        if step.done or step.next_k is None:
-            true_m, true_rad = pose_error(hand, target)
-            ok = true_m <= SUCCESS_M and true_rad <= SUCCESS_RAD and step.success
-            return Outcome(ok, iterations, true_m, true_rad), q_sent, servo
+
+    def next_solution(k_next: Mat4, sent: Array) -> IKResult | None:
+        # k_next is the nominal FK of the servo's configuration: IK from there returns it
         assert servo.next_q is not None
-        solution = ik_near(kin, step.next_k, servo.next_q) or ik_near(kin, step.next_k, q_sent)
-        if solution is None:
-            true_m, true_rad = pose_error(hand, target)
-            return Outcome(False, iterations, true_m, true_rad), q_sent, servo
-        q_sent = solution.q
+        return ik_near(kin, k_next, servo.next_q) or ik_near(kin, k_next, sent)
+
+    outcome, q_end = _servo_loop(
+        kin, target, solution.q, calibration, rng, noise, backlash, servo.update, next_solution
+    )
+    return outcome, q_end, servo
 
 
 def run_draw(
