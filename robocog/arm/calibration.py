@@ -150,13 +150,10 @@ class CalibrationEstimate:
         if len(self.measurements) > self.max_measurements:
             # fold the oldest into the prior at the current linearisation
             q_old, v_old = self.measurements.pop(0)
-            residual, jacobian = self._linearised(q_old, v_old, self.mean)
+            _, jacobian = self._linearised(q_old, v_old, self.mean)
             weight = 1.0 / MEASUREMENT_STD_M**2
             self._prior_information = self._prior_information + weight * jacobian.T @ jacobian
-            self._prior_mean = np.linalg.solve(
-                self._prior_information,
-                self._prior_information @ self.mean,
-            )
+            self._prior_mean = self.mean.copy()  # the estimate the folded measurement supports
         self._solve()
 
     def _linearised(self, q: Array, v: Mat4, p: Array) -> tuple[Array, Array]:
