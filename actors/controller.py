@@ -49,7 +49,12 @@ from numpy.typing import NDArray
 from actors.runtime import Actor, ActorContext
 from robocog.keys import CONTROL
 from robocog.mapping.segment_grid import SegmentGrid
-from robocog.navigation.controller import ControllerConfig, PathController, front_distance
+from robocog.navigation.controller import (
+    ControllerConfig,
+    PathController,
+    front_distance,
+    goal_within_free_travel,
+)
 from robocog.navigation.crossing import CrossingConfig, CrossingDecision, decide
 from robocog.geometry import apply_transform, point_segment_distance, pose2_to_matrix
 from robocog.messages import Scan, Twist
@@ -199,6 +204,11 @@ class ControllerActor(Actor):
             status["left_m"] = round(self._progress.left, 4)
         clearance, scale, rear_clear = self._safety_now(ctx, pose)
         status["front_m"] = _rounded(clearance)
+        if scale < 1.0 and source == "band" and len(path) and goal_within_free_travel(
+            pose, path[-1], clearance, self._controller.config.goal_tolerance
+        ):
+            # the goal is nearer than what stands beyond it: creep up to the plain safety stop
+            scale = self._controller.safety_scale(clearance)
         status["backoffs"] = self.backoffs
         if self._backing_off(ctx.now, scale, rear_clear):
             self._controller.reset()

@@ -42,6 +42,7 @@ from robocog.scenario import Knowledge, NavigateTask, TourTask
 GOAL_ANSWERS = ("goal_reached", "goal_refused", "goal_unreachable", "goal_aborted")
 FREESPACE = "freespace_base"
 DISTANCE_STEP_M = 0.05  # the tour counts travel in steps of at least this, metres
+STATIC_REMEMBER_S = 3.0  # a track standing this long, never seen walking, is remembered (a box)
 
 Result = tuple[bool, str, dict[str, Any]] | None
 
@@ -163,6 +164,9 @@ class TourRunner:
         self._in_a_row = 0
         self._last: Array | None = None
         self._goal: Array | None = None
+        # things the tracker saw standing where the map has nothing (boxes): cell -> radius
+        self._static: dict[tuple[int, int], float] = {}
+        self._tracks_seen: Any = None
 
     def start(self, ctx: ActorContext) -> None:
         self.client.open(ctx)
@@ -171,6 +175,7 @@ class TourRunner:
 
     def step(self, ctx: ActorContext) -> Result:
         self._integrate(ctx)
+        self._remember_static(ctx)
         client = self.client
         if self.distance_m >= self.task.distance_m:
             client.cancel(ctx)
@@ -209,6 +214,23 @@ class TourRunner:
         if step >= DISTANCE_STEP_M:  # the belief's jitter while standing is not travel
             self.distance_m += step
             self._last = here
+
+    def _remember_static(self, ctx: ActorContext) -> None:
+        """Keep the cells of tracks that stood still for a while and never walked.
+
+        Bounded: one entry per ``OBSTACLE_CELL_M`` cell of the map. A person resting is not
+        kept (the tracker marks who was ever seen walking), a box the robot passed is.
+        """
+        tracks = ctx.bb.get("people/tracks", None)
+        if tracks is None or tracks is self._tracks_seen:
+            return
+        self._tracks_seen = tracks
+        for track in tracks:
+            if track.get("moved") or track.get("static_s", 0.0) < STATIC_REMEMBER_S:
+                continue
+            key = (int(track["x"] // OBSTACLE_CELL_M), int(track["y"] // OBSTACLE_CELL_M))
+            radius = 0.5 * float(track.get("width", 0.0))
+            self._static[key] = max(radius, self._static.get(key, 0.0))
 
     def _failed(self, ctx: ActorContext, reason: str) -> Result:
         self.failed_goals += 1
@@ -252,6 +274,14 @@ class TourRunner:
         if len(seen) and len(candidates):
             gap, _ = cKDTree(seen.reshape(-1, 2)).query(candidates)
             away = gap >= clearance + OBSTACLE_CELL_M
+            if away.any():
+                candidates = candidates[away]
+        if self._static and len(candidates):
+            cells = np.array(list(self._static), dtype=float)
+            centres = (cells + 0.5) * OBSTACLE_CELL_M
+            radii = np.array(list(self._static.values()))
+            gap = np.linalg.norm(candidates[:, None, :] - centres[None], axis=2) - radii[None]
+            away = (gap >= clearance + OBSTACLE_CELL_M).all(axis=1)
             if away.any():
                 candidates = candidates[away]
         here = self._last

@@ -308,6 +308,8 @@ class PlannerActor(Actor):
             self._consolidate(ctx)
         elif not events and ctx.now - self._last_improve >= IMPROVE_PERIOD_S:
             self._improve(ctx, belief)
+        elif not events and self.planner is not None:
+            self.planner.prepare()  # idle: the lookups of a changed graph, a slice at a time
 
     def teardown(self, ctx: ActorContext) -> None:
         if self._events is not None:

@@ -169,6 +169,7 @@ class TaskActor(Actor):
         "controller/status",
         "planner/status",
         "planner/obstacles",
+        "people/tracks",
         "belief/pose",
         "arm/state",
         "attr/freespace_base/*",

@@ -105,6 +105,8 @@ def bench_planning(scenario_path: Path | None) -> None:
           f"{result.components_after} components after)")
     print(f"deferred RRT refinements run between queries (untimed): {result.refinements} "
           f"({result.refinements_inserted} inserted a shorter way), {result.refine_s * 1e3:.0f} ms")
+    print(f"all-pairs distance table of the roadmap: {result.table_s * 1e3:.0f} ms when idle "
+          f"before the queries, {result.prepare_s * 1e3:.0f} ms of rebuilds between them")
     for peer in result.peers:
         print(f"{peer.name}: roadmap of {peer.roadmap_nodes} milestones built in "
               f"{peer.build_s:.1f} s (reused by every PRM query)" if peer.roadmap_nodes

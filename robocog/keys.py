@@ -102,7 +102,7 @@ KEYS: tuple[Key, ...] = (
         "`belief/pose` (with covariance), `belief/status`: `state` (converging, tracking, "
         "lost), `confident`, spreads, counters"),
     Key("localizer/*", "ndarray (P, 3)", "localizer", ("recorder",), "`localizer/particles`: the CGR particles"),
-    Key("people/*", "list[dict], dict", "tracker", ("controller", "band", "recorder"),
+    Key("people/*", "list[dict], dict", "tracker", ("controller", "band", "task", "recorder"),
         "`people/tracks`: the tracked unmapped objects, `id`, `x`, `y` (m, world), `vx`, `vy` "
         "(m/s), `speed`, `moving`, `moved`, `static_s`, `width`, `age_s`; `people/stats`"),
     # -- mission --------------------------------------------------------------------------

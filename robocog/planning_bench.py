@@ -97,6 +97,10 @@ class PlanningBenchmark:
     refinements: int = 0
     refinements_inserted: int = 0
     refine_s: float = 0.0
+    prepare_s: float = 0.0
+    """Idle time spent rebuilding lookups (index, all-pairs table) between timed queries."""
+    table_s: float = 0.0
+    """The first all-pairs table of the built roadmap, before the timed queries."""
     peers: list[PeerResult] = field(default_factory=list)
 
     def table(self) -> list[str]:
@@ -188,6 +192,10 @@ def run_planning_benchmark(
             pass
         while planner.improve() or planner.pending_refinements:
             pass
+    began = time.perf_counter()
+    while planner.prepare():
+        pass
+    table_s = time.perf_counter() - began
     refinements_before = planner.stats.refinements
     inserted_before = planner.stats.refinements_inserted
     result = PlanningBenchmark(
@@ -198,6 +206,7 @@ def run_planning_benchmark(
         build_s=build_s,
         reference_s=reference_s,
         warmup_rrt_joins=planner.stats.rrt_calls,
+        table_s=table_s,
     )
     for start, goal, best in zip(starts, goals, shortest, strict=True):
         began = time.perf_counter()
@@ -214,6 +223,10 @@ def run_planning_benchmark(
         while planner.pending_refinements:
             planner.improve()
         result.refine_s += time.perf_counter() - began
+        began = time.perf_counter()  # and the lookups of a changed graph
+        while planner.prepare():
+            pass
+        result.prepare_s += time.perf_counter() - began
     result.components_after = planner.components()
     result.refinements = planner.stats.refinements - refinements_before
     result.refinements_inserted = planner.stats.refinements_inserted - inserted_before

@@ -191,3 +191,14 @@ def test_planner_band_and_controller_drive_through_a_door_without_touching_walls
     assert band.done
     assert np.linalg.norm(pose[:2] - [7.0, 3.2]) < 0.15
     assert closest_wall > 0.3
+
+
+def test_a_goal_in_front_of_a_box_is_within_free_travel_and_one_beyond_it_is_not() -> None:
+    from robocog.navigation.controller import goal_within_free_travel
+
+    pose = np.array([0.0, 0.0, 0.0])
+    # the box leaves 0.25 m of free travel; the goal 0.3 m ahead needs 0.2 m (tolerance 0.1)
+    assert goal_within_free_travel(pose, np.array([0.3, 0.02]), 0.25, 0.1)
+    assert not goal_within_free_travel(pose, np.array([0.5, 0.0]), 0.25, 0.1)  # past the box
+    assert not goal_within_free_travel(pose, np.array([0.3, 0.3]), 0.25, 0.1)  # off the heading
+    assert not goal_within_free_travel(pose, np.array([-0.3, 0.0]), 0.25, 0.1)  # behind

@@ -169,6 +169,29 @@ def test_a_tour_replaces_unreachable_goals_and_fails_after_too_many_in_a_row() -
     assert result is not None and not result[0] and "3 tour goals in a row failed" in result[1]
 
 
+def test_a_tour_keeps_its_goals_away_from_a_box_the_tracker_saw_but_not_from_a_resting_person(
+) -> None:
+    h = tour_harness()
+    tracker = h.bb.client("tracker", writes=["people/*"])
+    runner = TourRunner(TourTask(kind="tour", distance_m=50.0, min_goal_distance_m=3.0))
+    runner.start(h.ctx)
+    box = {"id": 1, "x": 8.2, "y": 2.1, "moved": False, "static_s": 5.0, "width": 0.5}
+    resting = {"id": 2, "x": 5.0, "y": 2.3, "moved": True, "static_s": 5.0, "width": 0.5}
+    tracker.set("people/tracks", [box, resting])
+    picked = set()
+    for _ in range(8):
+        runner.step(h.ctx)
+        goal = h.goals[-1]
+        picked.add((goal.data["x"], goal.data["y"]))
+        h.answer("goal_reached")
+    assert picked == {(5.0, 2.0)}  # (8, 2) stands by the box; the person walks on
+    tracker.set("people/tracks", [])  # out of sight: the box is still remembered
+    for _ in range(4):
+        runner.step(h.ctx)
+        assert (h.goals[-1].data["x"], h.goals[-1].data["y"]) == (5.0, 2.0)
+        h.answer("goal_reached")
+
+
 # --- whole scenarios ----------------------------------------------------------------------
 
 

@@ -269,6 +269,24 @@ def path_geometry(
     return PathGeometry(closest, phi, offset, curvature, remaining)
 
 
+def goal_within_free_travel(pose: Array, goal: Array, free_travel: float, tolerance: float) -> bool:
+    """Whether the goal lies straight ahead and nearer than what stands beyond it.
+
+    pose (3,) x, y metres, yaw radians, world; goal (2,) metres, world. True when the goal
+    lies ahead within ``tolerance`` of the robot's heading line and the travel it takes to
+    come within ``tolerance`` of it is at most ``free_travel`` (metres, :func:`front_distance`).
+    Then the obstacle ahead (a box the goal stands next to) is where the robot is going, not
+    in its way: the ordinary safety ramp (stop at ``safety_stop_distance``) is enough, and the
+    wider margin the controller keeps from unmodeled obstacles would stop it short for good.
+    """
+    c, s = np.cos(pose[2]), np.sin(pose[2])
+    dx, dy = float(goal[0] - pose[0]), float(goal[1] - pose[1])
+    ahead, side = c * dx + s * dy, -s * dx + c * dy
+    if ahead <= 0.0 or abs(side) > tolerance:
+        return False
+    return float(np.hypot(ahead, side)) - tolerance <= free_travel
+
+
 def front_distance(points_base: Points2, radius: float, max_range: float = np.inf) -> float:
     """Free travel, metres, of a disc of ``radius`` driving straight ahead among laser points.
 

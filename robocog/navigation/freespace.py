@@ -125,6 +125,8 @@ class MapCollision:
     """(4,) xmin, ymin, xmax, ymax metres: the bounding box of the segments."""
     grid: SegmentGrid | None = field(init=False, repr=False)
     """The segments' grid index; None for small maps, where one block over all is cheaper."""
+    _boxes: Array = field(init=False, repr=False)
+    """(4, M) the segments' bounding boxes, xmin, ymin, xmax, ymax rows (small maps' filter)."""
 
     def __post_init__(self) -> None:
         segs = np.atleast_2d(np.asarray(self.segments, dtype=float)).reshape(-1, 4)
@@ -143,6 +145,9 @@ class MapCollision:
         cell = max(1.0, 2.0 * (self.robot_radius + self.margin))
         grid = SegmentGrid(segs, cell_m=cell) if len(segs) > GRID_MIN_SEGMENTS else None
         object.__setattr__(self, "grid", grid)
+        boxes = np.vstack([np.minimum(segs[:, :2], segs[:, 2:]).T, np.maximum(segs[:, :2], segs[:, 2:]).T])
+        boxes.setflags(write=False)
+        object.__setattr__(self, "_boxes", boxes)
 
     @property
     def clearance(self) -> float:
@@ -259,28 +264,23 @@ class MapCollision:
         if self.grid is not None:
             edge_row, seg_row = self.grid.candidates(lo, hi)
         else:
-            seg_lo = np.minimum(segs[:, 0:2], segs[:, 2:4])
-            seg_hi = np.maximum(segs[:, 0:2], segs[:, 2:4])
-            near = (
-                (lo[:, None, 0] <= seg_hi[None, :, 0])
-                & (hi[:, None, 0] >= seg_lo[None, :, 0])
-                & (lo[:, None, 1] <= seg_hi[None, :, 1])
-                & (hi[:, None, 1] >= seg_lo[None, :, 1])
-            )
+            box = self._boxes
+            near = lo[:, 0:1] <= box[2]
+            near &= hi[:, 0:1] >= box[0]
+            near &= lo[:, 1:2] <= box[3]
+            near &= hi[:, 1:2] >= box[1]
             edge_row, seg_row = np.nonzero(near)
         out = np.full(len(a), np.inf)
         if len(edge_row) == 0:
             return out
         p0, p1 = a[edge_row], b[edge_row]
         q0, q1 = segs[seg_row, 0:2], segs[seg_row, 2:4]
-        d2 = np.minimum.reduce(
-            [
-                paired_point_segment_distance2(p0, q0, q1),
-                paired_point_segment_distance2(p1, q0, q1),
-                paired_point_segment_distance2(q0, p0, p1),
-                paired_point_segment_distance2(q1, p0, p1),
-            ]
-        )
+        # the four end-to-segment distances in one call (numpy's per-call cost dominates here)
+        d2 = paired_point_segment_distance2(
+            np.concatenate([p0, p1, q0, q1]),
+            np.concatenate([q0, q0, p0, p0]),
+            np.concatenate([q1, q1, p1, p1]),
+        ).reshape(4, -1).min(axis=0)
         d2[segments_cross(p0, p1, q0, q1)] = 0.0
         np.minimum.at(out, edge_row, np.sqrt(d2))
         return out

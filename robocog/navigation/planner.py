@@ -59,6 +59,8 @@ from scipy.sparse.csgraph import connected_components, dijkstra
 from scipy.spatial import cKDTree
 
 from robocog.geometry import Array, Points2, point_segment_distance
+from robocog.navigation.all_pairs import MAX_NODES as ALL_PAIRS_MAX_NODES
+from robocog.navigation.all_pairs import AllPairs
 from robocog.navigation.freespace import MapCollision, node_positions, shortcut_path
 from robocog.navigation.learning import (
     STRETCH,
@@ -75,6 +77,7 @@ from robocog.navigation.tighten import tighten_path
 REFINE_CELL_M = 1.0  # refinements are remembered per (start cell, goal cell) of this size
 REFINE_MEMORY = 4096  # at most this many remembered refinement cells
 REFINE_PENDING = 16  # at most this many refinements wait for :meth:`GraphPlanner.improve`
+TABLE_AFTER_QUERIES = 8  # a graph asked this often since it changed gets its all-pairs table
 
 
 class PlanningError(Exception):
@@ -154,6 +157,8 @@ class _Index:
     edge_segments: Points2  # (E, 4) metres
     edge_tree: cKDTree | None  # over edge midpoints
     edge_reach: float  # half the longest edge, metres
+    all_pairs: AllPairs | None = None  # filled by :meth:`GraphPlanner.prepare` when idle
+    queries: int = 0  # queries answered on this graph, which is what makes the table pay
 
 
 @dataclass
@@ -353,6 +358,28 @@ class GraphPlanner:
         """Refinements noted by queries and not yet run by :meth:`improve`."""
         return len(self._pending)
 
+    def prepare(self) -> bool:
+        """Do a slice of idle work on the lookups of the current graph (its index, then the
+        all-pairs distance table of :mod:`robocog.navigation.all_pairs`); True while more
+        remains. Call it when idle, like :meth:`improve`; queries never wait for it. The
+        table costs about one Dijkstra run per node, so it is only built for a graph that has
+        answered ``TABLE_AFTER_QUERIES`` queries since it last changed: a robot asking once
+        per goal while learning every half minute keeps planning with Dijkstra alone."""
+        index = self._get_index()
+        n = len(index.ids)
+        if n == 0 or n > ALL_PAIRS_MAX_NODES or index.queries < TABLE_AFTER_QUERIES:
+            return False  # a graph that changes between every few queries is not worth it
+        if index.all_pairs is None:
+            matrix = csr_matrix((index.cost, index.indices, index.indptr), shape=(n, n))
+            index.all_pairs = AllPairs(matrix)
+        return index.all_pairs.fill()
+
+    @property
+    def table_ready(self) -> bool:
+        """Whether queries on the current graph are answered from the all-pairs table."""
+        index = self._index
+        return index is not None and index.all_pairs is not None and index.all_pairs.complete
+
     def invalidate(self) -> None:
         """Drop cached lookups; call after changing node positions of the graph directly."""
         self._index = None
@@ -415,7 +442,7 @@ class GraphPlanner:
         if self._index is not None and self._index.signature == signature:
             return self._index
         ids, xy = node_positions(self.graph)
-        position = {n: (float(x), float(y)) for n, (x, y) in zip(ids, xy, strict=True)}
+        position = {n: (float(x), float(y)) for n, (x, y) in zip(ids, xy.tolist(), strict=True)}
         row = {n: r for r, n in enumerate(ids)}
         data = list(self.graph.edges(data=True))
         edges = np.array([(u, v) for u, v, _ in data], dtype=np.int64).reshape(-1, 2)
@@ -433,9 +460,7 @@ class GraphPlanner:
         indices = np.concatenate([v_row, u_row])[order]
         matrix = csr_matrix((np.ones(len(indices)), indices, indptr), shape=(n, n))
         _, labels = connected_components(matrix, directed=False)
-        segs = np.array(
-            [(*position[u], *position[v]) for u, v in edges.tolist()], dtype=float
-        ).reshape(-1, 4)
+        segs = np.hstack([xy[u_row], xy[v_row]]).reshape(-1, 4)
         half = 0.5 * np.linalg.norm(segs[:, 2:] - segs[:, :2], axis=1)
         self._index = _Index(
             signature=signature,
@@ -449,7 +474,7 @@ class GraphPlanner:
             indices=indices,
             cost=np.concatenate([cost, cost])[order],
             entries=entries.reshape(2, count).T.copy() if count else np.empty((0, 2), np.int64),
-            edge_of={_key(int(u), int(v)): e for e, (u, v) in enumerate(edges.tolist())},
+            edge_of={_key(u, v): e for e, (u, v) in enumerate(edges.tolist())},
             edges=edges,
             edge_segments=segs,
             edge_tree=cKDTree(0.5 * (segs[:, :2] + segs[:, 2:])) if len(segs) else None,
@@ -551,6 +576,7 @@ class GraphPlanner:
         if not starts or not goals:
             return None
         index = self._get_index()
+        index.queries += 1
         start_rows = np.array([index.row[s] for s, _ in starts], dtype=np.int64)
         goal_rows = np.array([index.row[g] for g, _ in goals], dtype=np.int64)
         shared = np.isin(index.labels[start_rows], index.labels[goal_rows])
@@ -559,6 +585,14 @@ class GraphPlanner:
         start_rows = start_rows[shared]
         start_d = np.array([d for _, d in starts])[shared]
         n = len(index.ids)
+        goal_d = np.array([d for _, d in goals])
+        table = index.all_pairs
+        if table is not None and table.complete and not self._blocks.edges:
+            first, last, total = table.best(start_rows, start_d, goal_rows, goal_d)
+            if not np.isfinite(total):
+                return None
+            path = [index.ids[r] for r in table.path(first, last)]
+            return path, (path[0], path[-1])
         cost = index.cost
         if self._blocks.edges:
             cost = cost.copy()
@@ -577,7 +611,6 @@ class GraphPlanner:
             ),
             shape=(n + 1, n + 1),
         )
-        goal_d = np.array([d for _, d in goals])
         # Most answers lie within a modest detour: search that disc first, then everything.
         limit = 2.0 * float(np.linalg.norm(goal - start)) + 2.0
         for bound in (limit, np.inf):
