@@ -140,6 +140,23 @@ def test_segment_grid_agrees_with_brute_force() -> None:
     assert np.array_equal(index[np.isfinite(ranges)], brute_index[np.isfinite(ranges), 0])
 
 
+def test_corridor_candidates_hold_every_segment_near_a_long_edge_and_not_its_whole_box() -> None:
+    from robocog.geometry import segment_segment_distance
+
+    segs = load_ros_map(MAPS / "tb3_sandbox.yaml").segments
+    grid = SegmentGrid(segs, cell_m=0.7)
+    rng = np.random.default_rng(1)
+    a, b = rng.uniform(-3, 3, size=(60, 2)), rng.uniform(-3, 3, size=(60, 2))
+    query, seg = grid.corridor_candidates(a, b, reach=0.4)
+    near = segment_segment_distance(np.hstack([a, b]), segs) <= 0.4
+    found = np.zeros_like(near)
+    found[query, seg] = True
+    assert not (near & ~found).any()  # nothing within reach is missed
+    assert len(set(zip(query.tolist(), seg.tolist()))) == len(query)  # each pair once
+    box_query, _ = grid.candidates(np.minimum(a, b) - 0.4, np.maximum(a, b) + 0.4)
+    assert len(query) < 0.7 * len(box_query)  # fewer than the edges' bounding boxes hold
+
+
 @pytest.mark.parametrize(
     ("keys", "image", "expected"),
     [

@@ -7,6 +7,7 @@ array of segment ids and the start of each cell's run), so every query is a hand
 gathers over (query, candidate) pairs instead of a (queries x all segments) block:
 
 - :meth:`SegmentGrid.candidates` -- which segments lie in the cells an axis-aligned box covers;
+- :meth:`SegmentGrid.corridor_candidates` -- which lie near a straight motion (a roadmap edge);
 - :meth:`SegmentGrid.distance` -- distance from points to the nearest segment, up to a reach;
 - :meth:`SegmentGrid.raycast` -- nearest hit of rays, marched outward in distance bands so a
   ray that hits a near wall stops gathering the cells behind it.
@@ -111,6 +112,33 @@ class SegmentGrid:
         cx = c0[owner, 0] + k // span[owner, 1]
         cy = c0[owner, 1] + k % span[owner, 1]
         return self._gather(owner, cx * self.shape[1] + cy)
+
+    def corridor_candidates(
+        self, a: Points2, b: Points2, reach: float
+    ) -> tuple[IntArray, IntArray]:
+        """(query, segment) index pairs, unique: segments in the cells within ``reach``
+        metres of the straight motion a[i] -> b[i] (N, 2) metres, world.
+
+        The motion is cut into pieces of at most one cell, and each piece's box grown by
+        ``reach`` is looked up, so a long diagonal edge gathers the cells along it, not the
+        whole of its bounding box (a roadmap shortcut across a warehouse would otherwise
+        gather most of the building).
+        """
+        a = np.asarray(a, dtype=float).reshape(-1, 2)
+        b = np.asarray(b, dtype=float).reshape(-1, 2)
+        length = np.hypot(b[:, 0] - a[:, 0], b[:, 1] - a[:, 1])
+        pieces = np.maximum(1, np.ceil(length / self.cell_m)).astype(np.intp)
+        owner = np.repeat(np.arange(a.shape[0]), pieces)
+        step = np.arange(owner.shape[0]) - np.repeat(np.cumsum(pieces) - pieces, pieces)
+        t0 = (step / pieces[owner])[:, None]
+        t1 = ((step + 1) / pieces[owner])[:, None]
+        p0 = a[owner] + (b - a)[owner] * t0
+        p1 = a[owner] + (b - a)[owner] * t1
+        piece, seg = self.candidates(np.minimum(p0, p1) - reach, np.maximum(p0, p1) + reach)
+        if piece.shape[0] == 0:
+            return piece, seg
+        key = np.unique(owner[piece] * self.segments.shape[0] + seg)
+        return key // self.segments.shape[0], key % self.segments.shape[0]
 
     def near(self, center: Array, radius: float) -> IntArray:
         """Sorted unique ids of the segments in the cells within ``radius`` m of ``center``."""

@@ -63,6 +63,7 @@ GRAPH_KIND = "robocog.base_roadmap"
 _CHUNK = 2048  # queries per vectorised block: bounds the (chunk, M, 2) temporaries
 GRID_MIN_SEGMENTS = 300  # maps with more segments are indexed; smaller ones checked whole
 _BOUND_STEP_M = 0.25  # edges are sampled this densely against MapCollision.distance_bound
+_BOUND_COARSE_M = 1.0  # ... after a first pass this sparse, which refutes most long edges
 
 
 class RoadmapError(Exception):
@@ -202,38 +203,55 @@ class MapCollision:
             free[free] = self._near_distance(p[free], need) >= need
         return free
 
-    def edges_free(self, a: Points2, b: Points2, clearance: float | None = None) -> Bools:
+    def edges_free(
+        self, a: Points2, b: Points2, clearance: float | Array | None = None
+    ) -> Bools:
         """(N,) True where the straight motion a[i] -> b[i] (N, 2) metres, world, is free.
 
         Both ends must be inside the bounding box and the swept segment must keep ``clearance``
-        (default :attr:`clearance`) from every map segment.
+        (metres, default :attr:`clearance`; a scalar or one per motion, at most
+        :attr:`clearance`) from every map segment.
         """
         pa, pb = _as_points(a), _as_points(b)
         if pa.shape != pb.shape:
             raise ValueError(f"edges_free needs a and b of one shape, got {pa.shape}, {pb.shape}")
-        need = self.clearance if clearance is None else clearance
+        need = np.broadcast_to(
+            np.asarray(self.clearance if clearance is None else clearance, dtype=float), len(pa)
+        )
         free = self.inside(pa) & self.inside(pb)
         if self.distance_bound is not None and np.any(free):
             rows = np.flatnonzero(free)
-            free[rows] = self._bound_allows(pa[rows], pb[rows], need)
+            free[rows] = self._bound_allows(pa[rows], pb[rows], need[rows])
         index = np.flatnonzero(free)
         for lo in range(0, len(index), _CHUNK):
             rows = index[lo : lo + _CHUNK]
-            free[rows] = self._sweep_distance(pa[rows], pb[rows]) >= need
+            free[rows] = self._sweep_distance(pa[rows], pb[rows]) >= need[rows]
         return free
 
-    def _bound_allows(self, a: Points2, b: Points2, need: float) -> Bools:
-        """(N,) False where a sample of edge a[i]-b[i] is surely closer than ``need``."""
+    def _bound_allows(self, a: Points2, b: Points2, need: Array) -> Bools:
+        """(N,) False where a sample of edge a[i]-b[i] is surely closer than ``need`` (N,).
+
+        Any sample whose bound is below the need refutes the edge, however the samples are
+        spaced, so a coarse pass first refutes the long edges through shelves and walls with
+        few samples; the dense pass (``_BOUND_STEP_M``) only samples the edges left.
+        """
         assert self.distance_bound is not None
-        length = np.linalg.norm(b - a, axis=1)
-        counts = np.maximum(2, np.ceil(length / _BOUND_STEP_M).astype(np.intp) + 1)
-        owner = np.repeat(np.arange(len(a)), counts)
-        start = np.cumsum(counts) - counts
-        t = (np.arange(owner.shape[0]) - start[owner]) / (counts[owner] - 1)
-        samples = a[owner] + (b - a)[owner] * t[:, None]
-        low = np.full(len(a), np.inf)
-        np.minimum.at(low, owner, self.distance_bound(samples))
-        return low >= need
+        allowed = np.ones(len(a), dtype=bool)
+        for step in (_BOUND_COARSE_M, _BOUND_STEP_M):
+            rows = np.flatnonzero(allowed)
+            if len(rows) == 0:
+                break
+            ra, rb = a[rows], b[rows]
+            length = np.linalg.norm(rb - ra, axis=1)
+            counts = np.maximum(2, np.ceil(length / step).astype(np.intp) + 1)
+            owner = np.repeat(np.arange(len(rows)), counts)
+            start = np.cumsum(counts) - counts
+            t = (np.arange(owner.shape[0]) - start[owner]) / (counts[owner] - 1)
+            samples = ra[owner] + (rb - ra)[owner] * t[:, None]
+            low = np.full(len(rows), np.inf)
+            np.minimum.at(low, owner, self.distance_bound(samples))
+            allowed[rows] = low >= need[rows]
+        return allowed
 
     def edges_clearance(self, a: Points2, b: Points2) -> Array:
         """(N,) how far the straight motions a[i] -> b[i] (N, 2) metres stay from the map.
@@ -262,7 +280,7 @@ class MapCollision:
         lo = np.minimum(a, b) - reach
         hi = np.maximum(a, b) + reach
         if self.grid is not None:
-            edge_row, seg_row = self.grid.candidates(lo, hi)
+            edge_row, seg_row = self.grid.corridor_candidates(a, b, reach)
         else:
             box = self._boxes
             near = lo[:, 0:1] <= box[2]
@@ -450,7 +468,7 @@ def shortcut_path(
     need = np.full(len(i), collision.clearance)
     if start_clearance is not None:
         need[i == 0] = start_clearance
-    visible = collision.edges_clearance(p[i], p[j]) >= need
+    visible = collision.edges_free(p[i], p[j], need)
     adjacent = j == i + 1
     visible |= adjacent  # the path's own hops stay usable, so a chain always exists
     if obstacles is not None and len(obstacles):

@@ -78,6 +78,7 @@ REFINE_CELL_M = 1.0  # refinements are remembered per (start cell, goal cell) of
 REFINE_MEMORY = 4096  # at most this many remembered refinement cells
 REFINE_PENDING = 16  # at most this many refinements wait for :meth:`GraphPlanner.improve`
 TABLE_AFTER_QUERIES = 8  # a graph asked this often since it changed gets its all-pairs table
+SHORTCUT_PIECE = 16  # line-of-sight pruning works on pieces of this many vertices, then whole
 
 
 class PlanningError(Exception):
@@ -296,7 +297,7 @@ class GraphPlanner:
         index = self._get_index()
         points = np.vstack([start, [index.position[n] for n in node_path], goal])
         points = _drop_repeats(points)
-        path = shortcut_path(collision, points, start_clearance, places, radii)
+        path = shortcut_path(collision, points, start_clearance, places, radii, SHORTCUT_PIECE)
         path = tighten_path(collision, path, start_clearance, places, radii)
         result = PlanResult(path, used_rrt, nodes_added, through_blocked)
         if not through_blocked:

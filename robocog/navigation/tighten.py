@@ -58,7 +58,7 @@ def tighten_path(
                 first = np.zeros((2, len(STEPS), len(rows)), dtype=bool)
                 first[0][:, rows == 1] = True  # the hop from the start to vertex 1
                 need[first.ravel()] = start_clearance
-            free = collision.edges_clearance(a, b) >= need
+            free = collision.edges_free(a, b, need)
             if centres is not None:
                 hops = np.hstack([a, b])
                 near = point_segment_distance(centres, hops) < np.asarray(obstacle_radius)[:, None]
