@@ -133,3 +133,24 @@ def test_a_person_lost_for_a_moment_and_found_standing_is_still_a_person() -> No
         tracks = tracker.update(scan(sensor, [(person, 0.25)], rng=rng), sensor, 0.1 * k)
     (track,) = tracks
     assert track.moved and not track.moving
+
+
+def test_a_box_that_takes_over_a_persons_walk_is_a_box_again_after_standing() -> None:
+    tracker = PeopleTracker()
+    rng = np.random.default_rng(8)
+    sensor = np.array([0.0, 0.0])
+    box = (np.array([2.3, 1.8]), np.array([2.7, 2.2]))
+    for k in range(30):  # a person walks up to the box and is lost behind it
+        person = np.array([1.0 + 0.4 * 0.1 * k, 2.6])
+        tracker.update(scan(sensor, [(person, 0.25)], rng=rng), sensor, 0.1 * k)
+    t = 3.0
+    for k in range(5):
+        tracker.update(np.empty((0, 2)), sensor, t + 0.1 * k)
+    t += 0.5
+    for k in range(40):  # the box comes into view where the person vanished
+        tracks = tracker.update(scan(sensor, [], [box], rng=rng), sensor, t + 0.1 * k)
+    assert any(track.moved for track in tracks)  # taken for the person again, for now
+    t += 4.0
+    for k in range(160):  # it stands for 16 s more and never walks
+        tracks = tracker.update(scan(sensor, [], [box], rng=rng), sensor, t + 0.1 * k)
+    assert tracks and not any(track.moved or track.moving for track in tracks)

@@ -75,6 +75,10 @@ class TrackerConfig:
     heir_s: float = 3.0
     """A track born within ``heir_distance`` (m) of where a walking track was lost less than
     ``heir_s`` ago is taken to be that person again (it keeps ``moved``), not a new box."""
+    forget_walk_s: float = 15.0
+    """A track that has stood still this long is static again (``moved`` cleared): a person
+    lost beside a box hands ``moved`` to the box (as an heir, or by the association sliding
+    onto it), and someone standing in a door for that long is in the way like a box."""
 
 
 @dataclass(frozen=True)
@@ -300,3 +304,5 @@ class PeopleTracker:
         if track.moving and speed < cfg.static_speed:
             track.moving = False
             track.still_since = now
+        if track.moved and not track.moving and now - track.still_since >= cfg.forget_walk_s:
+            track.moved = False  # still for long: a box the person passed, or one in the way
