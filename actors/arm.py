@@ -16,7 +16,14 @@ ground truth: what it knows of the hand comes from the joint encoders and the he
   joined, and the grid's numbers). ``arm/state["ready"]`` then says the arm takes targets.
 - **Targets** arrive as ``arm_target`` events ``{x, y, z, roll, pitch, yaw, frame}`` (metres,
   rad, ``base_link``; from task runners and the web page), with optional ``servo`` (default
-  true), ``learn`` and ``use_correction`` (default ``arm.learn``) and ``timeout_s``. A new
+  true), ``learn`` and ``use_correction`` (default ``arm.learn``) and ``timeout_s``; for the
+  short moves of a grasp (issue #10) ``direct`` (a straight joint motion to an IK solution
+  near the current configuration instead of a grid path), ``keep_correction`` (start from
+  the correction the last successful servoed reach ended with), ``anywhere`` (with
+  ``direct``: any exact IK solution with a free straight motion, for poses the grid does not
+  hold), ``measure`` (false: the reach ends once the joints have settled, no image) and
+  ``obstacles`` (axis-aligned boxes ``[cx, cy, cz, sx, sy, sz]`` in base_link, metres, that the
+  paths and IK solutions of this reach keep clear of: the table the object stands on). A new
   target replaces the current one. ``arm_home`` sends the arm back to its hanging pose,
   ``arm_cancel`` stops, ``arm_forget`` clears the learned corrections.
 - **Step 1, the move**: a path through G_A (nearest cell to the hand, nearest to the target,
@@ -129,6 +136,7 @@ class _Reach:
     last_seen: tuple[float, float] | None = None
     look_at: list[float] = field(default_factory=list)
     home: bool = False  # an arm_home: no servo, no measurement
+    measure: bool = True  # False: the reach ends when the joints have settled
 
     @property
     def id(self) -> str:
@@ -208,6 +216,8 @@ class ArmActor(Actor):
         self._dirty = False
         self._last_q: Array | None = None
         self._learned_q: dict[int, Array] = {}  # grid cell -> where its correction ended
+        self._last_correction: Mat4 | None = None  # of the last successful servoed reach
+        self._obstacles: list[tuple[Array, Array]] | None = None  # of the current reach
 
     # --- hooks ------------------------------------------------------------------------------
 
@@ -343,11 +353,19 @@ class ArmActor(Actor):
         self._reach = reach
         self.counters["reaches"] += 1
         assert self.grid is not None
-        reach.correction = self.grid.correction_for(target) if use_correction else None
+        reach.measure = bool(data.get("measure", True))
+        self._obstacles = _boxes(data.get("obstacles"))
+        if data.get("keep_correction") and self._last_correction is not None:
+            reach.correction = self._last_correction.copy()
+        else:
+            reach.correction = self.grid.correction_for(target) if use_correction else None
         first_k = target if reach.correction is None else target @ reach.correction
         q_now = self._joint_reading(ctx)
         began = time.perf_counter()
-        path = self._plan(q_now, first_k)
+        if data.get("direct"):
+            path = self._direct(q_now, first_k, anywhere=bool(data.get("anywhere")))
+        else:
+            path = self._plan(q_now, first_k)
         self.plan_ms.append((time.perf_counter() - began) * 1e3)
         if path is None:
             self._finish(ctx, False, "no collision-free path to the target")
@@ -428,6 +446,9 @@ class ArmActor(Actor):
                             error_rad=round(float(np.max(np.abs(q - reach.goal_q))), 5))
         if reach.home:
             self._finish(ctx, True, "at home")
+            return
+        if not reach.measure:
+            self._finish(ctx, True, "moved (not measured)")
             return
         self._request_image(ctx, reach)
 
@@ -615,7 +636,7 @@ class ArmActor(Actor):
         if not solution.success:
             self.counters["ik_misses"] += 1
         configs = np.vstack([reach.goal_q, solution.q])
-        if not self.kin.motion_free(q, solution.q, self.store.config.check_step_rad):
+        if not self.kin.motion_free(q, solution.q, self.store.config.check_step_rad, self._obstacles):
             path = self._plan(q, k)
             if path is None:
                 self._finish(ctx, False, "the corrected target is blocked")
@@ -632,7 +653,7 @@ class ArmActor(Actor):
         to an IK solution near ``q`` when the grid has none; None when neither exists."""
         assert self.grid is not None
         try:
-            path = self.grid.plan(q, target)
+            path = self.grid.plan(q, target, self._obstacles)
             return path.configs, path.final
         except ArmPlanningError:
             pass
@@ -643,9 +664,33 @@ class ArmActor(Actor):
             return None
         return np.vstack([q, solution.q]), solution
 
+    def _direct(self, q: Array, target: Mat4, *, anywhere: bool = False) -> tuple[Array, IKResult] | None:
+        """A straight joint motion from ``q`` to an IK solution of ``target`` near ``q`` (the
+        short moves of a grasp: no detour through the grid, no change of IK branch), or with
+        ``anywhere`` to any exact solution whose straight motion is free (a pose the grid
+        does not hold, such as the carrying pose)."""
+        if anywhere:
+            for seed in range(4):
+                # not seeded from q: the same pose gets the same configuration every time
+                solution = self.kin.ik(target, random_restarts=15, collision_free=True,
+                                       rng=np.random.default_rng(seed),
+                                       extra_obstacles=self._obstacles)
+                if solution.success and self.kin.motion_free(
+                    q, solution.q, self.store.config.check_step_rad, self._obstacles
+                ):
+                    return np.vstack([q, solution.q]), solution
+            return None
+        solution = self._ik_near(target, q)
+        if solution is None or not self.kin.motion_free(
+            q, solution.q, self.store.config.check_step_rad
+        ):
+            return None
+        return np.vstack([q, solution.q]), solution
+
     def _ik_near(self, target: Mat4, q_seed: Array, *, anywhere: bool = False) -> IKResult | None:
-        """Collision-free IK for ``target`` near ``q_seed`` (:func:`robocog.arm.ik_policy.ik_near`)."""
-        return ik_near(self.kin, target, q_seed, anywhere=anywhere)
+        """Collision-free IK for ``target`` near ``q_seed`` (:func:`robocog.arm.ik_policy.ik_near`),
+        also clear of the current reach's ``obstacles``."""
+        return ik_near(self.kin, target, q_seed, anywhere=anywhere, obstacles=self._obstacles)
 
     # --- output -----------------------------------------------------------------------------
 
@@ -706,6 +751,8 @@ class ArmActor(Actor):
         self._reach = None
         self.counters["succeeded" if success else "failed"] += 1
         learned = False
+        if success and reach.servo is not None and reach.servo_on:
+            self._last_correction = np.asarray(reach.servo.correction, dtype=float).copy()
         if success and reach.learn and reach.servo is not None and self.grid is not None:
             cell = self.grid.nearest_cell(reach.target[:3, 3])
             if isinstance(reach.servo, CalibratingServo):
@@ -768,3 +815,16 @@ class ArmActor(Actor):
             ),
             "grid_load_s": round(self.grid_load_s, 3),
         }
+
+
+def _boxes(data: Any) -> list[tuple[Array, Array]] | None:
+    """``obstacles`` of an ``arm_target``: [[cx, cy, cz, sx, sy, sz], ...] axis-aligned boxes in
+    base_link (m), e.g. the table under the object; None when absent or malformed."""
+    if not data:
+        return None
+    try:
+        boxes = [(np.asarray(b[:3], dtype=float), np.asarray(b[3:6], dtype=float)) for b in data]
+    except (TypeError, ValueError, IndexError):
+        return None
+    return [b for b in boxes if b[0].shape == (3,) and b[1].shape == (3,) and np.all(b[1] > 0)] or None
+

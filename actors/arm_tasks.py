@@ -275,17 +275,23 @@ def make_arm_runner(task: Any, scenario: Knowledge) -> ReachRunner | ArmExperime
 
 
 def needs_arm(scenario: Knowledge | Scenario) -> bool:
-    return any(isinstance(task, (ReachTask, ArmExperimentTask)) for task in scenario.tasks)
+    from robocog.scenario import BringTask
+
+    return any(isinstance(task, (ReachTask, ArmExperimentTask, BringTask)) for task in scenario.tasks)
 
 
 def with_trials(scenario: Scenario, trials: int) -> Scenario:
     """The scenario with every ``arm_experiment`` task cut to ``trials`` per level (and at most
-    that many learning targets): ``--trials N`` for short runs."""
+    that many learning targets), and every ``bring`` task to ``trials`` trials: ``--trials N``
+    for short runs."""
+    from robocog.scenario import BringTask
+
     tasks = [
         task.model_copy(
             update={"trials": trials, "learning_targets": min(task.learning_targets, trials)}
         )
         if isinstance(task, ArmExperimentTask)
+        else task.model_copy(update={"trials": trials}) if isinstance(task, BringTask)
         else task
         for task in scenario.tasks
     ]

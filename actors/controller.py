@@ -49,10 +49,16 @@ from numpy.typing import NDArray
 from actors.runtime import Actor, ActorContext
 from robocog.keys import CONTROL
 from robocog.mapping.segment_grid import SegmentGrid
-from robocog.navigation.controller import ControllerConfig, PathController, front_distance
 from robocog.navigation.crossing import CrossingConfig, CrossingDecision, decide
 from robocog.geometry import apply_transform, point_segment_distance, pose2_to_matrix
 from robocog.messages import Scan, Twist
+from robocog.navigation.controller import (
+    DOCK_RADIUS_M,
+    ControllerConfig,
+    PathController,
+    dock_command,
+    front_distance,
+)
 from robocog.navigation.route import RouteProgress
 from robocog.scenario import Knowledge
 
@@ -62,6 +68,7 @@ SCAN_STALE_PERIODS = 2.0  # a scan older than this many laser periods: stop foll
 UNMODELED_M = 0.12  # a laser return farther than this from the map is an unmodeled obstacle
 PERSON_MARGIN_M = 0.15  # extra corridor half-width for unmodeled obstacles
 PERSON_STOP_M, PERSON_SLOW_M = 0.25, 0.9  # their stop and slow-down free-travel distances
+DOCK_PERSON_M = 0.55  # docking holds while an unmodeled return is this close (m, base)
 LOOKOUT_M = 1.6  # only returns this close are classified
 BACKOFF_AFTER_S = 2.0  # blocked this long: back off
 BACKOFF_SPEED = 0.15  # m/s, straight back
@@ -99,6 +106,8 @@ class ControllerActor(Actor):
         "people/tracks",
         "attr/map/*",
         "node/*", "tf/*",
+        "path/heading",  # a goal with a final heading: dock to it
+        "goal/current",
     )
 
     def __init__(self, scenario: Knowledge | None = None) -> None:
@@ -177,7 +186,44 @@ class ControllerActor(Actor):
 
     # -- path following ---------------------------------------------------------------
 
+    def _dock(self, ctx: ActorContext) -> tuple[Twist, str, dict[str, Any]] | None:
+        """Near a goal with a heading (``path/heading``), stand on it: position and yaw at
+        once (:func:`dock_command`); None when there is no such goal or it is not near.
+        Holds still while a return the map does not explain (a person) is within
+        DOCK_PERSON_M of the base."""
+        bb = ctx.bb
+        heading = bb.get("path/heading", None)
+        goal = bb.get("goal/current", None)
+        belief = bb.get("belief/pose", None)
+        if heading is None or goal is None or belief is None:
+            return None
+        pose = np.asarray(belief.pose, dtype=float)
+        if float(np.hypot(*(np.asarray(goal[:2]) - pose[:2]))) > DOCK_RADIUS_M:
+            return None
+        self._controller.reset()
+        status = {"source": "dock", "heading": float(heading)}
+        if self._person_near(ctx, pose):
+            return Twist(), "blocked", {**status, "goal_reached": False}
+        command, there = dock_command(pose, np.array([goal[0], goal[1], heading]))
+        return command, "arrived" if there else "docking", {**status, "goal_reached": there}
+
+    def _person_near(self, ctx: ActorContext, pose: NDArray[np.float64]) -> bool:
+        scan: Scan | None = ctx.bb.get("laser/scan", None)
+        if scan is None or self._base_T_laser is None:
+            return False
+        points = apply_transform(self._base_T_laser, scan.points())[:, :2]
+        points = points[np.linalg.norm(points, axis=1) < DOCK_PERSON_M]
+        if not len(points) or not self._faces.shape[0]:
+            return bool(len(points))
+        world = apply_transform(
+            pose2_to_matrix(pose), np.column_stack([points, np.zeros(len(points))])
+        )[:, :2]
+        return bool((point_segment_distance(world, self._faces).min(axis=1) > UNMODELED_M).any())
+
     def _follow(self, ctx: ActorContext) -> tuple[Twist, str, dict[str, Any]]:
+        docked = self._dock(ctx)
+        if docked is not None:
+            return docked
         bb = ctx.bb
         path, source, status = self._current_path(ctx)
         if path is None:

@@ -9,7 +9,9 @@ chain) and commands them. It never reads images or truth.
 
 Keys written: ``cmd/joints/head`` (``head_pan_joint``, ``head_tilt_joint`` -> rad), and
 ``head/status`` ``{look_at, pan, tilt}`` (what was last commanded, so the arm can tell that
-the head has taken up its latest point before it measures). Keys read: ``arm/state``.
+the head has taken up its latest point before it measures). Keys read: ``arm/state``, and
+``task/look_at`` (base_link point) when the arm has nothing to look at (a task searching a
+table).
 """
 
 from __future__ import annotations
@@ -65,7 +67,7 @@ class HeadActor(Actor):
     name = "head"
     stage = CONTROL
     writes = ("cmd/joints/head", "head/*")
-    reads = ("arm/state",)
+    reads = ("arm/state", "task/look_at")
 
     def __init__(self, urdf_path: str | Path, rate_hz: float = 20.0):
         self.model = parse_urdf(urdf_path)
@@ -76,6 +78,8 @@ class HeadActor(Actor):
     def step(self, ctx: ActorContext) -> None:
         state: dict[str, Any] = ctx.bb.get("arm/state", None) or {}
         point = state.get("look_at")
+        if point is None:
+            point = ctx.bb.get("task/look_at", None)  # a task looking around (bring)
         if point is None:
             return
         point = tuple(round(float(v), 6) for v in point)

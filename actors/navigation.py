@@ -70,7 +70,10 @@ class _GoalClient:
             self._queue = None
 
     def post(self, ctx: ActorContext, goal: Array) -> None:
-        self.event = ctx.bb.post("goal", {"x": float(goal[0]), "y": float(goal[1])})
+        data = {"x": float(goal[0]), "y": float(goal[1])}
+        if len(goal) > 2:
+            data["yaw"] = float(goal[2])  # a final heading: the controller docks to it
+        self.event = ctx.bb.post("goal", data)
         self.posted_at = ctx.now
 
     def cancel(self, ctx: ActorContext) -> None:
@@ -140,8 +143,8 @@ class NavigateRunner:
         return f"goal {min(self._index + 1, len(self.goals))}/{len(self.goals)}"
 
     def _describe(self) -> str:
-        x, y = self.goals[self._index]
-        return f"{self._index + 1} ({x:g}, {y:g})"
+        values = ", ".join(f"{v:g}" for v in self.goals[self._index])
+        return f"{self._index + 1} ({values})"
 
     def _end(self, success: bool, reason: str) -> Result:
         self.client.close()
@@ -287,7 +290,9 @@ def make_navigation_runner(task: Any) -> NavigateRunner | TourRunner | None:
 
 def needs_navigation(tasks: list[Any]) -> bool:
     """Whether any task sends goals to the planner (so the planner and band must run)."""
-    return any(isinstance(task, (NavigateTask, TourTask)) for task in tasks)
+    from robocog.scenario import BringTask
+
+    return any(isinstance(task, (NavigateTask, TourTask, BringTask)) for task in tasks)
 
 
 def navigation_report(planner: Any, band: Any) -> dict[str, Any]:

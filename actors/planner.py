@@ -9,7 +9,9 @@ It adapts :class:`robocog.navigation.planner.GraphPlanner` to the blackboard:
   ``nodes`` (N, 2) metres world, ``edges`` (E, 2) row indices into ``nodes``, ``components``,
   ``clearance``), refreshed whenever the graph changes. ``planner/status`` says ``ready``:
   task runners wait for it before posting goals (a readiness handshake).
-- **Goals** arrive as ``goal`` events ``{x, y}`` (task runners, the web page). A goal outside
+- **Goals** arrive as ``goal`` events ``{x, y}`` or ``{x, y, yaw}`` (task runners, the web
+  page; with ``yaw`` the base must also stand at that heading: ``path/heading``, which the
+  controller docks to, and the goal is reached only within DOCK_TOLERANCE_M / _RAD). A goal outside
   the map or too close to a map obstacle is answered by ``goal_refused`` with a reason; else a
   path is planned from the *belief* (``belief/pose``, never the truth) and written as
   ``path/points`` (N, 2) metres world, ``path/goal``, ``path/id``; ``path_planned`` follows.
@@ -68,13 +70,14 @@ from robocog.keys import PLANNING
 from blackboard import Event
 from blackboard.innermodel import NodeType
 from robocog.mapping.ros_map import OccupancyMap
+from robocog.navigation.controller import DOCK_TOLERANCE_M, DOCK_TOLERANCE_RAD
 from robocog.navigation.freespace import (
     MapCollision,
     estimate_free_area,
     node_positions,
     prm_node_count,
 )
-from robocog.geometry import Array, Points2, wall_clearance
+from robocog.geometry import Array, Points2, wall_clearance, wrap_angle
 from robocog.navigation.planner import (
     GoalOccupied,
     GoalOutsideMap,
@@ -174,6 +177,7 @@ class _Goal:
     xy: Array
     event: Event
     started: float
+    yaw: float | None = None  # the final heading, rad, world (None: any)
     occupied_since: float | None = None  # sim time an unmapped obstacle was first on it
 
 
@@ -293,11 +297,7 @@ class PlannerActor(Actor):
                 # relocalized (after a kidnap, say): the old path starts where the robot is not
                 self._plan(ctx, belief, parent=event, replan=True)
         goal = self._goal
-        if (
-            goal is not None
-            and belief is not None
-            and (np.linalg.norm(belief - goal.xy) <= self.spec.goal_tolerance_m)
-        ):
+        if goal is not None and belief is not None and self._reached(ctx, goal, belief):
             self._end_goal(ctx, "goal_reached", "goal reached", belief)
         if ctx.now - self._last_learn >= self.spec.learn_period_s:
             self._learn(ctx)
@@ -382,7 +382,17 @@ class PlannerActor(Actor):
             ctx.log.warning("goal_refused", x=float(goal[0]), y=float(goal[1]), reason=reason)
             self._answer(ctx, event, "goal_refused", reason)
             return
-        self._goal = _Goal(event.id, goal, event, ctx.now)
+        yaw = event.data.get("yaw")
+        if yaw is not None:
+            try:
+                yaw = float(yaw)
+            except (TypeError, ValueError):
+                yaw = math.nan
+            if not math.isfinite(yaw):
+                self._answer(ctx, event, "goal_refused", "yaw must be a finite number, rad")
+                return
+            yaw = wrap_angle(yaw)
+        self._goal = _Goal(event.id, goal, event, ctx.now, yaw)
         ctx.bb.set("planner/goal", {"event": event, "xy": goal.copy(), "started": ctx.now})
         ctx.log.info(
             "goal_accepted",
@@ -483,6 +493,7 @@ class PlannerActor(Actor):
             {
                 "path/points": path,
                 "path/goal": goal.xy.copy(),
+                "path/heading": goal.yaw,
                 "path/id": self._path_id,
                 "goal/current": goal.xy.copy(),
             }
@@ -556,6 +567,7 @@ class PlannerActor(Actor):
                 "path/goal": None,
                 "goal/current": None,
                 "planner/goal": None,
+                "path/heading": None,
             }
         )
         data: dict[str, Any] = {"reason": reason, "duration_s": round(ctx.now - goal.started, 4)}
@@ -585,6 +597,17 @@ class PlannerActor(Actor):
         ctx.bb.post(kind, payload, parent=parent or goal_event)
 
     # --- learning and the graph -----------------------------------------------------------
+
+    def _reached(self, ctx: ActorContext, goal: _Goal, belief: Array) -> bool:
+        """Within ``goal_tolerance_m``; a goal with a heading also needs the controller's
+        docking to have stood the base on it (within DOCK_TOLERANCE_M and _RAD)."""
+        distance = float(np.linalg.norm(belief - goal.xy))
+        if goal.yaw is None:
+            return distance <= self.spec.goal_tolerance_m
+        estimate = ctx.bb.get("belief/pose", None)
+        yaw = float(estimate.pose[2])
+        return (distance <= DOCK_TOLERANCE_M + 0.005
+                and abs(wrap_angle(yaw - goal.yaw)) <= DOCK_TOLERANCE_RAD + 0.01)
 
     def _belief(self, ctx: ActorContext) -> Array | None:
         estimate = ctx.bb.get("belief/pose", None)

@@ -20,7 +20,7 @@ from actors.navigation import make_navigation_runner
 from actors.runtime import Actor, ActorContext
 from robocog.keys import MISSION
 from robocog.messages import Twist, frozen_array
-from robocog.scenario import DriveTask, IdleTask, Knowledge, RouteTask
+from robocog.scenario import BringTask, DriveTask, IdleTask, Knowledge, RouteTask
 
 
 @dataclass(frozen=True)
@@ -144,7 +144,13 @@ class RouteRunner:
         return f"{self._progress:.1f}/{self.task.length_m():.1f} m"
 
 
-def make_runner(task: Any, scenario: Knowledge, index: int = 0) -> TaskRunner:
+def make_runner(task: Any, scenario: Knowledge, index: int = 0,
+                urdf_path: str | None = None) -> TaskRunner:
+    if isinstance(task, BringTask):
+        from actors.bring import BringRunner
+        from robocog.scenario import resolve_asset
+
+        return BringRunner(task, scenario, urdf_path or resolve_asset(".", scenario.robot.urdf))
     if isinstance(task, DriveTask):
         return DriveRunner(task)
     if isinstance(task, IdleTask):
@@ -164,7 +170,8 @@ class TaskActor(Actor):
     name = "task"
     stage = MISSION
     rate_hz = 20.0
-    writes = ("task/status", "task/outcomes", "task/teleop", "task/route")
+    writes = ("task/status", "task/outcomes", "task/teleop", "task/route", "task/look_at",
+              "cmd/joints/gripper", "bring/*")
     reads = (
         "controller/status",
         "planner/status",
@@ -173,11 +180,18 @@ class TaskActor(Actor):
         "arm/state",
         "attr/freespace_base/*",
         "attr/map/*",
+        # the bring task: the fingers' and head's joints, the head, the camera, the arm grid
+        "joints/state",
+        "head/status",
+        "camera/image",
+        "attr/freespace_arm/*",
+        "node/*",
+        "tf/*",
     )
 
-    def __init__(self, scenario: Knowledge):
+    def __init__(self, scenario: Knowledge, urdf_path: str | None = None):
         self.runners = [
-            make_runner(task, scenario, index) for index, task in enumerate(scenario.tasks)
+            make_runner(task, scenario, index, urdf_path) for index, task in enumerate(scenario.tasks)
         ]
         self.outcomes: list[TaskOutcome] = []
         self._index = -1

@@ -22,7 +22,6 @@ import numpy as np
 
 from robocog.keys import PLANNING
 from actors.runtime import Actor, ActorContext
-from robocog.localization.cgr import wall_faces
 from robocog.navigation.tracking import PeopleTracker, TrackerConfig, unexplained
 from robocog.scenario import Knowledge
 
@@ -38,7 +37,7 @@ class TrackerActor(Actor):
     reads = ("laser/scan", "belief/pose", "node/*", "tf/*")
 
     def __init__(self, knowledge: Knowledge, config: TrackerConfig | None = None) -> None:
-        self.faces = wall_faces(knowledge.map.array(), knowledge.map.wall_thickness)
+        self.faces = knowledge.map.faces()
         self.tracker = PeopleTracker(config)
         self._scan_stamp: float | None = None
         self.scans = 0

@@ -21,6 +21,7 @@ import structlog
 
 from actors.apriltag_loc import AprilLocActor
 from actors.arm_tasks import arm_actors, arm_report, with_trials
+from actors.bring_eval import bring_recorder, bring_report
 from actors.controller import ControllerActor
 from actors.evaluator import EvaluatorActor
 from actors.localizer import LocalizerActor
@@ -92,6 +93,11 @@ def run_info(scenario: Scenario, path: Path, data_dir: Path, evaluation: bool = 
         else float(scenario.map.wall_thickness),
         planner_margin_m=float(getattr(planner, "margin_m", 0.0)),
         people_radius_m=tuple(p.radius for p in scenario.world.people) if evaluation else (),
+        tables=tuple(
+            {"name": t.name, "center": list(t.center), "size": list(t.size), "yaw": t.yaw,
+             "height": t.height}
+            for t in scenario.map.tables
+        ),
         data_dir=data_dir,
         asset_dirs=(Path(path).resolve().parent, bundled_scenarios_dir()),
     )
@@ -127,13 +133,14 @@ async def run_loaded(scenario: Scenario, path: Path, options: RunOptions) -> Run
         sim = SimActor(scenario, path, frames, gui=options.gui)
         stack.callback(sim.close)
         evaluator = EvaluatorActor(knowledge, world)
+        bring = bring_recorder(knowledge, world)  # evaluator side: world set-up, judgement
         judged = scenario  # for the report's bounds, after the run
         if options.honesty is not None and options.honesty.poison:
             # the honesty test's second run: from here on the world is a lie (robocog.honesty)
             scenario = redacted(scenario)
             world = scenario.truth()
         # every algorithm actor is built from the knowledge only
-        task = TaskActor(knowledge)
+        task = TaskActor(knowledge, str(frames.urdf_path))
         localizer = LocalizerActor(knowledge)
         actors: list[Actor] = [
             sim,
@@ -162,8 +169,11 @@ async def run_loaded(scenario: Scenario, path: Path, options: RunOptions) -> Run
             serve=options.http is not None,
         )
         actors.extend(arm.actors)
+        if bring is not None:
+            actors.append(bring)
         evaluation = [evaluator, *([arm.recorder] if arm.recorder is not None else []),
-                      *([recorder] if recorder is not None else [])]
+                      *([recorder] if recorder is not None else []),
+                      *([bring] if bring is not None else [])]
         if options.honesty is not None:
             options.honesty.attach(bb, {sim.name, *(a.name for a in evaluation)})
         bridge = None
@@ -204,6 +214,7 @@ async def run_loaded(scenario: Scenario, path: Path, options: RunOptions) -> Run
         stack.callback(_catch_signals(runtime, received))
         result = await runtime.run(options.duration_s or scenario.duration_s)
         arm_block, arm_checks = arm_report(arm, options.report_path, log)
+        bring_block, bring_checks = bring_report(bring)
         outcomes = bb.get("task/outcomes", [])
         survived = result.success and all(outcome.get("success") for outcome in outcomes)
         fault_block, fault_checks = evaluator.faults.report(survived)
@@ -225,8 +236,10 @@ async def run_loaded(scenario: Scenario, path: Path, options: RunOptions) -> Run
                 **({"navigation": navigation_block} if navigation_block["goals"] else {}),
                 **arm_block,
                 **({"faults": fault_block} if fault_block else {}),
+                **bring_block,
             },
-            extra_checks=arm_checks + fault_checks + navigation_checks(judged, navigation_block),
+            extra_checks=arm_checks + fault_checks + bring_checks
+            + navigation_checks(judged, navigation_block),
         )
         report = save_failures_outcome(report, _save_failures(scenario, planner, arm.arm))
         log.info(

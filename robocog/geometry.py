@@ -64,8 +64,15 @@ def rpy_to_matrix(roll: float, pitch: float, yaw: float) -> Array:
 
 
 def matrix_to_rpy(rotation: Array) -> tuple[float, float, float]:
-    """Inverse of :func:`rpy_to_matrix` (away from pitch = +-pi/2)."""
-    pitch = float(np.arcsin(-np.clip(rotation[2, 0], -1.0, 1.0)))
+    """Inverse of :func:`rpy_to_matrix`. At pitch = +-pi/2 (gimbal lock: the grasp with the
+    hand's back up is exactly there) only roll - yaw (or roll + yaw) is defined: yaw is then
+    taken as 0 and the whole turn goes into roll, so the round trip is still exact."""
+    sine = -float(np.clip(rotation[2, 0], -1.0, 1.0))
+    pitch = float(np.arcsin(sine))
+    if abs(sine) > 1.0 - 1e-9:
+        # R = [[0, s*sr - ..]]: with yaw 0, R[0, 1] = sp*sr and R[0, 2] = sp*cr
+        roll = float(np.arctan2(sine * rotation[0, 1], sine * rotation[0, 2]))
+        return roll, float(np.copysign(np.pi / 2, sine)), 0.0
     roll = float(np.arctan2(rotation[2, 1], rotation[2, 2]))
     yaw = float(np.arctan2(rotation[1, 0], rotation[0, 0]))
     return roll, pitch, yaw

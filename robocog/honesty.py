@@ -8,7 +8,8 @@ simulator nor an evaluation actor, every key it writes and every event it posts,
 
 * every ``truth/*`` value replaced by a plausible wrong one (:func:`poison`) for every client
   but the simulator and the evaluation actors, and
-* the world (true start, boxes, people, tag placements, arm errors, bounds) replaced by a wrong
+* the world (true start, boxes, people, tag placements, object placements and masses, arm
+  errors, bounds) replaced by a wrong
   one (:func:`redacted`) everywhere after the simulator and the evaluator have been built: in
   ``robocog/app.py`` the names ``scenario`` and ``world`` are rebound before any algorithm
   actor is constructed.
@@ -130,6 +131,11 @@ def redacted(scenario: Scenario) -> Scenario:
         t.model_copy(update={"position": (t.position[0] + 0.2, t.position[1] - 0.2, t.position[2])})
         for t in world.tags
     ]
+    objects = [  # where they stand and their mass; what the robot knows of them stays
+        o.model_copy(update={"position": (o.position[0] + 0.05, o.position[1] - 0.04),
+                             "yaw": o.yaw + 0.5, "mass": o.mass * 1.3 + 0.1})
+        for o in world.objects
+    ]
     arm = scenario.arm.model_copy(
         update={
             "level": scenario.arm.level + 2,
@@ -144,7 +150,9 @@ def redacted(scenario: Scenario) -> Scenario:
     return scenario.model_copy(
         update={
             "robot": robot.model_copy(update={"start": (x + 0.37, y - 0.21, yaw + 0.4)}),
-            "world": world.model_copy(update={"boxes": boxes, "people": people, "tags": tags}),
+            "world": world.model_copy(
+                update={"boxes": boxes, "people": people, "tags": tags, "objects": objects}
+            ),
             "arm": arm,
             "expect": expect,
             "faults": faults,

@@ -44,7 +44,7 @@ PIPELINE: tuple[tuple[str, tuple[str, ...]], ...] = (
     (ESTIMATION, ("localizer",)),
     (PLANNING, ("tracker", "band", "planner")),
     (CONTROL, ("controller", "arm", "head")),
-    (EVALUATION, ("apriltag_loc", "evaluator", "arm_recorder", "recorder")),
+    (EVALUATION, ("apriltag_loc", "evaluator", "arm_recorder", "bring_recorder", "recorder")),
 )
 STAGES: tuple[str, ...] = tuple(stage for stage, _ in PIPELINE)
 
@@ -77,21 +77,23 @@ KEYS: tuple[Key, ...] = (
         "odometry pose `(x, y, yaw)` in the odometry frame, noisy"),
     Key("laser/scan", "Scan", "sim", ("localizer", "tracker", "controller", "band", "recorder"),
         "`Scan(stamp, ranges, angles)` in the laser frame, metres"),
-    Key("joints/state", "dict[str, float]", "sim", ("arm",), "measured joint angles, rad"),
-    Key("camera/image", "CameraImage", "sim", ("arm", "apriltag_loc", "recorder"),
+    Key("joints/state", "dict[str, float]", "sim", ("task", "arm"),
+        "measured joint angles, rad (the fingers' openings, m)"),
+    Key("camera/image", "CameraImage", "sim", ("task", "arm", "apriltag_loc", "recorder"),
         "head camera image rendered on a `camera_request` event"),
     Key("tf/<joint>", "Mat4", "sim", (), "the robot's joint transforms in the InnerModel"),
-    Key("truth/*", "various", "sim", ("evaluator", "arm_recorder", "recorder"),
-        "ground truth: `truth/pose`, `collisions`, `clearance`, `people`; with the arm "
+    Key("truth/*", "various", "sim", ("evaluator", "arm_recorder", "bring_recorder", "recorder"),
+        "ground truth: `truth/pose`, `collisions`, `collisions_at_fault`, `base_collisions` "
+        "(contacts begun by the base link), `clearance`, `people`; with the arm "
         "`truth/hand` (the true hand pose with each rendered image), `truth/target`, "
-        "`truth/arm_calibration` (the injected errors). Read only with the `read_truth` "
-        "capability"),
+        "`truth/arm_calibration` (the injected errors); with objects `truth/objects` (name -> "
+        "`pose`, `touches_robot`). Read only with the `read_truth` capability"),
     # -- the InnerModel -------------------------------------------------------------------
     Key("node/*", "NodeInfo", "blackboard",
-        ("localizer", "tracker", "controller", "band", "planner", "apriltag_loc", "arm"),
+        ("task", "localizer", "tracker", "controller", "band", "planner", "apriltag_loc", "arm"),
         "the InnerModel's nodes (type, parent); added by each node's owner"),
     Key("tf/*", "Mat4", FRAMES_WRITER,
-        ("localizer", "tracker", "controller", "band", "apriltag_loc", "arm", "recorder"),
+        ("task", "localizer", "tracker", "controller", "band", "apriltag_loc", "arm", "recorder"),
         "parent -> node transforms; `transform()` reads every edge between two frames"),
     Key("attr/map/*", "segments (N, 4), floats", "world", ("localizer", "controller", "task"),
         "the map node: wall segments (metres, world), `wall_thickness`, `wall_height`"),
@@ -110,13 +112,23 @@ KEYS: tuple[Key, ...] = (
     Key("task/outcomes", "list[dict]", "task", (), "what ended, with details"),
     Key("task/teleop", "Twist or None", "task", ("controller",), "open-loop drive commands"),
     Key("task/route", "RouteRequest", "task", ("controller",), "the route to follow"),
+    Key("task/look_at", "ndarray (3,) or None", "task", ("head",),
+        "a point (metres, `base_link`) the bring task wants the head to look at"),
+    Key("cmd/joints/gripper", "dict[str, float]", "task", ("sim",),
+        "finger targets of the bring task (name -> opening, m)"),
+    Key("bring/*", "dict", "task", (),
+        "`bring/seen`: the markerless estimate of the object (`position` in `base_link`, "
+        "`world` x, y, `confidence`, fit residual and heights); `bring/grasp`: the last grasp "
+        "check (`attempt`, `ok`, `reason`, finger `gap_m`)"),
     # -- planning -------------------------------------------------------------------------
-    Key("path/*", "ndarray (N, 2), ...", "planner", ("band", "recorder"),
-        "`path/points` the planned path (world), `path/goal`, `path/id`"),
+    Key("path/*", "ndarray (N, 2), ...", "planner", ("controller", "band", "recorder"),
+        "`path/points` the planned path (world), `path/goal`, `path/id`, `path/heading` (the "
+        "goal's final heading, rad, or None)"),
     Key("planner/*", "dict", "planner", ("task",),
         "`planner/status` (ready / refused), `planner/stats` (the report's counters)",
         wall_clock=("message", "replan_wall_ms_max")),
-    Key("goal/current", "dict or None", "planner", ("recorder",), "the goal being served"),
+    Key("goal/current", "dict or None", "planner", ("controller", "recorder"),
+        "the goal being served"),
     Key("attr/freespace_base/*", "ndarray", "planner", ("task", "recorder"),
         "G_B in the InnerModel: node `freespace_base` with `nodes (N, 2)`, `edges (E, 2)` "
         "(row indices), `components`, `clearance`"),
@@ -134,18 +146,21 @@ KEYS: tuple[Key, ...] = (
     Key("arm/*", "dict", "arm", ("task", "head"),
         "`arm/state`: `ready`, `phase`, the reach's `target_id` and `look_at` point; "
         "`arm/result`: the last reach's answer"),
-    Key("attr/freespace_arm/*", "ndarray", "arm", ("recorder",),
+    Key("attr/freespace_arm/*", "ndarray", "arm", ("task", "recorder"),
         "G_A: node `freespace_arm` under `base_link` with `nodes (N, 3)`, `edges (E, 2)`, "
         "`resolution`, `coverage`, `corrections`, `file`"),
     Key("cmd/joints/head", "dict[str, float]", "head", ("sim",),
         "pan and tilt (rad) that put `arm/state[\"look_at\"]` on the optical axis"),
-    Key("head/*", "dict", "head", ("arm",), "`head/status`: the point the angles were computed for"),
+    Key("head/*", "dict", "head", ("task", "arm"),
+        "`head/status`: the point the angles were computed for"),
     # -- evaluation -----------------------------------------------------------------------
     Key("apriltag/*", "PoseEstimate, dict", "apriltag_loc", ("evaluator",),
         "`apriltag/estimate` (stamped with its image), `apriltag/status`: for the evaluator only"),
     Key("eval/summary", "dict", "evaluator", (),
         "running distance, collisions, clearance, localization error"),
     Key("arm_eval/*", "dict", "arm_recorder", (), "`arm_eval/summary`: trials filed so far"),
+    Key("bring_eval/*", "dict", "bring_recorder", (),
+        "`bring_eval/summary`: bring trials judged so far"),
     Key("stats/actors", "dict", "runtime", (), "per-actor statistics"),
     Key("runtime/*", "-", "runtime", (), "reserved for the runtime"),
 )

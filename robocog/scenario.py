@@ -41,6 +41,7 @@ import math
 import tomllib
 import zlib
 from pathlib import Path
+from collections.abc import Sequence
 from typing import Annotated, Any, Literal, get_args
 
 import numpy as np
@@ -77,13 +78,45 @@ class Strict(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
 
 
+class TableSpec(Strict):
+    """Furniture the robot knows and puts things on: a box of ``size`` (w along its yaw, d
+    across, metres) centred at ``center`` (world), standing on the floor up to ``height``.
+    Its outline joins the map's segments for localization and planning."""
+
+    name: str = Field(min_length=1)
+    center: Point
+    size: tuple[Positive, Positive]
+    height: Annotated[float, Field(gt=0.1, le=2.0, allow_inf_nan=False)] = 0.75
+    yaw: Finite = 0.0
+
+    def outline(self, inset: float = 0.0) -> np.ndarray:
+        """(4, 4) segments of the table's outline shrunk by ``inset`` on every side, metres,
+        world. The map extrudes its segments by the wall thickness, so the map knows a table
+        as its outline inset by half that: the faces then lie on the table's true edges."""
+        size = np.maximum(np.asarray(self.size) - 2.0 * inset, 0.01)
+        return box_segments(np.asarray(self.center), size, self.yaw)
+
+    def local(self, point: Sequence[float]) -> np.ndarray:
+        """``point`` (2,) world -> the table's frame (x along its width), metres."""
+        c, s = math.cos(self.yaw), math.sin(self.yaw)
+        dx, dy = point[0] - self.center[0], point[1] - self.center[1]
+        return np.array([c * dx + s * dy, -s * dx + c * dy])
+
+    def contains(self, point: Sequence[float], margin: float = 0.0) -> bool:
+        """Whether ``point`` (2,) world lies on the top, at least ``margin`` m from its edges."""
+        local = np.abs(self.local(point))
+        return bool(local[0] <= 0.5 * self.size[0] - margin and local[1] <= 0.5 * self.size[1] - margin)
+
+
 class MapSpec(Strict):
-    """What the robot knows: walls and furniture as 2D segments, metres, world frame.
+    """What the robot knows: walls and furniture as 2D segments, metres, world frame, and
+    the tables it may take things from and put them on.
 
     ``segments`` are wall centre lines (built ``wall_thickness`` thick); ``ros_map`` names a
     ROS map_server YAML (relative to the scenario file, like the URDF) whose free regions'
     boundaries, extracted at ``line_tolerance_m``, are the wall *faces* themselves. Either or
-    both may be given.
+    both may be given. ``tables`` are furniture boxes; their outlines join the faces the laser
+    sees and the lines the planner keeps clear of.
     """
 
     segments: list[tuple[Finite, Finite, Finite, Finite]] = []
@@ -93,7 +126,27 @@ class MapSpec(Strict):
     )
     wall_thickness: Positive = 0.1
     wall_height: Positive = 1.0
+    tables: list[TableSpec] = []
     _occupancy: OccupancyMap | None = PrivateAttr(default=None)
+
+    @field_validator("tables")
+    @classmethod
+    def _unique_table_names(cls, tables: list[TableSpec]) -> list[TableSpec]:
+        names = [table.name for table in tables]
+        for name in names:
+            if names.count(name) > 1:
+                raise ValueError(f"table name {name!r} is used twice")
+        return tables
+
+    def table(self, name: str) -> TableSpec | None:
+        return next((table for table in self.tables if table.name == name), None)
+
+    def table_outlines(self, inset: float = 0.0) -> np.ndarray:
+        """(4T, 4) the tables' outlines shrunk by ``inset`` (metres, world); none without
+        tables. ``inset = 0``: their true edges, the faces the laser sees."""
+        return np.vstack(
+            [np.zeros((0, 4))] + [table.outline(inset) for table in self.tables]
+        )
 
     @field_validator("segments")
     @classmethod
@@ -126,18 +179,22 @@ class MapSpec(Strict):
         return np.asarray(self.segments, dtype=float).reshape(-1, 4)
 
     def faces(self) -> np.ndarray:
-        """(F, 4) the laser-visible surfaces: the centre lines' wall faces and the ROS map's
-        extracted boundaries, metres, world. What CGR, the band and the controller use."""
+        """(F, 4) the laser-visible surfaces: the centre lines' wall faces, the ROS map's
+        extracted boundaries and the tables' edges, metres, world. What CGR, the band and the
+        controller use."""
         parts = [wall_faces(self.array(), self.wall_thickness)] if self.segments else []
         if self._occupancy is not None:
             parts.append(self._occupancy.segments)
+        parts.append(self.table_outlines())
         return np.vstack(parts)
 
     def obstacles(self) -> tuple[np.ndarray, float]:
         """The lines a disc robot plans against and how far their surface is from them:
-        the centre lines and half a wall, or, with a ROS map, all faces and 0."""
+        the centre lines and the tables' outlines inset by half a wall, with half a wall; or,
+        with a ROS map, all faces and 0."""
         if self._occupancy is None:
-            return self.array(), 0.5 * self.wall_thickness
+            half = 0.5 * self.wall_thickness
+            return np.vstack([self.array(), self.table_outlines(half)]), half
         return self.faces(), 0.0
 
 
@@ -186,10 +243,55 @@ class TagSpec(Strict):
     size: Positive = 0.16
 
 
+Colour = tuple[
+    Annotated[float, Field(ge=0.0, le=1.0)],
+    Annotated[float, Field(ge=0.0, le=1.0)],
+    Annotated[float, Field(ge=0.0, le=1.0)],
+]
+
+
+class ObjectModel(Strict):
+    """What the robot may know of an object: its name, shape, size (metres) and colour (0-1)."""
+
+    name: str = Field(min_length=1)
+    shape: Literal["cylinder"] = "cylinder"
+    radius: Annotated[float, Field(gt=0.005, le=0.045, allow_inf_nan=False)]
+    height: Annotated[float, Field(gt=0.01, le=0.3, allow_inf_nan=False)]
+    color: Colour
+
+
+class ObjectSpec(Strict):
+    """An object in the world, standing on table ``on`` at ``position`` (world, metres).
+
+    Its placement and mass are world truth (simulator and evaluator only); the robot knows
+    only :meth:`model` (name, shape, size and colour). The gripper opens 0.10 m, hence
+    ``radius`` <= 0.045 m."""
+
+    name: str = Field(min_length=1)
+    shape: Literal["cylinder"] = "cylinder"
+    radius: Annotated[float, Field(gt=0.005, le=0.045, allow_inf_nan=False)] = 0.035
+    height: Annotated[float, Field(gt=0.01, le=0.3, allow_inf_nan=False)] = 0.1
+    mass: Positive = 0.2
+    color: Colour = (0.85, 0.1, 0.1)
+    on: str = Field(min_length=1)
+    position: Point
+    yaw: Finite = 0.0
+
+    def model(self) -> ObjectModel:
+        return ObjectModel(
+            name=self.name, shape=self.shape, radius=self.radius, height=self.height,
+            color=self.color,
+        )
+
+
 class WorldSpec(Strict):
     boxes: list[BoxSpec] = []
     people: list[PersonSpec] = []
     tags: list[TagSpec] = []
+    objects: list[ObjectSpec] = []
+
+    def object(self, name: str) -> ObjectSpec | None:
+        return next((item for item in self.objects if item.name == name), None)
 
 
 class OdometryNoise(Strict):
@@ -333,13 +435,14 @@ class AprilLocSpec(Strict):
 class NavigateTask(Strict):
     """Go to each goal in turn (world frame, metres), planned on the roadmap G_B.
 
-    Each goal is posted as a ``goal`` event for the planner; the task fails when a goal is
+    Each goal is posted as a ``goal`` event for the planner (a third number is the final
+    heading, rad: the base then docks to stand within a few cm and degrees of it); the task fails when a goal is
     refused (outside the map, inside an obstacle) or unreachable, or takes longer than
     ``goal_timeout_s`` sim seconds (default: no limit but the scenario's duration).
     """
 
     kind: Literal["navigate"]
-    goals: list[Point] = Field(min_length=1)
+    goals: list[Point | PlanarPose] = Field(min_length=1)  # [x, y] or [x, y, yaw]
     goal_timeout_s: Positive | None = None
 
 
@@ -583,8 +686,31 @@ class ArmExperimentTask(Strict):
 # ---- end of the arm section ----------------------------------------------------------------
 
 
+class BringTask(Strict):
+    """BringMe (issue #10): fetch ``object`` from table ``from`` and put it down at ``place``
+    (world, metres) on table ``to``; ``trials`` times. Each trial after the first re-places
+    the object (world set-up) at a seeded random spot within ``jitter_m`` of its
+    ``position`` on its table, and the robot sets off from wherever it is. A trial fails
+    after ``timeout_s`` sim seconds. Judged by the evaluator on the truth: the object upright
+    (tilt < ``max_tilt_rad``) on ``to`` within ``place_tolerance_m`` of ``place``, not in
+    the hand, no collision of the base."""
+
+    kind: Literal["bring"]
+    object: str = Field(min_length=1)
+    from_: str = Field(alias="from", min_length=1)
+    to: str = Field(min_length=1)
+    place: Point
+    trials: Annotated[int, Field(ge=1, le=1000)] = 1
+    jitter_m: NonNegative = 0.0
+    timeout_s: Positive = 180.0
+    place_tolerance_m: Positive = 0.05
+    max_tilt_rad: Positive = 0.2
+    min_success_rate: Annotated[float, Field(ge=0.0, le=1.0)] | None = None
+
+
 Task = Annotated[
-    DriveTask | IdleTask | RouteTask | NavigateTask | TourTask | ReachTask | ArmExperimentTask,
+    DriveTask | IdleTask | RouteTask | NavigateTask | TourTask | ReachTask | ArmExperimentTask
+    | BringTask,
     Field(discriminator="kind"),
 ]
 
@@ -703,6 +829,34 @@ class Scenario(Strict):
         return self
 
     @model_validator(mode="after")
+    def _objects_and_bring_tasks_name_what_exists(self) -> Scenario:
+        names = [item.name for item in self.world.objects]
+        for index, item in enumerate(self.world.objects):
+            if names.count(item.name) > 1:
+                raise ValueError(f"world.objects[{index}].name {item.name!r} is used twice")
+            table = self.map.table(item.on)
+            if table is None:
+                raise ValueError(f"world.objects[{index}].on: no table named {item.on!r} in map.tables")
+            if not table.contains(item.position, item.radius):
+                raise ValueError(
+                    f"world.objects[{index}].position {tuple(item.position)} is not on table "
+                    f"{item.on!r} (at least its radius inside the edges)"
+                )
+        for index, task in enumerate(self.tasks):
+            if not isinstance(task, BringTask):
+                continue
+            if self.world.object(task.object) is None:
+                raise ValueError(f"tasks[{index}].object: no object named {task.object!r} in world.objects")
+            for key, name in (("from", task.from_), ("to", task.to)):
+                if self.map.table(name) is None:
+                    raise ValueError(f"tasks[{index}].{key}: no table named {name!r} in map.tables")
+            to = self.map.table(task.to)
+            assert to is not None
+            if not to.contains(task.place, self.world.object(task.object).radius):  # type: ignore[union-attr]
+                raise ValueError(f"tasks[{index}].place {tuple(task.place)} is not on table {task.to!r}")
+        return self
+
+    @model_validator(mode="after")
     def _robot_starts_in_free_space(self) -> Scenario:
         start = np.asarray(self.robot.start[:2], dtype=float)
         lines, offset = self.map.obstacles()
@@ -791,6 +945,7 @@ class Knowledge(Strict):
     band: BandSpec
     arm: ArmKnowledge
     tasks: list[Task]
+    objects: list[ObjectModel] = []  # what the robot may know of them: name, shape, size, colour
 
 
 class ArmErrors(Strict):
@@ -814,6 +969,7 @@ class World(Strict):
     arm: ArmErrors
     expect: ExpectSpec  # the bounds the evaluator judges by
     faults: list[Fault] = []  # injected by the simulator and the runtime, judged by the evaluator
+    objects: list[ObjectSpec] = []  # where the objects stand and their mass
 
 
 ARM_WORLD_FIELDS = ("level", "backlash_rad", "calibration_seed")
@@ -854,6 +1010,7 @@ def knowledge_of(scenario: Scenario) -> Knowledge:
         band=scenario.band,
         arm=ArmKnowledge(**_fields(arm, ArmKnowledge.model_fields)),
         tasks=list(scenario.tasks),
+        objects=[item.model() for item in scenario.world.objects],
     )
 
 
@@ -868,6 +1025,7 @@ def world_of(scenario: Scenario) -> World:
         arm=ArmErrors(level=arm.level, backlash_rad=arm.backlash_rad, calibration_seed=seed),
         expect=scenario.expect,
         faults=list(scenario.faults),
+        objects=list(scenario.world.objects),
     )
 
 

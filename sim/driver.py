@@ -10,15 +10,19 @@ Keys written: ``odom/pose`` (x, y, yaw in the odometry frame, integrated from no
 increments), ``laser/scan`` (:class:`robocog.messages.Scan`, at the laser's rate),
 ``joints/state`` (name -> measured angle, rad), ``camera/image``, the transforms of the
 robot's movable joints in the InnerModel, and ``truth/*``.
-Keys read: ``cmd/base`` (:class:`Twist`), ``cmd/joints/*`` (name -> target angle).
+Keys read: ``cmd/base`` (:class:`Twist`), ``cmd/joints/{head,arm,gripper}`` (name -> target
+angle, rad, or finger opening, m).
 Events handled: ``camera_request`` (render the head camera at the next step);
 ``arm_calibration`` ``{level, backlash_rad?}`` (inject that level's calibration errors into
 the simulated arm, :meth:`SimWorld.set_arm_calibration`; answered by ``arm_calibrated``
 ``{level}``); ``target_marker`` ``{x, y, z, roll, pitch, yaw, frame: "base_link"}`` (world
 set-up of the arm experiment: draw the target's two visual-only marker tags for that hand pose, and
-publish it as ``truth/target``; ``{"hide": true}`` removes it).
-Events posted: ``collision`` ``{with, robot_at_fault}`` (the robot started touching a body, as
-a bumper would tell; ``robot_at_fault`` is the simulator's judgement, for the evaluator).
+publish it as ``truth/target``; ``{"hide": true}`` removes it); ``object_place`` ``{name, x, y,
+yaw?}`` (world set-up of a bring trial: stand the object there on its table; the new place is
+world truth, published with the others as ``truth/objects`` name -> {pose, touches_robot}).
+Events posted: ``collision`` ``{with, link, robot_at_fault}`` (the robot started touching a
+body, as a bumper would tell, and which of its links touched; ``robot_at_fault`` is the
+simulator's judgement, for the evaluator).
 
 Faults (the scenario's ``[[faults]]``, world like the boxes, see :mod:`sim.faults`) are
 applied here to what is published: a kidnap teleports the robot (odometry unaware), a laser
@@ -47,7 +51,7 @@ from sim.faults import FaultSchedule
 class SimActor(Actor):
     name = "sim"
     stage = SENSORS
-    reads = ("cmd/base", "cmd/joints/arm", "cmd/joints/head")
+    reads = ("cmd/base", "cmd/joints/arm", "cmd/joints/head", "cmd/joints/gripper")
 
     def __init__(
         self,
@@ -100,7 +104,7 @@ class SimActor(Actor):
                 asset_dir=self.asset_dir,
             )
         self._camera_requests = ctx.bb.queue(["camera_request"])
-        self._arm_events = ctx.bb.queue(["arm_calibration", "target_marker"])
+        self._arm_events = ctx.bb.queue(["arm_calibration", "target_marker", "object_place"])
         ctx.bb.set("truth/arm_calibration", self._world.arm_calibration.as_dict())
         self._publish(ctx, scan=True)
 
@@ -111,7 +115,7 @@ class SimActor(Actor):
         command = ctx.bb.get("cmd/base", Twist())
         world.set_base_command(command.vx, command.vy, command.wz)
         targets: dict[str, float] = {}
-        for key in ("cmd/joints/head", "cmd/joints/arm"):
+        for key in ("cmd/joints/head", "cmd/joints/arm", "cmd/joints/gripper"):
             targets.update(ctx.bb.get(key, {}))
         if targets:
             world.set_joint_targets(targets)
@@ -157,6 +161,7 @@ class SimActor(Actor):
             "truth/pose": frozen_array(world.true_pose()),
             "truth/collisions": world.collision_count,
             "truth/collisions_at_fault": world.collisions_at_fault,
+            "truth/base_collisions": world.base_collision_count,
         }
         moved = {
             name: q for name, q in joints.items()
@@ -175,9 +180,17 @@ class SimActor(Actor):
                 values["laser/scan"] = self._last_scan  # frozen: the old scan, old stamp
             values["truth/people"] = frozen_array(world.people_positions())
             values["truth/clearance"] = float(world.min_clearance())
+            if world.object_names():
+                values["truth/objects"] = {
+                    name: {"pose": frozen_array(world.true_object_pose(name)),
+                           "touches_robot": world.object_touches_robot(name)}
+                    for name in world.object_names()
+                }
         ctx.bb.update(values)
-        for body, at_fault in world.new_contacts_attributed():
-            ctx.bb.post("collision", {"with": body, "robot_at_fault": at_fault})
+        contacts = world.new_contacts_attributed()
+        for (body, at_fault), link in zip(contacts, world.last_contact_links, strict=False):
+            ctx.bb.post("collision", {"with": body, "link": link, "robot_at_fault": at_fault})
+            ctx.log.warning("collision", body=body, link=link, robot_at_fault=at_fault)
 
     def _on_arm_event(self, ctx: ActorContext, event: Any) -> None:
         """World set-up for arm work: calibration errors, the target marker."""
@@ -188,6 +201,14 @@ class SimActor(Actor):
             world.set_arm_calibration(level, None if backlash is None else float(backlash))
             ctx.bb.set("truth/arm_calibration", world.arm_calibration.as_dict())
             ctx.bb.post("arm_calibrated", {"level": level}, parent=event)
+            return
+        if event.type == "object_place":
+            try:
+                world.place_object(str(event.data["name"]),
+                                   (float(event.data["x"]), float(event.data["y"])),
+                                   float(event.data.get("yaw", 0.0)))
+            except (KeyError, ValueError, TypeError) as error:
+                ctx.log.warning("object_place_refused", error=str(error))
             return
         if event.data.get("hide") or event.data.get("frame", "base_link") != "base_link":
             world.show_target_markers(None)

@@ -91,6 +91,8 @@ ROS_WALL_TILE_M = 2.0  # boxes are grouped into compounds tile by tile of this s
 ROS_WALL_CHUNK = 16  # wall boxes per compound body (bigger compounds lose ray hits in pybullet)
 TAG_STANDOFF = 0.001  # m, wall tags are drawn this far in front of their position (no z-fight)
 PERSON_MARGIN = 0.05  # m, the gap a polite person keeps to the robot's footprint
+LINK_RADIUS = 0.05  # m, an arm link's half thickness beyond its frame origin
+EXTENT_EVERY = 24  # physics steps between updates of the robot's horizontal extent
 CLEARANCE_RANGE = 1.0  # m, min_clearance looks this far and reports it if nothing is closer
 
 CAMERA_NEAR = 0.03  # m, camera clipping planes
@@ -111,6 +113,8 @@ WALL_COLOUR: Colour = (0.80, 0.78, 0.72, 1.0)
 BOX_COLOUR: Colour = (0.55, 0.38, 0.22, 1.0)
 PERSON_COLOUR: Colour = (0.85, 0.45, 0.35, 1.0)
 FLOOR_COLOUR: Colour = (0.45, 0.45, 0.47, 1.0)
+TABLE_COLOUR: Colour = (0.62, 0.50, 0.36, 1.0)
+FINGER_FRICTION = 1.2
 
 
 @dataclass
@@ -149,6 +153,8 @@ class _ContactTracker:
     count: int = 0
     at_fault: int = 0
     """Rising edges where the base was driving into the contact faster than AT_FAULT_SPEED."""
+    base_count: int = 0  # of those, contacts begun by the base itself (not the arm)
+    links: list[str] = field(default_factory=list)  # the robot link of each pending contact
 
 
 def _boxes_obj(boxes: Array, height: float) -> str:
@@ -285,6 +291,9 @@ class SimWorld:
             self._build_boxes()
             self._build_people()
             self._build_wall_tags()
+            self._build_tables()
+            self._objects: dict[str, int] = {}  # graspable objects (issue #10): name -> body
+            self._build_objects()
             self._urdf = resolve_asset(scenario_path, self.robot_spec.urdf)
             arm = scenario.arm
             self._calibration_seed = (
@@ -467,6 +476,61 @@ class SimWorld:
             )
             self._people.append(_Person(body, spec, path, cumulative))
 
+    def _build_tables(self) -> None:
+        """Each map table is a solid box from the floor up to its height (an obstacle)."""
+        for table in self.scenario.map.tables:
+            center = np.array([table.center[0], table.center[1], 0.5 * table.height])
+            half = 0.5 * np.array([table.size[0], table.size[1], table.height])
+            body = self._box(f"table_{table.name}", center, half, table.yaw, TABLE_COLOUR)
+            self._call(pb.changeDynamics, body, -1, lateralFriction=0.8)
+
+    def _build_objects(self) -> None:
+        """Each world object is a dynamic cylinder standing on its table (contact and
+        friction only: nothing ever glues it to the hand)."""
+        for item in self.scenario.world.objects:
+            collision = self._call(
+                pb.createCollisionShape, pb.GEOM_CYLINDER, radius=item.radius, height=item.height
+            )
+            visual = self._call(
+                pb.createVisualShape, pb.GEOM_CYLINDER, radius=item.radius, length=item.height,
+                rgbaColor=[*item.color, 1.0],
+            )
+            body = self._call(
+                pb.createMultiBody, baseMass=item.mass, baseCollisionShapeIndex=collision,
+                baseVisualShapeIndex=visual, basePosition=[0.0, 0.0, -10.0],
+            )
+            self._body_names[body] = f"object_{item.name}"
+            self._call(pb.setCollisionFilterGroupMask, body, -1, WORLD_GROUP,
+                       WORLD_GROUP | ROBOT_GROUP)
+            self._call(pb.changeDynamics, body, -1, lateralFriction=1.0, spinningFriction=0.3,
+                       rollingFriction=0.0005, restitution=0.0)
+            self._objects[item.name] = body
+            self.place_object(item.name, item.position, item.yaw)
+
+    def place_object(self, name: str, position: tuple[float, float] | Array, yaw: float = 0.0) -> None:
+        """World set-up: stand object ``name`` upright at ``position`` (world x, y) on its
+        table (the table it was specified on), at rest."""
+        item = self.scenario.world.object(name)
+        table = self.scenario.map.table(item.on) if item is not None else None
+        if item is None or table is None:
+            raise KeyError(f"unknown object {name!r}")
+        z = table.height + 0.5 * item.height + 0.0005
+        self._call(pb.resetBasePositionAndOrientation, self._objects[name],
+                   [float(position[0]), float(position[1]), z], _quaternion_yaw(yaw))
+        self._call(pb.resetBaseVelocity, self._objects[name], [0.0, 0.0, 0.0], [0.0, 0.0, 0.0])
+
+    def true_object_pose(self, name: str) -> Mat4:
+        """world_T_object (4x4) of an object's centre (evaluator and world set-up only)."""
+        position, orientation = self._call(pb.getBasePositionAndOrientation, self._objects[name])
+        return _pose_matrix(position, orientation)
+
+    def object_touches_robot(self, name: str) -> bool:
+        """Whether the object is in contact with any robot link (evaluator only)."""
+        return bool(self._call(pb.getContactPoints, bodyA=self._objects[name], bodyB=self.robot))
+
+    def object_names(self) -> list[str]:
+        return list(self._objects)
+
     def _texture(self, tag_id: int) -> int:
         if tag_id not in self._textures:
             png = write_tag_texture(tag_id, self.asset_dir)
@@ -517,6 +581,7 @@ class SimWorld:
         )
         self._body_names[self.robot] = "robot"
         self._link_index = {BASE_LINK: -1}
+        self.last_contact_links: list[str] = []
         self.joint_names: list[str] = []  # movable joints, in URDF (pybullet index) order
         self._joint_index: dict[str, int] = {}
         self._joint_limits: dict[str, tuple[float, float, float, float]] = {}
@@ -546,6 +611,17 @@ class SimWorld:
             angularDamping=0.0,
             restitution=0.0,
         )
+        for name in ("finger_left_link", "finger_right_link"):
+            if name in self._link_index:
+                # torsional friction too: a cylinder held by two flat fingers would otherwise
+                # pivot freely about the line through the two contacts
+                self._call(pb.changeDynamics, self.robot, self._link_index[name],
+                           lateralFriction=FINGER_FRICTION, spinningFriction=0.3,
+                           frictionAnchor=1)
+        self._link_names = {index: name for name, index in self._link_index.items()}
+        self._arm_link_indices = [index for name, index in self._link_index.items()
+                                  if name.startswith(("arm_link_", "hand", "finger"))]
+        self._robot_extent = self.robot_spec.radius
         base_info = self._call(pb.getDynamicsInfo, self.robot, -1)
         self._base_T_com = _pose_matrix(base_info[3], base_info[4])
         self._com_T_base = invert_transform(self._base_T_com)
@@ -575,6 +651,8 @@ class SimWorld:
         """
         for _ in range(n_steps):
             world_T_base = self._world_T_base()
+            if self._people and self._steps % EXTENT_EVERY == 0:
+                self._robot_extent = self._horizontal_extent(world_T_base)
             self._walk_people(world_T_base[:2, 3])
             self._drive_base(world_T_base)
             self._call(pb.stepSimulation)
@@ -919,13 +997,14 @@ class SimWorld:
         """Advance each person one physics step along its path, back and forth.
 
         Polite (``yields``, the default): a person whose step would end within (its radius +
-        robot.radius + PERSON_MARGIN) of the robot's centre, and closer than it is now, waits
-        instead; stepping away from the robot is always allowed, so nobody is stuck for good.
+        the robot's horizontal extent (its footprint radius, or its arm held out) +
+        PERSON_MARGIN) of the robot's centre, and closer than it is now, waits instead;
+        stepping away from the robot is always allowed, so nobody is stuck for good.
         A person with ``yields = false`` walks on whatever the robot does: its cylinder is
         moved into the base, and bullet's solver pushes the base out of the way.
         At either end of the path a person turns round after ``pause_s`` seconds.
         """
-        keep = self.robot_spec.radius + PERSON_MARGIN
+        keep = self._robot_extent + PERSON_MARGIN
         robot_x, robot_y = float(robot_xy[0]), float(robot_xy[1])
         for person in self._people:
             if person.pause_left > 0.0:
@@ -952,6 +1031,16 @@ class SimWorld:
                 person.direction = -person.direction
                 person.pause_left = person.spec.pause_s
 
+    def _horizontal_extent(self, world_T_base: Mat4) -> float:
+        """How far the robot reaches from its centre in the floor plane (m): the footprint
+        radius, or farther where the arm sticks out (link origins plus LINK_RADIUS), so that a
+        polite person keeps clear of an arm held out, not only of the base."""
+        states = self._call(pb.getLinkStates, self.robot, self._arm_link_indices)
+        centre = world_T_base[:2, 3]
+        reach = max((math.hypot(st[4][0] - centre[0], st[4][1] - centre[1]) for st in states),
+                    default=0.0)
+        return max(self.robot_spec.radius, reach + LINK_RADIUS)
+
     def people_positions(self) -> Array:
         """(N, 2) true positions of the people, metres, world, in scenario order."""
         if not self._people:
@@ -970,11 +1059,18 @@ class SimWorld:
         normals: list[tuple[float, float]] = []
         into: dict[int, float] = {}  # body -> the base's driven speed into it, m/s
         velocity_x, velocity_y = self._driven_world_velocity()
+        objects = set(self._objects.values())
+        base_touching: set[int] = set()
+        self._touching_link: dict[int, int] = {}
         for point in self._call(pb.getContactPoints, bodyA=self.robot):
             other, distance = point[2], point[8]
-            if other == self._floor:
-                continue
+            if other == self._floor or other in objects:
+                continue  # the floor, and the things the robot handles, are no collisions
             closest[other] = min(distance, closest.get(other, math.inf))
+            if point[3] == -1 and distance <= CONTACT_ON:
+                base_touching.add(other)
+            if distance <= CONTACT_ON:
+                self._touching_link[other] = point[3]
             normal_x, normal_y = point[7][0], point[7][1]  # on the obstacle, toward the robot
             horizontal = math.hypot(normal_x, normal_y)
             if horizontal > 1e-9:
@@ -989,8 +1085,10 @@ class SimWorld:
         for body in sorted(started - tracker.touching):
             at_fault = into.get(body, 0.0) > AT_FAULT_SPEED
             tracker.pending.append((self._body_names.get(body, f"body_{body}"), at_fault))
+            tracker.links.append(self._link_names.get(self._touching_link.get(body, -1), "?"))
             tracker.count += 1
             tracker.at_fault += int(at_fault)
+            tracker.base_count += body in base_touching
         tracker.touching = started | held
 
     def _driven_world_velocity(self) -> tuple[float, float]:
@@ -1017,7 +1115,13 @@ class SimWorld:
         """Like :meth:`new_contacts`, each with whether it was the robot's fault: the base
         was driven toward the contact faster than AT_FAULT_SPEED at the touch."""
         contacts, self._contacts.pending = self._contacts.pending, []
+        self.last_contact_links, self._contacts.links = self._contacts.links, []
         return contacts
+
+    @property
+    def base_collision_count(self) -> int:
+        """Contacts begun by the base link (not the arm or head) since construction."""
+        return self._contacts.base_count
 
     @property
     def collision_count(self) -> int:

@@ -28,7 +28,7 @@ def test_the_robots_sensors_and_joints_are_typed_nodes(built: tuple) -> None:
     assert bb.node("laser_link").type == "Laser"
     assert bb.node("camera_link").type == "RGBD"
     assert bb.node("arm_joint_1").type == "Joint"
-    assert len(frames.joint_nodes) == 9
+    assert len(frames.joint_nodes) == 11  # head 2, arm 7, fingers 2
 
 
 def test_the_laser_sits_in_the_world_where_the_belief_puts_the_base(built: tuple) -> None:

@@ -17,6 +17,7 @@ from actors.localizer import LocalizerActor
 from actors.planner import PlannerActor
 from actors.runtime import RESTRICTED_PREFIX, Actor
 from actors.recorder import RecorderActor
+from actors.bring_eval import BringRecorderActor
 from actors.task import TaskActor
 from actors.tracker import TrackerActor
 from robocog import keys
@@ -36,6 +37,8 @@ def actors(tmp_path_factory: pytest.TempPathFactory) -> list[Actor]:
     knowledge, world = scenario.split()
     frames = load_robot_frames(bundled_scenarios_dir() / scenario.robot.urdf)
     folder = tmp_path_factory.mktemp("keys")
+    bring = load_scenario(bundled_scenarios_dir() / "bring_small.toml")
+    bring_task = next(t for t in bring.tasks if t.kind == "bring")
     return [
         SimActor(scenario, SCENARIO, frames),
         TaskActor(knowledge),
@@ -48,6 +51,7 @@ def actors(tmp_path_factory: pytest.TempPathFactory) -> list[Actor]:
         AprilLocActor(knowledge),
         EvaluatorActor(knowledge, world),
         ArmRecorderActor(),
+        BringRecorderActor(bring.knowledge(), bring.truth(), bring_task),
         TrackerActor(knowledge),
         RecorderActor(knowledge, world, frames, Recorder()),
     ]
@@ -94,7 +98,9 @@ def test_only_evaluation_actors_read_the_truth(actors: list[Actor]) -> None:
         if any(p.startswith(RESTRICTED_PREFIX) or p == "*" for p in actor.reads):
             assert actor.stage == keys.EVALUATION, actor.name
     truth = keys.entry_for("truth/*")
-    assert truth is not None and set(truth.readers) == {"evaluator", "arm_recorder", "recorder"}
+    assert truth is not None and set(truth.readers) == {
+        "evaluator", "arm_recorder", "bring_recorder", "recorder"
+    }
 
 
 def test_every_actor_has_a_stage_and_a_place_in_the_pipeline(actors: list[Actor]) -> None:
@@ -106,7 +112,7 @@ def test_every_actor_has_a_stage_and_a_place_in_the_pipeline(actors: list[Actor]
     order = sorted(actors, key=lambda a: keys.step_rank(a.name, a.stage))
     assert [a.name for a in order] == [
         "sim", "task", "localizer", "tracker", "band", "planner", "controller", "arm", "head",
-        "apriltag_loc", "evaluator", "arm_recorder", "recorder",
+        "apriltag_loc", "evaluator", "arm_recorder", "bring_recorder", "recorder",
     ]
 
 

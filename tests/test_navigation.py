@@ -19,7 +19,7 @@ from actors.runtime import ActorContext
 from blackboard import Blackboard, Event
 from robocog.messages import PoseEstimate, frozen_array
 from robocog.navigation.roadmap_store import roadmap_path
-from robocog.scenario import NavigateTask, TourTask, bundled_scenarios_dir, load_scenario
+from robocog.scenario import NavigateTask, TourTask, WorldSpec, bundled_scenarios_dir, load_scenario
 
 SCENARIOS = bundled_scenarios_dir()
 
@@ -337,3 +337,28 @@ def test_the_apartment_tour_follows_its_route_then_tours_90_m_by_itself() -> Non
     assert route.kind == "route"
     assert isinstance(tour, TourTask) and tour.distance_m >= 90.0
     assert scenario.expect.min_distance_m >= 180.0
+
+
+def test_dock_command_turns_and_slides_onto_the_pose_then_says_there() -> None:
+    from robocog.navigation.controller import dock_command
+
+    command, there = dock_command(np.array([0.0, 0.0, 0.0]), np.array([0.1, 0.05, 0.5]))
+    assert not there and command.vx > 0.0 and command.vy > 0.0 and command.wz > 0.0
+    # in the robot frame: facing +y, a goal ahead in the world's +y is straight ahead
+    command, _ = dock_command(np.array([0.0, 0.0, np.pi / 2]), np.array([0.0, 0.2, np.pi / 2]))
+    assert command.vx > 0.1 and abs(command.vy) < 1e-9 and abs(command.wz) < 1e-9
+    stop, there = dock_command(np.array([1.0, 1.0, 0.2]), np.array([1.01, 1.0, 0.21]))
+    assert there and (stop.vx, stop.vy, stop.wz) == (0.0, 0.0, 0.0)
+
+
+def test_a_goal_with_a_heading_ends_within_a_few_centimetres_and_degrees(tmp_path: Path) -> None:
+    path = SCENARIOS / "blocked_door.toml"
+    scenario = load_scenario(path)
+    task = NavigateTask(kind="navigate", goals=[(3.0, 4.0, 2.5), (2.0, 3.0, -1.2)])
+    scenario = scenario.model_copy(update={"tasks": [task], "duration_s": 60.0, "world": WorldSpec()})
+    output = asyncio.run(run_loaded(scenario, path, RunOptions(data_dir=tmp_path)))
+    report = output.report
+    assert report["success"], report["reason"]
+    truth = np.asarray(output.blackboard.get("truth/pose"))
+    assert np.hypot(truth[0] - 2.0, truth[1] - 3.0) < 0.04
+    assert abs(np.angle(np.exp(1j * (truth[2] + 1.2)))) < np.radians(3.0)

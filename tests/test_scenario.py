@@ -86,6 +86,7 @@ def _leaves(model: type, prefix: str = "") -> set[str]:
 WORLD_FIELDS = {
     "robot.start", "world.boxes", "world.people", "arm.level", "arm.backlash_rad",
     "arm.calibration_seed", "expect", "faults",
+    "world.objects",  # placements and mass; Knowledge.objects keeps name, shape, size, colour
 }
 RENAMED = {"world.tags": "tags"}  # the surveyed tag map (the world keeps the true one too)
 
@@ -113,6 +114,8 @@ def test_the_knowledge_holds_no_world_value() -> None:
         assert "start" not in knowledge["robot"]
         assert not {"level", "backlash_rad", "calibration_seed"} & set(knowledge["arm"])
         assert not {"boxes", "people", "expect"} & set(knowledge)
+        for item in knowledge["objects"]:  # what the robot may know of a thing to fetch
+            assert set(item) == {"name", "shape", "radius", "height", "color"}
 
 
 def test_every_bundled_scenario_loads() -> None:

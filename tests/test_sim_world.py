@@ -243,7 +243,7 @@ def test_joint_targets_are_reached_and_reported():
         world.set_joint_targets(targets)
         seconds(world, 2.0)
         states = world.joint_states()
-        assert set(states) == set(world.joint_names) and len(states) == 9
+        assert set(states) == set(world.joint_names) and len(states) == 11
         for name, target in targets.items():
             assert states[name][0] == pytest.approx(target, abs=0.01)
             assert abs(states[name][1]) < 0.05

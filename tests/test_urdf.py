@@ -14,7 +14,8 @@ from robocog.urdf import UrdfError, parse_urdf, robot_frames
 
 URDF = Path(__file__).resolve().parent.parent / "scenarios" / "robots" / "ursus.urdf"
 ARM = [f"arm_joint_{i}" for i in range(1, 8)]
-MOVABLE = ["head_pan_joint", "head_tilt_joint", *ARM]
+FINGERS = ["finger_left_joint", "finger_right_joint"]
+MOVABLE = ["head_pan_joint", "head_tilt_joint", *ARM, *FINGERS]
 
 
 @pytest.fixture(scope="module")
@@ -62,11 +63,14 @@ def pinocchio_frame_pose(pinocchio_model, frame: str, positions: dict[str, float
     return data.oMf[model.getFrameId(frame)].homogeneous
 
 
-def test_the_urdf_has_nine_movable_joints_in_head_and_arm_order():
+def test_the_urdf_has_head_arm_and_two_prismatic_finger_joints():
     model = parse_urdf(URDF)
     assert model.root == "base_link"
     assert sorted(j.name for j in model.movable_joints) == sorted(MOVABLE)
-    assert all(j.type == "revolute" for j in model.movable_joints)
+    assert all(j.type == "revolute" for j in model.movable_joints if j.name not in FINGERS)
+    fingers = [j for j in model.movable_joints if j.name in FINGERS]
+    assert [j.type for j in fingers] == ["prismatic", "prismatic"]
+    assert all(j.limits.lower == 0.0 and j.limits.upper == 0.05 for j in fingers)
 
 
 def test_pybullet_and_pinocchio_agree_on_the_movable_joints(bullet, pinocchio_model):
@@ -77,7 +81,7 @@ def test_pybullet_and_pinocchio_agree_on_the_movable_joints(bullet, pinocchio_mo
         if pb.getJointInfo(body, j, physicsClientId=client)[2] != pb.JOINT_FIXED
     ]
     model, _ = pinocchio_model
-    assert model.nq == model.nv == len(movable) == 9
+    assert model.nq == model.nv == len(movable) == 11
     assert sorted(model.names[1:]) == sorted(movable) == sorted(MOVABLE)
 
 
@@ -95,6 +99,7 @@ def test_pybullet_pinocchio_and_the_parser_place_the_camera_alike_at_zero(bullet
 def test_all_three_readers_agree_at_a_bent_configuration(bullet, pinocchio_model, frame):
     rng = np.random.default_rng(3)
     positions = {name: float(rng.uniform(-1.0, 1.0)) for name in MOVABLE}
+    positions.update({name: float(rng.uniform(0.0, 0.05)) for name in FINGERS})
     set_bullet_joints(bullet, positions)
     expected = pinocchio_frame_pose(pinocchio_model, frame, positions)
     np.testing.assert_allclose(bullet_link_pose(bullet, frame), expected, atol=1e-6)

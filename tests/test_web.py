@@ -668,3 +668,63 @@ async def test_leaving_serve_closes_the_websockets_promptly(handle: RunHandle) -
         await asyncio.wait_for(reader, 2.0)
     assert ws.close_code == WSCloseCode.GOING_AWAY
     assert elapsed < 1.5
+
+
+def test_the_page_gets_tables_objects_the_arm_phase_and_a_camera_thumbnail() -> None:
+    """BringMe on the page: the map's tables, the object's truth (ghost) and belief, the arm's
+    phase and a head-camera thumbnail renewed at most once per sim second."""
+    from robocog.messages import CameraImage
+    from web.live import LiveView
+
+    path = bundled_scenarios_dir() / "bringme.toml"
+    scenario = load_scenario(path)
+    frames = load_robot_frames(resolve_asset(path, scenario.robot.urdf))
+    bb = Blackboard()
+    build_innermodel(bb, scenario.knowledge(), frames)
+    Runtime(bb, [], SimClock(240.0))
+    bb.set_time(3.2)
+    sim = bb.client("sim", writes=("truth/*", "camera/image"))
+    pose = np.eye(4)
+    pose[:3, 3] = [7.5, 0.53, 0.9]
+    sim.update({
+        "truth/objects": {"cup": {"pose": frozen_array(pose), "touches_robot": False}},
+        "camera/image": CameraImage(3.0, np.zeros((480, 640, 3), np.uint8),
+                                    np.ones((480, 640), np.float32), frozen_array(np.eye(3))),
+    })
+    bb.client("arm", writes=("arm/*",)).set("arm/state", {"ready": True, "phase": "measuring"})
+    bb.client("task", writes=("bring/*",)).set("bring/seen", {"world": [7.51, 0.52],
+                                                              "confidence": 0.9})
+
+    def view_of(evaluation: bool) -> tuple[LiveView, WebPort]:
+        port = WebPort(run_info(scenario, path, path.parent / "data", evaluation))
+        port.sync = Bridge(port, bb, bb.client(f"web{int(evaluation)}"))
+        return LiveView(port), port
+
+    view, port = view_of(True)
+    status = view.status(port.latest())
+    tables = {t["name"]: t for t in view.map_json()["tables"]}
+    assert tables["kitchen_counter"]["size"] == [3.0, 0.6]
+    # the walls are drawn as walls, the tables as tables: no table outline among the walls
+    assert len(view.map_json()["segments"]) == len(scenario.map.segments)
+    assert status["objects"] == [{"name": "cup", "x": 7.5, "y": 0.53, "in_hand": False}]
+    manipulation = status["manipulation"]
+    assert manipulation["arm_phase"] == "measuring"
+    assert manipulation["seen"]["world"] == [7.51, 0.52]
+    thumbnail = status["camera"]["jpeg_base64"]
+    assert thumbnail and thumbnail == view.camera()["jpeg_base64"]
+    import base64
+
+    import cv2
+
+    small = cv2.imdecode(np.frombuffer(base64.b64decode(thumbnail), np.uint8), cv2.IMREAD_COLOR)
+    assert small.shape == (120, 160, 3)
+    # a goal on the counter is refused: the page knows the tables as obstacles
+    assert view.map_context().clearance_m > 0
+    counter = scenario.map.table("kitchen_counter")
+    assert counter is not None
+    from robocog.geometry import point_segment_distance
+
+    distance = point_segment_distance(np.array([counter.center]), view.map_context().segments)
+    assert distance.min() < view.map_context().clearance_m
+    hidden, hidden_port = view_of(False)
+    assert "objects" not in hidden.status(hidden_port.latest())  # no truth without evaluation

@@ -61,13 +61,21 @@ BAND_STATE = "band/state"
 TRUTH_POSE = "truth/pose"
 TRUTH_PEOPLE = "truth/people"
 TRACKS = "people/tracks"  # the tracker's confirmed tracks (list of dicts, world)
+TRUTH_OBJECTS = "truth/objects"
+ARM_STATE = "arm/state"
+SEEN = "bring/seen"  # the bring task's latest markerless estimate (world xy in "world")
+CAMERA = "camera/image"
+THUMBNAIL_PERIOD_S = 1.0  # sim seconds between head-camera thumbnails
 MAP_SEGMENTS = "attr/map/segments"
 MAP_WALL = "attr/map/wall_thickness"
 MAP_FACES = "attr/map/faces"
+MAP_OBSTACLES = "attr/map/obstacle_lines"
 LASER_FRAME = "laser_link"
 
 RTF_WINDOW_S = 3.0
-NUMERIC_SECTIONS = frozenset({"belief", "scan", "band", "path", "particles", "goal", "truth"})
+NUMERIC_SECTIONS = frozenset(
+    {"belief", "scan", "band", "path", "particles", "goal", "truth", "camera"}
+)
 MAX_FRAME_EVENTS = 100  # a frame carries at most this many new events (the newest)
 
 
@@ -138,6 +146,7 @@ class LiveView:
         self.last_web_goal: dict[str, Any] | None = None
         self._status_cache: tuple[tuple[Any, ...], dict[str, Any]] | None = None
         self.status_builds = 0  # how many status documents were built (a cache key)
+        self._thumb: tuple[int, str | None] | None = None  # (sim-second slot, JPEG base64)
 
     # -- time -------------------------------------------------------------------------
 
@@ -320,18 +329,72 @@ class LiveView:
             segments = self.bb.get(MAP_SEGMENTS, None)
             if segments is None:
                 segments = self.info.map_segments
+            tables = self.bb.get(MAP_OBSTACLES, None)
+            if tables is not None:  # the centre lines and the tables' (inset) outlines
+                segments = tables
             wall = float(self.bb.get(MAP_WALL, self.info.wall_thickness_m))
             # the planner's own rule: radius + half a wall (segments are centre lines) + margin
             return MapContext(np.asarray(segments, dtype=float).reshape(-1, 4),
                               wall_clearance(self.radius_m, wall, margin))
 
-        result: MapContext = self._cached("map", (MAP_FACES, MAP_SEGMENTS, MAP_WALL), build)
+        result: MapContext = self._cached(
+            "map", (MAP_FACES, MAP_SEGMENTS, MAP_OBSTACLES, MAP_WALL), build
+        )
         return result
+
+    def manipulation(self) -> dict[str, Any] | None:
+        """The arm's phase and the bring task's estimate of the object (world, metres)."""
+        state = self.bb.get(ARM_STATE, None)
+        seen = self.bb.get(SEEN, None)
+        if state is None and seen is None:
+            return None
+        return {
+            "arm_phase": None if state is None else state.get("phase"),
+            "seen": None if seen is None else {"world": jsonable(seen.get("world")),
+                                               "confidence": jsonable(seen.get("confidence"))},
+        }
+
+    def camera(self) -> dict[str, Any] | None:
+        """A head-camera thumbnail: a 160 px wide JPEG as base64, renewed at most once per
+        THUMBNAIL_PERIOD_S of sim time (its own section: base64 is no text to scrub)."""
+        image = self.bb.get(CAMERA, None)
+        if image is None:
+            return None
+        slot = math.floor(float(image.stamp) / THUMBNAIL_PERIOD_S)
+        if self._thumb is None or self._thumb[0] != slot:
+            import base64
+
+            import cv2
+
+            rgb = np.asarray(image.rgb)
+            small = cv2.resize(rgb, (160, max(1, round(160 * rgb.shape[0] / rgb.shape[1]))))
+            ok, jpeg = cv2.imencode(".jpg", small[:, :, ::-1], [cv2.IMWRITE_JPEG_QUALITY, 70])
+            text = base64.b64encode(jpeg.tobytes()).decode("ascii") if ok else None
+            self._thumb = (slot, text)
+        return {"stamp": round(float(image.stamp), 4), "jpeg_base64": self._thumb[1]}
+
+    def truth_objects(self) -> list[dict[str, Any]] | None:
+        objects = self.bb.get(TRUTH_OBJECTS, None) if self.evaluation else None
+        if not objects:
+            return None
+        return [{"name": name, "x": round(float(np.asarray(o["pose"])[0, 3]), 4),
+                 "y": round(float(np.asarray(o["pose"])[1, 3]), 4),
+                 "in_hand": bool(o.get("touches_robot"))} for name, o in objects.items()]
+
+    def _wall_lines(self, context: MapContext) -> np.ndarray:
+        """The walls the page draws: the centre lines (the tables are drawn as tables), or a
+        ROS map's faces."""
+        if self.info.wall_thickness_m == 0.0:
+            return context.segments
+        segments = self.bb.get(MAP_SEGMENTS, None)
+        segments = self.info.map_segments if segments is None else segments
+        return np.asarray(segments, dtype=float).reshape(-1, 4)
 
     def map_json(self) -> dict[str, Any]:
         context = self.map_context()
         return {
-            "segments": rounded(context.segments, 4),
+            "tables": [dict(table) for table in self.info.tables],
+            "segments": rounded(self._wall_lines(context), 4),
             "bounds": list(context.bounds),
             "wall_thickness_m": round(float(self.info.wall_thickness_m), 4),
             "goal_clearance_m": round(context.clearance_m, 4),
@@ -385,7 +448,8 @@ class LiveView:
 
     def _truth_sections(self) -> dict[str, Callable[[], Any]]:
         """What only an evaluated simulation may show: the truth and the judge's summary."""
-        return {"truth": self.truth, "eval": lambda: jsonable(self.bb.get(EVAL, None))}
+        return {"truth": self.truth, "eval": lambda: jsonable(self.bb.get(EVAL, None)),
+                "objects": self.truth_objects}
 
     def time_json(self) -> dict[str, Any]:
         """Sim time, the real-time factor, and how old the snapshot is (``age_s``, wall)."""
@@ -435,6 +499,8 @@ class LiveView:
                     "navigation": self.navigation,
                     "actors": self.actors,
                     "events": lambda: self.recent_events(20),
+                    "manipulation": self.manipulation,
+                    "camera": self.camera,
                     **(self._truth_sections() if self.evaluation else {}),
                 }
             ),
@@ -474,6 +540,8 @@ class LiveView:
                     "controller": self.controller,
                     "navigation": self.navigation,
                     "task": lambda: jsonable(self.bb.get(TASK, None)),
+                    "manipulation": self.manipulation,
+                    "camera": self.camera,
                     **(self._truth_sections() if self.evaluation else {}),
                     **({"actors": self.actors} if with_actors else {}),
                 }

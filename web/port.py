@@ -90,7 +90,8 @@ class RunInfo:
     """The scenario facts the page shows, and where files are named from.
 
     robot_radius_m: metres. map_segments: (M, 4) metres, world frame (the scenario's map,
-    until the InnerModel's map node says otherwise). people_radius_m: metres, only for an
+    until the InnerModel's map node says otherwise). tables: the map's tables (knowledge),
+    metres, radians, world. people_radius_m: metres, only for an
     evaluated simulation (``evaluation``), else empty. data_dir: the folder of roadmaps and
     grids; files under it are named relative to it. asset_dirs: other folders whose files
     are named relative to them (the scenario's folder).
@@ -105,6 +106,7 @@ class RunInfo:
     wall_thickness_m: float
     planner_margin_m: float = 0.0
     people_radius_m: tuple[float, ...] = ()
+    tables: tuple[dict[str, Any], ...] = ()  # the map's tables: name, center, size, yaw, height
     data_dir: Path | None = None
     asset_dirs: tuple[Path, ...] = ()
 

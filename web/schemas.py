@@ -51,7 +51,8 @@ class MapContext:
 
 
 class GoalRequest(Body):
-    """``POST /api/goal``: drive the base to ``(x, y)``, metres, world frame.
+    """``POST /api/goal``: drive the base to ``(x, y)``, metres, world frame, optionally
+    standing at heading ``yaw`` (rad) there.
 
     Posted as a ``goal`` event for the planner. The goal must lie inside the map's bounds
     and clear of every map segment by the robot's radius plus half a wall (segments are
@@ -60,6 +61,14 @@ class GoalRequest(Body):
 
     x: Finite = Field(description="metres, world frame")
     y: Finite = Field(description="metres, world frame")
+    yaw: Finite | None = Field(default=None, description="final heading, rad, world (optional)")
+
+    def event_data(self) -> dict[str, float]:
+        """The ``goal`` event's payload: x, y, and yaw when given."""
+        data = {"x": self.x, "y": self.y}
+        if self.yaw is not None:
+            data["yaw"] = self.yaw
+        return data
 
     @model_validator(mode="after")
     def _in_free_space(self, info: ValidationInfo) -> GoalRequest:

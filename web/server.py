@@ -327,7 +327,7 @@ async def post_goal(request: web.Request) -> web.Response:
     state, body = await _control(request)
     state.view.use(_published(state))
     goal = validate(GoalRequest, body, {"map": state.view.map_context()})
-    event = await _post(state, "goal", {"x": goal.x, "y": goal.y})
+    event = await _post(state, "goal", goal.event_data())
     state.view.last_web_goal = {"x": goal.x, "y": goal.y, "source": "web", "event": event.id}
     log.info("web_goal", x=goal.x, y=goal.y, event_id=event.id)
     return _posted(event)

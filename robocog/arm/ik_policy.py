@@ -12,7 +12,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from robocog.arm.kinematics import ArmKinematics, IKResult
+from collections.abc import Sequence
+
+from robocog.arm.kinematics import ArmKinematics, Box, IKResult
 from robocog.geometry import Array, Mat4
 
 IK_SPREAD_RAD = (0.15, 0.4)  # spreads of the restarts seeded around the current configuration
@@ -32,7 +34,12 @@ def joint_jump(result: IKResult, q_from: Array) -> float:
 
 
 def ik_near(
-    kin: ArmKinematics, target: Mat4, q_seed: Array, *, anywhere: bool = False
+    kin: ArmKinematics,
+    target: Mat4,
+    q_seed: Array,
+    *,
+    anywhere: bool = False,
+    obstacles: Sequence[Box] | None = None,
 ) -> IKResult | None:
     """Collision-free IK for ``target`` (4x4, base_link) near ``q_seed`` (7,) rad, or None
     when every answer collides.
@@ -42,9 +49,10 @@ def ik_near(
     :data:`MAX_IK_JUMP_RAD`, else the best near miss (``success`` False: the servo measures
     against what was sent, so a miss is not read as arm error), and only when nothing is near,
     the answer that moves least. ``anywhere`` (a new reach, not a correction) takes the first
-    success.
+    success. ``obstacles``: boxes (centre, size) in base_link every answer keeps clear of.
     """
-    result = kin.ik(target, q_init=q_seed, random_restarts=0, collision_free=True)
+    result = kin.ik(target, q_init=q_seed, random_restarts=0, collision_free=True,
+                    extra_obstacles=obstacles)
     if result.success:
         return result
     rng = np.random.default_rng(RESTART_SEED)
@@ -52,10 +60,12 @@ def ik_near(
     for spread in IK_SPREAD_RAD:
         for _ in range(RESTARTS_PER_SPREAD):
             seed = kin.clip(q_seed + rng.normal(0.0, spread, kin.n_joints))
-            tries.append(kin.ik(target, q_init=seed, random_restarts=0, collision_free=True))
+            tries.append(kin.ik(target, q_init=seed, random_restarts=0, collision_free=True,
+                                extra_obstacles=obstacles))
     if anywhere:
-        tries.append(kin.ik(target, random_restarts=10, collision_free=True, rng=rng))
-    free = [r for r in tries if not kin.in_collision(r.q)]
+        tries.append(kin.ik(target, random_restarts=10, collision_free=True, rng=rng,
+                            extra_obstacles=obstacles))
+    free = [r for r in tries if not kin.in_collision(r.q, obstacles)]
     successes = [r for r in free if r.success]
     if anywhere and successes:
         return successes[0]

@@ -283,3 +283,52 @@ def front_distance(points_base: Points2, radius: float, max_range: float = np.in
         return float("inf")
     travel = p[ahead, 0] - np.sqrt(radius**2 - p[ahead, 1] ** 2)
     return float(max(travel.min(), 0.0))
+
+
+# ---- the final heading (issue #10): docking on an omnidirectional base ----------------------
+
+DOCK_RADIUS_M = 0.35
+"""Within this of a goal that has a heading, the base docks instead of following the path."""
+DOCK_TOLERANCE_M = 0.02
+DOCK_TOLERANCE_RAD = 0.03
+
+
+@dataclass(frozen=True)
+class DockConfig:
+    """Gains and limits of :func:`dock_command`: m/s per m, rad/s per rad, m/s, rad/s."""
+
+    position_gain: float = 1.2
+    heading_gain: float = 1.5
+    max_speed: float = 0.15
+    min_speed: float = 0.02
+    max_turn: float = 0.6
+    tolerance_m: float = DOCK_TOLERANCE_M
+    tolerance_rad: float = DOCK_TOLERANCE_RAD
+
+
+def dock_command(pose: Array, goal: Array, config: DockConfig | None = None) -> tuple[Twist, bool]:
+    """The omnidirectional base's command to stand at ``goal`` (x, y, yaw; metres, rad,
+    world) from ``pose`` (the belief, same frame), and whether it is there (within the
+    tolerances; then the command is zero).
+
+    A proportional law in the robot frame, the translation and the turn at once (the base
+    is holonomic), each clipped to its limit; the linear speed is kept above ``min_speed``
+    while outside the tolerance so that the last centimetre is not crept forever.
+    """
+    config = config or DockConfig()
+    error = np.asarray(goal[:2], dtype=float) - np.asarray(pose[:2], dtype=float)
+    yaw_error = wrap_angle(float(goal[2]) - float(pose[2]))
+    distance = float(np.hypot(*error))
+    if distance <= config.tolerance_m and abs(yaw_error) <= config.tolerance_rad:
+        return STOP, True
+    c, s = np.cos(pose[2]), np.sin(pose[2])
+    local = np.array([c * error[0] + s * error[1], -s * error[0] + c * error[1]])
+    speed = config.position_gain * distance
+    if distance > config.tolerance_m * 0.5:
+        speed = max(speed, config.min_speed)
+    speed = min(speed, config.max_speed)
+    linear = local / distance * speed if distance > 1e-9 else np.zeros(2)
+    if distance <= config.tolerance_m * 0.5:
+        linear = np.zeros(2)
+    turn = float(np.clip(config.heading_gain * yaw_error, -config.max_turn, config.max_turn))
+    return Twist(float(linear[0]), float(linear[1]), turn), False

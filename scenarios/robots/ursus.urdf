@@ -9,6 +9,8 @@
   shoulder (arm_base_link) at 0.06 -0.22 1.05 m; at zero angles the arm hangs straight down
   beside the torso. Reach from the shoulder pitch joint to grasp_frame 0.65 m.
   Head camera: camera_link (x forward) and camera_optical_frame (z forward, x right, y down).
+  Gripper: two prismatic fingers (finger_left_joint, finger_right_joint, 0..0.05 m each,
+  25 N) at the end of the hand; pinch_frame is the point between the fingertips.
   Hand tag: tag36h11 plate 0.08 m square on the back of the hand, on an 18 mm mount so that
   its face is above the wrist (radius 35 mm) and the wrist does not hide its near edge from
   the head camera (hand_tag_link frame is the tag frame: z out of the face, x right, y toward
@@ -374,6 +376,72 @@
       <origin xyz="0 0 0" rpy="0 0 0"/>
       <mass value="0.01"/>
       <inertia ixx="1e-06" ixy="0" ixz="0" iyy="1e-06" iyz="0" izz="1e-06"/>
+    </inertial>
+  </link>
+  <!-- parallel gripper (issue #10): two fingers at the end of the hand sliding along the
+       hand's y, each 0 (inner face on the hand's centre plane, closed) to 0.05 m (open, a
+       0.10 m gap); force-limited (effort = the motor's force limit, N), so a closing finger
+       stops on what it grips. pinocchio locks them for IK. -->
+  <joint name="finger_left_joint" type="prismatic">
+    <parent link="hand_link"/>
+    <child link="finger_left_link"/>
+    <origin xyz="0 0 0.1" rpy="0 0 0"/>
+    <axis xyz="0 1 0"/>
+    <limit lower="0" upper="0.05" effort="25" velocity="0.1"/>
+    <dynamics damping="1.0" friction="0"/>
+  </joint>
+  <link name="finger_left_link">
+    <inertial>
+      <origin xyz="0 0.006 0.035" rpy="0 0 0"/>
+      <mass value="0.05"/>
+      <inertia ixx="2.1e-05" ixy="0" ixz="0" iyy="2.4e-05" iyz="0" izz="4.4e-06"/>
+    </inertial>
+    <visual>
+      <origin xyz="0 0.006 0.035" rpy="0 0 0"/>
+      <geometry><box size="0.03 0.012 0.07"/></geometry>
+      <material name="joint_dark"/>
+    </visual>
+    <collision>
+      <origin xyz="0 0.006 0.035" rpy="0 0 0"/>
+      <geometry><box size="0.03 0.012 0.07"/></geometry>
+    </collision>
+  </link>
+  <joint name="finger_right_joint" type="prismatic">
+    <parent link="hand_link"/>
+    <child link="finger_right_link"/>
+    <origin xyz="0 0 0.1" rpy="0 0 0"/>
+    <axis xyz="0 -1 0"/>
+    <limit lower="0" upper="0.05" effort="25" velocity="0.1"/>
+    <dynamics damping="1.0" friction="0"/>
+  </joint>
+  <link name="finger_right_link">
+    <inertial>
+      <origin xyz="0 -0.006 0.035" rpy="0 0 0"/>
+      <mass value="0.05"/>
+      <inertia ixx="2.1e-05" ixy="0" ixz="0" iyy="2.4e-05" iyz="0" izz="4.4e-06"/>
+    </inertial>
+    <visual>
+      <origin xyz="0 -0.006 0.035" rpy="0 0 0"/>
+      <geometry><box size="0.03 0.012 0.07"/></geometry>
+      <material name="joint_dark"/>
+    </visual>
+    <collision>
+      <origin xyz="0 -0.006 0.035" rpy="0 0 0"/>
+      <geometry><box size="0.03 0.012 0.07"/></geometry>
+    </collision>
+  </link>
+  <joint name="pinch_joint" type="fixed">
+    <parent link="hand_link"/>
+    <child link="pinch_frame"/>
+    <origin xyz="0 0 0.14" rpy="0 0 0"/>
+  </joint>
+  <!-- the grasp point between the fingertips, axes as hand_link (z = approach, y = the
+       fingers' closing direction) -->
+  <link name="pinch_frame">
+    <inertial>
+      <origin xyz="0 0 0" rpy="0 0 0"/>
+      <mass value="0.001"/>
+      <inertia ixx="1e-07" ixy="0" ixz="0" iyy="1e-07" iyz="0" izz="1e-07"/>
     </inertial>
   </link>
   <joint name="hand_tag_joint" type="fixed">

@@ -284,6 +284,43 @@
     for (const [x, y] of points) { const [cx, cy] = toCanvas(x, y); ctx.fillRect(cx - s / 2, cy - s / 2, s, s); }
   }
 
+  function drawTables() {
+    if (!state.map || !state.map.tables) return;
+    for (const t of state.map.tables) {
+      const [cx, cy] = toCanvas(t.center[0], t.center[1]);
+      ctx.save(); ctx.translate(cx, cy); ctx.rotate(-t.yaw);
+      ctx.fillStyle = "rgba(158, 128, 92, 0.35)"; ctx.strokeStyle = "#8b6b47"; ctx.lineWidth = 1.5;
+      const w = t.size[0] * view.scale, d = t.size[1] * view.scale;
+      ctx.fillRect(-w / 2, -d / 2, w, d); ctx.strokeRect(-w / 2, -d / 2, w, d);
+      ctx.restore();
+    }
+  }
+
+  function drawObjects(truthObjects, manipulation) {
+    const r = 0.035 * view.scale;
+    for (const o of truthObjects || []) {  // the truth, as a ghost
+      const [cx, cy] = toCanvas(o.x, o.y);
+      ctx.beginPath(); ctx.arc(cx, cy, Math.max(3, r), 0, 2 * Math.PI);
+      ctx.strokeStyle = "#b91c1c"; ctx.setLineDash([2, 2]); ctx.lineWidth = 1.5; ctx.stroke(); ctx.setLineDash([]);
+    }
+    const seen = manipulation && manipulation.seen && manipulation.seen.world;
+    if (seen) {  // the robot's belief of it
+      const [cx, cy] = toCanvas(seen[0], seen[1]);
+      ctx.beginPath(); ctx.arc(cx, cy, Math.max(3, r), 0, 2 * Math.PI);
+      ctx.fillStyle = "rgba(220, 38, 38, 0.8)"; ctx.fill();
+    }
+  }
+
+  function renderManipulation(manipulation, camera) {
+    if (manipulation) setText("arm-phase", manipulation.arm_phase || "—");
+    const jpeg = camera && camera.jpeg_base64;
+    const img = $("head-camera");
+    if (jpeg && img.dataset.src !== jpeg) {
+      img.dataset.src = jpeg;
+      img.src = "data:image/jpeg;base64," + jpeg; img.hidden = false;
+    }
+  }
+
   function drawPeople(people) {
     if (!people) return;
     const radii = state.world.people_radius_m || [];
@@ -370,6 +407,9 @@
     const goal = frame.goal || status.goal;
     drawGoal(goal, goal && goal.source === "planner");
     if (state.pendingGoal && (!goal || goal.x !== state.pendingGoal.x || goal.y !== state.pendingGoal.y)) drawGoal(state.pendingGoal, false);
+    drawTables();
+    drawObjects(frame.objects || status.objects, frame.manipulation || status.manipulation);
+    renderManipulation(frame.manipulation || status.manipulation, frame.camera || status.camera);
     const truth = frame.truth || status.truth;
     if (truth) drawPeople(truth.people);
     drawTracks(frame.tracks || status.tracks);

@@ -1,0 +1,578 @@
+"""The ``bring`` task (issue #10): find the cup on a table, grasp it, carry it, put it down.
+
+The runner runs inside the ``task`` actor and drives everything through events and keys,
+as a person at the web page could: ``goal {x, y, yaw}`` to the planner (the controller docks
+to the heading), ``arm_target`` to the arm (grid path and visual servo; ``direct`` moves for
+the last centimetres), ``cmd/joints/gripper`` for the fingers, ``task/look_at`` for the
+head, ``camera_request`` for an RGBD image, and the markerless detector
+(:func:`robocog.perception.objects.detect_object`) on it. It is built from knowledge only:
+the map's tables, the object's name, shape, size and colour, the task; never where the
+object stands (that is world truth, for the simulator and the evaluator).
+
+One trial, written as a generator so that each phase reads in order (``yield`` = wait for
+the next tick):
+
+1. *approach*: tuck the arm, go to the ``from`` table, to the approach pose for where the
+   cup was last seen (a later trial), else to a viewing pose square to the table's middle;
+2. *search*: look at the table (a few head poses along it), detect the cup, and if it is not
+   in the grasp band from where the base stands, re-place the base
+   (:func:`robocog.arm.fetch.approach_pose`) and look again from close by;
+3. *grasp*: open, pre-grasp above the cup through G_A with the visual servo (hand tag seen,
+   target from the markerless estimate), straight down around it with the servo's
+   correction, close, lift, check from the robot's senses (finger gap, the cup seen in the
+   hand and off the table); a miss is retried from above after looking again;
+4. *carry*: tuck the arm (the cup upright inside the footprint), go to the ``to`` table's
+   approach pose for ``place``; the finger gap is watched all the way (a drop is noticed);
+5. *place*: above the place point with the servo, down to the table, open, up, tuck.
+
+Learning (paper §2.5): the runner remembers where the cup was last seen (world) and the
+approach pose that worked; the arm remembers the servo's corrections per grid cell. A second
+fetch goes straight to the approach pose, looks once, and starts the servo from the learned
+correction.
+
+Events posted: ``bring_trial_started {trial}`` and ``bring_trial_ended {trial, success,
+reason, grasp_attempts, servo_iterations, phases, time_s}`` (the robot's own account; the
+evaluator-side recorder judges it on the truth).
+
+Long: the trial is one generator over the runner's state (memory, the current trial's
+phases and counters), read in the order the robot acts; the algorithms it drives are in
+``robocog/arm/fetch.py`` and ``robocog/perception/objects.py``.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from collections.abc import Generator
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from actors.arm_tasks import arm_ready
+from actors.navigation import GOAL_ANSWERS, planner_ready
+from actors.planner import planning_collision
+from actors.runtime import ActorContext
+from robocog.arm.experiment import pose_to_event
+from robocog.arm.fetch import (
+    PINCH_SHORT_M,
+    PREGRASP_UP_M,
+    Table,
+    approach_pose,
+    check_grasp,
+    finger_gap,
+    grasp_poses,
+    holding,
+    in_reach,
+    to_base,
+    to_world,
+    carry_pose,
+    tuck_pose,
+)
+from robocog.geometry import Mat4, invert_transform
+from robocog.perception.objects import ObjectEstimate, detect_object
+from robocog.scenario import BringTask, Knowledge, ObjectModel
+from robocog.urdf import parse_urdf
+
+FINGERS = ("finger_left_joint", "finger_right_joint")
+OPEN_M, CLOSED_M = 0.05, 0.0
+CAMERA = {"width": 640, "height": 480, "fov_deg": 60.0}
+MAX_GRASP_ATTEMPTS = 3
+MAX_REPLACES = 2
+MIN_CONFIDENCE = 0.3
+IN_HAND_CONFIDENCE = 0.0
+GRASP_FRACTION = 0.45  # the pinch at this fraction of the object's height
+PLACE_LIFT_M = 0.06  # the place pose is first reached this far above the table
+PLACE_GAP_M = 0.004  # the object is let go this far above the table top
+TABLE_MARGIN_M = 0.01  # the arm keeps this far above a table top on the short, servoed moves
+DIRECT_DROP_M = 0.12
+ELBOW_ROOM_M = 0.12
+OPEN_LOOP_MARGIN_M = 0.08  # ... and this far on the long ones, whose open-loop error is large
+LOOK_BACK_M = 0.35  # the base looks from this far behind the approach pose (the arm hangs)
+SEARCH_OFFSETS_M = (0.0, -0.6, 0.6, -1.2, 1.2)  # looks along the table, m from the middle
+
+Wait = Generator[None, None, Any]
+_DEBUG_DIR = os.environ.get("ROBOCOG_BRING_DEBUG_DIR")  # dump the images looked at (debugging)
+
+
+@dataclass
+class _Trial:
+    index: int
+    started_s: float
+    phases: dict[str, float] = field(default_factory=dict)
+    grasp_attempts: int = 0
+    servo_iterations: int = 0
+    replaces: int = 0
+    reason: str = ""
+
+
+class BringRunner:
+    """Runs a ``bring`` task's trials (see the module docstring)."""
+
+    kind = "bring"
+
+    def __init__(self, task: BringTask, scenario: Knowledge, urdf_path: str | Path):
+        self.task = task
+        # knowledge: the object's name, shape, size and colour (checked by the scenario)
+        self.model: ObjectModel = next(o for o in scenario.objects if o.name == task.object)
+        tables = {t.name: t for t in scenario.map.tables}
+        self.tables = {name: Table(tuple(t.center), tuple(t.size), t.yaw, t.height)
+                       for name, t in tables.items()}
+        self.source, self.target = self.tables[task.from_], self.tables[task.to]
+        self.collision = planning_collision(scenario)
+        # the base centre's least distance from a table edge: the planner's clearance plus
+        # room for the elbow, which hangs below the hand
+        self.standoff = scenario.robot.radius + scenario.planner.margin_m + ELBOW_ROOM_M
+        urdf = parse_urdf(urdf_path)
+        grasp_T_pinch = invert_transform(urdf.link_pose("grasp_frame")) @ urdf.link_pose("pinch_frame")
+        self.pinch_T_grasp = invert_transform(grasp_T_pinch)
+        self.trials: list[dict[str, Any]] = []
+        self.last_seen: np.ndarray | None = None  # where the object was last seen, world (2,)
+        self.memory_approach: np.ndarray | None = None
+        self._ctx: ActorContext | None = None
+        self._job: Wait | None = None
+        self._queue: Any = None
+        self._trial: _Trial | None = None
+        self._phase = "idle"
+        self._result: tuple[bool, str, dict[str, Any]] | None = None
+        # the held object's axis is PINCH_SHORT_M ahead of the pinch point (the grasp is taken
+        # short of it): the place puts the object, not the pinch point, on ``place``
+        self._in_hand = np.array([PINCH_SHORT_M, 0.0])
+
+    # --- the TaskRunner protocol -------------------------------------------------------------
+
+    def start(self, ctx: ActorContext) -> None:
+        self._queue = ctx.bb.queue(["arm_result", *GOAL_ANSWERS])
+        self._ctx = ctx
+        self._job = self._run()
+
+    def step(self, ctx: ActorContext) -> tuple[bool, str, dict[str, Any]] | None:
+        self._ctx = ctx
+        assert self._job is not None
+        try:
+            next(self._job)
+        except StopIteration:
+            if self._queue is not None:
+                self._queue.close()
+                self._queue = None
+            ctx.bb.update({"task/look_at": None})
+            return self._result
+        return None
+
+    def progress(self) -> str:
+        index = 0 if self._trial is None else self._trial.index
+        return f"trial {index + 1}/{self.task.trials} {self._phase}"
+
+    # --- the trials --------------------------------------------------------------------------
+
+    def _run(self) -> Wait:
+        ctx = self._ctx
+        assert ctx is not None
+        while not (planner_ready(self._ctx) and arm_ready(self._ctx)):
+            yield
+        for index in range(self.task.trials):
+            trial = _Trial(index, self._ctx.now)
+            self._trial = trial
+            self._ctx.bb.post("bring_trial_started", {"trial": index})
+            yield  # the world set-up (the recorder re-places the object) happens meanwhile
+            deadline = trial.started_s + self.task.timeout_s
+            job = self._fetch(trial)
+            success = False
+            while True:
+                if self._ctx.now > deadline:
+                    trial.reason = trial.reason or f"not done within {self.task.timeout_s:g} s"
+                    break
+                try:
+                    next(job)
+                except StopIteration as stop:
+                    success = bool(stop.value)
+                    break
+                yield
+            if not success:
+                yield from self._recover()
+            record = {
+                "trial": index, "success": success, "reason": trial.reason or "placed",
+                "grasp_attempts": trial.grasp_attempts, "servo_iterations": trial.servo_iterations,
+                "replaces": trial.replaces,
+                "phases": {k: round(v, 3) for k, v in trial.phases.items()},
+                "time_s": round(self._ctx.now - trial.started_s, 3),
+            }
+            self.trials.append(record)
+            self._ctx.bb.post("bring_trial_ended", record)
+        done = sum(t["success"] for t in self.trials)
+        self._result = (True, f"{done}/{len(self.trials)} trials placed (by the robot's account)",
+                        {"trials": len(self.trials), "placed": done})
+
+    def _timed(self, trial: _Trial, phase: str, job: Wait) -> Wait:
+        self._phase = phase
+        began = self._ctx.now
+        try:
+            return (yield from job)
+        finally:
+            trial.phases[f"{phase}_s"] = trial.phases.get(f"{phase}_s", 0.0) + self._ctx.now - began
+
+    def _fetch(self, trial: _Trial) -> Wait:
+        seen = yield from self._timed(trial, "approach", self._approach(trial))
+        estimate = yield from self._timed(trial, "search", self._search(trial, seen))
+        if estimate is None:
+            return False
+        held = yield from self._timed(trial, "grasp", self._grasp(trial, estimate))
+        if not held:
+            return False
+        carried = yield from self._timed(trial, "carry", self._carry(trial))
+        if not carried:
+            return False
+        return (yield from self._timed(trial, "place", self._place(trial)))
+
+    # --- approach and search -------------------------------------------------------------------
+
+    def _approach(self, trial: _Trial) -> Wait:
+        """Go next to the ``from`` table to look at it: LOOK_BACK_M behind the remembered
+        approach pose, else square to the table's middle; there let the arm hang (out of
+        the camera's view; the table is beyond its reach)."""
+        yield from self._gripper(OPEN_M * 0.6, 0.0)
+        if self.memory_approach is not None:
+            pose = self._backed_off(self.memory_approach)  # learned: where the last fetch stood
+        else:
+            pose = self._viewing_pose(self.source)
+        reached = yield from self._goto(pose)  # the arm as it was: tucked, or hanging
+        if not reached:
+            trial.reason = "the from table was not reached"
+        yield from self._home()  # out of the camera's view, the table out of its reach
+        return reached
+
+    def _backed_off(self, pose: np.ndarray) -> np.ndarray:
+        back = pose.copy()
+        back[:2] -= LOOK_BACK_M * np.array([math.cos(pose[2]), math.sin(pose[2])])
+        return back if self._base_free(back[:2]) else pose.copy()
+
+    def _viewing_pose(self, table: Table) -> np.ndarray:
+        """Square to the middle of the table's nearest free long side, a little farther out
+        than an approach pose, facing the table: the whole top in a few looks."""
+        c, s = math.cos(table.yaw), math.sin(table.yaw)
+        across = np.array([-s, c]) if table.size[0] >= table.size[1] else np.array([c, s])
+        half = 0.5 * min(table.size)
+        here = self._belief()[:2]
+        options = []
+        for normal in (across, -across):
+            position = np.asarray(table.center) + normal * (half + self.standoff + LOOK_BACK_M)
+            if self._base_free(position):
+                options.append((float(np.linalg.norm(position - here)), position, normal))
+        if not options:
+            return np.array([*table.center, 0.0])
+        _, position, normal = min(options, key=lambda option: option[0])
+        return np.array([position[0], position[1], math.atan2(-normal[1], -normal[0])])
+
+    def _search(self, trial: _Trial, arrived: bool) -> Wait:
+        """Look for the object from where the base stands; choose the approach pose that
+        puts it in the grasp band; raise the arm to the carrying pose (the table is still
+        out of its reach) and go there. The estimate in base_link at the approach pose, or
+        None when the object is not found or no pose reaches it."""
+        if not arrived:
+            return None
+        estimate = yield from self._look_for_object(self.source)
+        if estimate is None:
+            trial.reason = "the object was not seen on the table"
+            return None
+        world = to_world(self._belief(), estimate.position[:2])
+        self.last_seen = world
+        choice = approach_pose(self.source, world, self.standoff, self._base_free,
+                               self._arm_covered, self._belief()[:2],
+                               self.source.height + 0.5 * self.model.height)
+        if choice is None:
+            trial.reason = "no base pose puts the object in reach"
+            return None
+        if self.memory_approach is None or np.linalg.norm(choice.pose[:2] - self.memory_approach[:2]) > 0.03:
+            trial.replaces += 1  # not where the last fetch stood
+        yield from self._tuck(from_home=True)  # here the table is beyond the arm's reach
+        if not (yield from self._goto(choice.pose)):
+            trial.reason = "the approach pose was not reached"
+            return None
+        local = to_base(self._belief(), world)
+        position = np.array([local[0], local[1], estimate.position[2]])
+        return replace(estimate, position=position)
+
+    def _look_for_object(self, table: Table) -> Wait:
+        """Look where the object was last seen (or along the table), detect it; the best
+        estimate, in base_link, or None."""
+        points = []
+        if self.last_seen is not None:
+            points.append(np.asarray(self.last_seen))
+        c, s = math.cos(table.yaw), math.sin(table.yaw)
+        for offset in SEARCH_OFFSETS_M:
+            if abs(offset) <= 0.5 * table.size[0]:
+                points.append(np.asarray(table.center) + offset * np.array([c, s]))
+        for point in points:
+            local = to_base(self._belief(), point)
+            look = np.array([local[0], local[1], table.height])
+            estimate = yield from self._detect(look, table.height)
+            if estimate is not None:
+                return estimate
+        return None
+
+    def _detect(self, look_at: np.ndarray, table_height: float,
+                near: np.ndarray | None = None, near_radius: float = 0.5,
+                min_confidence: float = MIN_CONFIDENCE) -> Wait:
+        image = yield from self._image(look_at)
+        if image is None:
+            return None
+        camera, base_T_camera = image
+        if _DEBUG_DIR:
+            import cv2
+
+            cv2.imwrite(f"{_DEBUG_DIR}/img_{self._ctx.now:07.2f}.png", camera.rgb[:, :, ::-1])
+            np.savez(f"{_DEBUG_DIR}/img_{self._ctx.now:07.2f}.npz", rgb=camera.rgb,
+                     depth=camera.depth_m, K=np.asarray(camera.K), T=base_T_camera,
+                     near=np.zeros(3) if near is None else near, table=table_height)
+        estimate = detect_object(
+            camera.rgb, camera.depth_m, np.asarray(camera.K), base_T_camera,
+            radius=self.model.radius, height=self.model.height, color=self.model.color,
+            table_height=table_height, near=near, near_radius_m=near_radius,
+        )
+        if estimate is not None:
+            self._ctx.bb.set("bring/seen", {"stamp": camera.stamp, **estimate.as_dict(),
+                                            "world": to_world(self._belief(), estimate.position[:2]).round(4).tolist()})
+        if estimate is None or estimate.confidence < min_confidence:
+            return None
+        return estimate
+
+    def _image(self, look_at: np.ndarray) -> Wait:
+        """Point the head at ``look_at`` (base_link), wait for it to settle, render; the image
+        and the camera's pose in base_link (InnerModel, at that moment) or None."""
+        bb = self._ctx.bb
+        point = [round(float(v), 6) for v in look_at]
+        bb.set("task/look_at", point)
+        began = self._ctx.now
+        while True:
+            yield
+            status = bb.get("head/status", None)
+            joints = bb.get("joints/state", {})
+            if status is not None and [round(v, 6) for v in status["look_at"]] == point and (
+                abs(joints.get("head_pan_joint", 0.0) - status["pan"]) < 0.003
+                and abs(joints.get("head_tilt_joint", 0.0) - status["tilt"]) < 0.003
+            ):
+                break
+            if self._ctx.now - began > 3.0:
+                break
+        requested = self._ctx.now
+        bb.post("camera_request", dict(CAMERA))
+        while True:
+            yield
+            image = bb.get("camera/image", None)
+            if image is not None and image.stamp > requested - 1e-9 and image.rgb.shape[1] == CAMERA["width"]:
+                return image, np.asarray(bb.transform("base_link", "camera_optical_frame"))
+            if self._ctx.now - requested > 1.0:
+                return None
+
+    # --- grasp -------------------------------------------------------------------------------------
+
+    def _grasp(self, trial: _Trial, estimate: ObjectEstimate) -> Wait:
+        for attempt in range(MAX_GRASP_ATTEMPTS):
+            trial.grasp_attempts += 1
+            table_z = estimate.plane_z
+            poses = grasp_poses(estimate.position[:2], table_z + GRASP_FRACTION * self.model.height)
+            yield from self._gripper(OPEN_M, 0.5)
+            result = yield from self._arm(poses["pregrasp"], self.source, direct=True,
+                                          servo=True, learn=True, use_correction=True)
+            trial.servo_iterations += int(result.get("iterations", 0))
+            if not result.get("success"):
+                trial.reason = f"pre-grasp: {result.get('reason')}"
+                yield from self._tuck()
+                return False
+            result = yield from self._arm(poses["grasp"], self.source, direct=True, keep_correction=True,
+                                          servo=True, learn=False)
+            trial.servo_iterations += int(result.get("iterations", 0))
+            yield from self._gripper(CLOSED_M, 1.2)
+            yield from self._arm(poses["lift"], self.source, direct=True, keep_correction=True, servo=False,
+                                 measure=False)
+            gap = self._gap()
+            # in the hand the fingers hide part of it: any cluster of its colour and size
+            seen = yield from self._detect(poses["lift"][:3, 3], table_z,
+                                           near=poses["lift"][:3, 3], near_radius=0.1,
+                                           min_confidence=IN_HAND_CONFIDENCE)
+            offset = None if seen is None else float(np.linalg.norm(seen.position[:2] - poses["lift"][:2, 3]))
+            # lifted: its top, which the camera sees above the fingers, is higher than a
+            # standing object's (its lower part is hidden by the hand)
+            lifted = None if seen is None else seen.height_m - self.model.height
+            check = check_grasp(gap, self.model.radius, offset, lifted)
+            self._ctx.bb.set("bring/grasp", {"attempt": attempt + 1, "ok": check.ok,
+                                             "reason": check.reason, "gap_m": round(gap, 4)})
+            if check.ok:
+                self.memory_approach = self._belief()  # learned: where to stand next time
+                return True
+            trial.reason = f"grasp {attempt + 1}: {check.reason}"
+            yield from self._gripper(OPEN_M, 0.6)
+            yield from self._arm(poses["pregrasp"], self.source, direct=True, keep_correction=True, servo=False,
+                                 measure=False)
+            estimate = yield from self._detect(poses["grasp"][:3, 3], table_z,
+                                               near=poses["grasp"][:3, 3], near_radius=0.15)
+            if estimate is None or not in_reach(estimate.position[:2]):
+                break
+        yield from self._tuck()
+        return False
+
+    # --- carry and place ---------------------------------------------------------------------------
+
+    def _carry(self, trial: _Trial) -> Wait:
+        """Back away from the table with the object lifted, turn the hand in (the carrying
+        pose, inside the footprint: nothing sticks out while driving), drive to LOOK_BACK_M
+        behind the ``to`` table's approach pose, raise the hand to the ready pose there (the
+        table beyond its reach) and dock. The finger gap is watched all the way."""
+        yield from self._goto(self._backed_off(self._belief()), watch_grip=True)
+        result = yield from self._stow()
+        if not result.get("success"):
+            trial.reason = f"carrying pose: {result.get('reason')}"
+            return False
+        choice = approach_pose(self.target, self.task.place, self.standoff, self._base_free,
+                               self._arm_covered, self._belief()[:2],
+                               self.target.height + 0.5 * self.model.height)
+        if choice is None:
+            trial.reason = "no base pose puts the place point in reach"
+            return False
+        reached = yield from self._goto(self._backed_off(choice.pose), watch_grip=True)
+        if reached:
+            result = yield from self._arm(tuck_pose(), direct=True, anywhere=True, servo=False,
+                                          measure=False)
+            reached = bool(result.get("success")) and (
+                yield from self._goto(choice.pose, watch_grip=True))
+        if not holding(self._gap(), self.model.radius):
+            trial.reason = "dropped while carrying (the fingers closed)"
+            return False
+        if not reached:
+            trial.reason = "the to table was not reached"
+        return reached
+
+    def _stow(self) -> Wait:
+        return (yield from self._arm(carry_pose(), direct=True, anywhere=True, servo=False,
+                                     measure=False))
+
+    def _place(self, trial: _Trial) -> Wait:
+        local = to_base(self._belief(), self.task.place) - self._in_hand
+        z = self.target.height + GRASP_FRACTION * self.model.height + PLACE_GAP_M
+        poses = grasp_poses(local + [PINCH_SHORT_M, 0.0], z)  # grasp_poses steps short again
+        above = poses["grasp"].copy()
+        above[2, 3] += PLACE_LIFT_M
+        result = yield from self._arm(above, self.target, direct=True, servo=True, learn=True,
+                                      use_correction=True)
+        trial.servo_iterations += int(result.get("iterations", 0))
+        if not result.get("success"):
+            trial.reason = f"above the place: {result.get('reason')}"
+        yield from self._arm(poses["grasp"], self.target, direct=True, keep_correction=True, servo=False,
+                             measure=False)
+        yield from self._gripper(OPEN_M, 0.8)
+        up = poses["grasp"].copy()
+        up[2, 3] += PREGRASP_UP_M
+        yield from self._arm(up, self.target, direct=True, keep_correction=True, servo=False, measure=False)
+        # away from the table with the hand held above the object (a big arm motion here
+        # could sweep through it), then the hand in, for driving
+        yield from self._goto(self._backed_off(self._belief()))
+        yield from self._gripper(OPEN_M * 0.6, 0.0)
+        yield from self._stow()
+        return True
+
+    def _recover(self) -> Wait:
+        """After a failed trial: let go and tuck the arm, so the next one starts clean."""
+        self._phase = "recover"
+        self._ctx.bb.post("goal_cancel", {})
+        yield from self._gripper(OPEN_M, 0.6)
+        yield from self._tuck()
+        yield from self._goto(self._backed_off(self._belief()))
+        yield from self._stow()
+
+    # --- helpers: arm, gripper, base -----------------------------------------------------------------
+
+    def _table_box(self, table: Table, margin: float = TABLE_MARGIN_M) -> list[float]:
+        """The table as an axis-aligned box in base_link (from the belief): [cx, cy, cz, sx,
+        sy, sz], its top TABLE_MARGIN_M above the real one."""
+        c, s = math.cos(table.yaw), math.sin(table.yaw)
+        half = 0.5 * np.asarray(table.size)
+        corners = [np.asarray(table.center) + a * half[0] * np.array([c, s]) + b * half[1] * np.array([-s, c])
+                   for a in (-1, 1) for b in (-1, 1)]
+        local = np.array([to_base(self._belief(), corner) for corner in corners])
+        low, high = local.min(axis=0), local.max(axis=0)
+        top = table.height + margin
+        return [*(0.5 * (low + high)).tolist(), 0.5 * top, *(high - low).tolist(), top]
+
+    def _arm(self, base_T_pinch: Mat4, table: Table | None = None, **options: Any) -> Wait:
+        """Send the hand's pinch point to a pose (base_link), keeping clear of ``table``
+        (by OPEN_LOOP_MARGIN_M on moves through the grid, TABLE_MARGIN_M on direct ones);
+        the arm's answer (a dict)."""
+        if table is not None:
+            # moves through the grid keep well clear of the table. A direct move's commanded
+            # pose carries the servo's correction, so the model's hand is some centimetres
+            # from the real one: the table is then checked with its top DIRECT_DROP_M lower
+            # (the elbow and forearm still keep off its front; the hand, servoed, is trusted)
+            margin = -DIRECT_DROP_M if options.get("direct") else OPEN_LOOP_MARGIN_M
+            options["obstacles"] = [self._table_box(table, margin)]
+        target = base_T_pinch @ self.pinch_T_grasp
+        event = self._ctx.bb.post("arm_target", {**pose_to_event(target), "timeout_s": 30.0, **options})
+        while True:
+            yield
+            for answer in self._queue.drain():
+                if answer.type == "arm_result" and answer.data.get("target_id") == event.id:
+                    self._ctx.log.info("bring_arm", phase=self._phase, success=answer.data.get("success"),
+                                       reason=answer.data.get("reason"),
+                                       iterations=answer.data.get("iterations"),
+                                       seen_m=answer.data.get("seen_m"),
+                                       target=[round(float(v), 3) for v in base_T_pinch[:3, 3]])
+                    return dict(answer.data)
+
+    def _home(self) -> Wait:
+        event = self._ctx.bb.post("arm_home", {})
+        while True:
+            yield
+            for answer in self._queue.drain():
+                if answer.type == "arm_result" and answer.data.get("target_id") == event.id:
+                    return dict(answer.data)
+
+    def _tuck(self, *, from_home: bool = False) -> Wait:
+        """To the carrying pose: from the hanging arm any IK solution with a free straight
+        motion, else a short direct move (the hand is already in the grasp orientation)."""
+        result = yield from self._arm(tuck_pose(), direct=True, anywhere=from_home, servo=False,
+                                      measure=False, use_correction=not from_home,
+                                      keep_correction=not from_home)
+        if result.get("success") or from_home:
+            return result
+        # no IK solution near this configuration: any solution with a free straight motion
+        return (yield from self._arm(tuck_pose(), direct=True, anywhere=True, servo=False,
+                                     measure=False))
+
+    def _gripper(self, opening_m: float, wait_s: float) -> Wait:
+        self._ctx.bb.set("cmd/joints/gripper", {name: float(opening_m) for name in FINGERS})
+        until = self._ctx.now + wait_s
+        while self._ctx.now < until - 1e-9:
+            yield
+
+    def _gap(self) -> float:
+        joints = self._ctx.bb.get("joints/state", {}) or {}
+        return finger_gap(joints.get(FINGERS[0], 0.0), joints.get(FINGERS[1], 0.0))
+
+    def _goto(self, pose: np.ndarray, *, watch_grip: bool = False) -> Wait:
+        """Drive to a base pose (x, y, yaw) world; True when the planner says reached."""
+        self._queue.drain()
+        event = self._ctx.bb.post("goal", {"x": float(pose[0]), "y": float(pose[1]), "yaw": float(pose[2])})
+        while True:
+            yield
+            if watch_grip and not holding(self._gap(), self.model.radius):
+                self._ctx.bb.post("goal_cancel", {"goal_id": event.id})
+                return False
+            for answer in self._queue.drain():
+                if answer.type in GOAL_ANSWERS and answer.data.get("goal_id") == event.id:
+                    return answer.type == "goal_reached"
+
+    def _belief(self) -> np.ndarray:
+        estimate = self._ctx.bb.get("belief/pose", None)
+        return np.zeros(3) if estimate is None else np.asarray(estimate.pose, dtype=float)
+
+    def _base_free(self, xy: np.ndarray) -> bool:
+        point = np.atleast_2d(np.asarray(xy, dtype=float))
+        return bool(self.collision.inside(point)[0] and self.collision.points_free(point)[0])
+
+    def _arm_covered(self, point: np.ndarray) -> bool:
+        bb = self._ctx.bb
+        if not bb.has("attr/freespace_arm/nodes"):
+            return True
+        nodes = np.asarray(bb.get("attr/freespace_arm/nodes"), dtype=float)
+        resolution = float(bb.get("attr/freespace_arm/resolution"))
+        return bool(len(nodes)) and float(np.min(np.linalg.norm(nodes - point, axis=1))) <= 0.75 * resolution
