@@ -12,23 +12,27 @@ object stands (that is world truth, for the simulator and the evaluator).
 One trial, written as a generator so that each phase reads in order (``yield`` = wait for
 the next tick):
 
-1. *approach*: tuck the arm, go to the ``from`` table, to the approach pose for where the
-   cup was last seen (a later trial), else to a viewing pose square to the table's middle;
-2. *search*: look at the table (a few head poses along it), detect the cup, and if it is not
-   in the grasp band from where the base stands, re-place the base
-   (:func:`robocog.arm.fetch.approach_pose`) and look again from close by;
+1. *approach*: go to the ``from`` table: the first time to a viewing pose square to the
+   table's middle, where the arm hangs out of the camera's view; once a fetch has succeeded,
+   to the approach pose for where the cup usually stands (the mean of the spots it was
+   grasped at), the hand raised to the ready pose 0.35 m before it (the table out of reach);
+2. *search*: look (where the cup was last seen first, then along the table) and detect it;
+   from the learned approach pose one look with the arm raised, and if the cup is in the
+   grasp band there, that is all. Otherwise re-place the base
+   (:func:`robocog.arm.fetch.approach_pose`) and go there with the arm raised;
 3. *grasp*: open, pre-grasp above the cup through G_A with the visual servo (hand tag seen,
    target from the markerless estimate), straight down around it with the servo's
    correction, close, lift, check from the robot's senses (finger gap, the cup seen in the
    hand and off the table); a miss is retried from above after looking again;
-4. *carry*: tuck the arm (the cup upright inside the footprint), go to the ``to`` table's
-   approach pose for ``place``; the finger gap is watched all the way (a drop is noticed);
+4. *carry*: back away, tuck the arm (the cup upright inside the footprint), go to the ``to``
+   table's approach pose for ``place``; the finger gap is watched all the way (a drop is
+   noticed);
 5. *place*: above the place point with the servo, down to the table, open, up, tuck.
 
-Learning (paper §2.5): the runner remembers where the cup was last seen (world) and the
-approach pose that worked; the arm remembers the servo's corrections per grid cell. A second
-fetch goes straight to the approach pose, looks once, and starts the servo from the learned
-correction.
+Learning (paper §2.5): the runner remembers where the cup was seen and where it stood when
+grasped (world); the arm remembers the servo's corrections per grid cell. A later fetch goes
+straight to the approach pose, looks once, and starts the servo from the learned correction.
+``replaces`` counts the trials' base re-placements after a look.
 
 Events posted: ``bring_trial_started {trial}`` and ``bring_trial_ended {trial, success,
 reason, grasp_attempts, servo_iterations, phases, time_s}`` (the robot's own account; the
@@ -129,7 +133,7 @@ class BringRunner:
         self.pinch_T_grasp = invert_transform(grasp_T_pinch)
         self.trials: list[dict[str, Any]] = []
         self.last_seen: np.ndarray | None = None  # where the object was last seen, world (2,)
-        self.memory_approach: np.ndarray | None = None
+        self.seen_at_grasp: list[np.ndarray] = []  # where the object stood when grasped, world
         self._ctx: ActorContext | None = None
         self._job: Wait | None = None
         self._queue: Any = None
@@ -228,19 +232,39 @@ class BringRunner:
     # --- approach and search -------------------------------------------------------------------
 
     def _approach(self, trial: _Trial) -> Wait:
-        """Go next to the ``from`` table to look at it: LOOK_BACK_M behind the remembered
-        approach pose, else square to the table's middle; there let the arm hang (out of
-        the camera's view; the table is beyond its reach)."""
+        """Go next to the ``from`` table. Learned (a fetch has succeeded): LOOK_BACK_M behind
+        the approach pose for where the object usually stands (the mean of where it was
+        seen), raise the hand to the ready pose there (the table beyond its reach) and dock
+        at that pose; the look is then taken from there, the arm raised (``"learned"``).
+        Else square to the table's middle, a little farther out, where the arm hangs (out of
+        the camera's view) for a first look (``"viewing"``). None when the table was not
+        reached."""
         yield from self._gripper(OPEN_M * 0.6, 0.0)
-        if self.memory_approach is not None:
-            pose = self._backed_off(self.memory_approach)  # learned: where the last fetch stood
-        else:
-            pose = self._viewing_pose(self.source)
-        reached = yield from self._goto(pose)  # the arm as it was: tucked, or hanging
+        learned = self._learned_approach()
+        if learned is not None:
+            if (yield from self._goto(self._backed_off(learned))):
+                result = yield from self._arm(tuck_pose(), direct=True, anywhere=True,
+                                              servo=False, measure=False)
+                if result.get("success") and (yield from self._goto(learned)):
+                    return "learned"
+            self._ctx.log.info("bring_learned_approach_failed", pose=learned.round(3).tolist())
+        reached = yield from self._goto(self._viewing_pose(self.source))
         if not reached:
             trial.reason = "the from table was not reached"
+            return None
         yield from self._home()  # out of the camera's view, the table out of its reach
-        return reached
+        return "viewing"
+
+    def _learned_approach(self) -> np.ndarray | None:
+        """The approach pose (x, y, yaw) world for the mean of the spots the object was seen
+        at when it was grasped, None before the first grasp (or when none fits)."""
+        if not self.seen_at_grasp:
+            return None
+        usual = np.mean(self.seen_at_grasp, axis=0)
+        choice = approach_pose(self.source, usual, self.standoff, self._base_free,
+                               self._arm_covered, self._belief()[:2],
+                               self.source.height + 0.5 * self.model.height)
+        return None if choice is None else choice.pose
 
     def _backed_off(self, pose: np.ndarray) -> np.ndarray:
         back = pose.copy()
@@ -264,14 +288,28 @@ class BringRunner:
         _, position, normal = min(options, key=lambda option: option[0])
         return np.array([position[0], position[1], math.atan2(-normal[1], -normal[0])])
 
-    def _search(self, trial: _Trial, arrived: bool) -> Wait:
-        """Look for the object from where the base stands; choose the approach pose that
-        puts it in the grasp band; raise the arm to the carrying pose (the table is still
-        out of its reach) and go there. The estimate in base_link at the approach pose, or
-        None when the object is not found or no pose reaches it."""
-        if not arrived:
+    def _search(self, trial: _Trial, arrived: str | None) -> Wait:
+        """Find the object and stand where it is in reach. From the learned approach pose:
+        one look where it was last seen, the arm raised; in reach, done. Otherwise (or from
+        the viewing pose) look along the table, choose the approach pose that puts the object
+        in the grasp band (:func:`robocog.arm.fetch.approach_pose`), raise the arm where the
+        table is out of its reach and go there. The estimate in base_link at the approach
+        pose, or None when the object is not found or no pose reaches it."""
+        if arrived is None:
             return None
-        estimate = yield from self._look_for_object(self.source)
+        if arrived == "learned":
+            estimate = yield from self._look_for_object(self.source, learned=True)
+            if estimate is not None:
+                self.last_seen = to_world(self._belief(), estimate.position[:2])
+                if self._graspable(estimate.position):
+                    return estimate
+            # out of reach, or not seen with the arm raised: from behind, as the first time
+            yield from self._goto(self._backed_off(self._belief()))
+            if estimate is None:
+                yield from self._home()
+                estimate = yield from self._look_for_object(self.source)
+        else:
+            estimate = yield from self._look_for_object(self.source)
         if estimate is None:
             trial.reason = "the object was not seen on the table"
             return None
@@ -283,8 +321,7 @@ class BringRunner:
         if choice is None:
             trial.reason = "no base pose puts the object in reach"
             return None
-        if self.memory_approach is None or np.linalg.norm(choice.pose[:2] - self.memory_approach[:2]) > 0.03:
-            trial.replaces += 1  # not where the last fetch stood
+        trial.replaces += 1
         yield from self._tuck(from_home=True)  # here the table is beyond the arm's reach
         if not (yield from self._goto(choice.pose)):
             trial.reason = "the approach pose was not reached"
@@ -293,14 +330,21 @@ class BringRunner:
         position = np.array([local[0], local[1], estimate.position[2]])
         return replace(estimate, position=position)
 
-    def _look_for_object(self, table: Table) -> Wait:
-        """Look where the object was last seen (or along the table), detect it; the best
-        estimate, in base_link, or None."""
+    def _graspable(self, position: np.ndarray) -> bool:
+        """Whether an object at ``position`` (3,) base_link is in the grasp band with the
+        grasp and pre-grasp in covered cells of G_A."""
+        grasp = np.array([position[0], position[1], self.source.height + 0.5 * self.model.height])
+        return (in_reach(position[:2]) and self._arm_covered(grasp)
+                and self._arm_covered(grasp + [0.0, 0.0, PREGRASP_UP_M]))
+
+    def _look_for_object(self, table: Table, *, learned: bool = False) -> Wait:
+        """Look where the object was last seen, then (unless ``learned``: that one look only)
+        along the table; the first estimate, in base_link, or None."""
         points = []
         if self.last_seen is not None:
             points.append(np.asarray(self.last_seen))
         c, s = math.cos(table.yaw), math.sin(table.yaw)
-        for offset in SEARCH_OFFSETS_M:
+        for offset in () if learned else SEARCH_OFFSETS_M:
             if abs(offset) <= 0.5 * table.size[0]:
                 points.append(np.asarray(table.center) + offset * np.array([c, s]))
         for point in points:
@@ -399,7 +443,8 @@ class BringRunner:
             self._ctx.bb.set("bring/grasp", {"attempt": attempt + 1, "ok": check.ok,
                                              "reason": check.reason, "gap_m": round(gap, 4)})
             if check.ok:
-                self.memory_approach = self._belief()  # learned: where to stand next time
+                if self.last_seen is not None:  # learned: where it usually stands
+                    self.seen_at_grasp.append(np.asarray(self.last_seen, dtype=float))
                 return True
             trial.reason = f"grasp {attempt + 1}: {check.reason}"
             yield from self._gripper(OPEN_M, 0.6)
