@@ -96,7 +96,23 @@ GOAL_EVENTS = ("goal", "goal_cancel", "path_blocked", "localization_recovered")
 TRAIL_STEP_M = 0.1  # a belief position is recorded once the robot moved this far
 GOAL_OCCUPIED_S = 8.0  # an unmapped obstacle on the goal this long makes it unreachable
 OBSTACLE_CELL_M = 0.2  # seen unmodeled obstacles are remembered in cells of this size
+DETOUR_SPEED_M_S = 0.5  # a detour around a person is worth its extra length at this speed
 IMPROVE_PERIOD_S = 1.0  # at most one deferred refinement per this many sim seconds
+
+
+def _remaining_length(path: Array, position: Array) -> float:
+    """Length (m) of ``path`` (N, 2) from the point of it nearest ``position`` (2,) on."""
+    if len(path) < 2:
+        return float(np.linalg.norm(path[-1] - position)) if len(path) else 0.0
+    starts, ends = path[:-1], path[1:]
+    segment = ends - starts
+    lengths = np.linalg.norm(segment, axis=1)
+    t = np.clip(np.einsum("ij,ij->i", position - starts, segment) / np.maximum(lengths**2, 1e-12),
+                0.0, 1.0)
+    nearest = starts + t[:, None] * segment
+    index = int(np.argmin(np.linalg.norm(nearest - position, axis=1)))
+    return float((1.0 - t[index]) * lengths[index] + lengths[index + 1:].sum()
+                 + np.linalg.norm(nearest[index] - position))
 
 
 def planning_collision(scenario: Knowledge) -> MapCollision:
@@ -179,6 +195,7 @@ class _Goal:
     started: float
     yaw: float | None = None  # the final heading, rad, world (None: any)
     occupied_since: float | None = None  # sim time an unmapped obstacle was first on it
+    person_since: float | None = None  # sim time a person first blocked its path
 
 
 @dataclass
@@ -213,6 +230,7 @@ class _Counters:
     saves: int = 0
     save_errors: int = 0
     edges_learned: int = 0
+    person_waits: int = 0  # detours around a person declined (the robot waited)
 
 
 class PlannerActor(Actor):
@@ -239,6 +257,7 @@ class PlannerActor(Actor):
         self._obstacle_cells: dict[tuple[int, int], int] = {}
         self._goal: _Goal | None = None
         self._path_id = 0
+        self._path: Array | None = None  # the path last published, (N, 2) world
         self._trail: list[Array] = []
         self._last_learn = 0.0
         self._dirty = False
@@ -433,15 +452,42 @@ class PlannerActor(Actor):
                 )
                 return
         # a box stays; a person standing in the way will move on: a shorter penalty
-        hold = self.spec.person_block_s if event.data.get("kind") == "person" else self.spec.block_s
+        person = event.data.get("kind") == "person"
+        hold = self.spec.person_block_s if person else self.spec.block_s
         until = ctx.now + hold
         blocked = self.planner.block_edges_near(points, self.spec.block_radius_m, until)
         ctx.log.info("path_blocked", points=len(points), edges=blocked, until=round(until, 3))
+        if person and belief is not None and self._wait_for_person(ctx, goal, belief):
+            return
         self.counters.replans += 1
         began = time.perf_counter()
         if self._plan(ctx, belief, parent=event, replan=True):
             self.replan_latency_s.add(ctx.now - event.stamp)
             self.replan_wall_ms.add((time.perf_counter() - began) * 1e3)
+
+    def _wait_for_person(self, ctx: ActorContext, goal: _Goal, belief: Array) -> bool:
+        """Whether to keep the path a person blocks and wait (the band and the controller
+        hold while the person is in the way) instead of taking the detour: when driving the
+        detour's extra length would take longer than the person is expected to block the
+        way (``person_block_s`` at DETOUR_SPEED_M_S), and the person has not blocked this
+        goal for more than twice that already."""
+        assert self.planner is not None
+        if goal.person_since is None:
+            goal.person_since = ctx.now
+        if ctx.now - goal.person_since > 2.0 * self.spec.person_block_s or self._path is None:
+            return False
+        try:
+            detour = self._plan_from(belief, goal.xy, ctx.now)
+        except PlanningError:
+            return True  # nothing else goes there: wait for the person
+        remaining = _remaining_length(self._path, belief)
+        extra = detour.length - remaining
+        if extra <= DETOUR_SPEED_M_S * self.spec.person_block_s:
+            return False
+        self.counters.person_waits += 1
+        ctx.log.info("detour_declined", extra_m=round(extra, 3), remaining_m=round(remaining, 3),
+                     waiting_s=round(ctx.now - goal.person_since, 3))
+        return True
 
     # --- planning -------------------------------------------------------------------------
 
@@ -489,6 +535,7 @@ class PlannerActor(Actor):
             self._graph_changed(ctx)
         self._path_id += 1
         path = np.asarray(result.path, dtype=float)
+        self._path = path
         ctx.bb.update(
             {
                 "path/points": path,
@@ -741,6 +788,7 @@ class PlannerActor(Actor):
             "goals_aborted": counters.aborted,
             "path_blocked_events": counters.blocked_events,
             "replans": counters.replans,
+            "person_waits": counters.person_waits,
             "replan_latency_s_max": _round(latency.max(), 6),
             "replan_latency_s_mean": _round(latency.mean(), 6),
             "replan_wall_ms_max": _round(self.replan_wall_ms.max(), 3),

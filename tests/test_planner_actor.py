@@ -310,3 +310,41 @@ def test_save_graph_keeps_the_file_readable_by_others(tmp_path: Path) -> None:
     loaded = store.load_or_build(20, np.random.default_rng(0))
     save_graph(loaded.graph, store.path, store.key)
     assert store.path.stat().st_mode & 0o044 == 0o044
+
+
+def test_a_long_detour_around_a_person_is_declined_for_a_while(tmp_path: Path) -> None:
+    """A person in the near door: the way round through the far door is 8 m longer, more
+    than person_block_s (6 s) of driving, so the robot keeps its path and waits; once the
+    person has stood there for twice that, or for a box at once, it takes the detour."""
+    segments = [[0.0, 0.0, 8.0, 0.0], [8.0, 0.0, 8.0, 8.0], [8.0, 8.0, 0.0, 8.0],
+                [0.0, 8.0, 0.0, 0.0], [4.0, 0.0, 4.0, 1.0], [4.0, 2.2, 4.0, 6.6],
+                [4.0, 7.8, 4.0, 8.0]]
+    scenario = parse_scenario({
+        "name": "two_doors", "map": {"segments": segments},
+        "robot": {"start": [2.0, 1.6, 0.0]},
+        "planner": {"prm_nodes": 400, "rrt_max_iterations": 800},
+        "tasks": [{"kind": "navigate", "goals": [[6.0, 1.6]]}],
+    })
+    h = Harness(tmp_path, scenario)
+    h.actor.setup(h.ctx)
+    h.belief(2.0, 1.6)
+    h.web.post("goal", {"x": 6.0, "y": 1.6})
+    h.step()
+    band = h.bb.client("band", writes=["band/*"])
+    door = np.column_stack([np.full(9, 4.0), np.linspace(1.1, 2.1, 9)]).tolist()
+
+    def blocked(t: float, kind: str) -> None:
+        h.at(t).belief(2.5, 1.6)
+        band.post("path_blocked", {"points": door, "path_id": h.bb.get("path/id"), "kind": kind})
+        h.step()
+
+    blocked(1.0, "person")
+    blocked(5.0, "person")
+    assert len(h.of("path_planned")) == 1 and h.actor.counters.person_waits == 2
+    assert h.bb.get("path/points")[-1].tolist() == [6.0, 1.6]
+    blocked(14.0, "person")  # waited 13 s > 2 x 6 s: go round
+    assert len(h.of("path_planned")) == 2 and h.of("path_planned")[-1].data["length_m"] > 10.0
+    h.web.post("goal", {"x": 6.0, "y": 1.6})
+    h.at(15.0).step()
+    blocked(16.0, "obstacle")  # a box stays: no waiting
+    assert h.of("path_planned")[-1].data["replan"]
