@@ -196,6 +196,7 @@ class _Goal:
     yaw: float | None = None  # the final heading, rad, world (None: any)
     occupied_since: float | None = None  # sim time an unmapped obstacle was first on it
     person_since: float | None = None  # sim time a person first blocked its path
+    declined_at: float | None = None  # sim time a detour around a person was last declined
 
 
 @dataclass
@@ -316,6 +317,15 @@ class PlannerActor(Actor):
                 # relocalized (after a kidnap, say): the old path starts where the robot is not
                 self._plan(ctx, belief, parent=event, replan=True)
         goal = self._goal
+        if (goal is not None and belief is not None and goal.declined_at is not None
+                and ctx.now - goal.declined_at >= self.spec.person_block_s):
+            # waited for a person as long as one is expected to block: plan again (the short
+            # way once the person is gone; a person still there blocks it again, and after
+            # twice person_block_s the detour is taken). Nobody waits for good, not even
+            # when the person is polite and waits for the robot.
+            goal.declined_at = None
+            self.counters.replans += 1
+            self._plan(ctx, belief, parent=goal.event, replan=True)
         if goal is not None and belief is not None and self._reached(ctx, goal, belief):
             self._end_goal(ctx, "goal_reached", "goal reached", belief)
         if ctx.now - self._last_learn >= self.spec.learn_period_s:
@@ -470,7 +480,8 @@ class PlannerActor(Actor):
         hold while the person is in the way) instead of taking the detour: when driving the
         detour's extra length would take longer than the person is expected to block the
         way (``person_block_s`` at DETOUR_SPEED_M_S), and the person has not blocked this
-        goal for more than twice that already."""
+        goal for more than twice that already. After ``person_block_s`` without news the
+        planner plans again by itself (see :meth:`step`)."""
         assert self.planner is not None
         if goal.person_since is None:
             goal.person_since = ctx.now
@@ -485,6 +496,7 @@ class PlannerActor(Actor):
         if extra <= DETOUR_SPEED_M_S * self.spec.person_block_s:
             return False
         self.counters.person_waits += 1
+        goal.declined_at = ctx.now
         ctx.log.info("detour_declined", extra_m=round(extra, 3), remaining_m=round(remaining, 3),
                      waiting_s=round(ctx.now - goal.person_since, 3))
         return True

@@ -342,8 +342,13 @@ def test_a_long_detour_around_a_person_is_declined_for_a_while(tmp_path: Path) -
     blocked(5.0, "person")
     assert len(h.of("path_planned")) == 1 and h.actor.counters.person_waits == 2
     assert h.bb.get("path/points")[-1].tolist() == [6.0, 1.6]
+    h.at(11.5).step()  # no news for person_block_s after the last decline: plan again
+    planned = h.of("path_planned")
+    assert len(planned) >= 2 and planned[-1].data["replan"]
+    assert planned[-1].data["length_m"] < 6.0  # the short way: the person may have left
     blocked(14.0, "person")  # waited 13 s > 2 x 6 s: go round
-    assert len(h.of("path_planned")) == 2 and h.of("path_planned")[-1].data["length_m"] > 10.0
+    assert len(h.of("path_planned")) == len(planned) + 1
+    assert h.of("path_planned")[-1].data["length_m"] > 10.0
     h.web.post("goal", {"x": 6.0, "y": 1.6})
     h.at(15.0).step()
     blocked(16.0, "obstacle")  # a box stays: no waiting
