@@ -97,6 +97,7 @@ TRAIL_STEP_M = 0.1  # a belief position is recorded once the robot moved this fa
 GOAL_OCCUPIED_S = 8.0  # an unmapped obstacle on the goal this long makes it unreachable
 OBSTACLE_CELL_M = 0.2  # seen unmodeled obstacles are remembered in cells of this size
 DETOUR_SPEED_M_S = 0.5  # a detour around a person is worth its extra length at this speed
+MOVED_ON_M = 0.3  # after waiting for a person, the robot has moved on by this much (m)
 IMPROVE_PERIOD_S = 1.0  # at most one deferred refinement per this many sim seconds
 
 
@@ -196,7 +197,8 @@ class _Goal:
     yaw: float | None = None  # the final heading, rad, world (None: any)
     occupied_since: float | None = None  # sim time an unmapped obstacle was first on it
     person_since: float | None = None  # sim time a person first blocked its path
-    declined_at: float | None = None  # sim time a detour around a person was last declined
+    declined: tuple[float, float, Array] | None = None  # a declined detour: when, the path
+    # length left then (m), the blocked points (K, 2) world
 
 
 @dataclass
@@ -317,15 +319,9 @@ class PlannerActor(Actor):
                 # relocalized (after a kidnap, say): the old path starts where the robot is not
                 self._plan(ctx, belief, parent=event, replan=True)
         goal = self._goal
-        if (goal is not None and belief is not None and goal.declined_at is not None
-                and ctx.now - goal.declined_at >= self.spec.person_block_s):
-            # waited for a person as long as one is expected to block: plan again (the short
-            # way once the person is gone; a person still there blocks it again, and after
-            # twice person_block_s the detour is taken). Nobody waits for good, not even
-            # when the person is polite and waits for the robot.
-            goal.declined_at = None
-            self.counters.replans += 1
-            self._plan(ctx, belief, parent=goal.event, replan=True)
+        if (goal is not None and belief is not None and goal.declined is not None
+                and ctx.now - goal.declined[0] >= self.spec.person_block_s):
+            self._after_waiting(ctx, goal, belief)
         if goal is not None and belief is not None and self._reached(ctx, goal, belief):
             self._end_goal(ctx, "goal_reached", "goal reached", belief)
         if ctx.now - self._last_learn >= self.spec.learn_period_s:
@@ -467,7 +463,7 @@ class PlannerActor(Actor):
         until = ctx.now + hold
         blocked = self.planner.block_edges_near(points, self.spec.block_radius_m, until)
         ctx.log.info("path_blocked", points=len(points), edges=blocked, until=round(until, 3))
-        if person and belief is not None and self._wait_for_person(ctx, goal, belief):
+        if person and belief is not None and self._wait_for_person(ctx, goal, belief, points):
             return
         self.counters.replans += 1
         began = time.perf_counter()
@@ -475,13 +471,32 @@ class PlannerActor(Actor):
             self.replan_latency_s.add(ctx.now - event.stamp)
             self.replan_wall_ms.add((time.perf_counter() - began) * 1e3)
 
-    def _wait_for_person(self, ctx: ActorContext, goal: _Goal, belief: Array) -> bool:
+    def _after_waiting(self, ctx: ActorContext, goal: _Goal, belief: Array) -> None:
+        """person_block_s after a declined detour: if the robot has moved on along its path
+        (the person let it pass), nothing to do; else the person still stands there (a
+        polite one waits for the robot: nobody would move), so block its edges again and take
+        the detour."""
+        assert self.planner is not None and self._path is not None and goal.declined is not None
+        _, remaining, points = goal.declined
+        goal.declined = None
+        if remaining - _remaining_length(self._path, belief) > MOVED_ON_M:
+            return
+        until = ctx.now + self.spec.person_block_s
+        self.planner.block_edges_near(points, self.spec.block_radius_m, until)
+        goal.person_since = -math.inf  # no more waiting for this goal
+        ctx.log.info("detour_taken", waited_s=round(self.spec.person_block_s, 3))
+        self.counters.replans += 1
+        self._plan(ctx, belief, parent=goal.event, replan=True)
+
+    def _wait_for_person(
+        self, ctx: ActorContext, goal: _Goal, belief: Array, points: Points2
+    ) -> bool:
         """Whether to keep the path a person blocks and wait (the band and the controller
         hold while the person is in the way) instead of taking the detour: when driving the
         detour's extra length would take longer than the person is expected to block the
         way (``person_block_s`` at DETOUR_SPEED_M_S), and the person has not blocked this
-        goal for more than twice that already. After ``person_block_s`` without news the
-        planner plans again by itself (see :meth:`step`)."""
+        goal for more than twice that already. After ``person_block_s`` the planner looks
+        again by itself (:meth:`_after_waiting`)."""
         assert self.planner is not None
         if goal.person_since is None:
             goal.person_since = ctx.now
@@ -496,7 +511,7 @@ class PlannerActor(Actor):
         if extra <= DETOUR_SPEED_M_S * self.spec.person_block_s:
             return False
         self.counters.person_waits += 1
-        goal.declined_at = ctx.now
+        goal.declined = (ctx.now, remaining, points)
         ctx.log.info("detour_declined", extra_m=round(extra, 3), remaining_m=round(remaining, 3),
                      waiting_s=round(ctx.now - goal.person_since, 3))
         return True

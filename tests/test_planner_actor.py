@@ -314,8 +314,9 @@ def test_save_graph_keeps_the_file_readable_by_others(tmp_path: Path) -> None:
 
 def test_a_long_detour_around_a_person_is_declined_for_a_while(tmp_path: Path) -> None:
     """A person in the near door: the way round through the far door is 8 m longer, more
-    than person_block_s (6 s) of driving, so the robot keeps its path and waits; once the
-    person has stood there for twice that, or for a box at once, it takes the detour."""
+    than person_block_s (6 s) of driving, so the robot keeps its path and waits; if it has
+    not moved on person_block_s later (the person still stands there), or for a box at once,
+    it takes the detour."""
     segments = [[0.0, 0.0, 8.0, 0.0], [8.0, 0.0, 8.0, 8.0], [8.0, 8.0, 0.0, 8.0],
                 [0.0, 8.0, 0.0, 0.0], [4.0, 0.0, 4.0, 1.0], [4.0, 2.2, 4.0, 6.6],
                 [4.0, 7.8, 4.0, 8.0]]
@@ -339,17 +340,24 @@ def test_a_long_detour_around_a_person_is_declined_for_a_while(tmp_path: Path) -
         h.step()
 
     blocked(1.0, "person")
-    blocked(5.0, "person")
-    assert len(h.of("path_planned")) == 1 and h.actor.counters.person_waits == 2
+    assert len(h.of("path_planned")) == 1 and h.actor.counters.person_waits == 1
     assert h.bb.get("path/points")[-1].tolist() == [6.0, 1.6]
-    h.at(11.5).step()  # no news for person_block_s after the last decline: plan again
+    h.at(7.5).step()  # person_block_s later the robot has not moved on: go round
     planned = h.of("path_planned")
-    assert len(planned) >= 2 and planned[-1].data["replan"]
-    assert planned[-1].data["length_m"] < 6.0  # the short way: the person may have left
-    blocked(14.0, "person")  # waited 13 s > 2 x 6 s: go round
-    assert len(h.of("path_planned")) == len(planned) + 1
-    assert h.of("path_planned")[-1].data["length_m"] > 10.0
+    assert len(planned) == 2 and planned[-1].data["replan"] and planned[-1].data["length_m"] > 10.0
+    blocked(9.0, "person")  # no second wait for the same goal
+    assert h.actor.counters.person_waits == 1
+    # a new goal; the person lets the robot pass within person_block_s: no detour
+    h.at(30.0).belief(2.0, 1.6)
     h.web.post("goal", {"x": 6.0, "y": 1.6})
-    h.at(15.0).step()
-    blocked(16.0, "obstacle")  # a box stays: no waiting
+    h.step()
+    count = len(h.of("path_planned"))
+    blocked(31.0, "person")
+    assert h.actor.counters.person_waits == 2 and len(h.of("path_planned")) == count
+    h.at(37.5).belief(4.5, 1.6)
+    h.step()
+    assert h.of("path_planned")[-1].data["length_m"] < 6.0
+    h.web.post("goal", {"x": 6.0, "y": 1.6})
+    h.at(40.0).step()
+    blocked(41.0, "obstacle")  # a box stays: no waiting
     assert h.of("path_planned")[-1].data["replan"]
