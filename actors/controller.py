@@ -58,6 +58,7 @@ from robocog.navigation.controller import (
     PathController,
     dock_command,
     front_distance,
+    goal_within_free_travel,
 )
 from robocog.navigation.route import RouteProgress
 from robocog.scenario import Knowledge
@@ -245,6 +246,11 @@ class ControllerActor(Actor):
             status["left_m"] = round(self._progress.left, 4)
         clearance, scale, rear_clear = self._safety_now(ctx, pose)
         status["front_m"] = _rounded(clearance)
+        if scale < 1.0 and source == "band" and len(path) and goal_within_free_travel(
+            pose, path[-1], clearance, self._controller.config.goal_tolerance
+        ):
+            # the goal is nearer than what stands beyond it: creep up to the plain safety stop
+            scale = self._controller.safety_scale(clearance)
         status["backoffs"] = self.backoffs
         if self._backing_off(ctx.now, scale, rear_clear):
             self._controller.reset()
