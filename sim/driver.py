@@ -189,6 +189,7 @@ class SimActor(Actor):
         ctx.bb.update(values)
         contacts = world.new_contacts_attributed()
         for (body, at_fault), link in zip(contacts, world.last_contact_links, strict=False):
+            at_fault = bool(at_fault)  # a numpy bool from the contact geometry
             ctx.bb.post("collision", {"with": body, "link": link, "robot_at_fault": at_fault})
             ctx.log.warning("collision", body=body, link=link, robot_at_fault=at_fault)
 
