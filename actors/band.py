@@ -26,7 +26,10 @@ People: the tracker's moving tracks (``people/tracks``) are added to the laser f
 where each will be in 0.5 s, so the band bends around a person *and* where the person
 is going. A blocked band is posted only after ``BLOCKED_CONFIRM_S`` and only for what stands
 still (:func:`static_blockers`): returns of someone walking, or who was seen walking and has
-stood for less than ``STANDING_PERSON_S``, are left to the controller's crossing policy. The
+stood for less than ``STANDING_PERSON_S``, are left to the controller's crossing policy; and
+only when those static returns lie on the plan itself (within the robot's radius plus
+``STATIC_ON_PLAN_M``): a band squeezed onto a box beside the plan by a person walking past
+is not a blocked path (the box did not move; the planner's path is as good as before). The
 event's ``kind`` says ``"obstacle"`` or ``"person"`` (someone standing in the way for long),
 and the planner's penalty depends on it.
 
@@ -58,6 +61,7 @@ MIN_BLOCK_POINTS = 3  # fewer unexplained returns are noise, not an obstacle
 BLOCKED_CONFIRM_S = 1.0  # blocked this long before path_blocked is posted
 STATIC_OBSTACLE_S = 3.0  # an object never seen walking blocks once it stood this long
 STANDING_PERSON_S = 8.0  # someone seen walking blocks only after standing this long
+STATIC_ON_PLAN_M = 0.1  # static returns this close to the robot's disc on the plan block it
 SAME_PLACE_M = 0.6  # blockers this close to the last ones posted are the same place...
 SAME_PLACE_S = 10.0  # ...and are not posted again this soon (the planner knows them)
 
@@ -223,6 +227,7 @@ class BandActor(Actor):
             "max_deformation_m": round(self.max_deformation_m, 4),
             "blocked_by_people_steps": self.blocks_by_people,
             "reseeds": self.band.reseeds,
+            "restores": self.band.restores,
         }
 
     def _check_deformation(self, ctx: ActorContext, state: BandState) -> None:
@@ -252,6 +257,17 @@ class BandActor(Actor):
         if len(points) < MIN_BLOCK_POINTS:
             self.blocks_by_people += 1
             return  # someone walking (or who just stopped): wait or pass, do not replan
+        robot = state.nodes[0]
+        plan = self.band.plan_from(robot)
+        plan_segments = np.hstack([plan[:-1], plan[1:]])
+        near_plan = point_segment_distance(points, plan_segments).min(axis=1) < (
+            self.config.robot_radius + STATIC_ON_PLAN_M
+        )
+        if np.count_nonzero(near_plan) < MIN_BLOCK_POINTS:
+            # the static things are off the plan: the band was squeezed onto them by someone
+            # walking by (or is still bent around them); that is the crossing policy's case
+            self.blocks_by_people += 1
+            return
         centre = points.mean(axis=0)
         if (
             self._last_place is not None

@@ -85,12 +85,27 @@ def test_a_person_crossing_deforms_the_band_and_it_restores_afterwards() -> None
 
 
 def test_a_band_dragged_far_off_the_plan_is_reported_blocked() -> None:
-    band = straight_band()
+    band = ElasticBand(BandConfig(restore_slack=np.inf))  # never restored to the plan
+    band.set_path(np.array([[0.0, 0.0], [4.0, 0.0]]))
     facing = np.linspace(np.pi / 2, 3 * np.pi / 2, 15)
     body = 0.25 * np.column_stack([np.cos(facing), np.sin(facing)])
     states = [band.update(ROBOT, body + [2.0, y]) for y in np.arange(1.5, -3.0, -0.1)]
     assert states[-1].blocked and states[-1].blocked_reason == "deformation"
     assert states[-1].min_clearance > band.config.robot_radius
+
+
+def test_a_band_swept_along_by_a_person_snaps_back_once_they_are_past_the_plan() -> None:
+    band = straight_band()
+    facing = np.linspace(np.pi / 2, 3 * np.pi / 2, 15)
+    body = 0.25 * np.column_stack([np.cos(facing), np.sin(facing)])
+    states = {}
+    for y in np.arange(1.5, -3.0, -0.1):  # the same walk, the person still in sight
+        states[round(float(y), 1)] = band.update(ROBOT, body + [2.0, y])
+    assert max(state.deformation for state in states.values()) > 1.2  # swept along
+    assert band.restores >= 1
+    # a person 0.7 m past the plan no longer holds the band: it follows the plan again
+    assert abs(states[-0.7].length - 4.0) < 0.05 and states[-0.7].deformation < 0.05
+    assert not any(state.blocked for y, state in states.items() if y <= -0.7)
 
 
 def test_map_segments_keep_the_band_off_walls_the_laser_does_not_see() -> None:

@@ -21,6 +21,15 @@ into what the laser sees now. Each update:
    ``max_deformation`` away from the planned path (a person walking along it drags it
    along; the paper's "broken" band): the caller posts ``path_blocked`` and replans.
 
+A person walking across the band pushes its nodes ahead of them like a snowplough: the
+band stretches around them and, being elastic, never jumps back across them once they
+have passed, so the robot drove after a person who had crossed its way. So the band is
+*restored*: when it is ``restore_slack`` longer than the plan from the robot on, and that
+plan is clear in this scan (keeps the blocked clearance plus ``restore_margin`` from every
+laser point and wall), the band starts again from the plan (the paper's promise: the path
+"broken" by a human passing by is restored afterwards). The same restart is made when a
+band was dragged through a thin map wall.
+
 A band that starts in collision is deformed or reported blocked; nothing here raises on the
 world's geometry. Everything is numpy-vectorised (one cKDTree per update over the laser points).
 """
@@ -70,6 +79,11 @@ class BandConfig:
     """Only this much band ahead of the robot is searched for the robot's closest point."""
     goal_tolerance: float = 0.1
     """The band is done when the robot is this close to the goal."""
+    restore_slack: float = 0.3
+    """A band this much longer (m) than the plan from the robot on is restored to the plan
+    when the plan is clear again (see :meth:`ElasticBand.update`)."""
+    restore_margin: float = 0.05
+    """The plan is clear when it keeps this much (m) more than the blocked clearance."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -100,6 +114,8 @@ class ElasticBand:
         self._done = False
         self.reseeds = 0
         """Times the band crossed a map wall and was started again from the plan."""
+        self.restores = 0
+        """Times a stretched band was restored to the (clear again) plan."""
 
     @property
     def nodes(self) -> Points2:
@@ -161,11 +177,16 @@ class ElasticBand:
         if len(obstacles.segments) and segments_intersect(np.hstack([nodes[:-1], nodes[1:]]), obstacles.segments).any():
             # the band was dragged through a map wall (pushed around a door jamb by someone
             # walking through the door): start it again from the plan, from the robot on
-            segments = _polyline_segments(self._path)
-            closest = int(np.argmin(point_segment_distance(robot, segments)[0]))
-            rest = np.vstack([robot, self._path[closest + 1 :]])
-            nodes = _resample(rest, cfg.max_gap, cfg.min_gap)
+            nodes = _resample(self.plan_from(robot), cfg.max_gap, cfg.min_gap)
             self.reseeds += 1
+        elif len(nodes) > 2:
+            rest = self.plan_from(robot)
+            if _length(nodes) > _length(rest) + cfg.restore_slack and self._clear(
+                rest, robot, obstacles
+            ):
+                # stretched around someone who has gone: back to the plan
+                nodes = _resample(rest, cfg.max_gap, cfg.min_gap)
+                self.restores += 1
         self._nodes = nodes
 
         # The band ahead of the robot: an obstacle beside the robot itself is not a blockage
@@ -181,12 +202,30 @@ class ElasticBand:
             reason = "clearance"
         elif deformation > cfg.max_deformation:
             reason = "deformation"
-        length = float(np.linalg.norm(np.diff(nodes, axis=0), axis=1).sum())
+        length = _length(nodes)
         return BandState(
             nodes.copy(), reason is not None, min_clearance, deformation, length, False, reason
         )
 
     # --- steps ----------------------------------------------------------------------------
+
+    def _clear(self, path: Points2, robot: Array, obstacles: _Obstacles) -> bool:
+        """Whether the path (N, 2) keeps the blocked clearance plus ``restore_margin`` from
+        every obstacle beyond the robot's own disc (what touches the robot now is not ahead)."""
+        cfg = self.config
+        samples = _densify(path, 0.04)
+        samples = samples[np.linalg.norm(samples - robot, axis=1) > cfg.robot_radius]
+        if len(samples) == 0:
+            return True
+        need = cfg.robot_radius + cfg.blocked_margin + cfg.restore_margin
+        return bool(np.all(obstacles.distance(samples) >= need))
+
+    def plan_from(self, robot: Array) -> Points2:
+        """The planned path (N, 2) from the robot on: the robot, then the plan's vertices
+        after the plan segment closest to it."""
+        segments = _polyline_segments(self._path)
+        closest = int(np.argmin(point_segment_distance(robot, segments)[0]))
+        return np.vstack([robot, self._path[closest + 1 :]])
 
     def _advance(self, robot: Array) -> Points2:
         """Band with the robot as first node and the passed nodes removed."""
@@ -336,6 +375,11 @@ class _Obstacles:
         if len(self.segments):
             best = min(best, float(point_segment_distance(samples, self.segments).min()))
         return best
+
+
+def _length(nodes: Points2) -> float:
+    """Length, metres, of the polyline nodes (N, 2)."""
+    return float(np.linalg.norm(np.diff(nodes, axis=0), axis=1).sum()) if len(nodes) > 1 else 0.0
 
 
 def _polyline_segments(points: Points2) -> Segments:
