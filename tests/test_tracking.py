@@ -133,3 +133,13 @@ def test_a_person_lost_for_a_moment_and_found_standing_is_still_a_person() -> No
         tracks = tracker.update(scan(sensor, [(person, 0.25)], rng=rng), sensor, 0.1 * k)
     (track,) = tracks
     assert track.moved and not track.moving
+
+
+def test_a_person_half_cut_off_by_the_edge_of_the_field_of_view_is_placed_right() -> None:
+    sensor = np.array([5.0, 3.72])
+    person = np.array([3.57, 3.58])
+    points = scan(sensor, [(person, 0.25)], rng=np.random.default_rng(5))
+    for cut in (person[1], person[1] + 0.1):  # only the arc's upper part is in view
+        visible = points[points[:, 1] > cut]
+        (cluster,) = clusters(visible, sensor, TrackerConfig())
+        assert np.linalg.norm(cluster.centre - person) < 0.05

@@ -11,9 +11,13 @@ Each :meth:`PeopleTracker.update` (one laser scan):
 1. **clusters**: the unexplained returns (world frame) are grouped by single linkage
    (points closer than ``cluster_distance``, cKDTree pairs + connected components). A
    cluster no wider than ``person_width`` is taken as the visible arc of a cylinder (a
-   person's legs and body): its centre is put ``(2/pi) r`` behind the arc's centroid, away
-   from the sensor, with ``r`` half the cluster's width, so the estimate does not slide as
-   the robot's viewpoint changes. Wider clusters (boxes, furniture) keep their centroid;
+   person's legs and body): its centre is the centre of the circle of radius
+   ``person_radius`` that fits the arc best (least squares on the distances, a few
+   Gauss-Newton steps from ``(2/pi) r`` behind the arc's centroid, away from the sensor).
+   A centroid rule alone slid sideways by 0.2 m when the arc was cut (a person at the edge
+   of the laser's field of view, or half hidden by a door jamb), and a person walking at
+   the robot then seemed to pass on the wrong side. Wider clusters (boxes, furniture) keep
+   their centroid;
 2. **association**: the tracks' constant-velocity predictions are matched to cluster
    centres by the Hungarian method (``scipy.optimize.linear_sum_assignment``) on Euclidean
    distance, pairs farther than ``gate`` refused. Prediction is what keeps two people who
@@ -45,7 +49,9 @@ from scipy.spatial import cKDTree
 
 from robocog.geometry import Array, Points2, Segments, point_segment_distance
 
-__all__ = ["Cluster", "PeopleTracker", "Track", "TrackerConfig", "clusters", "unexplained"]
+__all__ = [
+    "Cluster", "PeopleTracker", "Track", "TrackerConfig", "clusters", "fit_circle", "unexplained",
+]
 
 ARC_CENTROID = 2.0 / math.pi  # centroid of a half circle's arc, in radii from the centre
 
@@ -58,6 +64,8 @@ class TrackerConfig:
     """Smaller clusters are noise."""
     person_width: float = 0.8
     """Clusters up to this wide (m) are treated as a cylinder's visible arc."""
+    person_radius: float = 0.25
+    """Radius (m) of the circle fitted to such an arc (a person's body, seen at laser height)."""
     gate: float = 0.7
     """Largest distance (m) from a track's prediction to a cluster it may take."""
     measurement_std: float = 0.05
@@ -166,9 +174,39 @@ def clusters(points: Points2, sensor: Array, config: TrackerConfig) -> list[Clus
             away = centroid - np.asarray(sensor, dtype=float)
             distance = float(np.hypot(*away))
             if distance > 1e-6:
-                centre = centroid + away / distance * ARC_CENTROID * 0.5 * width
+                radius = config.person_radius
+                start = centroid + away / distance * ARC_CENTROID * min(0.5 * width, radius)
+                centre = fit_circle(members, start, radius)
         out.append(Cluster(centre, width, members))
     return out
+
+
+def fit_circle(points: Points2, start: Array, radius: float, steps: int = 6) -> Array:
+    """Centre (2,) of the circle of ``radius`` (m) nearest the arc points (K, 2), world.
+
+    Gauss-Newton on the residuals ``|p - c| - radius`` from ``start``; a step longer than
+    the radius is clipped, and a fit that ends farther than the radius from where it began
+    (points that are no arc) gives ``start`` back.
+    """
+    centre = np.asarray(start, dtype=float).copy()
+    for _ in range(steps):
+        delta = centre - points
+        distance = np.maximum(np.linalg.norm(delta, axis=1), 1e-9)
+        jacobian = delta / distance[:, None]  # d|p - c| / dc
+        residual = distance - radius
+        normal = jacobian.T @ jacobian
+        if abs(np.linalg.det(normal)) < 1e-12:
+            break
+        step = -np.linalg.solve(normal, jacobian.T @ residual)
+        size = float(np.hypot(*step))
+        if size > radius:
+            step *= radius / size
+        centre += step
+        if size < 1e-4:
+            break
+    if float(np.hypot(*(centre - start))) > radius:
+        return np.asarray(start, dtype=float).copy()
+    return centre
 
 
 class PeopleTracker:
