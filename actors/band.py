@@ -122,7 +122,7 @@ class BandActor(Actor):
         robot = np.asarray(estimate.pose[:2], dtype=float)
         obstacles = self._laser_world(ctx)
         tracks = self._tracks(ctx)
-        predicted = predicted_rings(tracks)
+        predicted = predicted_rings(tracks or [])
         field = np.vstack([obstacles, predicted]) if len(predicted) else obstacles
         state = self.band.update(robot, field, self._faces_near(robot))
         self._write(ctx, state)
@@ -144,13 +144,14 @@ class BandActor(Actor):
 
     # --- inputs ---------------------------------------------------------------------------
 
-    def _tracks(self, ctx: ActorContext) -> list[dict[str, Any]]:
-        """The tracker's confirmed tracks, if fresh (``people/tracks``)."""
+    def _tracks(self, ctx: ActorContext) -> list[dict[str, Any]] | None:
+        """The tracker's confirmed tracks, if fresh (``people/tracks``); None when no
+        tracker writes them (or they are stale): then nothing is known to walk."""
         if not ctx.bb.has("people/tracks"):
-            return []
+            return None
         entry = ctx.bb.entry("people/tracks")
         if ctx.now - entry.stamp > TRACKS_MAX_AGE_S:
-            return []
+            return None
         return list(entry.value or [])
 
     def _take_path(self, points: Any, path_id: Any) -> None:
@@ -244,7 +245,8 @@ class BandActor(Actor):
             self._deformed_armed = True
 
     def _maybe_post_blocked(
-        self, ctx: ActorContext, state: BandState, laser: Points2, tracks: list[dict[str, Any]]
+        self, ctx: ActorContext, state: BandState, laser: Points2,
+        tracks: list[dict[str, Any]] | None,
     ) -> None:
         if self._path_id is None or self._posted_for == self._path_id:
             return
@@ -342,24 +344,36 @@ def predicted_rings(tracks: list[dict[str, Any]]) -> Points2:
     return np.vstack(rings) if rings else EMPTY
 
 
-def static_blockers(points: Points2, tracks: list[dict[str, Any]]) -> tuple[Points2, str]:
+def static_blockers(
+    points: Points2, tracks: list[dict[str, Any]] | None
+) -> tuple[Points2, str]:
     """The blocking returns (K, 2) that are static obstacles, and what they are.
 
     A return on the disc of a track that walks, or that was seen walking and has stood for
     less than STANDING_PERSON_S, or of anything standing for less than STATIC_OBSTACLE_S,
-    is dropped: that is for the controller to wait for, not for the planner to avoid. What
-    is left is ``"person"`` when a track seen walking (standing long, say in a door) holds
-    some of it, else ``"obstacle"`` (a box, furniture the map lacks, an untracked return).
+    is dropped: that is for the controller to wait for, not for the planner to avoid. So
+    is a return on no confirmed track: nothing is known to stand there yet (a person whose
+    track was lost behind a door jamb is seen again as new returns; taken for a box, they
+    sent the robot round the flat). What is left is ``"person"`` when a track seen walking
+    (standing long, say in a door) holds some of it, else ``"obstacle"`` (a box, furniture
+    the map lacks). ``tracks`` None (no tracker in the run): every return is an obstacle.
     """
-    if len(points) == 0 or not tracks:
+    if len(points) == 0 or tracks is None:
         return points, "obstacle"
+    if not tracks:
+        return points[:0], "obstacle"
     centres = np.array([[t["x"], t["y"]] for t in tracks], dtype=float)
-    reach = np.array([_track_radius(t) + TRACK_MARGIN_M for t in tracks])
+    # a person's disc; a thing never seen walking holds all of its cluster (a wide box)
+    reach = np.array([
+        (_track_radius(t) if t.get("moved") else 0.5 * float(t.get("width", 0.5)))
+        + TRACK_MARGIN_M
+        for t in tracks
+    ])
     distance = np.linalg.norm(points[:, None, :] - centres[None, :, :], axis=-1)
     owner = np.where(distance <= reach[None, :], distance, np.inf)
     nearest = np.argmin(owner, axis=1)
     owned = np.isfinite(owner[np.arange(len(points)), nearest])
-    keep = np.ones(len(points), dtype=bool)
+    keep = owned.copy()
     person = False
     for index, track in enumerate(tracks):
         mine = owned & (nearest == index)

@@ -141,6 +141,7 @@ class ControllerActor(Actor):
             cruise_speed=min(0.5, base.max_speed),
         )
         self._crossing = "clear"
+        self._escape: np.ndarray | None = None  # the last giving-way velocity, world
         self._points_base = np.zeros((0, 2))
         self.crossing_ticks: dict[str, int] = {}
 
@@ -370,12 +371,14 @@ class ControllerActor(Actor):
         entry = bb.entry("people/tracks")
         if ctx.now - entry.stamp > TRACKS_FRESH_S or not entry.value:
             self._crossing = "clear"
+            self._escape = None
             return None
         decision = decide(
             pose, path, list(entry.value), self._points_base, self.crossing_config,
-            previous=self._crossing,
+            previous=self._crossing, previous_escape=self._escape,
         )
         self._crossing = decision.mode
+        self._escape = decision.escape
         self.crossing_ticks[decision.mode] = self.crossing_ticks.get(decision.mode, 0) + 1
         return decision
 

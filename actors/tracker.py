@@ -7,7 +7,8 @@ Thin: once per new ``laser/scan`` it takes the returns into the world through th
 
 Keys written: ``people/tracks`` (list of dicts: ``id``, ``x``, ``y`` metres world, ``vx``,
 ``vy`` m/s, ``speed``, ``moving``, ``moved`` (was ever seen walking: a person, not a box),
-``static_s`` (standing still this long), ``width`` metres, ``age_s``; confirmed tracks only),
+``static_s`` (standing still this long), ``walk_vx``, ``walk_vy`` (the velocity it last
+walked with, m/s), ``width`` metres, ``age_s``; confirmed tracks only),
 ``people/stats`` (counters). Keys read: ``laser/scan``, ``belief/pose`` and the InnerModel's
 transforms. Built from the scenario's knowledge (the map), never from its world.
 The band (obstacles and what counts as blocked), the controller (crossing policy) and the

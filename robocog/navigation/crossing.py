@@ -14,9 +14,15 @@ moving tracks (world frame, constant velocity over ``horizon_s``):
   comes through it first passes first;
 * **giving_way**: someone will walk into the robot *even if it stands still* (a person who
   does not yield, walking at it): step aside, perpendicular to their walk, to the side
-  away from their line where the laser shows room; if neither side has room, retreat
-  along their walk; if that has no room either (**cornered**), stand still: a standing
-  robot is never at fault.
+  away from their line, if the laser shows room there to clear their line; where no side
+  has that room (a door, a narrow corridor) retreat along their walk, out of their way;
+  failing both, step to the roomier side; if nothing has room (**cornered**), stand still:
+  a standing robot is never at fault. The same for someone who walked at the robot and
+  stopped in front of it (within ``stand_aside_gap``, less than ``stand_aside_s`` ago): a
+  polite person waiting for the robot to clear their way, say in a door; waiting for each
+  other would last for ever. Once chosen, a way out is kept while it has room
+  (``previous_escape``): a person walking straight at the robot is on neither side, and
+  choosing afresh each tick made the robot shuffle left and right in front of them.
 
 Pure: numbers in, a :class:`CrossingDecision` out. Frames: world (poses, paths, tracks)
 and base (laser points); metres, seconds, m/s.
@@ -59,6 +65,11 @@ class CrossingConfig:
     """Tracks farther than this from the robot are not considered."""
     min_speed: float = 0.2
     """Tracks slower than this (m/s) are not treated as walking."""
+    stand_aside_gap: float = 0.5
+    """Someone who walked at the robot and stopped this close (m, between discs) in front of
+    it is waiting for it: the robot gives way as if they still walked."""
+    stand_aside_s: float = 8.0
+    """...if they stopped less than this long ago (seconds)."""
     pause_wait_s: float = 2.5
     """Someone seen walking who stopped near the path ahead (a pause at the end of their
     walk, a person about to turn round) is waited for this long before being passed."""
@@ -101,11 +112,13 @@ def decide(
     points_base: Points2,
     config: CrossingConfig | None = None,
     previous: str = "clear",
+    previous_escape: Array | None = None,
 ) -> CrossingDecision:
     """The crossing decision for the robot at belief ``pose`` (3,) following ``path`` (N, 2),
     with the tracker's ``tracks`` (dicts with x, y, vx, vy, moving, id) and the laser's
     returns ``points_base`` (K, 2) in the base frame. ``previous``: the last decision's mode
-    (giving way goes on a little longer than strictly needed, to clear the way well)."""
+    (giving way goes on a little longer than strictly needed, to clear the way well);
+    ``previous_escape``: the last decision's escape velocity (2,), world, if it gave way."""
     cfg = config or CrossingConfig()
     robot = np.asarray(pose[:2], dtype=float)
     times = np.arange(0.0, cfg.horizon_s + 1e-9, cfg.step_s)
@@ -122,6 +135,10 @@ def decide(
         if np.hypot(*(position - robot)) > cfg.lookout_m:
             continue
         if not track.get("moving") or speed < cfg.min_speed:
+            walk = np.array([track.get("walk_vx", 0.0), track.get("walk_vy", 0.0)], dtype=float)
+            if _waiting_for_robot(robot, position, walk, track, cfg):
+                held = previous_escape if previous == "giving_way" else None
+                return _give_way(pose, position, walk, points_base, cfg, int(track["id"]), held)
             paused = track.get("moved") and float(track.get("static_s", 0.0)) < cfg.pause_wait_s
             near = np.linalg.norm(ahead - position, axis=1).min() < discs + cfg.pass_gap
             if paused and near and decision.scale > 0.0:
@@ -131,7 +148,8 @@ def decide(
         stay = np.linalg.norm(person - robot, axis=1)
         contact = discs + cfg.contact_gap + (0.03 if previous == "giving_way" else 0.0)
         if stay.min() < contact and float(velocity @ (robot - position)) > 0.0:
-            return _give_way(pose, position, velocity, points_base, cfg, int(track["id"]))
+            held = previous_escape if previous == "giving_way" else None
+            return _give_way(pose, position, velocity, points_base, cfg, int(track["id"]), held)
         go = np.linalg.norm(person - ahead, axis=1)
         meeting = int(np.argmin(go))
         if go[meeting] >= discs + cfg.pass_gap:
@@ -152,6 +170,25 @@ def decide(
     return decision
 
 
+def _waiting_for_robot(
+    robot: Array, position: Array, walk: Array, track: dict[str, Any], cfg: CrossingConfig
+) -> bool:
+    """Whether a standing track walked (``walk``, m/s, world) at the robot and stopped right
+    in front of it, the robot on their line: someone waiting for the robot to move."""
+    speed = float(np.hypot(*walk))
+    if not track.get("moved") or speed < cfg.min_speed:
+        return False
+    if float(track.get("static_s", np.inf)) >= cfg.stand_aside_s:
+        return False
+    discs = cfg.robot_radius + cfg.person_radius
+    to_robot = robot - position
+    if float(np.hypot(*to_robot)) - discs > cfg.stand_aside_gap:
+        return False
+    along = float(walk @ to_robot) / speed
+    lateral = abs(float(walk[0] * to_robot[1] - walk[1] * to_robot[0])) / speed
+    return along > 0.0 and lateral < discs + cfg.contact_gap
+
+
 def _give_way(
     pose: Array,
     position: Array,
@@ -159,25 +196,37 @@ def _give_way(
     points_base: Points2,
     cfg: CrossingConfig,
     track_id: int,
+    held: Array | None = None,
 ) -> CrossingDecision:
-    """Step aside from someone walking at the robot; retreat; or stand (cornered)."""
+    """Step aside from someone walking at the robot; retreat; or stand (cornered).
+
+    ``held``: the escape velocity (2,), world, chosen at the last tick, kept while its way
+    has room.
+    """
     robot = np.asarray(pose[:2], dtype=float)
+    yaw = float(pose[2])
+    if held is not None and float(np.hypot(*held)) > 1e-9:
+        direction = np.asarray(held, dtype=float) / float(np.hypot(*held))
+        if _room(points_base, yaw, direction, cfg.robot_radius) > cfg.escape_room_m:
+            return CrossingDecision("giving_way", 0.0, cfg.escape_speed * direction, track_id)
     walk = velocity / max(float(np.hypot(*velocity)), 1e-9)
     normal = np.array([-walk[1], walk[0]])
     offset = float(normal @ (robot - position))
     side = 1.0 if offset >= 0.0 else -1.0
+    discs = cfg.robot_radius + cfg.person_radius
     options = [side * normal, -side * normal, walk]
-    rooms = [_room(points_base, float(pose[2]), option, cfg.robot_radius) for option in options]
-    # away from their line; across it only when they walk nearly straight at the robot;
-    # retreat along their walk only when they would touch the robot where it stands
-    order = [0]
-    if abs(offset) < 0.15:
-        order = [0, 1] if rooms[0] >= rooms[1] - 0.5 else [1, 0]
-    if abs(offset) < cfg.robot_radius + cfg.person_radius + 0.03:
-        order.append(2)
-    for index in order:
-        if rooms[index] > cfg.escape_room_m:
-            return CrossingDecision(
-                "giving_way", 0.0, cfg.escape_speed * options[index], track_id
-            )
-    return CrossingDecision("cornered", 0.0, None, track_id)
+    rooms = [_room(points_base, yaw, option, cfg.robot_radius) for option in options]
+    # sideways clears their line after this much (m): away from it, or across it
+    need = [discs + cfg.contact_gap - abs(offset), discs + cfg.contact_gap + abs(offset)]
+    sides = [0]
+    if abs(offset) < 0.15:  # nearly straight at the robot: either side will do
+        sides = [0, 1] if rooms[0] >= rooms[1] else [1, 0]
+    choice = next((index for index in sides if rooms[index] >= need[index]), None)
+    if choice is None and abs(offset) < discs + 0.03 and rooms[2] > cfg.escape_room_m:
+        choice = 2  # no side clears their line (a door): out of their way ahead of them
+    if choice is None:
+        best = max(sides, key=lambda index: rooms[index])
+        choice = best if rooms[best] > cfg.escape_room_m else None
+    if choice is None:
+        return CrossingDecision("cornered", 0.0, None, track_id)
+    return CrossingDecision("giving_way", 0.0, cfg.escape_speed * options[choice], track_id)

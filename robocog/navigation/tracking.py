@@ -29,8 +29,8 @@ Each :meth:`PeopleTracker.update` (one laser scan):
 5. **motion**: a track is *moving* once its filtered speed exceeds ``moving_speed`` for
    ``moving_confirm_s`` and *static* again below ``static_speed`` (hysteresis); ``moved``
    remembers that it was ever moving (a person, not a box; a track born where a walking
-   track was just lost inherits it: the same person, seen again) and ``static_s`` how long it
-   has stood still.
+   track was just lost inherits it: the same person, seen again), ``walk`` the velocity it
+   last walked with, and ``static_s`` how long it has stood still.
 
 Pure numpy/scipy, synchronous, deterministic. Frames: world; units metres, seconds.
 """
@@ -109,6 +109,8 @@ class Track:
     fast_since: float | None = None
     still_since: float = 0.0
     stamp: float = 0.0
+    walk: Array = field(default_factory=lambda: np.zeros(2))
+    """(2,) m/s, world: the velocity when last seen walking (zero if never)."""
     history: list[Array] = field(default_factory=list)
 
     @property
@@ -139,6 +141,8 @@ class Track:
             "moving": self.moving,
             "moved": self.moved,
             "static_s": round(self.static_s(now), 3),
+            "walk_vx": round(float(self.walk[0]), 4),
+            "walk_vy": round(float(self.walk[1]), 4),
             "width": round(self.width, 3),
             "age_s": round(now - self.born, 3),
         }
@@ -338,3 +342,5 @@ class PeopleTracker:
         if track.moving and speed < cfg.static_speed:
             track.moving = False
             track.still_since = now
+        if track.moving and speed >= cfg.moving_speed:
+            track.walk = track.state[2:].copy()
