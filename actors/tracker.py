@@ -2,7 +2,9 @@
 
 Thin: once per new ``laser/scan`` it takes the returns into the world through the InnerModel
 (the belief's ``tf/base_link``; never the truth), keeps those the map does not explain
-(farther than ``UNMODELED_M`` from every wall face) and feeds them to
+(farther than ``UNMODELED_M`` from every wall face, found through a :class:`SegmentGrid`
+of the faces: the full points x faces block cost 1.5 ms a scan in the smoke flat and 14 ms
+in the apartment) and feeds them to
 :class:`robocog.navigation.tracking.PeopleTracker`.
 
 Keys written: ``people/tracks`` (list of dicts: ``id``, ``x``, ``y`` metres world, ``vx``,
@@ -24,11 +26,13 @@ import numpy as np
 from robocog.keys import PLANNING
 from actors.runtime import Actor, ActorContext
 from robocog.localization.cgr import wall_faces
+from robocog.mapping.segment_grid import SegmentGrid
 from robocog.navigation.tracking import PeopleTracker, TrackerConfig, unexplained
 from robocog.scenario import Knowledge
 
 UNMODELED_M = 0.12  # the same test as the band's and the controller's
 SCAN_MAX_AGE_S = 0.5
+FACE_CELL_M = 0.5  # cells of the wall-face index the unexplained-returns test uses
 
 
 class TrackerActor(Actor):
@@ -40,6 +44,7 @@ class TrackerActor(Actor):
 
     def __init__(self, knowledge: Knowledge, config: TrackerConfig | None = None) -> None:
         self.faces = wall_faces(knowledge.map.array(), knowledge.map.wall_thickness)
+        self._face_index = SegmentGrid(self.faces, cell_m=FACE_CELL_M)
         self.tracker = PeopleTracker(config)
         self._scan_stamp: float | None = None
         self.scans = 0
@@ -59,7 +64,7 @@ class TrackerActor(Actor):
             np.empty((0, 2))
         )
         sensor = np.asarray(ctx.bb.transform("world", "laser_link"))[:2, 3]
-        free = unexplained(world, self.faces, UNMODELED_M)
+        free = unexplained(world, self.faces, UNMODELED_M, self._face_index)
         tracks = self.tracker.update(free, sensor, scan.stamp)
         self.scans += 1
         ctx.bb.update(

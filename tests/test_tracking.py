@@ -143,3 +143,17 @@ def test_a_person_half_cut_off_by_the_edge_of_the_field_of_view_is_placed_right(
         visible = points[points[:, 1] > cut]
         (cluster,) = clusters(visible, sensor, TrackerConfig())
         assert np.linalg.norm(cluster.centre - person) < 0.05
+
+
+def test_the_indexed_unexplained_test_gives_the_full_tests_answer() -> None:
+    from robocog.mapping.segment_grid import SegmentGrid
+
+    rng = np.random.default_rng(6)
+    faces = rng.uniform(0.0, 10.0, (60, 4))
+    points = rng.uniform(-1.0, 11.0, (500, 2))
+    on_faces = faces[:50, :2] + rng.random((50, 1)) * (faces[:50, 2:] - faces[:50, :2])
+    points = np.vstack([points, on_faces + rng.normal(0.0, 0.05, (50, 2))])
+    full = unexplained(points, faces, 0.12)
+    indexed = unexplained(points, faces, 0.12, SegmentGrid(faces, cell_m=0.5))
+    assert 0 < len(full) < len(points)
+    np.testing.assert_array_equal(indexed, full)
