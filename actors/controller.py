@@ -31,7 +31,8 @@ tracker's moving tracks (``people/tracks``): it slows or stops the advance while
 cross the path ahead (mode ``waiting``), keeps the pace of someone walking ahead, and steps
 the base aside (``giving_way``, a velocity in any direction: the base is omnidirectional)
 from someone who would walk into it even if it stood still; cornered, it stands. Waiting for
-a person does not count toward the back-off, which is for the laser's own stop.
+a person does not count toward the back-off, which is for the laser's own stop. Cornered,
+the base turns on the spot toward a way out the laser cannot see yet (behind it).
 
 Keys written: ``cmd/base`` (:class:`Twist`), ``controller/state`` (mode string: idle,
 stopped, teleop, no_scan, holding, following, blocked, waiting, giving_way, backing_off, arrived) and
@@ -50,7 +51,7 @@ from actors.runtime import Actor, ActorContext
 from robocog.keys import CONTROL
 from robocog.mapping.segment_grid import SegmentGrid
 from robocog.navigation.controller import ControllerConfig, PathController, front_distance
-from robocog.navigation.crossing import CrossingConfig, CrossingDecision, decide
+from robocog.navigation.crossing import CrossingConfig, CrossingDecision, decide, unseen
 from robocog.geometry import apply_transform, point_segment_distance, pose2_to_matrix
 from robocog.messages import Scan, Twist
 from robocog.navigation.route import RouteProgress
@@ -68,6 +69,7 @@ BACKOFF_SPEED = 0.15  # m/s, straight back
 BACKOFF_S = 1.5  # for at most this long
 BACKOFF_REAR_CLEAR_M = 0.35  # backing off needs this much free travel straight back
 TRACKS_FRESH_S = 0.5  # people/tracks older than this are not used
+TURN_GAIN = 1.5  # rad/s per rad of heading error, turning to look at a way out
 
 
 @dataclass(frozen=True)
@@ -136,9 +138,11 @@ class ControllerActor(Actor):
         self._backoff_until: float | None = None
         self._safety_cache: tuple[int, tuple[float, float, bool]] | None = None
         self.backoffs = 0
+        fov_deg = robot.laser.fov_deg if robot is not None else 270.0
         self.crossing_config = CrossingConfig(
             robot_radius=self.radius,
             cruise_speed=min(0.5, base.max_speed),
+            field_of_view=float(np.radians(fov_deg)),
         )
         self._crossing = "clear"
         self._escape: np.ndarray | None = None  # the last giving-way velocity, world
@@ -212,14 +216,11 @@ class ControllerActor(Actor):
             if crossing.escape is not None:
                 self._controller.reset()
                 status["goal_reached"] = False
-                c, s = np.cos(pose[2]), np.sin(pose[2])
-                vx = float(c * crossing.escape[0] + s * crossing.escape[1])
-                vy = float(-s * crossing.escape[0] + c * crossing.escape[1])
-                return Twist(vx, vy, 0.0), "giving_way", status
+                return self._escape_twist(pose, crossing.escape), "giving_way", status
             if crossing.mode == "cornered":
                 self._controller.reset()
                 status["goal_reached"] = False
-                return Twist(), "waiting", status
+                return Twist(0.0, 0.0, self._turn_rate(pose, crossing.turn)), "waiting", status
         people_scale = 1.0 if crossing is None else crossing.scale
         twist = self._controller.command(pose, path, ctx.dt, speed_scale=scale * people_scale)
         progress = self._progress if source == "route" else None
@@ -353,13 +354,13 @@ class ControllerActor(Actor):
         pose = np.asarray(belief.pose, dtype=float)
         self._safety_now(ctx, pose)  # refreshes the laser points in the base frame
         crossing = self._crossing_now(ctx, pose, pose[:2].reshape(1, 2))
+        if crossing is not None and crossing.mode == "cornered" and crossing.turn is not None:
+            status = {"crossing": crossing.mode, "crossing_track": crossing.track_id}
+            return Twist(0.0, 0.0, self._turn_rate(pose, crossing.turn)), "waiting", status
         if crossing is None or crossing.escape is None:
             return Twist(), "idle", {}
-        c, s = np.cos(pose[2]), np.sin(pose[2])
-        vx = float(c * crossing.escape[0] + s * crossing.escape[1])
-        vy = float(-s * crossing.escape[0] + c * crossing.escape[1])
         status = {"crossing": crossing.mode, "crossing_track": crossing.track_id}
-        return Twist(vx, vy, 0.0), "giving_way", status
+        return self._escape_twist(pose, crossing.escape), "giving_way", status
 
     def _crossing_now(
         self, ctx: ActorContext, pose: NDArray[np.float64], path: NDArray[np.float64]
@@ -381,6 +382,25 @@ class ControllerActor(Actor):
         self._escape = decision.escape
         self.crossing_ticks[decision.mode] = self.crossing_ticks.get(decision.mode, 0) + 1
         return decision
+
+    def _escape_twist(self, pose: NDArray[np.float64], escape: NDArray[np.float64]) -> Twist:
+        """The base command for a world escape velocity (2,); turning toward it when the
+        laser cannot see that way (so it soon can)."""
+        c, s = np.cos(pose[2]), np.sin(pose[2])
+        vx = float(c * escape[0] + s * escape[1])
+        vy = float(-s * escape[0] + c * escape[1])
+        wz = 0.0
+        if unseen(float(pose[2]), escape, self.crossing_config):
+            wz = self._turn_rate(pose, float(np.arctan2(escape[1], escape[0])))
+        return Twist(vx, vy, wz)
+
+    def _turn_rate(self, pose: NDArray[np.float64], heading: float | None) -> float:
+        """Turn rate (rad/s) toward a world heading (0 without one), within the limits."""
+        if heading is None:
+            return 0.0
+        error = float(np.arctan2(np.sin(heading - pose[2]), np.cos(heading - pose[2])))
+        limit = self.base_config.max_angular_speed
+        return float(np.clip(TURN_GAIN * error, -limit, limit))
 
     def _faces_near(self, pose: NDArray[np.float64]) -> NDArray[np.float64]:
         """The wall faces within reach of the lookout (those that can explain a return)."""

@@ -17,7 +17,10 @@ moving tracks (world frame, constant velocity over ``horizon_s``):
   away from their line, if the laser shows room there to clear their line; where no side
   has that room (a door, a narrow corridor) retreat along their walk, out of their way;
   failing both, step to the roomier side; if nothing has room (**cornered**), stand still:
-  a standing robot is never at fault. The same for someone who walked at the robot and
+  a standing robot is never at fault. A way the laser does not see (behind the robot, out
+  of its field of view) has little room (``blind_room_m``), and the base turns toward it
+  while stepping there; retreat is never blind; cornered, the robot turns toward a way
+  it cannot see yet (``turn``). The same for someone who walked at the robot and
   stopped in front of it (within ``stand_aside_gap``, less than ``stand_aside_s`` ago): a
   polite person waiting for the robot to clear their way, say in a door; waiting for each
   other would last for ever. Once chosen, a way out is kept while it has room
@@ -39,7 +42,7 @@ import numpy as np
 from robocog.geometry import Array, Points2
 from robocog.navigation.controller import front_distance
 
-__all__ = ["CrossingConfig", "CrossingDecision", "decide"]
+__all__ = ["CrossingConfig", "CrossingDecision", "decide", "unseen"]
 
 
 @dataclass(frozen=True)
@@ -70,6 +73,13 @@ class CrossingConfig:
     it is waiting for it: the robot gives way as if they still walked."""
     stand_aside_s: float = 8.0
     """...if they stopped less than this long ago (seconds)."""
+    field_of_view: float = math.radians(270.0)
+    """The laser's field of view (rad, centred ahead). A way out within ``blind_margin`` of
+    its unseen sector behind has at most ``blind_room_m`` of room: the laser cannot say it
+    is free (retreating far into a second person walking up behind is how the robot came
+    to push someone); the base turns toward such a way while it steps there."""
+    blind_margin: float = math.radians(20.0)
+    blind_room_m: float = 0.3
     pause_wait_s: float = 2.5
     """Someone seen walking who stopped near the path ahead (a pause at the end of their
     walk, a person about to turn round) is waited for this long before being passed."""
@@ -81,6 +91,7 @@ class CrossingDecision:
     scale: float  # factor on the path follower's advance, [0, 1]
     escape: Array | None = None  # (2,) world velocity, m/s, while giving way
     track_id: int | None = None
+    turn: float | None = None  # cornered: a world heading (rad) to face, to see a way out
 
 
 CLEAR = CrossingDecision("clear", 1.0)
@@ -97,12 +108,28 @@ def _path_samples(robot: Array, path: Points2, distances: Array) -> Points2:
     return np.column_stack([np.interp(s, arc, points[:, 0]), np.interp(s, arc, points[:, 1])])
 
 
-def _room(points_base: Points2, yaw: float, direction: Array, radius: float) -> float:
-    """Free travel (m) of the robot's disc along a world direction (2,), from the laser."""
+def _room(
+    points_base: Points2, yaw: float, direction: Array, radius: float,
+    cfg: CrossingConfig | None = None,
+) -> float:
+    """Free travel (m) of the robot's disc along a world direction (2,), from the laser;
+    at most ``blind_room_m`` toward what the laser does not see (``cfg``'s field of view,
+    less its margin)."""
     heading = math.atan2(direction[1], direction[0]) - yaw
+    if cfg is not None and cfg.field_of_view < 2.0 * math.pi:
+        relative = abs(math.atan2(math.sin(heading), math.cos(heading)))
+        if relative > 0.5 * cfg.field_of_view - cfg.blind_margin:
+            return min(_room(points_base, yaw, direction, radius), cfg.blind_room_m)
     c, s = math.cos(heading), math.sin(heading)
     rotated = points_base @ np.array([[c, -s], [s, c]])  # into a frame whose x is `direction`
     return front_distance(rotated, radius)
+
+
+def unseen(yaw: float, direction: Array, cfg: CrossingConfig) -> bool:
+    """Whether a world direction (2,) lies in (or near) the laser's unseen sector."""
+    heading = math.atan2(direction[1], direction[0]) - yaw
+    relative = abs(math.atan2(math.sin(heading), math.cos(heading)))
+    return relative > 0.5 * cfg.field_of_view - cfg.blind_margin
 
 
 def decide(
@@ -207,7 +234,7 @@ def _give_way(
     yaw = float(pose[2])
     if held is not None and float(np.hypot(*held)) > 1e-9:
         direction = np.asarray(held, dtype=float) / float(np.hypot(*held))
-        if _room(points_base, yaw, direction, cfg.robot_radius) > cfg.escape_room_m:
+        if _room(points_base, yaw, direction, cfg.robot_radius, cfg) > cfg.escape_room_m:
             return CrossingDecision("giving_way", 0.0, cfg.escape_speed * direction, track_id)
     walk = velocity / max(float(np.hypot(*velocity)), 1e-9)
     normal = np.array([-walk[1], walk[0]])
@@ -215,18 +242,28 @@ def _give_way(
     side = 1.0 if offset >= 0.0 else -1.0
     discs = cfg.robot_radius + cfg.person_radius
     options = [side * normal, -side * normal, walk]
-    rooms = [_room(points_base, yaw, option, cfg.robot_radius) for option in options]
+    rooms = [_room(points_base, yaw, option, cfg.robot_radius, cfg) for option in options]
     # sideways clears their line after this much (m): away from it, or across it
     need = [discs + cfg.contact_gap - abs(offset), discs + cfg.contact_gap + abs(offset)]
     sides = [0]
     if abs(offset) < 0.15:  # nearly straight at the robot: either side will do
         sides = [0, 1] if rooms[0] >= rooms[1] else [1, 0]
     choice = next((index for index in sides if rooms[index] >= need[index]), None)
-    if choice is None and abs(offset) < discs + 0.03 and rooms[2] > cfg.escape_room_m:
+    if (
+        choice is None and abs(offset) < discs + 0.03 and rooms[2] > cfg.escape_room_m
+        and not unseen(yaw, options[2], cfg)
+    ):
         choice = 2  # no side clears their line (a door): out of their way ahead of them
     if choice is None:
         best = max(sides, key=lambda index: rooms[index])
         choice = best if rooms[best] > cfg.escape_room_m else None
     if choice is None:
-        return CrossingDecision("cornered", 0.0, None, track_id)
+        # nothing seen has room; a way the laser does not see may: turn to look at it
+        hidden = [i for i in sides + [2] if unseen(yaw, options[i], cfg)
+                  and _room(points_base, yaw, options[i], cfg.robot_radius) > cfg.escape_room_m]
+        turn = None
+        if hidden:
+            way = options[hidden[0]]
+            turn = math.atan2(way[1], way[0])
+        return CrossingDecision("cornered", 0.0, None, track_id, turn)
     return CrossingDecision("giving_way", 0.0, cfg.escape_speed * options[choice], track_id)
