@@ -1,0 +1,68 @@
+"""The crossing policy's giving way, on hand-made tracks and laser returns (no simulator)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from robocog.navigation.crossing import CrossingConfig, decide
+
+CONFIG = CrossingConfig()
+
+
+def wall(x0: float, y0: float, x1: float, y1: float, step: float = 0.02) -> np.ndarray:
+    n = int(math.hypot(x1 - x0, y1 - y0) / step) + 1
+    return np.column_stack([np.linspace(x0, x1, n), np.linspace(y0, y1, n)])
+
+
+def walker(x: float, y: float, vx: float, vy: float, **extra: object) -> dict[str, object]:
+    return {"id": 1, "x": x, "y": y, "vx": vx, "vy": vy, "moving": True, "moved": True,
+            "static_s": 0.0, **extra}
+
+
+def test_in_a_door_the_robot_gets_out_of_the_walkers_way_ahead_of_them() -> None:
+    # jambs 0.45 m either side along x; someone walks down through the door at the robot
+    points = np.vstack([wall(0.45, -0.4, 0.45, 0.4), wall(-0.45, -0.4, -0.45, 0.4)])
+    pose = np.array([0.0, 0.0, 0.0])
+    decision = decide(pose, pose[:2].reshape(1, 2), [walker(0.0, 1.2, 0.0, -0.5)], points, CONFIG)
+    assert decision.mode == "giving_way"
+    assert decision.escape[1] < -0.3 and abs(decision.escape[0]) < 0.05  # down, ahead of them
+
+
+def test_in_the_open_the_robot_steps_aside_from_the_walkers_line() -> None:
+    pose = np.array([0.0, 0.0, 0.0])
+    decision = decide(pose, pose[:2].reshape(1, 2), [walker(1.5, 0.1, -0.5, 0.0)],
+                      np.zeros((0, 2)), CONFIG)
+    assert decision.mode == "giving_way"
+    assert decision.escape[1] < -0.3  # away from their line, which passes 0.1 m to its left
+
+
+def test_a_chosen_way_out_is_kept_while_it_has_room() -> None:
+    pose = np.array([0.0, 0.0, 0.0])
+    straight_at = [walker(1.5, 0.0, -0.5, 0.0)]  # on neither side
+    first = decide(pose, pose[:2].reshape(1, 2), straight_at, np.zeros((0, 2)), CONFIG)
+    other_way = -first.escape
+    kept = decide(pose, pose[:2].reshape(1, 2), straight_at, np.zeros((0, 2)), CONFIG,
+                  previous="giving_way", previous_escape=other_way)
+    np.testing.assert_allclose(kept.escape, other_way)
+
+
+def test_the_robot_does_not_retreat_into_what_its_laser_cannot_see() -> None:
+    # a corridor 0.9 m wide; someone walks at the robot from ahead; behind it is unseen
+    points = np.vstack([wall(-1.0, 0.45, 3.0, 0.45), wall(-1.0, -0.45, 3.0, -0.45)])
+    points = points[np.abs(np.arctan2(points[:, 1], points[:, 0])) <= math.radians(135.0)]
+    pose = np.array([0.0, 0.0, 0.0])
+    decision = decide(pose, pose[:2].reshape(1, 2), [walker(1.5, 0.0, -0.5, 0.0)], points, CONFIG)
+    assert decision.escape is None or decision.escape[0] > -0.2  # never straight back
+
+
+def test_someone_who_walked_at_the_robot_and_waits_in_front_of_it_is_given_way() -> None:
+    pose = np.array([0.0, 0.0, 0.0])
+    waiting = walker(0.0, 0.62, 0.0, 0.0, moving=False, static_s=2.0, walk_vx=0.0, walk_vy=-0.5)
+    decision = decide(pose, np.array([[0.0, 2.0]]), [waiting], np.zeros((0, 2)), CONFIG)
+    assert decision.mode == "giving_way"
+    long_ago = dict(waiting, static_s=30.0)
+    assert decide(pose, np.array([[0.0, 2.0]]), [long_ago], np.zeros((0, 2)), CONFIG).mode != (
+        "giving_way"
+    )
