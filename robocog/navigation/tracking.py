@@ -11,9 +11,13 @@ Each :meth:`PeopleTracker.update` (one laser scan):
 1. **clusters**: the unexplained returns (world frame) are grouped by single linkage
    (points closer than ``cluster_distance``, cKDTree pairs + connected components). A
    cluster no wider than ``person_width`` is taken as the visible arc of a cylinder (a
-   person's legs and body): its centre is put ``(2/pi) r`` behind the arc's centroid, away
-   from the sensor, with ``r`` half the cluster's width, so the estimate does not slide as
-   the robot's viewpoint changes. Wider clusters (boxes, furniture) keep their centroid;
+   person's legs and body): its centre is the centre of the circle of radius
+   ``person_radius`` that fits the arc best (least squares on the distances, a few
+   Gauss-Newton steps from ``(2/pi) r`` behind the arc's centroid, away from the sensor).
+   A centroid rule alone slid sideways by 0.2 m when the arc was cut (a person at the edge
+   of the laser's field of view, or half hidden by a door jamb), and a person walking at
+   the robot then seemed to pass on the wrong side. Wider clusters (boxes, furniture) keep
+   their centroid;
 2. **association**: the tracks' constant-velocity predictions are matched to cluster
    centres by the Hungarian method (``scipy.optimize.linear_sum_assignment``) on Euclidean
    distance, pairs farther than ``gate`` refused. Prediction is what keeps two people who
@@ -25,8 +29,8 @@ Each :meth:`PeopleTracker.update` (one laser scan):
 5. **motion**: a track is *moving* once its filtered speed exceeds ``moving_speed`` for
    ``moving_confirm_s`` and *static* again below ``static_speed`` (hysteresis); ``moved``
    remembers that it was ever moving (a person, not a box; a track born where a walking
-   track was just lost inherits it: the same person, seen again) and ``static_s`` how long it
-   has stood still.
+   track was just lost inherits it: the same person, seen again), ``walk`` the velocity it
+   last walked with, and ``static_s`` how long it has stood still.
 
 Pure numpy/scipy, synchronous, deterministic. Frames: world; units metres, seconds.
 """
@@ -44,8 +48,11 @@ from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
 from robocog.geometry import Array, Points2, Segments, point_segment_distance
+from robocog.mapping.segment_grid import SegmentGrid
 
-__all__ = ["Cluster", "PeopleTracker", "Track", "TrackerConfig", "clusters", "unexplained"]
+__all__ = [
+    "Cluster", "PeopleTracker", "Track", "TrackerConfig", "clusters", "fit_circle", "unexplained",
+]
 
 ARC_CENTROID = 2.0 / math.pi  # centroid of a half circle's arc, in radii from the centre
 
@@ -58,6 +65,8 @@ class TrackerConfig:
     """Smaller clusters are noise."""
     person_width: float = 0.8
     """Clusters up to this wide (m) are treated as a cylinder's visible arc."""
+    person_radius: float = 0.25
+    """Radius (m) of the circle fitted to such an arc (a person's body, seen at laser height)."""
     gate: float = 0.7
     """Largest distance (m) from a track's prediction to a cluster it may take."""
     measurement_std: float = 0.05
@@ -105,6 +114,8 @@ class Track:
     fast_since: float | None = None
     still_since: float = 0.0
     stamp: float = 0.0
+    walk: Array = field(default_factory=lambda: np.zeros(2))
+    """(2,) m/s, world: the velocity when last seen walking (zero if never)."""
     history: list[Array] = field(default_factory=list)
 
     @property
@@ -135,17 +146,28 @@ class Track:
             "moving": self.moving,
             "moved": self.moved,
             "static_s": round(self.static_s(now), 3),
+            "walk_vx": round(float(self.walk[0]), 4),
+            "walk_vy": round(float(self.walk[1]), 4),
             "width": round(self.width, 3),
             "age_s": round(now - self.born, 3),
         }
 
 
-def unexplained(points: Points2, faces: Segments, margin: float) -> Points2:
-    """The returns (K, 2) farther than ``margin`` (m) from every map face (M, 4), world."""
+def unexplained(
+    points: Points2, faces: Segments, margin: float, index: SegmentGrid | None = None
+) -> Points2:
+    """The returns (K, 2) farther than ``margin`` (m) from every map face (M, 4), world.
+
+    ``index``: a :class:`SegmentGrid` of the same faces; with it each return is measured
+    against the faces of its neighbourhood only (the same answer: 0.9 ms instead of 14 ms
+    for a scan in a 200-face flat; the full (points x faces) block grows with the map).
+    """
     p = np.asarray(points, dtype=float).reshape(-1, 2)
     p = p[np.all(np.isfinite(p), axis=1)]
     if len(p) == 0 or len(faces) == 0:
         return p
+    if index is not None:
+        return p[index.distance(p, margin) > margin]
     return p[point_segment_distance(p, faces).min(axis=1) > margin]
 
 
@@ -170,9 +192,39 @@ def clusters(points: Points2, sensor: Array, config: TrackerConfig) -> list[Clus
             away = centroid - np.asarray(sensor, dtype=float)
             distance = float(np.hypot(*away))
             if distance > 1e-6:
-                centre = centroid + away / distance * ARC_CENTROID * 0.5 * width
+                radius = config.person_radius
+                start = centroid + away / distance * ARC_CENTROID * min(0.5 * width, radius)
+                centre = fit_circle(members, start, radius)
         out.append(Cluster(centre, width, members))
     return out
+
+
+def fit_circle(points: Points2, start: Array, radius: float, steps: int = 6) -> Array:
+    """Centre (2,) of the circle of ``radius`` (m) nearest the arc points (K, 2), world.
+
+    Gauss-Newton on the residuals ``|p - c| - radius`` from ``start``; a step longer than
+    the radius is clipped, and a fit that ends farther than the radius from where it began
+    (points that are no arc) gives ``start`` back.
+    """
+    centre = np.asarray(start, dtype=float).copy()
+    for _ in range(steps):
+        delta = centre - points
+        distance = np.maximum(np.linalg.norm(delta, axis=1), 1e-9)
+        jacobian = delta / distance[:, None]  # d|p - c| / dc
+        residual = distance - radius
+        normal = jacobian.T @ jacobian
+        if abs(np.linalg.det(normal)) < 1e-12:
+            break
+        step = -np.linalg.solve(normal, jacobian.T @ residual)
+        size = float(np.hypot(*step))
+        if size > radius:
+            step *= radius / size
+        centre += step
+        if size < 1e-4:
+            break
+    if float(np.hypot(*(centre - start))) > radius:
+        return np.asarray(start, dtype=float).copy()
+    return centre
 
 
 class PeopleTracker:
@@ -304,5 +356,7 @@ class PeopleTracker:
         if track.moving and speed < cfg.static_speed:
             track.moving = False
             track.still_since = now
+        if track.moving and speed >= cfg.moving_speed:
+            track.walk = track.state[2:].copy()
         if track.moved and not track.moving and now - track.still_since >= cfg.forget_walk_s:
             track.moved = False  # still for long: a box the person passed, or one in the way
