@@ -70,13 +70,21 @@ TAG_QUAD = (
     Path(__file__).resolve().parent.parent / "scenarios" / "robots" / "meshes" / "tag_plate.obj"
 )
 
-# Collision filter groups: a robot link collides with the world only, and a laser ray,
-# cast with mask WORLD_GROUP, can never hit the robot itself.
-WORLD_GROUP = 0b01
-ROBOT_GROUP = 0b10
-# A ROS map's wall compounds: hit by the robot and by rays (whose own group is bullet's
-# default, 1), never paired with each other -- bullet would test abutting walls every step.
-WALL_GROUP = 0b100
+# Collision filter groups. A pair collides when each one's group is in the other's mask.
+# A ray is a group of its own: bullet's default, RAY_GROUP. Bullet's ray test skips a body
+# whose mask lacks the ray's group *before* its narrow phase, while the mask passed to
+# rayTestBatch only drops hits *after* it: so the robot's links leave RAY_GROUP out of their
+# mask, and a scan cast from inside the robot never tests the robot's meshes (which it could
+# not hit anyway; testing them cost two thirds of a scan).
+RAY_GROUP = 0b0001
+ROBOT_GROUP = 0b0010
+# A ROS map's wall compounds: hit by the robot and by rays, never paired with each other
+# -- bullet would test abutting walls every step.
+WALL_GROUP = 0b0100
+WORLD_GROUP = 0b1000
+WORLD_MASK = RAY_GROUP | WORLD_GROUP | ROBOT_GROUP  # floor, map walls, boxes, people
+WALL_MASK = RAY_GROUP | WORLD_GROUP | ROBOT_GROUP
+ROBOT_MASK = WORLD_GROUP | WALL_GROUP  # never RAY_GROUP, see above
 
 # Contact hysteresis on the signed distance of bullet's contact points (metres): a body
 # starts touching at CONTACT_ON and stops only beyond CONTACT_OFF, so a base resting
@@ -355,7 +363,7 @@ class SimWorld:
         self._body_names[body] = name
         if collision >= 0:
             self._call(
-                pb.setCollisionFilterGroupMask, body, -1, WORLD_GROUP, WORLD_GROUP | ROBOT_GROUP
+                pb.setCollisionFilterGroupMask, body, -1, WORLD_GROUP, WORLD_MASK
             )
             if obstacle:
                 self._obstacles.append(body)
@@ -428,7 +436,7 @@ class SimWorld:
                 f"ros_walls_{index // ROS_WALL_CHUNK}", collision, -1, (0.0, 0.0, 0.0)
             )
             self._call(
-                pb.setCollisionFilterGroupMask, body, -1, WALL_GROUP, WORLD_GROUP | ROBOT_GROUP
+                pb.setCollisionFilterGroupMask, body, -1, WALL_GROUP, WALL_MASK
             )
         # What the camera sees: every box in one triangle mesh on one visual-only body
         # (pybullet's visual shape arrays take only a few shapes, and each extra body, even
@@ -533,7 +541,7 @@ class SimWorld:
                 raise ValueError(f"{urdf}: the simulator needs a link named {link!r}")
         for link in self._link_index.values():
             self._call(
-                pb.setCollisionFilterGroupMask, self.robot, link, ROBOT_GROUP, WORLD_GROUP | WALL_GROUP
+                pb.setCollisionFilterGroupMask, self.robot, link, ROBOT_GROUP, ROBOT_MASK
             )
         self._call(
             pb.changeDynamics,
