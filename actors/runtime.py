@@ -205,6 +205,7 @@ class ActorStats:
             "target_hz": round(period_ticks_hz, 3),
             "step_ms_p50": round(samples.percentile(50), 4) if samples else 0.0,
             "step_ms_p99": round(samples.percentile(99), 4) if samples else 0.0,
+            "step_ms_mean": round(samples.mean, 4) if samples else 0.0,
             "step_ms_max": round(samples.max, 4) if samples else 0.0,
             "overruns": self.overruns,
             "restarts": self.restarts,

@@ -1,6 +1,8 @@
 """Benchmarks that print numbers: ``python -m robocog bench WHAT``.
 
-WHAT is runtime, transform, planning, localization, http, http-attacks, soak (``--hours H``:
+WHAT is runtime (the real-time factor and per-actor step times of smoke, person_crossing
+and apartment_tour at ``--speed max``, or of ``--scenario``; ``--seconds`` caps each run's
+sim time), transform, planning, localization, http, http-attacks, soak (``--hours H``:
 a tour of H simulated hours with the roadmap, query times, memory and speed printed per half
 hour) or scale.
 
@@ -50,25 +52,76 @@ def bench_transform() -> None:
         print(f"transform({target!r}, {source!r}) of 1000 points: {seconds / number * 1e6:7.1f} µs")
 
 
+RUNTIME_SCENARIOS = ("smoke", "person_crossing", "apartment_tour")
+"""What ``bench runtime`` runs without ``--scenario``: a room, people, the whole apartment."""
+REALTIME_CHECK_S = 10.0  # sim seconds of the --speed realtime pacing check
+
+
+def load_average() -> str:
+    """The 1, 5 and 15 minute load averages, as /proc/loadavg gives them ("n/a" elsewhere)."""
+    try:
+        return " / ".join(Path("/proc/loadavg").read_text().split()[:3])
+    except OSError:
+        return "n/a"
+
+
+def runtime_table(report: dict[str, Any]) -> list[str]:
+    """Per-actor lines of a report: ticks, rate, step p50 / p99 / mean and share of the wall."""
+    wall = max(float(report["wall_time_s"]), 1e-9)
+    lines = [f"  {'actor':12s} {'ticks':>7s} {'rate_hz':>8s} {'p50_ms':>8s} {'p99_ms':>8s} "
+             f"{'mean_ms':>8s} {'wall_%':>7s} {'overruns':>8s}"]
+    for name, stats in report["actors"].items():
+        mean = float(stats.get("step_ms_mean", 0.0))
+        share = 100.0 * stats["ticks"] * mean / 1e3 / wall
+        lines.append(f"  {name:12s} {stats['ticks']:7d} {stats['rate_hz']:8.2f} "
+                     f"{stats['step_ms_p50']:8.3f} {stats['step_ms_p99']:8.3f} {mean:8.3f} "
+                     f"{share:7.1f} {stats['overruns']:8d}")
+    return lines
+
+
 def bench_runtime(scenario_path: Path | None, seconds: float | None) -> None:
+    """Real-time factor and per-actor step times at ``--speed max``, scenario by scenario.
+
+    Runs ``scenario_path``, or every one of RUNTIME_SCENARIOS, with all its actors, each for
+    its own duration or at most ``seconds`` of sim time; the wall time includes building the
+    world and the roadmap (a fresh data directory). Prints the load average before and after
+    each run, and the process's CPU time (less sensitive to other jobs than the wall time).
+    Then one REALTIME_CHECK_S pacing check at ``--speed realtime`` on the first scenario.
+    """
     from robocog.app import RunOptions, run_loaded, run_scenario
     from robocog.scenario import DriveCommand, DriveTask, ExpectSpec, load_scenario
 
-    path = scenario_path or bundled_scenarios_dir() / "smoke.toml"
-    output = asyncio.run(run_scenario(path, RunOptions(speed=None, data_dir=DATA_DIR)))
-    report = output.report
+    paths = [scenario_path] if scenario_path else [
+        bundled_scenarios_dir() / f"{name}.toml" for name in RUNTIME_SCENARIOS
+    ]
+    summary: list[str] = []
+    for path in paths:
+        scenario = load_scenario(path)
+        before, cpu = load_average(), time.process_time()
+        output = asyncio.run(
+            run_scenario(path, RunOptions(speed=None, data_dir=DATA_DIR, duration_s=seconds))
+        )
+        cpu = time.process_time() - cpu
+        report = output.report
+        laser = scenario.robot.laser
+        beams = round(laser.fov_deg / laser.resolution_deg) + 1
+        print(f"scenario {report['scenario']}: --speed max, physics {scenario.sim.physics_hz:g} Hz"
+              f", driver {scenario.sim.driver_hz:g} Hz, laser {laser.rate_hz:g} Hz x {beams} "
+              f"beams, {len(report['actors'])} actors, success {report['success']}")
+        print(f"  sim time {report['sim_time_s']:.1f} s, wall time {report['wall_time_s']:.2f} s "
+              f"(CPU {cpu:.2f} s), real-time factor {report['real_time_factor']:.1f}; "
+              f"load average {before} before, {load_average()} after")
+        for line in runtime_table(report):
+            print(line)
+        summary.append(f"  {report['scenario']:18s} real-time factor {report['real_time_factor']:6.1f}"
+                       f" ({report['sim_time_s']:.1f} s sim in {report['wall_time_s']:.1f} s wall)")
+    if len(summary) > 1:
+        print("summary (--speed max):")
+        for line in summary:
+            print(line)
+    path = paths[0]
     scenario = load_scenario(path)
-    laser = scenario.robot.laser
-    beams = round(laser.fov_deg / laser.resolution_deg) + 1
-    print(f"scenario {report['scenario']}: --speed max, physics {scenario.sim.physics_hz:g} Hz, "
-          f"laser {laser.rate_hz:g} Hz x {beams} beams, {len(report['actors'])} actors")
-    print(f"  sim time {report['sim_time_s']:.1f} s, wall time {report['wall_time_s']:.2f} s, "
-          f"real-time factor {report['real_time_factor']:.1f}")
-    print(f"  {'actor':12s} {'ticks':>7s} {'rate_hz':>8s} {'p50_ms':>8s} {'p99_ms':>8s} {'overruns':>8s}")
-    for name, stats in report["actors"].items():
-        print(f"  {name:12s} {stats['ticks']:7d} {stats['rate_hz']:8.2f} {stats['step_ms_p50']:8.3f}"
-              f" {stats['step_ms_p99']:8.3f} {stats['overruns']:8d}")
-    duration = seconds or 60.0
+    duration = REALTIME_CHECK_S
     hold = DriveTask(kind="drive", commands=[DriveCommand(vx=0.0, duration_s=duration)])
     scenario = scenario.model_copy(
         update={"tasks": [hold], "duration_s": duration + 5.0, "expect": ExpectSpec()}

@@ -227,6 +227,8 @@ class SimSpec(Strict):
     physics_hz: Annotated[float, Field(gt=0.0, le=10000.0, allow_inf_nan=False)] = 240.0
     driver_hz: Rate = 60.0  # base commands, odometry and joint states
     evaluator_hz: Rate = 10.0
+    # One bullet step per driver tick while nothing needs the physics rate (sim/stepping.py)
+    adaptive_steps: bool = True
 
     @model_validator(mode="after")
     def _rates_within_physics(self) -> SimSpec:

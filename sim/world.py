@@ -61,6 +61,7 @@ from robocog.geometry import (
 )
 from robocog.scenario import PersonSpec, Scenario, resolve_asset
 from robocog.perception.tags import BLACK_FRACTION, HAND_TAG_ID, write_tag_texture
+from sim.stepping import AdaptiveSteps, closing_speed
 
 Array = NDArray[np.float64]
 
@@ -283,6 +284,19 @@ class SimWorld:
         self._commands: dict[str, float] = {}  # joint -> last target, as its encoder reads
         self._direction: dict[str, float] = {}  # arm joint -> sign of its last move (backlash)
         self._markers: dict[int, int] = {}  # target marker tag id -> body
+        sim = scenario.sim
+        self._stepper = AdaptiveSteps(
+            self._client,
+            -1,
+            lambda: self._obstacles,
+            self.physics_dt,
+            max(1, round(sim.physics_hz / sim.driver_hz)) if sim.adaptive_steps else 1,
+            closing_speed(
+                self.robot_spec.max_speed,
+                self.robot_spec.max_turn,
+                (person.speed for person in scenario.world.people),
+            ),
+        )
         try:
             self._call(pb.setGravity, 0.0, 0.0, -GRAVITY)
             self._call(pb.setTimeStep, self.physics_dt)
@@ -559,6 +573,7 @@ class SimWorld:
         self._com_T_base = invert_transform(self._base_T_com)
         self._commands = {}
         self._direction = {name: 0.0 for name in self.arm_calibration.joints}
+        self._stepper.set_robot(self.robot, self._joint_index.values())
         self.set_joint_targets({name: 0.0 for name in self.joint_names})
         self._call(
             pb.changeVisualShape,
@@ -579,15 +594,67 @@ class SimWorld:
         """Advance physics by ``n_steps`` steps of ``physics_dt`` seconds.
 
         In each step, in order: people walk (or wait), the base velocity ramps toward the
-        command and is applied, bullet steps, and contacts are recorded.
+        command and is applied, bullet steps, and contacts are recorded. While nothing needs
+        the physics rate (:mod:`sim.stepping`: joints at rest, nothing touching or within
+        reach), up to a driver period's worth of steps is taken as one kinematic glide of
+        the base (:meth:`_glide`) instead.
         """
-        for _ in range(n_steps):
+        remaining = n_steps
+        while remaining > 0:
+            touching = bool(self._contacts.touching or self._blocking_normals)
+            span = self._stepper.span(remaining, touching)
+            self._stepper.count(span)
+            dt = span * self.physics_dt
             world_T_base = self._world_T_base()
-            self._walk_people(world_T_base[:2, 3])
-            self._drive_base(world_T_base)
+            self._walk_people(world_T_base[:2, 3], dt)
+            before = self._call(pb.getBaseVelocity, self.robot) if span > 1 else None
+            self._drive_base(world_T_base, dt)
+            self._steps += span
+            remaining -= span
+            if before is not None:
+                self._glide(dt, before, span)  # nothing within reach:
+                continue  # no contact to record
             self._call(pb.stepSimulation)
-            self._steps += 1
             self._record_contacts()
+
+    def _glide(
+        self, dt: float, before: tuple[tuple[float, ...], tuple[float, ...]], span: int
+    ) -> None:
+        """Move the base rigidly over ``dt`` s at the velocity :meth:`_drive_base` set.
+
+        What bullet's steps do to the base's centre of mass (position += velocity dt, turned
+        by wz dt about world z), without gravity and the floor's reaction: height, roll and
+        pitch stay; joints and their velocities stay as they are (at rest). ``before`` is the
+        centre of mass's (linear, angular) velocity before this step's ramp, ``span`` the
+        physics steps the glide stands for. The move is what those steps would integrate:
+        the velocity ``before + (span + 1) / (2 span) (set point - before)`` (a linear ramp
+        summed step by step), along the chord of the arc the centre of mass turns through
+        (the velocity turned by half the glide's turn). Over the smoke drive this stays within
+        1.3 mm and 0.1 mrad of physics-rate steps (tests/test_sim_stepping.py checks 5 mm).
+        """
+        position, orientation = self._call(pb.getBasePositionAndOrientation, self.robot)
+        linear, angular = self._call(pb.getBaseVelocity, self.robot)
+        weight = (span + 1) / (2 * span)
+        vx = before[0][0] + weight * (linear[0] - before[0][0])
+        vy = before[0][1] + weight * (linear[1] - before[0][1])
+        wz = before[1][2] + weight * (angular[2] - before[1][2])
+        half = 0.5 * wz * dt
+        sz, cz = math.sin(half), math.cos(half)
+        vx, vy = cz * vx - sz * vy, sz * vx + cz * vy  # along the chord
+        qx, qy, qz, qw = orientation  # (0, 0, sz, cz) * q, the turn in the world frame
+        turned = (cz * qx - sz * qy, cz * qy + sz * qx, cz * qz + sz * qw, cz * qw - sz * qz)
+        self._call(
+            pb.resetBasePositionAndOrientation,
+            self.robot,
+            [position[0] + vx * dt, position[1] + vy * dt, position[2]],
+            turned,
+        )
+        self._call(pb.resetBaseVelocity, self.robot, linear, angular)  # the reset zeroed it
+
+    @property
+    def step_counts(self) -> tuple[int, int]:
+        """(glides, physics-rate steps) taken so far (see :mod:`sim.stepping`)."""
+        return self._stepper.glides, self._stepper.fine_steps
 
     # ---- base -------------------------------------------------------------------------
 
@@ -612,7 +679,7 @@ class SimWorld:
         """(vx, vy, wz) the base is being driven at after the ramp: robot frame, m/s, rad/s."""
         return self._applied.copy()
 
-    def _drive_base(self, world_T_base: Mat4) -> None:
+    def _drive_base(self, world_T_base: Mat4, dt: float) -> None:
         """Ramp the base velocity one step toward the command and set it on the base.
 
         The applied velocity is a set point, like a drive's: it ramps toward the command at
@@ -620,9 +687,8 @@ class SimWorld:
         component into the obstacle is removed (contact normals of the last step), as the
         obstacle would stall a real drive: the base then slides along a wall or rests
         against it, instead of being re-launched into it at full speed every step.
-        Plain floats, not numpy: this runs every physics step.
+        Plain floats, not numpy: this runs every physics step. ``dt``: the step, seconds.
         """
-        dt = self.physics_dt
         vx, vy, wz = self._applied
         command_x, command_y, command_wz = self._command
         ax, ay = command_x - vx, command_y - vy
@@ -688,6 +754,7 @@ class SimWorld:
             lower, upper, effort, velocity = self._joint_limits[name]
             if lower < upper:
                 true_target = float(np.clip(true_target, lower, upper))
+            self._stepper.joint_commanded(self._joint_index[name], true_target)
             self._call(
                 pb.setJointMotorControl2,
                 self.robot,
@@ -846,6 +913,7 @@ class SimWorld:
         self._applied[:] = 0.0
         self._blocking_normals = []
         self._odometry_pose = self.true_pose()
+        self._stepper.placed()
 
     # ---- laser ------------------------------------------------------------------------
 
@@ -923,24 +991,31 @@ class SimWorld:
 
     # ---- people -----------------------------------------------------------------------
 
-    def _walk_people(self, robot_xy: Array) -> None:
-        """Advance each person one physics step along its path, back and forth.
+    def _walk_people(self, robot_xy: Array, dt: float) -> None:
+        """Advance each person one step of ``dt`` seconds along its path, back and forth.
 
         Polite (``yields``, the default): a person whose step would end within (its radius +
         robot.radius + PERSON_MARGIN) of the robot's centre, and closer than it is now, waits
         instead; stepping away from the robot is always allowed, so nobody is stuck for good.
         A person with ``yields = false`` walks on whatever the robot does: its cylinder is
         moved into the base, and bullet's solver pushes the base out of the way.
-        At either end of the path a person turns round after ``pause_s`` seconds.
+        At either end of the path a person turns round after ``pause_s`` seconds, counted
+        from when it got there (also within a step), so the walk's timing does not depend on
+        the step length.
         """
         keep = self.robot_spec.radius + PERSON_MARGIN
         robot_x, robot_y = float(robot_xy[0]), float(robot_xy[1])
         for person in self._people:
+            walk = dt  # seconds of this step spent walking: what a pause leaves of it
             if person.pause_left > 0.0:
-                person.pause_left -= self.physics_dt
-                continue
-            s_next = person.s + person.direction * person.spec.speed * self.physics_dt
+                pause = min(person.pause_left, walk)
+                person.pause_left -= pause
+                walk -= pause
+                if walk <= 1e-12:
+                    continue
+            s_next = person.s + person.direction * person.spec.speed * walk
             at_end = s_next >= person.length or s_next <= 0.0
+            overshoot = max(s_next - person.length, -s_next, 0.0)  # metres past the end
             s_next = min(max(s_next, 0.0), person.length)
             here, there = person.point_at(person.s), person.point_at(s_next)
             gap_now = math.hypot(here[0] - robot_x, here[1] - robot_y)
@@ -956,9 +1031,10 @@ class SimWorld:
                 [there[0], there[1], 0.5 * person.spec.height],
                 [0.0, 0.0, 0.0, 1.0],
             )
-            if at_end:
+            if at_end:  # the pause starts when the end was reached, within this step
                 person.direction = -person.direction
-                person.pause_left = person.spec.pause_s
+                late = overshoot / person.spec.speed if person.spec.speed > 0.0 else 0.0
+                person.pause_left = max(person.spec.pause_s - late, 0.0)
 
     def people_positions(self) -> Array:
         """(N, 2) true positions of the people, metres, world, in scenario order."""

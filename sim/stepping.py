@@ -1,0 +1,175 @@
+"""How finely to step physics: at the physics rate only while something needs it.
+
+A base on a flat floor, driven by a velocity set point, with its arm and head held still and
+nothing it could reach within one driver tick, moves rigidly: the set point is constant over
+the tick, its only contact is the frictionless floor, and the people are moved kinematically
+anyway. Such a tick is taken as one *glide* (:meth:`sim.world.SimWorld.step`): the base is
+moved kinematically by the set point's twist over the tick, as one bullet step would
+integrate it but without the floor contact's bounce, and bullet does not step. Its
+collisions are checked by a swept query before the move: nothing within the distance the
+robot (base speed, arm swung by the turn rate) and the fastest person can close in that time,
+plus CLEARANCE_SLACK_M. Everything that makes physics matter gets the full rate back,
+decided before each step:
+
+* the robot was just placed (start, reload, teleport: SETTLE_S of landing on the floor);
+* a movable joint (arm, head; a gripper's later) is farther than JOINT_TOLERANCE_RAD from its
+  target or moves faster than SETTLED_RAD_S (the base's accelerations shake a held arm by
+  a few mrad/s; a joint on its way moves at tenths of rad/s);
+* a body the robot touched in the last step, or a blocking normal is active;
+* any obstacle (wall, box, person; a table's, an object's) within that swept distance:
+  every touch, push and rising contact edge happens at the physics rate, as before;
+* a watched dynamic body (a grasped or free object, :meth:`AdaptiveSteps.watch`) moving
+  faster than SETTLED_M_S.
+
+Nothing here reads a clock, so a run stays deterministic for a seed. ``sim.adaptive_steps =
+false`` turns glides off (every step at ``physics_hz``).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Collection, Iterable
+from typing import Any
+
+import pybullet as pb
+
+SETTLED_RAD_S = 0.02  # a joint moving slower than this (rad/s) ...
+JOINT_TOLERANCE_RAD = 1e-3  # ... and this close to its target is at rest (held: ~1e-5)
+SETTLED_M_S = 1e-3  # a watched body moving slower than this (m/s, rad/s) is at rest
+SETTLE_S = 0.25  # s of physics-rate steps after the robot is placed
+CLEARANCE_SLACK_M = 0.03  # margin beyond what can be closed in one coarse step, metres
+ARM_REACH_M = 1.2  # m, how far beyond the base's box a robot link can be (arm stretched)
+
+
+class AdaptiveSteps:
+    """Chooses how many physics steps of ``physics_dt`` the next step spans (more than one:
+    a glide, see the module's docstring).
+
+    client: the pybullet client; robot: the robot's body id; obstacles: a callable giving
+    the ids of the bodies the robot may collide with (the floor excluded); physics_dt:
+    seconds; coarse: the most steps one glide may span (the driver's period in physics
+    steps; 1 disables glides); closing_speed: the fastest the robot and a
+    person can approach each other, m/s.
+    """
+
+    def __init__(
+        self,
+        client: int,
+        robot: int,
+        obstacles: Callable[[], Collection[int]],
+        physics_dt: float,
+        coarse: int,
+        closing_speed: float,
+    ) -> None:
+        self._client = client
+        self.robot = robot
+        self._obstacles = obstacles
+        self._obstacle_set: frozenset[int] = frozenset()
+        self.physics_dt = physics_dt
+        self.coarse = max(1, int(coarse))
+        self._closing_speed = closing_speed
+        self._joints: list[int] = []
+        self._targets: dict[int, float] = {}  # joint index -> true target, rad
+        self._joints_moving = True  # until first seen at rest
+        self._watched: list[int] = []
+        self._settle_left = 0  # physics steps still to take at the full rate
+        self.glides = 0  # steps taken as glides, and at the physics rate (tests, benchmarks)
+        self.fine_steps = 0
+
+    def set_robot(self, robot: int, joints: Iterable[int]) -> None:
+        """The robot's body id and its movable joints' indices (again after a reload)."""
+        self.robot = robot
+        self._joints = list(joints)
+        self._targets = {}
+        self._joints_moving = True
+        self.placed()
+
+    def placed(self) -> None:
+        """The robot was put down somewhere: let it land at the full rate first."""
+        self._settle_left = max(1, round(SETTLE_S / self.physics_dt))
+
+    def joint_commanded(self, joint: int, target: float) -> None:
+        """Joint ``joint`` (index) got a new true target (rad): fine steps until it is there."""
+        self._targets[joint] = target
+        self._joints_moving = True
+
+    def watch(self, body: int) -> None:
+        """Keep the physics rate while this dynamic body moves (an object in the gripper)."""
+        if body not in self._watched:
+            self._watched.append(body)
+
+    def unwatch(self, body: int) -> None:
+        if body in self._watched:
+            self._watched.remove(body)
+
+    def span(self, remaining: int, touching: bool) -> int:
+        """Physics steps (1 .. min(coarse, remaining)) the next bullet step may cover.
+
+        touching: the robot touched something in the last step or is blocked by it.
+        """
+        if self._settle_left > 0:
+            self._settle_left -= 1
+            return 1
+        if self.coarse <= 1 or remaining <= 1 or touching:
+            return 1
+        if self._moving_joints() or self._moving_watched():
+            return 1
+        span = min(self.coarse, remaining)
+        if not self._clear_for(self._closing_speed * span * self.physics_dt + CLEARANCE_SLACK_M):
+            return 1
+        return span
+
+    def count(self, span: int) -> None:
+        """Note a step of ``span`` physics steps as taken."""
+        if span > 1:
+            self.glides += 1
+        else:
+            self.fine_steps += 1
+
+    def _moving_joints(self) -> bool:
+        if not self._joints_moving or not self._joints:
+            return self._joints_moving
+        states = pb.getJointStates(self.robot, self._joints, physicsClientId=self._client)
+        targets = self._targets
+        self._joints_moving = any(
+            abs(state[1]) > SETTLED_RAD_S
+            or abs(state[0] - targets.get(joint, state[0])) > JOINT_TOLERANCE_RAD
+            for joint, state in zip(self._joints, states, strict=True)
+        )
+        return self._joints_moving
+
+    def _moving_watched(self) -> bool:
+        for body in self._watched:
+            linear, angular = pb.getBaseVelocity(body, physicsClientId=self._client)
+            if max(map(abs, (*linear, *angular))) > SETTLED_M_S:
+                return True
+        return False
+
+    def _clear_for(self, distance: float) -> bool:
+        """Whether no obstacle is within ``distance`` metres of any robot link."""
+        client = self._client
+        low, high = pb.getAABB(self.robot, -1, physicsClientId=client)
+        reach = ARM_REACH_M + distance
+        overlapping: Any = pb.getOverlappingObjects(
+            [low[0] - reach, low[1] - reach, low[2] - reach],
+            [high[0] + reach, high[1] + reach, high[2] + reach],
+            physicsClientId=client,
+        )
+        obstacles = self._obstacles()
+        if len(obstacles) != len(self._obstacle_set):  # bodies are only ever added
+            self._obstacle_set = frozenset(obstacles)
+        near = {body for body, _ in overlapping or ()} & self._obstacle_set
+        for body in near:
+            if pb.getClosestPoints(
+                self.robot, body, distance, physicsClientId=client
+            ):
+                return False
+        return True
+
+
+def closing_speed(
+    max_speed: float, max_turn: float, people_speeds: Iterable[float]
+) -> float:
+    """The fastest a robot link and anything else can approach each other, m/s: the base's
+    top speed, a stretched arm swung at the top turn rate, and the fastest person."""
+    person = max((float(speed) for speed in people_speeds), default=0.0)
+    return max_speed + max_turn * ARM_REACH_M + person
