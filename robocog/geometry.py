@@ -129,49 +129,52 @@ def wall_clearance(robot_radius: float, wall_thickness: float, margin: float = 0
     return robot_radius + 0.5 * wall_thickness + margin
 
 
-def _segment_parameters(points: Points2, segments: Segments) -> tuple[Array, ...]:
-    """(N, M) offsets from each segment's start to each point (x, y), the clamped segment
-    parameter t of the closest point, and the segments' start and direction (M,) x, y."""
+def _closest_parts(points: Points2, segments: Segments) -> tuple[Array, ...]:
+    """The points' x, y (N, 1) and the closest points' x, y (N, M) on M segments."""
     points = np.atleast_2d(np.asarray(points, dtype=float))
     segments = np.atleast_2d(np.asarray(segments, dtype=float))
     ax, ay = segments[:, 0], segments[:, 1]
     dx, dy = segments[:, 2] - ax, segments[:, 3] - ay
-    inverse = 1.0 / np.maximum(dx * dx + dy * dy, 1e-18)
-    px = points[:, 0:1] - ax
-    py = points[:, 1:2] - ay
-    t = px * dx
-    t += py * dy
-    t *= inverse
+    length2 = np.maximum(dx * dx + dy * dy, 1e-18)
+    x, y = points[:, 0:1], points[:, 1:2]
+    t = (x - ax) * dx
+    t += (y - ay) * dy
+    t /= length2
     np.clip(t, 0.0, 1.0, out=t)
-    return px, py, t, ax, ay, dx, dy
+    closest_y = t * dy
+    closest_y += ay
+    t *= dx
+    t += ax  # now the closest points' x
+    return x, y, t, closest_y
 
 
 def closest_on_segments(points: Points2, segments: Segments) -> tuple[Array, Array]:
     """Distances (N, M), metres, and closest points (N, M, 2) from N points to M segments."""
-    px, py, t, ax, ay, dx, dy = _segment_parameters(points, segments)
-    closest = np.stack([ax + t * dx, ay + t * dy], axis=-1)
-    return _distance_from(px, py, t, dx, dy), closest
+    x, y, closest_x, closest_y = _closest_parts(points, segments)
+    closest = np.stack([closest_x, closest_y], axis=-1)
+    return _distance(x, y, closest_x, closest_y), closest
 
 
 def point_segment_distance(points: Points2, segments: Segments) -> Array:
     """Distances (N, M) from each of N points to each of M segments, metres.
 
     Hot (the people tracker, the band and the controller call it on every scan against
-    every map face): separate x and y planes, in place, no (N, M, 2) temporaries -- ten
-    times faster than the stacked form at 541 points x 200 faces.
+    every map face): separate x and y planes, in place, no (N, M, 2) temporaries -- several
+    times faster than the stacked form at 541 points x 200 faces, with the same operations
+    in the same order, so the same floats (runs are chaotic: a last-bit change in a
+    distance can change where a tour goes).
     """
-    px, py, t, _, _, dx, dy = _segment_parameters(points, segments)
-    return _distance_from(px, py, t, dx, dy)
+    return _distance(*_closest_parts(points, segments))
 
 
-def _distance_from(px: Array, py: Array, t: Array, dx: Array, dy: Array) -> Array:
-    """|p - (a + t d)| from the offsets p - a (N, M); overwrites ``px`` and ``py``."""
-    px -= t * dx
-    py -= t * dy
-    px *= px
-    py *= py
-    px += py
-    return np.sqrt(px, out=px)
+def _distance(x: Array, y: Array, closest_x: Array, closest_y: Array) -> Array:
+    """|(x, y) - closest| (N, M); overwrites ``closest_x`` and ``closest_y``."""
+    ex = np.subtract(x, closest_x, out=closest_x)
+    ey = np.subtract(y, closest_y, out=closest_y)
+    ex *= ex
+    ey *= ey
+    ex += ey
+    return np.sqrt(ex, out=ex)
 
 
 def paired_point_segment_distance2(points: Points2, a: Points2, b: Points2) -> Array:
