@@ -8,8 +8,9 @@ moved kinematically by the set point's twist over the tick, as one bullet step w
 integrate it but without the floor contact's bounce, and bullet does not step. Its
 collisions are checked by a swept query before the move: nothing within the distance the
 robot (base speed, arm swung by the turn rate) and the fastest person can close in that time,
-plus CLEARANCE_SLACK_M. Everything that makes physics matter gets the full rate back,
-decided before each step:
+plus CLEARANCE_SLACK_M. The query measures the nearest obstacle out to LOOKAHEAD_M, and is
+repeated only once the time that distance allows has been used up (by steps of any kind).
+Everything that makes physics matter gets the full rate back, decided before each step:
 
 * the robot was just placed (start, reload, teleport: SETTLE_S of landing on the floor);
 * a movable joint (arm, head; a gripper's later) is farther than JOINT_TOLERANCE_RAD from its
@@ -27,6 +28,7 @@ false`` turns glides off (every step at ``physics_hz``).
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Collection, Iterable
 from typing import Any
 
@@ -37,6 +39,7 @@ JOINT_TOLERANCE_RAD = 1e-3  # ... and this close to its target is at rest (held:
 SETTLED_M_S = 1e-3  # a watched body moving slower than this (m/s, rad/s) is at rest
 SETTLE_S = 0.25  # s of physics-rate steps after the robot is placed
 CLEARANCE_SLACK_M = 0.03  # margin beyond what can be closed in one coarse step, metres
+LOOKAHEAD_M = 0.5  # the swept query measures the nearest obstacle out to this far, metres
 ARM_REACH_M = 1.2  # m, how far beyond the base's box a robot link can be (arm stretched)
 
 
@@ -72,6 +75,7 @@ class AdaptiveSteps:
         self._joints_moving = True  # until first seen at rest
         self._watched: list[int] = []
         self._settle_left = 0  # physics steps still to take at the full rate
+        self._free_steps = 0  # physics steps in which nothing can come within the slack
         self.glides = 0  # steps taken as glides, and at the physics rate (tests, benchmarks)
         self.fine_steps = 0
 
@@ -86,6 +90,7 @@ class AdaptiveSteps:
     def placed(self) -> None:
         """The robot was put down somewhere: let it land at the full rate first."""
         self._settle_left = max(1, round(SETTLE_S / self.physics_dt))
+        self._free_steps = 0
 
     def joint_commanded(self, joint: int, target: float) -> None:
         """Joint ``joint`` (index) got a new true target (rad): fine steps until it is there."""
@@ -109,17 +114,24 @@ class AdaptiveSteps:
         if self._settle_left > 0:
             self._settle_left -= 1
             return 1
-        if self.coarse <= 1 or remaining <= 1 or touching:
+        if touching or self._moving_watched():
+            self._free_steps = 0
             return 1
-        if self._moving_joints() or self._moving_watched():
+        if self.coarse <= 1 or remaining <= 1 or self._moving_joints():
             return 1
         span = min(self.coarse, remaining)
-        if not self._clear_for(self._closing_speed * span * self.physics_dt + CLEARANCE_SLACK_M):
-            return 1
+        if self._free_steps < span:  # measure again how far the nearest obstacle is
+            nearest = self._nearest(LOOKAHEAD_M)
+            closing = self._closing_speed * self.physics_dt  # metres per physics step
+            self._free_steps = math.floor((nearest - CLEARANCE_SLACK_M) / closing)
+            if self._free_steps < span:
+                return 1
         return span
 
     def count(self, span: int) -> None:
-        """Note a step of ``span`` physics steps as taken."""
+        """Note a step of ``span`` physics steps as taken (glide or not, it uses up that
+        much of the time in which nothing can have come near)."""
+        self._free_steps -= span
         if span > 1:
             self.glides += 1
         else:
@@ -144,8 +156,8 @@ class AdaptiveSteps:
                 return True
         return False
 
-    def _clear_for(self, distance: float) -> bool:
-        """Whether no obstacle is within ``distance`` metres of any robot link."""
+    def _nearest(self, distance: float) -> float:
+        """Metres from any robot link to the nearest obstacle, ``distance`` if none nearer."""
         client = self._client
         low, high = pb.getAABB(self.robot, -1, physicsClientId=client)
         reach = ARM_REACH_M + distance
@@ -157,13 +169,11 @@ class AdaptiveSteps:
         obstacles = self._obstacles()
         if len(obstacles) != len(self._obstacle_set):  # bodies are only ever added
             self._obstacle_set = frozenset(obstacles)
-        near = {body for body, _ in overlapping or ()} & self._obstacle_set
-        for body in near:
-            if pb.getClosestPoints(
-                self.robot, body, distance, physicsClientId=client
-            ):
-                return False
-        return True
+        nearest = distance
+        for body in {body for body, _ in overlapping or ()} & self._obstacle_set:
+            for point in pb.getClosestPoints(self.robot, body, nearest, physicsClientId=client):
+                nearest = min(nearest, point[8])
+        return nearest
 
 
 def closing_speed(
