@@ -113,8 +113,9 @@ def bench_runtime(scenario_path: Path | None, seconds: float | None) -> None:
               f"load average {before} before, {load_average()} after")
         for line in runtime_table(report):
             print(line)
-        summary.append(f"  {report['scenario']:18s} real-time factor {report['real_time_factor']:6.1f}"
-                       f" ({report['sim_time_s']:.1f} s sim in {report['wall_time_s']:.1f} s wall)")
+        summary.append(f"  {report['scenario']:18s} real-time factor "
+                       f"{report['real_time_factor']:6.1f} ({report['sim_time_s']:.1f} s sim in "
+                       f"{report['wall_time_s']:.1f} s wall)")
     if len(summary) > 1:
         print("summary (--speed max):")
         for line in summary:

@@ -3,13 +3,14 @@
 A base on a flat floor, driven by a velocity set point, with its arm and head held still and
 nothing it could reach within one driver tick, moves rigidly: the set point is constant over
 the tick, its only contact is the frictionless floor, and the people are moved kinematically
-anyway. Such a tick is taken as one *glide* (:meth:`sim.world.SimWorld.step`): the base is
-moved kinematically by the set point's twist over the tick, as one bullet step would
-integrate it but without the floor contact's bounce, and bullet does not step. Its
-collisions are checked by a swept query before the move: nothing within the distance the
-robot (base speed, arm swung by the turn rate) and the fastest person can close in that time,
-plus CLEARANCE_SLACK_M. The query measures the nearest obstacle out to LOOKAHEAD_M, and is
-repeated only once the time that distance allows has been used up (by steps of any kind).
+anyway. Such a tick is taken as one *glide* (:func:`glide`, called by
+:meth:`sim.world.SimWorld.step`): the base is moved kinematically by the set point's twist
+over the tick, as bullet's steps would integrate it but without the floor contact's bounce,
+and bullet does not step. Its collisions are checked by a swept query before the move:
+nothing within the distance the robot (base speed, arm swung by the turn rate) and the
+fastest person can close in that time, plus CLEARANCE_SLACK_M. The query measures the
+nearest obstacle out to LOOKAHEAD_M, and is repeated only once the time that distance allows
+has been used up (by steps of any kind).
 Everything that makes physics matter gets the full rate back, decided before each step:
 
 * the robot was just placed (start, reload, teleport: SETTLE_S of landing on the floor);
@@ -174,6 +175,45 @@ class AdaptiveSteps:
             for point in pb.getClosestPoints(self.robot, body, nearest, physicsClientId=client):
                 nearest = min(nearest, point[8])
         return nearest
+
+
+def glide(
+    client: int,
+    robot: int,
+    dt: float,
+    before: tuple[tuple[float, ...], tuple[float, ...]],
+    span: int,
+) -> None:
+    """Move the robot's base rigidly over ``dt`` s at the velocity its drive just set.
+
+    What bullet's steps do to the base's centre of mass (position += velocity dt, turned by
+    wz dt about world z), without gravity and the floor's reaction: height, roll and pitch
+    stay; joints and their velocities stay as they are (at rest). ``before`` is the centre
+    of mass's (linear, angular) velocity before this step's ramp, ``span`` the physics steps
+    the glide stands for. The move is what those steps would integrate: the velocity
+    ``before + (span + 1) / (2 span) (set point - before)`` (a linear ramp summed step by
+    step), along the chord of the arc the centre of mass turns through (the velocity turned
+    by half the glide's turn). Over the smoke drive this stays within 1.3 mm and 0.1 mrad of
+    physics-rate steps (tests/test_sim_stepping.py checks 5 mm and 2 mrad).
+    """
+    position, orientation = pb.getBasePositionAndOrientation(robot, physicsClientId=client)
+    linear, angular = pb.getBaseVelocity(robot, physicsClientId=client)
+    weight = (span + 1) / (2 * span)
+    vx = before[0][0] + weight * (linear[0] - before[0][0])
+    vy = before[0][1] + weight * (linear[1] - before[0][1])
+    wz = before[1][2] + weight * (angular[2] - before[1][2])
+    half = 0.5 * wz * dt
+    sz, cz = math.sin(half), math.cos(half)
+    vx, vy = cz * vx - sz * vy, sz * vx + cz * vy  # along the chord
+    qx, qy, qz, qw = orientation  # (0, 0, sz, cz) * q, the turn in the world frame
+    turned = (cz * qx - sz * qy, cz * qy + sz * qx, cz * qz + sz * qw, cz * qw - sz * qz)
+    pb.resetBasePositionAndOrientation(
+        robot,
+        [position[0] + vx * dt, position[1] + vy * dt, position[2]],
+        turned,
+        physicsClientId=client,
+    )
+    pb.resetBaseVelocity(robot, linear, angular, physicsClientId=client)  # the reset zeroed it
 
 
 def closing_speed(

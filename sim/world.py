@@ -61,7 +61,7 @@ from robocog.geometry import (
 )
 from robocog.scenario import PersonSpec, Scenario, resolve_asset
 from robocog.perception.tags import BLACK_FRACTION, HAND_TAG_ID, write_tag_texture
-from sim.stepping import AdaptiveSteps, closing_speed
+from sim.stepping import AdaptiveSteps, closing_speed, glide
 
 Array = NDArray[np.float64]
 
@@ -72,11 +72,11 @@ TAG_QUAD = (
 )
 
 # Collision filter groups. pybullet pairs two bodies when either one's group is in the
-# other's mask. A ray is a group of its own: bullet's default, RAY_GROUP. Bullet's ray test skips a body
-# whose mask lacks the ray's group *before* its narrow phase, while the mask passed to
-# rayTestBatch only drops hits *after* it: so the robot's links leave RAY_GROUP out of their
-# mask, and a scan cast from inside the robot never tests the robot's meshes (which it could
-# not hit anyway; testing them cost two thirds of a scan).
+# other's mask. A ray is a group of its own: bullet's default, RAY_GROUP. Bullet's ray test
+# skips a body whose mask lacks the ray's group *before* its narrow phase, while the mask
+# passed to rayTestBatch only drops hits *after* it: so the robot's links leave RAY_GROUP out
+# of their mask, and a scan cast from inside the robot never tests the robot's meshes (which
+# it could not hit anyway; testing them cost two thirds of a scan).
 RAY_GROUP = 0b0001
 ROBOT_GROUP = 0b0010
 # A ROS map's wall compounds: hit by the robot and by rays, never paired with each other
@@ -492,7 +492,9 @@ class SimWorld:
              math.atan2(y2 - y1, x2 - x1), spec.wall_height)
             for x1, y1, x2, y2 in spec.array()
         ]
-        boxes += [(*box.center, *box.size, box.yaw, box.height) for box in self.scenario.world.boxes]
+        boxes += [
+            (*box.center, *box.size, box.yaw, box.height) for box in self.scenario.world.boxes
+        ]
         if spec.occupancy is not None:
             boxes += [(*box, spec.wall_height) for box in spec.occupancy.wall_boxes()]
         if not boxes:
@@ -643,7 +645,7 @@ class SimWorld:
         command and is applied, bullet steps, and contacts are recorded. While nothing needs
         the physics rate (:mod:`sim.stepping`: joints at rest, nothing touching or within
         reach), up to a driver period's worth of steps is taken as one kinematic glide of
-        the base (:meth:`_glide`) instead.
+        the base (:func:`sim.stepping.glide`) instead.
         """
         remaining = n_steps
         while remaining > 0:
@@ -658,44 +660,10 @@ class SimWorld:
             self._steps += span
             remaining -= span
             if before is not None:
-                self._glide(dt, before, span)  # nothing within reach:
+                glide(self._client, self.robot, dt, before, span)  # nothing within reach:
                 continue  # no contact to record
             self._call(pb.stepSimulation)
             self._record_contacts()
-
-    def _glide(
-        self, dt: float, before: tuple[tuple[float, ...], tuple[float, ...]], span: int
-    ) -> None:
-        """Move the base rigidly over ``dt`` s at the velocity :meth:`_drive_base` set.
-
-        What bullet's steps do to the base's centre of mass (position += velocity dt, turned
-        by wz dt about world z), without gravity and the floor's reaction: height, roll and
-        pitch stay; joints and their velocities stay as they are (at rest). ``before`` is the
-        centre of mass's (linear, angular) velocity before this step's ramp, ``span`` the
-        physics steps the glide stands for. The move is what those steps would integrate:
-        the velocity ``before + (span + 1) / (2 span) (set point - before)`` (a linear ramp
-        summed step by step), along the chord of the arc the centre of mass turns through
-        (the velocity turned by half the glide's turn). Over the smoke drive this stays within
-        1.3 mm and 0.1 mrad of physics-rate steps (tests/test_sim_stepping.py checks 5 mm).
-        """
-        position, orientation = self._call(pb.getBasePositionAndOrientation, self.robot)
-        linear, angular = self._call(pb.getBaseVelocity, self.robot)
-        weight = (span + 1) / (2 * span)
-        vx = before[0][0] + weight * (linear[0] - before[0][0])
-        vy = before[0][1] + weight * (linear[1] - before[0][1])
-        wz = before[1][2] + weight * (angular[2] - before[1][2])
-        half = 0.5 * wz * dt
-        sz, cz = math.sin(half), math.cos(half)
-        vx, vy = cz * vx - sz * vy, sz * vx + cz * vy  # along the chord
-        qx, qy, qz, qw = orientation  # (0, 0, sz, cz) * q, the turn in the world frame
-        turned = (cz * qx - sz * qy, cz * qy + sz * qx, cz * qz + sz * qw, cz * qw - sz * qz)
-        self._call(
-            pb.resetBasePositionAndOrientation,
-            self.robot,
-            [position[0] + vx * dt, position[1] + vy * dt, position[2]],
-            turned,
-        )
-        self._call(pb.resetBaseVelocity, self.robot, linear, angular)  # the reset zeroed it
 
     @property
     def step_counts(self) -> tuple[int, int]:
