@@ -16,7 +16,8 @@ Everything that makes physics matter gets the full rate back, decided before eac
 * the robot was just placed (start, reload, teleport: SETTLE_S of landing on the floor);
 * a movable joint (arm, head; a gripper's later) is farther than JOINT_TOLERANCE_RAD from its
   target or moves faster than SETTLED_RAD_S (the base's accelerations shake a held arm by
-  a few mrad/s; a joint on its way moves at tenths of rad/s);
+  a few mrad/s; a joint on its way moves at tenths of rad/s), so a glide never freezes a
+  joint short of where bullet would have settled it;
 * a body the robot touched in the last step, or a blocking normal is active;
 * any obstacle (wall, box, person; a table's, an object's) within that swept distance:
   every touch, push and rising contact edge happens at the physics rate, as before;
@@ -36,7 +37,10 @@ from typing import Any
 import pybullet as pb
 
 SETTLED_RAD_S = 0.02  # a joint moving slower than this (rad/s) ...
-JOINT_TOLERANCE_RAD = 1e-3  # ... and this close to its target is at rest (held: ~1e-5)
+# ... and this close to its target is at rest: a held joint sits within 2e-5 rad of it, even
+# while the base drives; a glide freezes a joint where it is, so this bounds what it can leave
+# (5e-5 rad: 0.03 mm at the hand)
+JOINT_TOLERANCE_RAD = 5e-5
 SETTLED_M_S = 1e-3  # a watched body moving slower than this (m/s, rad/s) is at rest
 SETTLE_S = 0.25  # s of physics-rate steps after the robot is placed
 CLEARANCE_SLACK_M = 0.03  # margin beyond what can be closed in one coarse step, metres

@@ -133,3 +133,5 @@ def test_a_moving_arm_is_stepped_at_the_physics_rate_and_gliding_resumes_at_rest
         assert states["arm_joint_2"][0] == pytest.approx(0.5, abs=0.01)
         assert states["arm_joint_4"][0] == pytest.approx(1.0, abs=0.01)
         assert world.step_counts[0] > during[0]  # at rest again: glides
+        true = world.true_joint_positions()  # and no glide froze a joint short of its target
+        assert abs(true["arm_joint_2"] - 0.5) < 1e-4 and abs(true["arm_joint_4"] - 1.0) < 1e-4

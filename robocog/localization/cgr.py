@@ -406,6 +406,17 @@ class CGRFilter:
         total = inlier_density + outlier_density
         return np.log(np.maximum(total, 1e-300)), inlier_density / total
 
+    def _inlier_weight(
+        self, residual: Array, hit: NDArray[np.bool_], sigma: float | Array
+    ) -> Array:
+        """The inlier responsibility (P, N) of :meth:`_ray_log_likelihood`, the same floats,
+        without its logarithm (the refinement's weights need only this)."""
+        config = self.config
+        gauss = np.exp(-0.5 * (residual / sigma) ** 2) / (np.sqrt(2.0 * np.pi) * sigma)
+        inlier_density = np.where(hit, (1.0 - config.outlier_weight) * gauss, 0.0)
+        total = inlier_density + config.outlier_weight / config.outlier_window_m
+        return inlier_density / total
+
     # -- refinement --------------------------------------------------------------------
 
     def _refine(self, particles: Array, points_base: Array, visible: IntArray) -> Array:
@@ -421,9 +432,9 @@ class CGRFilter:
             residual, jacobian = self._residuals(refined, points_base, association)
             # Robust scale per particle: the residuals' median absolute value (a ray with
             # no line counts as infinitely far), between sigma_m and the widest allowed.
-            spread = np.median(np.where(association.hit, np.abs(residual), np.inf), axis=1)
+            spread = _row_median(np.where(association.hit, np.abs(residual), np.inf))
             sigma = np.clip(1.4826 * spread, config.sigma_m, config.refine_sigma_max_m)
-            _, weight = self._ray_log_likelihood(residual, association.hit, sigma[:, None])
+            weight = self._inlier_weight(residual, association.hit, sigma[:, None])
             weighted_jacobian_t = (jacobian * weight[..., None]).transpose(0, 2, 1)
             hessian = weighted_jacobian_t @ jacobian
             gradient = (weighted_jacobian_t @ residual[..., None])[..., 0]
@@ -476,6 +487,17 @@ def wall_faces(segments: Segments, thickness_m: float) -> Segments:
         for a, b, size, angle in zip(start, end, length, yaw, strict=True)
     ]
     return np.vstack(faces) if faces else np.zeros((0, 4))
+
+
+def _row_median(values: Array) -> Array:
+    """``np.median(values, axis=1)`` of a (P, N) array without NaN, the same floats, with
+    one partition and none of np.median's generic checks (it runs thrice per update)."""
+    count = values.shape[1]
+    middle = count // 2
+    if count % 2:
+        return np.partition(values, middle, axis=1)[:, middle]
+    part = np.partition(values, (middle - 1, middle), axis=1)
+    return (part[:, middle - 1] + part[:, middle]) / 2.0
 
 
 def _effective_sample_size(weights: Array) -> float:
