@@ -61,6 +61,7 @@ from robocog.geometry import (
 )
 from robocog.scenario import PersonSpec, Scenario, resolve_asset
 from robocog.perception.tags import BLACK_FRACTION, HAND_TAG_ID, write_tag_texture
+from sim.stepping import AdaptiveSteps, closing_speed, glide
 
 Array = NDArray[np.float64]
 
@@ -70,13 +71,25 @@ TAG_QUAD = (
     Path(__file__).resolve().parent.parent / "scenarios" / "robots" / "meshes" / "tag_plate.obj"
 )
 
-# Collision filter groups: a robot link collides with the world only, and a laser ray,
-# cast with mask WORLD_GROUP, can never hit the robot itself.
-WORLD_GROUP = 0b01
-ROBOT_GROUP = 0b10
-# A ROS map's wall compounds: hit by the robot and by rays (whose own group is bullet's
-# default, 1), never paired with each other -- bullet would test abutting walls every step.
-WALL_GROUP = 0b100
+# Collision filter groups. pybullet pairs two bodies when either one's group is in the
+# other's mask. A ray is a group of its own: bullet's default, RAY_GROUP. Bullet's ray test
+# skips a body whose mask lacks the ray's group *before* its narrow phase, while the mask
+# passed to rayTestBatch only drops hits *after* it: so the robot's links leave RAY_GROUP out
+# of their mask, and a scan cast from inside the robot never tests the robot's meshes (which
+# it could not hit anyway; testing them cost two thirds of a scan).
+RAY_GROUP = 0b0001
+ROBOT_GROUP = 0b0010
+# A ROS map's wall compounds: hit by the robot and by rays, never paired with each other
+# -- bullet would test abutting walls every step.
+WALL_GROUP = 0b0100
+WORLD_GROUP = 0b1000
+# The static scene's ray-only triangle mesh (see SimWorld._build_laser_proxy): in no mask but
+# a ray's (pybullet pairs two bodies when *either* one's group is in the other's mask).
+LASER_PROXY_GROUP = 0b10000
+LASER_HITS = WORLD_GROUP | WALL_GROUP | LASER_PROXY_GROUP  # the hits a scan keeps
+WORLD_MASK = RAY_GROUP | WORLD_GROUP | ROBOT_GROUP  # floor, map walls, boxes, people
+WALL_MASK = RAY_GROUP | WORLD_GROUP | ROBOT_GROUP
+ROBOT_MASK = WORLD_GROUP | WALL_GROUP  # never RAY_GROUP, see above
 
 # Contact hysteresis on the signed distance of bullet's contact points (metres): a body
 # starts touching at CONTACT_ON and stops only beyond CONTACT_OFF, so a base resting
@@ -157,18 +170,20 @@ class _ContactTracker:
     links: list[str] = field(default_factory=list)  # the robot link of each pending contact
 
 
-def _boxes_obj(boxes: Array, height: float) -> str:
-    """Wavefront OBJ text of boxes (B, 5: centre x, y, size x, y, yaw), floor to ``height``."""
+def _boxes_obj(boxes: Array, height: float | Array) -> str:
+    """Wavefront OBJ text of boxes (B, 5: centre x, y, size x, y, yaw), floor to ``height``
+    (metres, one for all or (B,))."""
     corners = np.array([[-1, -1], [1, -1], [1, 1], [-1, 1]], dtype=float) * 0.5
     lines: list[str] = []
     faces = [(1, 3, 2), (1, 4, 3), (5, 6, 7), (5, 7, 8), (1, 2, 6), (1, 6, 5),
              (2, 3, 7), (2, 7, 6), (3, 4, 8), (3, 8, 7), (4, 1, 5), (4, 5, 8)]
-    for index, (cx, cy, sx, sy, yaw) in enumerate(boxes):
+    heights = np.broadcast_to(np.asarray(height, dtype=float), (len(boxes),))
+    for index, ((cx, cy, sx, sy, yaw), top) in enumerate(zip(boxes, heights, strict=True)):
         c, s = math.cos(yaw), math.sin(yaw)
         local = corners * np.array([sx, sy])
         xy = np.column_stack([cx + c * local[:, 0] - s * local[:, 1],
                               cy + s * local[:, 0] + c * local[:, 1]])
-        for z in (0.0, height):
+        for z in (0.0, top):
             lines.extend(f"v {x:.4f} {y:.4f} {z:.4f}" for x, y in xy)
         base = 8 * index
         lines.extend(f"f {a + base} {b + base} {c_ + base}" for a, b, c_ in faces)
@@ -281,6 +296,19 @@ class SimWorld:
         self._commands: dict[str, float] = {}  # joint -> last target, as its encoder reads
         self._direction: dict[str, float] = {}  # arm joint -> sign of its last move (backlash)
         self._markers: dict[int, int] = {}  # target marker tag id -> body
+        sim = scenario.sim
+        self._stepper = AdaptiveSteps(
+            self._client,
+            -1,
+            lambda: self._obstacles,
+            self.physics_dt,
+            max(1, round(sim.physics_hz / sim.driver_hz)) if sim.adaptive_steps else 1,
+            closing_speed(
+                self.robot_spec.max_speed,
+                self.robot_spec.max_turn,
+                (person.speed for person in scenario.world.people),
+            ),
+        )
         try:
             self._call(pb.setGravity, 0.0, 0.0, -GRAVITY)
             self._call(pb.setTimeStep, self.physics_dt)
@@ -289,6 +317,7 @@ class SimWorld:
             self._build_floor()
             self._build_walls()
             self._build_boxes()
+            self._build_laser_proxy()
             self._build_people()
             self._build_wall_tags()
             self._build_tables()
@@ -364,7 +393,7 @@ class SimWorld:
         self._body_names[body] = name
         if collision >= 0:
             self._call(
-                pb.setCollisionFilterGroupMask, body, -1, WORLD_GROUP, WORLD_GROUP | ROBOT_GROUP
+                pb.setCollisionFilterGroupMask, body, -1, WORLD_GROUP, WORLD_MASK
             )
             if obstacle:
                 self._obstacles.append(body)
@@ -437,7 +466,7 @@ class SimWorld:
                 f"ros_walls_{index // ROS_WALL_CHUNK}", collision, -1, (0.0, 0.0, 0.0)
             )
             self._call(
-                pb.setCollisionFilterGroupMask, body, -1, WALL_GROUP, WORLD_GROUP | ROBOT_GROUP
+                pb.setCollisionFilterGroupMask, body, -1, WALL_GROUP, WALL_MASK
             )
         # What the camera sees: every box in one triangle mesh on one visual-only body
         # (pybullet's visual shape arrays take only a few shapes, and each extra body, even
@@ -454,6 +483,47 @@ class SimWorld:
             center = np.array([box.center[0], box.center[1], 0.5 * box.height])
             half = 0.5 * np.array([box.size[0], box.size[1], box.height])
             self._box(f"box_{index}", center, half, box.yaw, BOX_COLOUR)
+
+    def _build_laser_proxy(self) -> None:
+        """What the laser's rays hit of the static scene: every wall and box built so far, as
+        one triangle mesh (``laser_proxy``, no visual, no contact with anything but rays).
+
+        The same boxes, so the same surfaces: bullet ray casts a triangle mesh through its
+        own BVH with an exact ray-triangle test, a box body by a GJK cast (within a
+        millimetre, and slower: the apartment's scans cost 35 % less this way). The boxes
+        themselves stay as they were for contacts, clearance and the camera; they only
+        leave RAY_GROUP out of their mask. Bodies added later (people, a marker; tables,
+        objects) are ray cast as themselves.
+        """
+        spec = self.scenario.map
+        boxes = [
+            (0.5 * (x1 + x2), 0.5 * (y1 + y2), math.hypot(x2 - x1, y2 - y1), spec.wall_thickness,
+             math.atan2(y2 - y1, x2 - x1), spec.wall_height)
+            for x1, y1, x2, y2 in spec.array()
+        ]
+        boxes += [
+            (*box.center, *box.size, box.yaw, box.height) for box in self.scenario.world.boxes
+        ]
+        if spec.occupancy is not None:
+            boxes += [(*box, spec.wall_height) for box in spec.occupancy.wall_boxes()]
+        if not boxes:
+            return
+        table = np.asarray(boxes, dtype=float)
+        mesh = self.asset_dir / "laser_proxy.obj"
+        mesh.write_text(_boxes_obj(table[:, :5], table[:, 5]), encoding="utf-8")
+        shape = self._call(
+            pb.createCollisionShape, pb.GEOM_MESH, fileName=str(mesh),
+            flags=pb.GEOM_FORCE_CONCAVE_TRIMESH,
+        )
+        for body, name in self._body_names.items():
+            if name.startswith(("wall_", "box_")):
+                self._call(pb.setCollisionFilterGroupMask, body, -1, WORLD_GROUP,
+                           WORLD_MASK & ~RAY_GROUP)
+            elif name.startswith("ros_walls_") and name != "ros_walls_visual":
+                self._call(pb.setCollisionFilterGroupMask, body, -1, WALL_GROUP,
+                           WALL_MASK & ~RAY_GROUP)
+        body = self._add_static("laser_proxy", shape, -1, (0.0, 0.0, 0.0), obstacle=False)
+        self._call(pb.setCollisionFilterGroupMask, body, -1, LASER_PROXY_GROUP, RAY_GROUP)
 
     def _build_people(self) -> None:
         for index, spec in enumerate(self.scenario.world.people):
@@ -500,11 +570,12 @@ class SimWorld:
                 baseVisualShapeIndex=visual, basePosition=[0.0, 0.0, -10.0],
             )
             self._body_names[body] = f"object_{item.name}"
-            self._call(pb.setCollisionFilterGroupMask, body, -1, WORLD_GROUP,
-                       WORLD_GROUP | ROBOT_GROUP)
+            self._call(pb.setCollisionFilterGroupMask, body, -1, WORLD_GROUP, WORLD_MASK)
             self._call(pb.changeDynamics, body, -1, lateralFriction=1.0, spinningFriction=0.3,
                        rollingFriction=0.0005, restitution=0.0)
             self._objects[item.name] = body
+            self._obstacles.append(body)  # the glide's swept query sees it like a table
+            self._stepper.watch(body)  # and physics keeps its rate while the object moves
             self.place_object(item.name, item.position, item.yaw)
 
     def place_object(self, name: str, position: tuple[float, float] | Array, yaw: float = 0.0) -> None:
@@ -598,7 +669,7 @@ class SimWorld:
                 raise ValueError(f"{urdf}: the simulator needs a link named {link!r}")
         for link in self._link_index.values():
             self._call(
-                pb.setCollisionFilterGroupMask, self.robot, link, ROBOT_GROUP, WORLD_GROUP | WALL_GROUP
+                pb.setCollisionFilterGroupMask, self.robot, link, ROBOT_GROUP, ROBOT_MASK
             )
         self._call(
             pb.changeDynamics,
@@ -622,11 +693,13 @@ class SimWorld:
         self._arm_link_indices = [index for name, index in self._link_index.items()
                                   if name.startswith(("arm_link_", "hand", "finger"))]
         self._robot_extent = self.robot_spec.radius
+        self._extent_due = 0  # physics step at which the extent is measured again
         base_info = self._call(pb.getDynamicsInfo, self.robot, -1)
         self._base_T_com = _pose_matrix(base_info[3], base_info[4])
         self._com_T_base = invert_transform(self._base_T_com)
         self._commands = {}
         self._direction = {name: 0.0 for name in self.arm_calibration.joints}
+        self._stepper.set_robot(self.robot, self._joint_index.values())
         self.set_joint_targets({name: 0.0 for name in self.joint_names})
         self._call(
             pb.changeVisualShape,
@@ -647,17 +720,36 @@ class SimWorld:
         """Advance physics by ``n_steps`` steps of ``physics_dt`` seconds.
 
         In each step, in order: people walk (or wait), the base velocity ramps toward the
-        command and is applied, bullet steps, and contacts are recorded.
+        command and is applied, bullet steps, and contacts are recorded. While nothing needs
+        the physics rate (:mod:`sim.stepping`: joints at rest, nothing touching or within
+        reach), up to a driver period's worth of steps is taken as one kinematic glide of
+        the base (:func:`sim.stepping.glide`) instead.
         """
-        for _ in range(n_steps):
+        remaining = n_steps
+        while remaining > 0:
+            touching = bool(self._contacts.touching or self._blocking_normals)
+            span = self._stepper.span(remaining, touching)
+            self._stepper.count(span)
+            dt = span * self.physics_dt
             world_T_base = self._world_T_base()
-            if self._people and self._steps % EXTENT_EVERY == 0:
+            if self._people and self._steps >= self._extent_due:
                 self._robot_extent = self._horizontal_extent(world_T_base)
-            self._walk_people(world_T_base[:2, 3])
-            self._drive_base(world_T_base)
+                self._extent_due = self._steps + EXTENT_EVERY
+            self._walk_people(world_T_base[:2, 3], dt)
+            before = self._call(pb.getBaseVelocity, self.robot) if span > 1 else None
+            self._drive_base(world_T_base, dt)
+            self._steps += span
+            remaining -= span
+            if before is not None:
+                glide(self._client, self.robot, dt, before, span)  # nothing within reach:
+                continue  # no contact to record
             self._call(pb.stepSimulation)
-            self._steps += 1
             self._record_contacts()
+
+    @property
+    def step_counts(self) -> tuple[int, int]:
+        """(glides, physics-rate steps) taken so far (see :mod:`sim.stepping`)."""
+        return self._stepper.glides, self._stepper.fine_steps
 
     # ---- base -------------------------------------------------------------------------
 
@@ -682,7 +774,7 @@ class SimWorld:
         """(vx, vy, wz) the base is being driven at after the ramp: robot frame, m/s, rad/s."""
         return self._applied.copy()
 
-    def _drive_base(self, world_T_base: Mat4) -> None:
+    def _drive_base(self, world_T_base: Mat4, dt: float) -> None:
         """Ramp the base velocity one step toward the command and set it on the base.
 
         The applied velocity is a set point, like a drive's: it ramps toward the command at
@@ -690,9 +782,8 @@ class SimWorld:
         component into the obstacle is removed (contact normals of the last step), as the
         obstacle would stall a real drive: the base then slides along a wall or rests
         against it, instead of being re-launched into it at full speed every step.
-        Plain floats, not numpy: this runs every physics step.
+        Plain floats, not numpy: this runs every physics step. ``dt``: the step, seconds.
         """
-        dt = self.physics_dt
         vx, vy, wz = self._applied
         command_x, command_y, command_wz = self._command
         ax, ay = command_x - vx, command_y - vy
@@ -758,6 +849,7 @@ class SimWorld:
             lower, upper, effort, velocity = self._joint_limits[name]
             if lower < upper:
                 true_target = float(np.clip(true_target, lower, upper))
+            self._stepper.joint_commanded(self._joint_index[name], true_target)
             self._call(
                 pb.setJointMotorControl2,
                 self.robot,
@@ -916,6 +1008,7 @@ class SimWorld:
         self._applied[:] = 0.0
         self._blocking_normals = []
         self._odometry_pose = self.true_pose()
+        self._stepper.placed()
 
     # ---- laser ------------------------------------------------------------------------
 
@@ -948,7 +1041,7 @@ class SimWorld:
         starts = np.repeat(origin[None, :], len(ends), axis=0)
         # numpy arrays go in faster than lists; numThreads=0 lets bullet use every core
         hits = self._call(
-            pb.rayTestBatch, starts, ends, numThreads=0, collisionFilterMask=WORLD_GROUP | WALL_GROUP
+            pb.rayTestBatch, starts, ends, numThreads=0, collisionFilterMask=LASER_HITS
         )
         fractions = np.array([hit[2] if hit[0] >= 0 else np.inf for hit in hits])
         ranges = fractions * laser.max_range_m
@@ -993,8 +1086,8 @@ class SimWorld:
 
     # ---- people -----------------------------------------------------------------------
 
-    def _walk_people(self, robot_xy: Array) -> None:
-        """Advance each person one physics step along its path, back and forth.
+    def _walk_people(self, robot_xy: Array, dt: float) -> None:
+        """Advance each person one step of ``dt`` seconds along its path, back and forth.
 
         Polite (``yields``, the default): a person whose step would end within (its radius +
         the robot's horizontal extent (its footprint radius, or its arm held out) +
@@ -1002,16 +1095,23 @@ class SimWorld:
         stepping away from the robot is always allowed, so nobody is stuck for good.
         A person with ``yields = false`` walks on whatever the robot does: its cylinder is
         moved into the base, and bullet's solver pushes the base out of the way.
-        At either end of the path a person turns round after ``pause_s`` seconds.
+        At either end of the path a person turns round after ``pause_s`` seconds, counted
+        from when it got there (also within a step), so the walk's timing does not depend on
+        the step length.
         """
         keep = self._robot_extent + PERSON_MARGIN
         robot_x, robot_y = float(robot_xy[0]), float(robot_xy[1])
         for person in self._people:
+            walk = dt  # seconds of this step spent walking: what a pause leaves of it
             if person.pause_left > 0.0:
-                person.pause_left -= self.physics_dt
-                continue
-            s_next = person.s + person.direction * person.spec.speed * self.physics_dt
+                pause = min(person.pause_left, walk)
+                person.pause_left -= pause
+                walk -= pause
+                if walk <= 1e-12:
+                    continue
+            s_next = person.s + person.direction * person.spec.speed * walk
             at_end = s_next >= person.length or s_next <= 0.0
+            overshoot = max(s_next - person.length, -s_next, 0.0)  # metres past the end
             s_next = min(max(s_next, 0.0), person.length)
             here, there = person.point_at(person.s), person.point_at(s_next)
             gap_now = math.hypot(here[0] - robot_x, here[1] - robot_y)
@@ -1027,9 +1127,10 @@ class SimWorld:
                 [there[0], there[1], 0.5 * person.spec.height],
                 [0.0, 0.0, 0.0, 1.0],
             )
-            if at_end:
+            if at_end:  # the pause starts when the end was reached, within this step
                 person.direction = -person.direction
-                person.pause_left = person.spec.pause_s
+                late = overshoot / person.spec.speed if person.spec.speed > 0.0 else 0.0
+                person.pause_left = max(person.spec.pause_s - late, 0.0)
 
     def _horizontal_extent(self, world_T_base: Mat4) -> float:
         """How far the robot reaches from its centre in the floor plane (m): the footprint
