@@ -32,6 +32,9 @@ makes it cheap, and why this module is shaped the way it is:
 Poses are ``(x, y, yaw)`` of the robot base in the world, metres and radians, yaw wrapped
 to (-pi, pi]. The laser sits at ``base_T_laser`` in the base frame. No I/O, no clocks: the
 localizer actor feeds odometry and scans in and reads the estimate out.
+
+Long: one algorithm (predict, refine, update, resample) over one particle layout, with the
+vectorised kernels its profile asked for; split, each part would need the whole layout.
 """
 
 from __future__ import annotations
