@@ -75,6 +75,7 @@ BACKOFF_S = 1.5  # for at most this long
 BACKOFF_REAR_CLEAR_M = 0.35  # backing off needs this much free travel straight back
 TRACKS_FRESH_S = 0.5  # people/tracks older than this are not used
 TURN_GAIN = 1.5  # rad/s per rad of heading error, turning to look at a way out
+ESCAPE_TURN_FACTOR = 0.0  # turning while stepping aside: off (see the note in _escape_twist)
 
 
 @dataclass(frozen=True)
@@ -394,14 +395,19 @@ class ControllerActor(Actor):
         return decision
 
     def _escape_twist(self, pose: NDArray[np.float64], escape: NDArray[np.float64]) -> Twist:
-        """The base command for a world escape velocity (2,); turning toward it when the
-        laser cannot see that way (so it soon can)."""
+        """The base command for a world escape velocity (2,). Turning toward a way the
+        laser cannot see while stepping there (``ESCAPE_TURN_FACTOR``) is off: in the
+        apartment, a turn at 1 rad/s while sidestepping between a box and a person was
+        followed by the localizer doubting and losing itself; stepping is limited to
+        ``blind_room_m`` that way instead."""
         c, s = np.cos(pose[2]), np.sin(pose[2])
         vx = float(c * escape[0] + s * escape[1])
         vy = float(-s * escape[0] + c * escape[1])
         wz = 0.0
         if unseen(float(pose[2]), escape, self.crossing_config):
-            wz = self._turn_rate(pose, float(np.arctan2(escape[1], escape[0])))
+            wz = ESCAPE_TURN_FACTOR * self._turn_rate(
+                pose, float(np.arctan2(escape[1], escape[0]))
+            )
         return Twist(vx, vy, wz)
 
     def _turn_rate(self, pose: NDArray[np.float64], heading: float | None) -> float:

@@ -18,10 +18,9 @@ moving tracks (world frame, constant velocity over ``horizon_s``):
   has that room (a door, a narrow corridor) retreat along their walk, out of their way;
   failing both, step to the roomier side; if nothing has room (**cornered**), stand still:
   a standing robot is never at fault. A way the laser does not see (behind the robot, out
-  of its field of view) has little room (``blind_room_m``), and the base turns toward it
-  while stepping there; retreat is never blind; cornered, the robot turns toward a way
-  it cannot see yet (``turn``). The same for someone who walked at the robot and
-  stopped in front of it (within ``stand_aside_gap``, less than ``stand_aside_s`` ago): a
+  of its field of view) has little room (``blind_room_m``); retreat is never blind;
+  cornered, the robot turns toward a way it cannot see yet (``turn``). The same for
+  someone who walked at the robot and stopped in front of it (within ``stand_aside_gap``, less than ``stand_aside_s`` ago): a
   polite person waiting for the robot to clear their way, say in a door; waiting for each
   other would last for ever. Once chosen, a way out is kept while it has room
   (``previous_escape``): a person walking straight at the robot is on neither side, and
@@ -77,7 +76,7 @@ class CrossingConfig:
     """The laser's field of view (rad, centred ahead). A way out within ``blind_margin`` of
     its unseen sector behind has at most ``blind_room_m`` of room: the laser cannot say it
     is free (retreating far into a second person walking up behind is how the robot came
-    to push someone); the base turns toward such a way while it steps there."""
+    to push someone)."""
     blind_margin: float = math.radians(20.0)
     blind_room_m: float = 0.3
     pause_wait_s: float = 2.5
