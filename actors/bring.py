@@ -303,11 +303,12 @@ class BringRunner:
                 self.last_seen = to_world(self._belief(), estimate.position[:2])
                 if self._graspable(estimate.position):
                     return estimate
-            # out of reach, or not seen with the arm raised: from behind, as the first time
+            # out of reach, or not seen with the arm raised: from behind, as the first time,
+            # and look again there with the arm hanging (the raised hand may hide part of the
+            # cup from close by: two grasps planned on such a look missed in the 20-trial run)
             yield from self._goto(self._backed_off(self._belief()))
-            if estimate is None:
-                yield from self._home()
-                estimate = yield from self._look_for_object(self.source)
+            yield from self._home()
+            estimate = yield from self._look_for_object(self.source)
         else:
             estimate = yield from self._look_for_object(self.source)
         if estimate is None:
