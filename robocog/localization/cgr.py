@@ -37,6 +37,7 @@ localizer actor feeds odometry and scans in and reads the estimate out.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -399,23 +400,19 @@ class CGRFilter:
 
         A ray with no expected line is explained by the outlier term alone.
         """
-        config = self.config
-        gauss = np.exp(-0.5 * (residual / sigma) ** 2) / (np.sqrt(2.0 * np.pi) * sigma)
-        inlier_density = np.where(hit, (1.0 - config.outlier_weight) * gauss, 0.0)
-        outlier_density = config.outlier_weight / config.outlier_window_m
-        total = inlier_density + outlier_density
+        inlier_density, total = self._densities(residual, hit, sigma)
         return np.log(np.maximum(total, 1e-300)), inlier_density / total
 
-    def _inlier_weight(
-        self, residual: Array, hit: NDArray[np.bool_], sigma: float | Array
-    ) -> Array:
-        """The inlier responsibility (P, N) of :meth:`_ray_log_likelihood`, the same floats,
-        without its logarithm (the refinement's weights need only this)."""
+    def _inlier_weight(self, residual: Array, hit: NDArray[np.bool_], sigma: Array) -> Array:
+        """The inlier responsibility of :meth:`_ray_log_likelihood` alone (no logarithm)."""
+        return np.divide(*self._densities(residual, hit, sigma))
+
+    def _densities(self, residual: Array, hit: NDArray[np.bool_], sigma: Any) -> tuple[Array, ...]:
+        """The mixture's inlier and total density (P, N), 1/m; ``sigma`` m, broadcastable."""
         config = self.config
         gauss = np.exp(-0.5 * (residual / sigma) ** 2) / (np.sqrt(2.0 * np.pi) * sigma)
         inlier_density = np.where(hit, (1.0 - config.outlier_weight) * gauss, 0.0)
-        total = inlier_density + config.outlier_weight / config.outlier_window_m
-        return inlier_density / total
+        return inlier_density, inlier_density + config.outlier_weight / config.outlier_window_m
 
     # -- refinement --------------------------------------------------------------------
 
@@ -490,8 +487,7 @@ def wall_faces(segments: Segments, thickness_m: float) -> Segments:
 
 
 def _row_median(values: Array) -> Array:
-    """``np.median(values, axis=1)`` of a (P, N) array without NaN, the same floats, with
-    one partition and none of np.median's generic checks (it runs thrice per update)."""
+    """``np.median(values, axis=1)`` of (P, N) without NaN: the same floats, one partition."""
     count = values.shape[1]
     middle = count // 2
     if count % 2:
