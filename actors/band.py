@@ -26,7 +26,10 @@ People: the tracker's moving tracks (``people/tracks``) are added to the laser f
 where each will be in 0.5 s, so the band bends around a person *and* where the person
 is going. A blocked band is posted only after ``BLOCKED_CONFIRM_S`` and only for what stands
 still (:func:`static_blockers`): returns of someone walking, or who was seen walking and has
-stood for less than ``STANDING_PERSON_S``, are left to the controller's crossing policy. The
+stood for less than ``STANDING_PERSON_S``, are left to the controller's crossing policy; and
+only when those static returns lie on the plan itself (within the robot's radius plus
+``STATIC_ON_PLAN_M``): a band squeezed onto a box beside the plan by a person walking past
+is not a blocked path (the box did not move; the planner's path is as good as before). The
 event's ``kind`` says ``"obstacle"`` or ``"person"`` (someone standing in the way for long),
 and the planner's penalty depends on it.
 
@@ -58,6 +61,7 @@ MIN_BLOCK_POINTS = 3  # fewer unexplained returns are noise, not an obstacle
 BLOCKED_CONFIRM_S = 1.0  # blocked this long before path_blocked is posted
 STATIC_OBSTACLE_S = 3.0  # an object never seen walking blocks once it stood this long
 STANDING_PERSON_S = 8.0  # someone seen walking blocks only after standing this long
+STATIC_ON_PLAN_M = 0.1  # static returns this close to the robot's disc on the plan block it
 SAME_PLACE_M = 0.6  # blockers this close to the last ones posted are the same place...
 SAME_PLACE_S = 10.0  # ...and are not posted again this soon (the planner knows them)
 
@@ -118,7 +122,7 @@ class BandActor(Actor):
         robot = np.asarray(estimate.pose[:2], dtype=float)
         obstacles = self._laser_world(ctx)
         tracks = self._tracks(ctx)
-        predicted = predicted_rings(tracks)
+        predicted = predicted_rings(tracks or [])
         field = np.vstack([obstacles, predicted]) if len(predicted) else obstacles
         state = self.band.update(robot, field, self._faces_near(robot))
         self._write(ctx, state)
@@ -140,13 +144,14 @@ class BandActor(Actor):
 
     # --- inputs ---------------------------------------------------------------------------
 
-    def _tracks(self, ctx: ActorContext) -> list[dict[str, Any]]:
-        """The tracker's confirmed tracks, if fresh (``people/tracks``)."""
+    def _tracks(self, ctx: ActorContext) -> list[dict[str, Any]] | None:
+        """The tracker's confirmed tracks, if fresh (``people/tracks``); None when no
+        tracker writes them (or they are stale): then nothing is known to walk."""
         if not ctx.bb.has("people/tracks"):
-            return []
+            return None
         entry = ctx.bb.entry("people/tracks")
         if ctx.now - entry.stamp > TRACKS_MAX_AGE_S:
-            return []
+            return None
         return list(entry.value or [])
 
     def _take_path(self, points: Any, path_id: Any) -> None:
@@ -223,6 +228,7 @@ class BandActor(Actor):
             "max_deformation_m": round(self.max_deformation_m, 4),
             "blocked_by_people_steps": self.blocks_by_people,
             "reseeds": self.band.reseeds,
+            "restores": self.band.restores,
         }
 
     def _check_deformation(self, ctx: ActorContext, state: BandState) -> None:
@@ -239,7 +245,8 @@ class BandActor(Actor):
             self._deformed_armed = True
 
     def _maybe_post_blocked(
-        self, ctx: ActorContext, state: BandState, laser: Points2, tracks: list[dict[str, Any]]
+        self, ctx: ActorContext, state: BandState, laser: Points2,
+        tracks: list[dict[str, Any]] | None,
     ) -> None:
         if self._path_id is None or self._posted_for == self._path_id:
             return
@@ -252,6 +259,17 @@ class BandActor(Actor):
         if len(points) < MIN_BLOCK_POINTS:
             self.blocks_by_people += 1
             return  # someone walking (or who just stopped): wait or pass, do not replan
+        robot = state.nodes[0]
+        plan = self.band.plan_from(robot)
+        plan_segments = np.hstack([plan[:-1], plan[1:]])
+        near_plan = point_segment_distance(points, plan_segments).min(axis=1) < (
+            self.config.robot_radius + STATIC_ON_PLAN_M
+        )
+        if np.count_nonzero(near_plan) < MIN_BLOCK_POINTS:
+            # the static things are off the plan: the band was squeezed onto them by someone
+            # walking by (or is still bent around them); that is the crossing policy's case
+            self.blocks_by_people += 1
+            return
         centre = points.mean(axis=0)
         if (
             self._last_place is not None
@@ -326,24 +344,36 @@ def predicted_rings(tracks: list[dict[str, Any]]) -> Points2:
     return np.vstack(rings) if rings else EMPTY
 
 
-def static_blockers(points: Points2, tracks: list[dict[str, Any]]) -> tuple[Points2, str]:
+def static_blockers(
+    points: Points2, tracks: list[dict[str, Any]] | None
+) -> tuple[Points2, str]:
     """The blocking returns (K, 2) that are static obstacles, and what they are.
 
     A return on the disc of a track that walks, or that was seen walking and has stood for
     less than STANDING_PERSON_S, or of anything standing for less than STATIC_OBSTACLE_S,
-    is dropped: that is for the controller to wait for, not for the planner to avoid. What
-    is left is ``"person"`` when a track seen walking (standing long, say in a door) holds
-    some of it, else ``"obstacle"`` (a box, furniture the map lacks, an untracked return).
+    is dropped: that is for the controller to wait for, not for the planner to avoid. So
+    is a return on no confirmed track: nothing is known to stand there yet (a person whose
+    track was lost behind a door jamb is seen again as new returns; taken for a box, they
+    sent the robot round the flat). What is left is ``"person"`` when a track seen walking
+    (standing long, say in a door) holds some of it, else ``"obstacle"`` (a box, furniture
+    the map lacks). ``tracks`` None (no tracker in the run): every return is an obstacle.
     """
-    if len(points) == 0 or not tracks:
+    if len(points) == 0 or tracks is None:
         return points, "obstacle"
+    if not tracks:
+        return points[:0], "obstacle"
     centres = np.array([[t["x"], t["y"]] for t in tracks], dtype=float)
-    reach = np.array([_track_radius(t) + TRACK_MARGIN_M for t in tracks])
+    # a person's disc; a thing never seen walking holds all of its cluster (a wide box)
+    reach = np.array([
+        (_track_radius(t) if t.get("moved") else 0.5 * float(t.get("width", 0.5)))
+        + TRACK_MARGIN_M
+        for t in tracks
+    ])
     distance = np.linalg.norm(points[:, None, :] - centres[None, :, :], axis=-1)
     owner = np.where(distance <= reach[None, :], distance, np.inf)
     nearest = np.argmin(owner, axis=1)
     owned = np.isfinite(owner[np.arange(len(points)), nearest])
-    keep = np.ones(len(points), dtype=bool)
+    keep = owned.copy()
     person = False
     for index, track in enumerate(tracks):
         mine = owned & (nearest == index)

@@ -31,7 +31,8 @@ tracker's moving tracks (``people/tracks``): it slows or stops the advance while
 cross the path ahead (mode ``waiting``), keeps the pace of someone walking ahead, and steps
 the base aside (``giving_way``, a velocity in any direction: the base is omnidirectional)
 from someone who would walk into it even if it stood still; cornered, it stands. Waiting for
-a person does not count toward the back-off, which is for the laser's own stop.
+a person does not count toward the back-off, which is for the laser's own stop. Cornered,
+the base turns on the spot toward a way out the laser cannot see yet (behind it).
 
 Keys written: ``cmd/base`` (:class:`Twist`), ``controller/state`` (mode string: idle,
 stopped, teleop, no_scan, holding, following, blocked, waiting, giving_way, backing_off, arrived) and
@@ -49,15 +50,17 @@ from numpy.typing import NDArray
 from actors.runtime import Actor, ActorContext
 from robocog.keys import CONTROL
 from robocog.mapping.segment_grid import SegmentGrid
+from robocog.navigation.crossing import CrossingConfig, CrossingDecision, decide, unseen
+from robocog.geometry import apply_transform, point_segment_distance, pose2_to_matrix
+from robocog.messages import Scan, Twist
 from robocog.navigation.controller import (
+    DOCK_RADIUS_M,
     ControllerConfig,
     PathController,
+    dock_command,
     front_distance,
     goal_within_free_travel,
 )
-from robocog.navigation.crossing import CrossingConfig, CrossingDecision, decide
-from robocog.geometry import apply_transform, point_segment_distance, pose2_to_matrix
-from robocog.messages import Scan, Twist
 from robocog.navigation.route import RouteProgress
 from robocog.scenario import Knowledge
 
@@ -67,12 +70,15 @@ SCAN_STALE_PERIODS = 2.0  # a scan older than this many laser periods: stop foll
 UNMODELED_M = 0.12  # a laser return farther than this from the map is an unmodeled obstacle
 PERSON_MARGIN_M = 0.15  # extra corridor half-width for unmodeled obstacles
 PERSON_STOP_M, PERSON_SLOW_M = 0.25, 0.9  # their stop and slow-down free-travel distances
+DOCK_PERSON_M = 0.55  # docking holds while an unmodeled return is this close (m, base)
 LOOKOUT_M = 1.6  # only returns this close are classified
 BACKOFF_AFTER_S = 2.0  # blocked this long: back off
 BACKOFF_SPEED = 0.15  # m/s, straight back
 BACKOFF_S = 1.5  # for at most this long
 BACKOFF_REAR_CLEAR_M = 0.35  # backing off needs this much free travel straight back
 TRACKS_FRESH_S = 0.5  # people/tracks older than this are not used
+TURN_GAIN = 1.5  # rad/s per rad of heading error, turning to look at a way out
+ESCAPE_TURN_FACTOR = 0.0  # turning while stepping aside: off (see the note in _escape_twist)
 
 
 @dataclass(frozen=True)
@@ -104,6 +110,8 @@ class ControllerActor(Actor):
         "people/tracks",
         "attr/map/*",
         "node/*", "tf/*",
+        "path/heading",  # a goal with a final heading: dock to it
+        "goal/current",
     )
 
     def __init__(self, scenario: Knowledge | None = None) -> None:
@@ -141,11 +149,14 @@ class ControllerActor(Actor):
         self._backoff_until: float | None = None
         self._safety_cache: tuple[int, tuple[float, float, bool]] | None = None
         self.backoffs = 0
+        fov_deg = robot.laser.fov_deg if robot is not None else 270.0
         self.crossing_config = CrossingConfig(
             robot_radius=self.radius,
             cruise_speed=min(0.5, base.max_speed),
+            field_of_view=float(np.radians(fov_deg)),
         )
         self._crossing = "clear"
+        self._escape: np.ndarray | None = None  # the last giving-way velocity, world
         self._points_base = np.zeros((0, 2))
         self.crossing_ticks: dict[str, int] = {}
 
@@ -182,7 +193,44 @@ class ControllerActor(Actor):
 
     # -- path following ---------------------------------------------------------------
 
+    def _dock(self, ctx: ActorContext) -> tuple[Twist, str, dict[str, Any]] | None:
+        """Near a goal with a heading (``path/heading``), stand on it: position and yaw at
+        once (:func:`dock_command`); None when there is no such goal or it is not near.
+        Holds still while a return the map does not explain (a person) is within
+        DOCK_PERSON_M of the base."""
+        bb = ctx.bb
+        heading = bb.get("path/heading", None)
+        goal = bb.get("goal/current", None)
+        belief = bb.get("belief/pose", None)
+        if heading is None or goal is None or belief is None:
+            return None
+        pose = np.asarray(belief.pose, dtype=float)
+        if float(np.hypot(*(np.asarray(goal[:2]) - pose[:2]))) > DOCK_RADIUS_M:
+            return None
+        self._controller.reset()
+        status = {"source": "dock", "heading": float(heading)}
+        if self._person_near(ctx, pose):
+            return Twist(), "blocked", {**status, "goal_reached": False}
+        command, there = dock_command(pose, np.array([goal[0], goal[1], heading]))
+        return command, "arrived" if there else "docking", {**status, "goal_reached": there}
+
+    def _person_near(self, ctx: ActorContext, pose: NDArray[np.float64]) -> bool:
+        scan: Scan | None = ctx.bb.get("laser/scan", None)
+        if scan is None or self._base_T_laser is None:
+            return False
+        points = apply_transform(self._base_T_laser, scan.points())[:, :2]
+        points = points[np.linalg.norm(points, axis=1) < DOCK_PERSON_M]
+        if not len(points) or not self._faces.shape[0]:
+            return bool(len(points))
+        world = apply_transform(
+            pose2_to_matrix(pose), np.column_stack([points, np.zeros(len(points))])
+        )[:, :2]
+        return bool((point_segment_distance(world, self._faces).min(axis=1) > UNMODELED_M).any())
+
     def _follow(self, ctx: ActorContext) -> tuple[Twist, str, dict[str, Any]]:
+        docked = self._dock(ctx)
+        if docked is not None:
+            return docked
         bb = ctx.bb
         path, source, status = self._current_path(ctx)
         if path is None:
@@ -221,14 +269,11 @@ class ControllerActor(Actor):
             if crossing.escape is not None:
                 self._controller.reset()
                 status["goal_reached"] = False
-                c, s = np.cos(pose[2]), np.sin(pose[2])
-                vx = float(c * crossing.escape[0] + s * crossing.escape[1])
-                vy = float(-s * crossing.escape[0] + c * crossing.escape[1])
-                return Twist(vx, vy, 0.0), "giving_way", status
+                return self._escape_twist(pose, crossing.escape), "giving_way", status
             if crossing.mode == "cornered":
                 self._controller.reset()
                 status["goal_reached"] = False
-                return Twist(), "waiting", status
+                return Twist(0.0, 0.0, self._turn_rate(pose, crossing.turn)), "waiting", status
         people_scale = 1.0 if crossing is None else crossing.scale
         twist = self._controller.command(pose, path, ctx.dt, speed_scale=scale * people_scale)
         progress = self._progress if source == "route" else None
@@ -362,13 +407,13 @@ class ControllerActor(Actor):
         pose = np.asarray(belief.pose, dtype=float)
         self._safety_now(ctx, pose)  # refreshes the laser points in the base frame
         crossing = self._crossing_now(ctx, pose, pose[:2].reshape(1, 2))
+        if crossing is not None and crossing.mode == "cornered" and crossing.turn is not None:
+            status = {"crossing": crossing.mode, "crossing_track": crossing.track_id}
+            return Twist(0.0, 0.0, self._turn_rate(pose, crossing.turn)), "waiting", status
         if crossing is None or crossing.escape is None:
             return Twist(), "idle", {}
-        c, s = np.cos(pose[2]), np.sin(pose[2])
-        vx = float(c * crossing.escape[0] + s * crossing.escape[1])
-        vy = float(-s * crossing.escape[0] + c * crossing.escape[1])
         status = {"crossing": crossing.mode, "crossing_track": crossing.track_id}
-        return Twist(vx, vy, 0.0), "giving_way", status
+        return self._escape_twist(pose, crossing.escape), "giving_way", status
 
     def _crossing_now(
         self, ctx: ActorContext, pose: NDArray[np.float64], path: NDArray[np.float64]
@@ -380,14 +425,40 @@ class ControllerActor(Actor):
         entry = bb.entry("people/tracks")
         if ctx.now - entry.stamp > TRACKS_FRESH_S or not entry.value:
             self._crossing = "clear"
+            self._escape = None
             return None
         decision = decide(
             pose, path, list(entry.value), self._points_base, self.crossing_config,
-            previous=self._crossing,
+            previous=self._crossing, previous_escape=self._escape,
         )
         self._crossing = decision.mode
+        self._escape = decision.escape
         self.crossing_ticks[decision.mode] = self.crossing_ticks.get(decision.mode, 0) + 1
         return decision
+
+    def _escape_twist(self, pose: NDArray[np.float64], escape: NDArray[np.float64]) -> Twist:
+        """The base command for a world escape velocity (2,). Turning toward a way the
+        laser cannot see while stepping there (``ESCAPE_TURN_FACTOR``) is off: in the
+        apartment, a turn at 1 rad/s while sidestepping between a box and a person was
+        followed by the localizer doubting and losing itself; stepping is limited to
+        ``blind_room_m`` that way instead."""
+        c, s = np.cos(pose[2]), np.sin(pose[2])
+        vx = float(c * escape[0] + s * escape[1])
+        vy = float(-s * escape[0] + c * escape[1])
+        wz = 0.0
+        if unseen(float(pose[2]), escape, self.crossing_config):
+            wz = ESCAPE_TURN_FACTOR * self._turn_rate(
+                pose, float(np.arctan2(escape[1], escape[0]))
+            )
+        return Twist(vx, vy, wz)
+
+    def _turn_rate(self, pose: NDArray[np.float64], heading: float | None) -> float:
+        """Turn rate (rad/s) toward a world heading (0 without one), within the limits."""
+        if heading is None:
+            return 0.0
+        error = float(np.arctan2(np.sin(heading - pose[2]), np.cos(heading - pose[2])))
+        limit = self.base_config.max_angular_speed
+        return float(np.clip(TURN_GAIN * error, -limit, limit))
 
     def _faces_near(self, pose: NDArray[np.float64]) -> NDArray[np.float64]:
         """The wall faces within reach of the lookout (those that can explain a return)."""

@@ -9,7 +9,9 @@ It adapts :class:`robocog.navigation.planner.GraphPlanner` to the blackboard:
   ``nodes`` (N, 2) metres world, ``edges`` (E, 2) row indices into ``nodes``, ``components``,
   ``clearance``), refreshed whenever the graph changes. ``planner/status`` says ``ready``:
   task runners wait for it before posting goals (a readiness handshake).
-- **Goals** arrive as ``goal`` events ``{x, y}`` (task runners, the web page). A goal outside
+- **Goals** arrive as ``goal`` events ``{x, y}`` or ``{x, y, yaw}`` (task runners, the web
+  page; with ``yaw`` the base must also stand at that heading: ``path/heading``, which the
+  controller docks to, and the goal is reached only within DOCK_TOLERANCE_M / _RAD). A goal outside
   the map or too close to a map obstacle is answered by ``goal_refused`` with a reason; else a
   path is planned from the *belief* (``belief/pose``, never the truth) and written as
   ``path/points`` (N, 2) metres world, ``path/goal``, ``path/id``; ``path_planned`` follows.
@@ -68,13 +70,14 @@ from robocog.keys import PLANNING
 from blackboard import Event
 from blackboard.innermodel import NodeType
 from robocog.mapping.ros_map import OccupancyMap
+from robocog.navigation.controller import DOCK_TOLERANCE_M, DOCK_TOLERANCE_RAD
 from robocog.navigation.freespace import (
     MapCollision,
     estimate_free_area,
     node_positions,
     prm_node_count,
 )
-from robocog.geometry import Array, Points2, wall_clearance
+from robocog.geometry import Array, Points2, wall_clearance, wrap_angle
 from robocog.navigation.planner import (
     GoalOccupied,
     GoalOutsideMap,
@@ -93,7 +96,24 @@ GOAL_EVENTS = ("goal", "goal_cancel", "path_blocked", "localization_recovered")
 TRAIL_STEP_M = 0.1  # a belief position is recorded once the robot moved this far
 GOAL_OCCUPIED_S = 8.0  # an unmapped obstacle on the goal this long makes it unreachable
 OBSTACLE_CELL_M = 0.2  # seen unmodeled obstacles are remembered in cells of this size
+DETOUR_SPEED_M_S = 0.5  # a detour around a person is worth its extra length at this speed
+MOVED_ON_M = 0.3  # after waiting for a person, the robot has moved on by this much (m)
 IMPROVE_PERIOD_S = 1.0  # at most one deferred refinement per this many sim seconds
+
+
+def _remaining_length(path: Array, position: Array) -> float:
+    """Length (m) of ``path`` (N, 2) from the point of it nearest ``position`` (2,) on."""
+    if len(path) < 2:
+        return float(np.linalg.norm(path[-1] - position)) if len(path) else 0.0
+    starts, ends = path[:-1], path[1:]
+    segment = ends - starts
+    lengths = np.linalg.norm(segment, axis=1)
+    t = np.clip(np.einsum("ij,ij->i", position - starts, segment) / np.maximum(lengths**2, 1e-12),
+                0.0, 1.0)
+    nearest = starts + t[:, None] * segment
+    index = int(np.argmin(np.linalg.norm(nearest - position, axis=1)))
+    return float((1.0 - t[index]) * lengths[index] + lengths[index + 1:].sum()
+                 + np.linalg.norm(nearest[index] - position))
 
 
 def planning_collision(scenario: Knowledge) -> MapCollision:
@@ -174,7 +194,11 @@ class _Goal:
     xy: Array
     event: Event
     started: float
+    yaw: float | None = None  # the final heading, rad, world (None: any)
     occupied_since: float | None = None  # sim time an unmapped obstacle was first on it
+    person_since: float | None = None  # sim time a person first blocked its path
+    declined: tuple[float, float, Array] | None = None  # a declined detour: when, the path
+    # length left then (m), the blocked points (K, 2) world
 
 
 @dataclass
@@ -209,6 +233,7 @@ class _Counters:
     saves: int = 0
     save_errors: int = 0
     edges_learned: int = 0
+    person_waits: int = 0  # detours around a person declined (the robot waited)
 
 
 class PlannerActor(Actor):
@@ -235,6 +260,7 @@ class PlannerActor(Actor):
         self._obstacle_cells: dict[tuple[int, int], int] = {}
         self._goal: _Goal | None = None
         self._path_id = 0
+        self._path: Array | None = None  # the path last published, (N, 2) world
         self._trail: list[Array] = []
         self._last_learn = 0.0
         self._dirty = False
@@ -293,11 +319,10 @@ class PlannerActor(Actor):
                 # relocalized (after a kidnap, say): the old path starts where the robot is not
                 self._plan(ctx, belief, parent=event, replan=True)
         goal = self._goal
-        if (
-            goal is not None
-            and belief is not None
-            and (np.linalg.norm(belief - goal.xy) <= self.spec.goal_tolerance_m)
-        ):
+        if (goal is not None and belief is not None and goal.declined is not None
+                and ctx.now - goal.declined[0] >= self.spec.person_block_s):
+            self._after_waiting(ctx, goal, belief)
+        if goal is not None and belief is not None and self._reached(ctx, goal, belief):
             self._end_goal(ctx, "goal_reached", "goal reached", belief)
         if ctx.now - self._last_learn >= self.spec.learn_period_s:
             self._learn(ctx)
@@ -384,7 +409,17 @@ class PlannerActor(Actor):
             ctx.log.warning("goal_refused", x=float(goal[0]), y=float(goal[1]), reason=reason)
             self._answer(ctx, event, "goal_refused", reason)
             return
-        self._goal = _Goal(event.id, goal, event, ctx.now)
+        yaw = event.data.get("yaw")
+        if yaw is not None:
+            try:
+                yaw = float(yaw)
+            except (TypeError, ValueError):
+                yaw = math.nan
+            if not math.isfinite(yaw):
+                self._answer(ctx, event, "goal_refused", "yaw must be a finite number, rad")
+                return
+            yaw = wrap_angle(yaw)
+        self._goal = _Goal(event.id, goal, event, ctx.now, yaw)
         ctx.bb.set("planner/goal", {"event": event, "xy": goal.copy(), "started": ctx.now})
         ctx.log.info(
             "goal_accepted",
@@ -425,15 +460,63 @@ class PlannerActor(Actor):
                 )
                 return
         # a box stays; a person standing in the way will move on: a shorter penalty
-        hold = self.spec.person_block_s if event.data.get("kind") == "person" else self.spec.block_s
+        person = event.data.get("kind") == "person"
+        hold = self.spec.person_block_s if person else self.spec.block_s
         until = ctx.now + hold
         blocked = self.planner.block_edges_near(points, self.spec.block_radius_m, until)
         ctx.log.info("path_blocked", points=len(points), edges=blocked, until=round(until, 3))
+        if person and belief is not None and self._wait_for_person(ctx, goal, belief, points):
+            return
         self.counters.replans += 1
         began = time.perf_counter()
         if self._plan(ctx, belief, parent=event, replan=True):
             self.replan_latency_s.add(ctx.now - event.stamp)
             self.replan_wall_ms.add((time.perf_counter() - began) * 1e3)
+
+    def _after_waiting(self, ctx: ActorContext, goal: _Goal, belief: Array) -> None:
+        """person_block_s after a declined detour: if the robot has moved on along its path
+        (the person let it pass), nothing to do; else the person still stands there (a
+        polite one waits for the robot: nobody would move), so block its edges again and take
+        the detour."""
+        assert self.planner is not None and self._path is not None and goal.declined is not None
+        _, remaining, points = goal.declined
+        goal.declined = None
+        if remaining - _remaining_length(self._path, belief) > MOVED_ON_M:
+            return
+        until = ctx.now + self.spec.person_block_s
+        self.planner.block_edges_near(points, self.spec.block_radius_m, until)
+        goal.person_since = -math.inf  # no more waiting for this goal
+        ctx.log.info("detour_taken", waited_s=round(self.spec.person_block_s, 3))
+        self.counters.replans += 1
+        self._plan(ctx, belief, parent=goal.event, replan=True)
+
+    def _wait_for_person(
+        self, ctx: ActorContext, goal: _Goal, belief: Array, points: Points2
+    ) -> bool:
+        """Whether to keep the path a person blocks and wait (the band and the controller
+        hold while the person is in the way) instead of taking the detour: when driving the
+        detour's extra length would take longer than the person is expected to block the
+        way (``person_block_s`` at DETOUR_SPEED_M_S), and the person has not blocked this
+        goal for more than twice that already. After ``person_block_s`` the planner looks
+        again by itself (:meth:`_after_waiting`)."""
+        assert self.planner is not None
+        if goal.person_since is None:
+            goal.person_since = ctx.now
+        if ctx.now - goal.person_since > 2.0 * self.spec.person_block_s or self._path is None:
+            return False
+        try:
+            detour = self._plan_from(belief, goal.xy, ctx.now)
+        except PlanningError:
+            return True  # nothing else goes there: wait for the person
+        remaining = _remaining_length(self._path, belief)
+        extra = detour.length - remaining
+        if extra <= DETOUR_SPEED_M_S * self.spec.person_block_s:
+            return False
+        self.counters.person_waits += 1
+        goal.declined = (ctx.now, remaining, points)
+        ctx.log.info("detour_declined", extra_m=round(extra, 3), remaining_m=round(remaining, 3),
+                     waiting_s=round(ctx.now - goal.person_since, 3))
+        return True
 
     # --- planning -------------------------------------------------------------------------
 
@@ -481,10 +564,12 @@ class PlannerActor(Actor):
             self._graph_changed(ctx)
         self._path_id += 1
         path = np.asarray(result.path, dtype=float)
+        self._path = path
         ctx.bb.update(
             {
                 "path/points": path,
                 "path/goal": goal.xy.copy(),
+                "path/heading": goal.yaw,
                 "path/id": self._path_id,
                 "goal/current": goal.xy.copy(),
             }
@@ -558,6 +643,7 @@ class PlannerActor(Actor):
                 "path/goal": None,
                 "goal/current": None,
                 "planner/goal": None,
+                "path/heading": None,
             }
         )
         data: dict[str, Any] = {"reason": reason, "duration_s": round(ctx.now - goal.started, 4)}
@@ -587,6 +673,17 @@ class PlannerActor(Actor):
         ctx.bb.post(kind, payload, parent=parent or goal_event)
 
     # --- learning and the graph -----------------------------------------------------------
+
+    def _reached(self, ctx: ActorContext, goal: _Goal, belief: Array) -> bool:
+        """Within ``goal_tolerance_m``; a goal with a heading also needs the controller's
+        docking to have stood the base on it (within DOCK_TOLERANCE_M and _RAD)."""
+        distance = float(np.linalg.norm(belief - goal.xy))
+        if goal.yaw is None:
+            return distance <= self.spec.goal_tolerance_m
+        estimate = ctx.bb.get("belief/pose", None)
+        yaw = float(estimate.pose[2])
+        return (distance <= DOCK_TOLERANCE_M + 0.005
+                and abs(wrap_angle(yaw - goal.yaw)) <= DOCK_TOLERANCE_RAD + 0.01)
 
     def _belief(self, ctx: ActorContext) -> Array | None:
         estimate = ctx.bb.get("belief/pose", None)
@@ -720,6 +817,7 @@ class PlannerActor(Actor):
             "goals_aborted": counters.aborted,
             "path_blocked_events": counters.blocked_events,
             "replans": counters.replans,
+            "person_waits": counters.person_waits,
             "replan_latency_s_max": _round(latency.max(), 6),
             "replan_latency_s_mean": _round(latency.mean(), 6),
             "replan_wall_ms_max": _round(self.replan_wall_ms.max(), 3),

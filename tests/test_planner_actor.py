@@ -310,3 +310,54 @@ def test_save_graph_keeps_the_file_readable_by_others(tmp_path: Path) -> None:
     loaded = store.load_or_build(20, np.random.default_rng(0))
     save_graph(loaded.graph, store.path, store.key)
     assert store.path.stat().st_mode & 0o044 == 0o044
+
+
+def test_a_long_detour_around_a_person_is_declined_for_a_while(tmp_path: Path) -> None:
+    """A person in the near door: the way round through the far door is 8 m longer, more
+    than person_block_s (6 s) of driving, so the robot keeps its path and waits; if it has
+    not moved on person_block_s later (the person still stands there), or for a box at once,
+    it takes the detour."""
+    segments = [[0.0, 0.0, 8.0, 0.0], [8.0, 0.0, 8.0, 8.0], [8.0, 8.0, 0.0, 8.0],
+                [0.0, 8.0, 0.0, 0.0], [4.0, 0.0, 4.0, 1.0], [4.0, 2.2, 4.0, 6.6],
+                [4.0, 7.8, 4.0, 8.0]]
+    scenario = parse_scenario({
+        "name": "two_doors", "map": {"segments": segments},
+        "robot": {"start": [2.0, 1.6, 0.0]},
+        "planner": {"prm_nodes": 400, "rrt_max_iterations": 800},
+        "tasks": [{"kind": "navigate", "goals": [[6.0, 1.6]]}],
+    })
+    h = Harness(tmp_path, scenario)
+    h.actor.setup(h.ctx)
+    h.belief(2.0, 1.6)
+    h.web.post("goal", {"x": 6.0, "y": 1.6})
+    h.step()
+    band = h.bb.client("band", writes=["band/*"])
+    door = np.column_stack([np.full(9, 4.0), np.linspace(1.1, 2.1, 9)]).tolist()
+
+    def blocked(t: float, kind: str) -> None:
+        h.at(t).belief(2.5, 1.6)
+        band.post("path_blocked", {"points": door, "path_id": h.bb.get("path/id"), "kind": kind})
+        h.step()
+
+    blocked(1.0, "person")
+    assert len(h.of("path_planned")) == 1 and h.actor.counters.person_waits == 1
+    assert h.bb.get("path/points")[-1].tolist() == [6.0, 1.6]
+    h.at(7.5).step()  # person_block_s later the robot has not moved on: go round
+    planned = h.of("path_planned")
+    assert len(planned) == 2 and planned[-1].data["replan"] and planned[-1].data["length_m"] > 10.0
+    blocked(9.0, "person")  # no second wait for the same goal
+    assert h.actor.counters.person_waits == 1
+    # a new goal; the person lets the robot pass within person_block_s: no detour
+    h.at(30.0).belief(2.0, 1.6)
+    h.web.post("goal", {"x": 6.0, "y": 1.6})
+    h.step()
+    count = len(h.of("path_planned"))
+    blocked(31.0, "person")
+    assert h.actor.counters.person_waits == 2 and len(h.of("path_planned")) == count
+    h.at(37.5).belief(4.5, 1.6)
+    h.step()
+    assert h.of("path_planned")[-1].data["length_m"] < 6.0
+    h.web.post("goal", {"x": 6.0, "y": 1.6})
+    h.at(40.0).step()
+    blocked(41.0, "obstacle")  # a box stays: no waiting
+    assert h.of("path_planned")[-1].data["replan"]

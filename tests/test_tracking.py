@@ -154,3 +154,27 @@ def test_a_box_that_takes_over_a_persons_walk_is_a_box_again_after_standing() ->
     for k in range(160):  # it stands for 16 s more and never walks
         tracks = tracker.update(scan(sensor, [], [box], rng=rng), sensor, t + 0.1 * k)
     assert tracks and not any(track.moved or track.moving for track in tracks)
+
+
+def test_a_person_half_cut_off_by_the_edge_of_the_field_of_view_is_placed_right() -> None:
+    sensor = np.array([5.0, 3.72])
+    person = np.array([3.57, 3.58])
+    points = scan(sensor, [(person, 0.25)], rng=np.random.default_rng(5))
+    for cut in (person[1], person[1] + 0.1):  # only the arc's upper part is in view
+        visible = points[points[:, 1] > cut]
+        (cluster,) = clusters(visible, sensor, TrackerConfig())
+        assert np.linalg.norm(cluster.centre - person) < 0.05
+
+
+def test_the_indexed_unexplained_test_gives_the_full_tests_answer() -> None:
+    from robocog.mapping.segment_grid import SegmentGrid
+
+    rng = np.random.default_rng(6)
+    faces = rng.uniform(0.0, 10.0, (60, 4))
+    points = rng.uniform(-1.0, 11.0, (500, 2))
+    on_faces = faces[:50, :2] + rng.random((50, 1)) * (faces[:50, 2:] - faces[:50, :2])
+    points = np.vstack([points, on_faces + rng.normal(0.0, 0.05, (50, 2))])
+    full = unexplained(points, faces, 0.12)
+    indexed = unexplained(points, faces, 0.12, SegmentGrid(faces, cell_m=0.5))
+    assert 0 < len(full) < len(points)
+    np.testing.assert_array_equal(indexed, full)
