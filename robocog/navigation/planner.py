@@ -9,7 +9,9 @@ the start side to the goal side, and its path is inserted into the graph as node
 joining the islands for good. The node path is one Dijkstra search (scipy, compiled) on a CSR
 copy of the graph from a virtual start node linked to every reachable start node at its
 distance; the goal node is the reachable one that minimises graph distance + the last hop, so
-entry and exit nodes are chosen for the whole path, not for the hops alone. It is pruned by
+entry and exit nodes are chosen for the whole path, not for the hops alone (a graph asked
+often enough gets an all-pairs distance table instead, filled when idle by
+:meth:`GraphPlanner.prepare`, :mod:`robocog.navigation.all_pairs`). It is pruned by
 line of sight and pulled tight around the corners it passes (:mod:`robocog.navigation.tighten`),
 which takes it close to the true shortest path. Edge costs are the lengths
 scaled by what was learned (:func:`robocog.navigation.learning.edge_cost`: edges often
