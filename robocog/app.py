@@ -61,7 +61,8 @@ class RunOptions:
     trace_path: Path | None = None
     gui: bool = False
     duration_s: float | None = None  # overrides the scenario's limit
-    progress: Callable[[Runtime], None] | None = None
+    progress: Callable[[Runtime], None] | None = None  # called about once a wall second
+    sim_hook: Callable[[Runtime], None] | None = None  # called after every sim instant
     extra_actors: list[Actor] = field(default_factory=list)
     http: tuple[str, int] | None = None  # serve the status/control endpoint here
     token: str | None = None  # bearer token for control requests
@@ -184,6 +185,11 @@ async def run_loaded(scenario: Scenario, path: Path, options: RunOptions) -> Run
             # served by the runtime after each instant; the server holds nothing else
             port = WebPort(run_info(scenario, path, options.data_dir or default_data_dir()))
             bridge = Bridge(port, bb, bb.client("web", reads=()))
+        hooks: list[Callable[[], None]] = [bridge.step] if bridge is not None else []
+        made: list[Runtime] = []
+        if options.sim_hook is not None:  # a benchmark's probe, on sim time (not the wall's)
+            sim_hook = options.sim_hook
+            hooks.append(lambda: sim_hook(made[0]))
         runtime = Runtime(
             bb,
             actors,
@@ -191,8 +197,9 @@ async def run_loaded(scenario: Scenario, path: Path, options: RunOptions) -> Run
             seed=seed,
             progress=options.progress,
             grants={**{a.name: {READ_TRUTH} for a in evaluation}, **options.grants},
-            after_instant=[bridge.step] if bridge is not None else [],
+            after_instant=hooks,
         )
+        made.append(runtime)
         for index, fault in enumerate(judged.faults):  # the world's, never the redacted one
             if fault.kind == "actor_crash":
                 try:

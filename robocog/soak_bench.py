@@ -243,7 +243,9 @@ def run_soak(
         tracemalloc.start(1)
     began = time.perf_counter()
     with tempfile.TemporaryDirectory(prefix="robocog-soak-") as folder:
-        options = RunOptions(speed=None, data_dir=Path(folder), progress=probe)
+        # the probe runs after every sim instant, so its rows fall on the sim period whatever
+        # the machine's speed (the progress callback runs once a wall second)
+        options = RunOptions(speed=None, data_dir=Path(folder), sim_hook=probe)
         output = asyncio.run(run_loaded(scenario, scenario_path, options))
         probe.row(output.runtime)
     wall = time.perf_counter() - began
