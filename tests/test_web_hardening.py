@@ -360,43 +360,21 @@ def free_port() -> int:
         return int(probe.getsockname()[1])
 
 
-def trickle_forever(port: int, path: bytes, until: float, counts: list[int], i: int) -> None:
-    """A 1-byte-chunked body without a token, reconnecting whenever the server closes."""
-    while time.perf_counter() < until:
-        try:
-            with socket.create_connection(("127.0.0.1", port), timeout=1.0) as sock:
-                sock.sendall(b"POST " + path + b" HTTP/1.1\r\nHost: 127.0.0.1\r\n"
-                             b"Transfer-Encoding: chunked\r\n\r\n")
-                counts[i] += 1
-                while time.perf_counter() < until:
-                    sock.sendall(b"1\r\nx\r\n")
-                    time.sleep(0.0005)
-        except OSError:
-            time.sleep(0.01)
+def _attack_tools() -> Any:
+    """The attack benchmark's clients (a trickling body, a frame watcher), shared, not copied."""
+    import importlib.util
+
+    script = Path(__file__).resolve().parent.parent / "benchmarks" / "bench_http_attacks.py"
+    spec = importlib.util.spec_from_file_location("bench_http_attacks", script)
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
 
 
-def watch_frames(port: int, until: float, poses: list[tuple[float, list[float]]]) -> None:
-    """Frames' belief poses, (wall, pose); reconnects after any error until ``until``."""
-
-    async def main() -> None:
-        import aiohttp
-
-        async with aiohttp.ClientSession() as session:
-            while time.perf_counter() < until:
-                try:
-                    async with session.ws_connect(f"ws://127.0.0.1:{port}/api/ws",
-                                                  max_msg_size=2**24) as ws:
-                        while time.perf_counter() < until:
-                            message = await ws.receive(timeout=5.0)
-                            if message.type != aiohttp.WSMsgType.TEXT:
-                                break
-                            data = json.loads(message.data)
-                            if data["type"] == "frame" and data.get("belief"):
-                                poses.append((time.perf_counter(), data["belief"]["pose"]))
-                except (aiohttp.ClientError, TimeoutError, OSError):
-                    await asyncio.sleep(0.1)
-
-    asyncio.run(main())
+_TOOLS = _attack_tools()
+trickle_forever = _TOOLS.trickle  # a 1-byte-chunked body without a token, reconnecting
+watch_frames = _TOOLS.watch  # frames' belief poses, (wall, pose), reconnecting
 
 
 def test_unauthenticated_trickled_bodies_do_not_slow_a_realtime_run() -> None:
