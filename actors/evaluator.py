@@ -52,10 +52,9 @@ class EvaluatorActor(Actor):
         self.metrics = RunMetrics()
         self.faults = FaultRecorder(world.faults, world.expect, knowledge.robot.laser.rate_hz)
         self._fault_specs = list(world.faults)
+        lines, surface = knowledge.map.obstacles()  # walls, tables and a ROS map's outlines
         self.navigation = NavigationMetrics(
-            knowledge.map.array(),
-            knowledge.robot.radius + 0.5 * knowledge.map.wall_thickness,
-            knowledge.robot.max_speed,
+            lines, knowledge.robot.radius + surface, knowledge.robot.max_speed
         )
         self._last_tick: float | None = None
         self.trace = trace

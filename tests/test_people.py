@@ -7,12 +7,13 @@ import asyncio
 from pathlib import Path
 from typing import Any
 
+import cv2
 import numpy as np
 import pytest
 
 from robocog.app import RunOptions, run_scenario
 from robocog.nav_metrics import NavigationMetrics
-from robocog.scenario import ScenarioError, load_scenario
+from robocog.scenario import ScenarioError, load_scenario, parse_scenario
 
 CORRIDOR = """
 name = "{name}"
@@ -132,3 +133,37 @@ def test_the_navigation_block_measures_goals_against_the_maps_shortest_path() ->
     assert goal["waits_s"] == pytest.approx(1.0, abs=0.21)
     assert block["driven_over_shortest"] == pytest.approx(goal["driven_m"] / goal["shortest_m"], abs=1e-3)
     assert block["efficiency"] == pytest.approx(goal["shortest_m"] / 0.5 / t, rel=1e-3)
+
+
+def test_the_navigation_block_measures_on_a_ros_maps_outlines(tmp_path: Path) -> None:
+    # A building given only as a ROS map has no hand-written segments: the ruler must use the
+    # outlines extracted from the image (it crashed on an empty segment list before).
+    image = np.full((60, 100), 254, dtype=np.uint8)  # 5 cm cells: a 5 x 3 m room
+    image[0, :] = image[-1, :] = image[:, 0] = image[:, -1] = 0
+    image[20:, 50] = 0  # a wall up from the bottom to y = 2 m (row 0 is the top, y = 3 m)
+    cv2.imwrite(str(tmp_path / "room.pgm"), image)
+    (tmp_path / "room.yaml").write_text(
+        "image: room.pgm\nresolution: 0.05\norigin: [0.0, 0.0, 0.0]\nnegate: 0\n"
+        "occupied_thresh: 0.65\nfree_thresh: 0.196\n"
+    )
+    scenario = parse_scenario(
+        {"name": "room", "map": {"ros_map": str(tmp_path / "room.yaml")},
+         "robot": {"start": [1.0, 1.0, 0.0]}, "tasks": [{"kind": "idle", "duration_s": 1.0}]}
+    )
+    lines, surface = scenario.map.obstacles()
+    metrics = NavigationMetrics(lines, clearance=0.25 + surface, max_speed=0.5)
+    start = np.array([1.0, 0.6])
+    metrics.on_event("goal", "ev1", {"x": 4.0, "y": 0.6}, 0.0, start)
+    metrics.on_event("goal_reached", "ev2", {"goal_id": "ev1"}, 10.0, np.array([4.0, 0.6]))
+    (goal,) = metrics.block(10.0)["goals"]
+    # around the wall's end at (2.5, 2.0), not through it
+    assert goal["shortest_m"] is not None
+    assert 2.0 * np.hypot(1.5, 2.0 + 0.25 - 0.6) - 0.05 < goal["shortest_m"] < 4.6
+
+
+def test_a_map_without_lines_has_no_ruler() -> None:
+    metrics = NavigationMetrics(np.zeros((0, 4)), clearance=0.3, max_speed=0.5)
+    metrics.on_event("goal", "ev1", {"x": 1.0, "y": 0.0}, 0.0, np.zeros(2))
+    metrics.on_event("goal_reached", "ev2", {"goal_id": "ev1"}, 2.0, np.array([1.0, 0.0]))
+    (goal,) = metrics.block(2.0)["goals"]
+    assert goal["shortest_m"] is None and goal["outcome"] == "reached"

@@ -96,3 +96,21 @@ def test_a_short_drive_on_the_arena_is_localized_on_the_extracted_lines(tmp_path
     assert report["collisions"] == 0
     assert report["distance_m"] > 0.5
     assert report["localization"]["mean_m"] < 0.03
+
+
+def test_a_goal_on_the_arena_is_measured_against_the_extracted_lines(tmp_path: Path) -> None:
+    # the report's navigation ruler works from a ROS map alone (it had no segments before)
+    from robocog.app import RunOptions, run_scenario
+
+    path = tmp_path / "goal.toml"
+    path.write_text(
+        SCENARIO.format(ros_map=MAPS / "tb3_sandbox.yaml", duration=40.0, drive=1.0)
+        .replace("start = [-1.0, 0.55, 0.0]", "start = [-1.975, 0.075, 0.0]")
+        .split("[[tasks]]")[0]
+        + '[[tasks]]\nkind = "navigate"\ngoals = [[-0.5, -1.6]]\ngoal_timeout_s = 35\n'
+    )
+    report = asyncio.run(run_scenario(path, RunOptions(data_dir=tmp_path / "data"))).report
+    (goal,) = report["navigation"]["goals"]
+    assert goal["outcome"] == "reached"
+    straight = float(np.hypot(-0.5 + 1.975, -1.6 - 0.075))
+    assert goal["shortest_m"] is not None and straight - 0.01 < goal["shortest_m"] < 3.0 * straight

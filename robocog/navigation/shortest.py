@@ -10,8 +10,10 @@ the segments at 2 cm steps, not on the grid). The taut path's corners are cell c
 it overstates the any-angle shortest path by about a centimetre per corner it rounds (under
 1 % on a flat); an 8-connected grid alone would overstate it by up to 8 %.
 
-Pure numpy/scipy; the grid and its graph are built once per map (:class:`ShortestPaths`).
-Frames: world, metres.
+Distances to the walls go through a :class:`robocog.mapping.segment_grid.SegmentGrid`, so a
+building's thousands of extracted segments (a ROS map) cost what each cell's neighbourhood
+holds. Pure numpy/scipy; the grid and its graph are built once per map
+(:class:`ShortestPaths`). Frames: world, metres.
 """
 
 from __future__ import annotations
@@ -22,7 +24,8 @@ import numpy as np
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import dijkstra
 
-from robocog.geometry import Array, Points2, Segments, point_segment_distance
+from robocog.geometry import Array, Points2, Segments
+from robocog.mapping.segment_grid import SegmentGrid
 
 __all__ = ["ShortestPaths"]
 
@@ -34,14 +37,18 @@ class ShortestPaths:
 
     segments: (M, 4) metres, world, wall centre lines; clearance: metres the disc's centre
     keeps from every segment (robot radius + half the wall thickness); resolution: grid cell,
-    metres. The grid spans the segments' bounding box.
+    metres. The grid spans the segments' bounding box; with no segments there is no map to
+    measure on and every length is None.
     """
 
     def __init__(self, segments: Segments, clearance: float, resolution: float = 0.05) -> None:
         self.segments = np.asarray(segments, dtype=float).reshape(-1, 4)
         self.clearance = float(clearance)
         self.resolution = float(resolution)
+        self.index = SegmentGrid(self.segments, cell_m=max(1.0, 2.0 * self.clearance))
         points = self.segments.reshape(-1, 2)
+        if len(points) == 0:
+            points = np.zeros((1, 2))
         self.origin = points.min(axis=0)
         size = np.ceil((points.max(axis=0) - self.origin) / self.resolution).astype(int) + 1
         self.shape = (int(size[1]), int(size[0]))  # rows (y), columns (x)
@@ -50,10 +57,8 @@ class ShortestPaths:
         distance = np.full(len(self.centres), np.inf)
         for chunk in range(0, len(self.centres), 20000):
             block = self.centres[chunk : chunk + 20000]
-            distance[chunk : chunk + 20000] = point_segment_distance(
-                block, self.segments
-            ).min(axis=1)
-        self.free = distance >= self.clearance
+            distance[chunk : chunk + 20000] = self.index.distance(block, self.clearance)
+        self.free = (distance >= self.clearance) & (len(self.segments) > 0)
         self._graph = self._build_graph()
 
     def _build_graph(self) -> coo_matrix:
@@ -115,16 +120,7 @@ class ShortestPaths:
         samples = max(2, int(math.ceil(distance / (0.4 * self.resolution))) + 1)
         t = np.linspace(0.0, 1.0, samples)[:, None]
         points = a + t * (b - a)
-        low = np.minimum(a, b) - self.clearance
-        high = np.maximum(a, b) + self.clearance
-        seg = self.segments
-        near = (
-            (np.maximum(seg[:, 0], seg[:, 2]) >= low[0]) & (np.minimum(seg[:, 0], seg[:, 2]) <= high[0])
-            & (np.maximum(seg[:, 1], seg[:, 3]) >= low[1]) & (np.minimum(seg[:, 1], seg[:, 3]) <= high[1])
-        )
-        if not near.any():
-            return True
-        return bool(point_segment_distance(points, seg[near]).min() >= self.clearance - 1e-3)
+        return bool(self.index.distance(points, self.clearance).min() >= self.clearance - 1e-3)
 
     def _taut(self, raw: Points2) -> Points2:
         """Line-of-sight pulling: from each kept vertex, the farthest later one in sight."""
