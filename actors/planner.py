@@ -61,7 +61,6 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import cv2
 import numpy as np
 from numpy.typing import NDArray
 
@@ -134,43 +133,23 @@ def planning_collision(scenario: Knowledge) -> MapCollision:
         scenario.robot.radius + offset,
         scenario.planner.margin_m,
         free_region=field.contains,
-        distance_bound=field.bound,
     )
 
 
 class _FreeField:
-    """The ROS map's largest free region and an upper bound on the distance to its lines.
-
-    The bound is the region's distance transform plus the lines' worst deviation from the
-    cell edges (the extraction's fidelity) plus a cell: a point farther inside than that from
-    every not-free cell is at most that far from a line. Outside the region it is that slack.
-    """
+    """The ROS map's largest free region: a point outside it is never free (the inside of a
+    shelf, a pocket outside the building), however far from a line."""
 
     def __init__(self, occupancy: OccupancyMap) -> None:
         self._occupancy = occupancy
         self._region = occupancy.largest_free_region()
-        padded = np.pad(self._region.astype(np.uint8), 1)
-        field = cv2.distanceTransform(padded, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)[1:-1, 1:-1]
-        slack = occupancy.fidelity.max_m + occupancy.resolution
-        self._bound = field.astype(float) * occupancy.resolution + slack
-        self._slack = slack
 
-    def _cells(self, points: Array) -> tuple[NDArray[np.intp], NDArray[np.bool_]]:
+    def contains(self, points: Array) -> NDArray[np.bool_]:
         cells = self._occupancy.world_to_cell(points)
         h, w = self._region.shape
         inside = (cells[:, 0] >= 0) & (cells[:, 0] < w) & (cells[:, 1] >= 0) & (cells[:, 1] < h)
-        return cells, inside
-
-    def contains(self, points: Array) -> NDArray[np.bool_]:
-        cells, inside = self._cells(points)
         out = np.zeros(cells.shape[0], dtype=bool)
         out[inside] = self._region[cells[inside, 1], cells[inside, 0]]
-        return out
-
-    def bound(self, points: Array) -> Array:
-        cells, inside = self._cells(points)
-        out = np.full(cells.shape[0], self._slack)
-        out[inside] = self._bound[cells[inside, 1], cells[inside, 0]]
         return out
 
 

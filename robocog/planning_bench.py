@@ -27,7 +27,8 @@ from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import connected_components, dijkstra
 from scipy.spatial import cKDTree
 
-from robocog.navigation.freespace import MapCollision, build_prm, count_components, shortcut_path
+from robocog.navigation.freespace import MapCollision, build_prm, count_components
+from robocog.navigation.shortcut import shortcut_path
 from robocog.ompl_peers import PeerResult, ompl_available, run_ompl_peers
 from robocog.geometry import Array, Points2
 from robocog.navigation.planner import GraphPlanner, PlanningError

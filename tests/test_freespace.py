@@ -24,8 +24,8 @@ from robocog.navigation.freespace import (
     load_graph,
     map_key,
     save_graph,
-    shortcut_path,
 )
+from robocog.navigation.shortcut import shortcut_path
 from robocog.navigation.learning import learn_path
 from robocog.geometry import box_segments, segment_segment_distance
 from robocog.navigation.planner import (

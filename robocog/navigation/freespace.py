@@ -17,7 +17,6 @@ that is not a search:
   it for another map is a typed error, never a silent rebuild that overwrites the file.
 - :func:`resample_polyline` spaces driven or RRT-found paths for insertion; the sparse
   insertion and consolidation rules live in :mod:`robocog.navigation.learning`.
-- :func:`shortcut_path` prunes a polyline by line of sight, shared by the RRT and the planner.
 
 Long: the map collision model and the roadmap built on it share the segment
 index; the roadmap's file format lives in ``roadmap_store.py``.
@@ -38,8 +37,6 @@ from xml.etree import ElementTree
 import networkx as nx
 import numpy as np
 from numpy.typing import NDArray
-from scipy.sparse import csr_matrix
-from scipy.sparse.csgraph import shortest_path
 from scipy.spatial import cKDTree
 
 from robocog.atomic import atomic_open
@@ -52,6 +49,7 @@ from robocog.geometry import (
     segments_cross,
 )
 from robocog.mapping.segment_grid import SegmentGrid
+from robocog.navigation.clearance_field import ClearanceField
 
 Bools = NDArray[np.bool_]
 
@@ -62,8 +60,8 @@ GRAPH_KIND = "robocog.base_roadmap"
 
 _CHUNK = 2048  # queries per vectorised block: bounds the (chunk, M, 2) temporaries
 GRID_MIN_SEGMENTS = 300  # maps with more segments are indexed; smaller ones checked whole
-_BOUND_STEP_M = 0.25  # edges are sampled this densely against MapCollision.distance_bound
-_BOUND_COARSE_M = 1.0  # ... after a first pass this sparse, which refutes most long edges
+FIELD_RESOLUTION_M = 0.05  # the clearance field's cells (robocog.navigation.clearance_field)
+FIELD_STEPS_M = (0.5, 0.1)  # motions are sampled this sparsely, then this densely, against it
 
 
 class RoadmapError(Exception):
@@ -111,17 +109,18 @@ class MapCollision:
     free_region: optionally, which points (N, 2) lie in the map's free space at all (an
     occupancy grid's free cells): a point outside it is never free, however far from a
     segment (the inside of a shelf whose outline is in the map).
-    distance_bound: optionally, an upper bound (N,) metres on each point's distance to the
-    nearest segment, cheap to evaluate (an occupancy grid's distance transform). Edges whose
-    samples come closer than the clearance by this bound are refused without the exact test;
-    the exact test decides the others, so the answers do not change, only their cost.
+
+    On an indexed (large) map most motion checks are settled by a grid of exact wall distances
+    (:class:`robocog.navigation.clearance_field.ClearanceField`, built on first use): it proves
+    a motion free or blocked when it passes clearly far from or through a wall; only the rest
+    get the exact test, so the answers are the exact test's, only cheaper. (On a flat's few
+    dozen segments the exact test over all of them costs less than the sampling.)
     """
 
     segments: Segments
     robot_radius: float
     margin: float = 0.05
     free_region: Callable[[Points2], Bools] | None = None
-    distance_bound: Callable[[Points2], Array] | None = None
     bounds: Array = field(init=False)
     """(4,) xmin, ymin, xmax, ymax metres: the bounding box of the segments."""
     grid: SegmentGrid | None = field(init=False, repr=False)
@@ -149,6 +148,16 @@ class MapCollision:
         boxes = np.vstack([np.minimum(segs[:, :2], segs[:, 2:]).T, np.maximum(segs[:, :2], segs[:, 2:]).T])
         boxes.setflags(write=False)
         object.__setattr__(self, "_boxes", boxes)
+
+    def clearance_field(self) -> ClearanceField:
+        """The map's clearance field, built on first use (tens of ms for a flat, about a
+        second for a 30 x 50 m building)."""
+        built = self.__dict__.get("_field")
+        if built is None:
+            reach = self.clearance + FIELD_RESOLUTION_M + 0.5 * max(FIELD_STEPS_M) + 0.01
+            built = ClearanceField(self.segments, self.bounds, reach, FIELD_RESOLUTION_M)
+            object.__setattr__(self, "_field", built)
+        return built
 
     @property
     def clearance(self) -> float:
@@ -199,8 +208,13 @@ class MapCollision:
         free = self.inside(p)
         if self.free_region is not None and np.any(free):
             free[free] = self.free_region(p[free])
-        if np.any(free):
-            free[free] = self._near_distance(p[free], need) >= need
+        rows = np.flatnonzero(free)
+        if len(rows) and self.grid is not None and need <= self.clearance:
+            sure, never = self.clearance_field().classify_points(p[rows], need)
+            free[rows[never]] = False
+            rows = rows[~(sure | never)]
+        if len(rows):
+            free[rows] = self._near_distance(p[rows], need) >= need
         return free
 
     def edges_free(
@@ -219,39 +233,19 @@ class MapCollision:
             np.asarray(self.clearance if clearance is None else clearance, dtype=float), len(pa)
         )
         free = self.inside(pa) & self.inside(pb)
-        if self.distance_bound is not None and np.any(free):
-            rows = np.flatnonzero(free)
-            free[rows] = self._bound_allows(pa[rows], pb[rows], need[rows])
         index = np.flatnonzero(free)
+        if len(index) and self.grid is not None:  # a small map's exact test is cheaper
+            field = self.clearance_field()
+            for step in FIELD_STEPS_M:  # a sparse pass settles the clear cases cheaply
+                sure, never = field.classify(pa[index], pb[index], need[index], step)
+                free[index[never]] = False
+                index = index[~(sure | never)]
+                if len(index) == 0:
+                    break
         for lo in range(0, len(index), _CHUNK):
             rows = index[lo : lo + _CHUNK]
             free[rows] = self._sweep_distance(pa[rows], pb[rows]) >= need[rows]
         return free
-
-    def _bound_allows(self, a: Points2, b: Points2, need: Array) -> Bools:
-        """(N,) False where a sample of edge a[i]-b[i] is surely closer than ``need`` (N,).
-
-        Any sample whose bound is below the need refutes the edge, however the samples are
-        spaced, so a coarse pass first refutes the long edges through shelves and walls with
-        few samples; the dense pass (``_BOUND_STEP_M``) only samples the edges left.
-        """
-        assert self.distance_bound is not None
-        allowed = np.ones(len(a), dtype=bool)
-        for step in (_BOUND_COARSE_M, _BOUND_STEP_M):
-            rows = np.flatnonzero(allowed)
-            if len(rows) == 0:
-                break
-            ra, rb = a[rows], b[rows]
-            length = np.linalg.norm(rb - ra, axis=1)
-            counts = np.maximum(2, np.ceil(length / step).astype(np.intp) + 1)
-            owner = np.repeat(np.arange(len(rows)), counts)
-            start = np.cumsum(counts) - counts
-            t = (np.arange(owner.shape[0]) - start[owner]) / (counts[owner] - 1)
-            samples = ra[owner] + (rb - ra)[owner] * t[:, None]
-            low = np.full(len(rows), np.inf)
-            np.minimum.at(low, owner, self.distance_bound(samples))
-            allowed[rows] = low >= need[rows]
-        return allowed
 
     def edges_clearance(self, a: Points2, b: Points2) -> Array:
         """(N,) how far the straight motions a[i] -> b[i] (N, 2) metres stay from the map.
@@ -423,69 +417,6 @@ def resample_polyline(points: Points2, spacing: float, thin: bool = True) -> Poi
         t = (np.arange(1, count + 1) / count)[:, None]
         out.append(a + t * (b - a))
     return np.vstack(out)
-
-
-# --- line-of-sight shortcut ---------------------------------------------------------------------
-
-
-def shortcut_path(
-    collision: MapCollision,
-    path: Points2,
-    start_clearance: float | None = None,
-    obstacles: Points2 | None = None,
-    obstacle_radius: float | Array = 0.0,
-    max_points: int = 200,
-) -> Points2:
-    """Shortest sub-polyline of ``path`` (N, 2) metres whose straight hops are all free.
-
-    Every pair of path vertices is tested for line of sight in one vectorised call and the
-    shortest chain through the visible pairs is taken (optimal among the path's own vertices,
-    unlike greedy pruning). Hops from the first vertex use ``start_clearance`` (the robot may
-    sit inside the margin); hops passing within ``obstacle_radius`` (metres, scalar or (K,)) of
-    any of ``obstacles`` (K, 2) are refused, so a detour around a blocked place is not cut
-    back through it. Paths longer than ``max_points`` are shortcut piecewise, then as a whole,
-    to bound the O(N^2) cost. The path's own hops are assumed free.
-    """
-    p = _as_points(path)
-    if len(p) <= 2:
-        return p.copy()
-    if len(p) > max_points:
-        pieces = []
-        for lo in range(0, len(p) - 1, max_points - 1):
-            clearance = start_clearance if lo == 0 else None
-            piece = p[lo : lo + max_points]
-            pieces.append(
-                shortcut_path(collision, piece, clearance, obstacles, obstacle_radius, max_points)
-            )
-        joined = np.vstack([pieces[0]] + [piece[1:] for piece in pieces[1:]])
-        if len(joined) < len(p):
-            return shortcut_path(
-                collision, joined, start_clearance, obstacles, obstacle_radius, max_points
-            )
-        return joined
-    n = len(p)
-    i, j = np.triu_indices(n, k=1)
-    need = np.full(len(i), collision.clearance)
-    if start_clearance is not None:
-        need[i == 0] = start_clearance
-    visible = collision.edges_free(p[i], p[j], need)
-    adjacent = j == i + 1
-    visible |= adjacent  # the path's own hops stay usable, so a chain always exists
-    if obstacles is not None and len(obstacles):
-        check = np.flatnonzero(visible & ~adjacent)
-        if len(check):
-            hops = np.hstack([p[i[check]], p[j[check]]])
-            centres = _as_points(obstacles)
-            radii = np.broadcast_to(np.asarray(obstacle_radius, dtype=float), (len(centres),))
-            near = point_segment_distance(centres, hops) < radii[:, None]
-            visible[check[near.any(axis=0)]] = False
-    lengths = np.linalg.norm(p[i] - p[j], axis=1)
-    weights = csr_matrix((lengths[visible] + 1e-12, (i[visible], j[visible])), shape=(n, n))
-    _, predecessors = shortest_path(weights, directed=True, indices=0, return_predecessors=True)
-    order = [n - 1]
-    while order[-1] != 0:
-        order.append(int(predecessors[order[-1]]))
-    return p[order[::-1]]
 
 
 # --- persistence --------------------------------------------------------------------------------

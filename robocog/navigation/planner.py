@@ -63,7 +63,8 @@ from scipy.spatial import cKDTree
 from robocog.geometry import Array, Points2, point_segment_distance
 from robocog.navigation.all_pairs import MAX_NODES as ALL_PAIRS_MAX_NODES
 from robocog.navigation.all_pairs import AllPairs
-from robocog.navigation.freespace import MapCollision, node_positions, shortcut_path
+from robocog.navigation.freespace import MapCollision, node_positions
+from robocog.navigation.shortcut import SightMemory, shortcut_path
 from robocog.navigation.learning import (
     STRETCH,
     Consolidation,
@@ -161,6 +162,7 @@ class _Index:
     edge_tree: cKDTree | None  # over edge midpoints
     edge_reach: float  # half the longest edge, metres
     all_pairs: AllPairs | None = None  # filled by :meth:`GraphPlanner.prepare` when idle
+    sight: SightMemory | None = None  # which node pairs see each other on the map
     queries: int = 0  # queries answered on this graph, which is what makes the table pay
 
 
@@ -298,8 +300,14 @@ class GraphPlanner:
                 return detour
         index = self._get_index()
         points = np.vstack([start, [index.position[n] for n in node_path], goal])
-        points = _drop_repeats(points)
-        path = shortcut_path(collision, points, start_clearance, places, radii, SHORTCUT_PIECE)
+        rows = np.array([-1] + [index.row[n] for n in node_path] + [-1], dtype=np.int64)
+        keep = _distinct(points)
+        points, rows = points[keep], rows[keep]
+        if index.sight is None or index.sight.owner is not collision:
+            index.sight = SightMemory(len(index.ids), owner=collision)
+        path = shortcut_path(
+            collision, points, start_clearance, places, radii, SHORTCUT_PIECE, rows, index.sight
+        )
         path = tighten_path(collision, path, start_clearance, places, radii)
         result = PlanResult(path, used_rrt, nodes_added, through_blocked)
         if not through_blocked:
@@ -536,7 +544,7 @@ class GraphPlanner:
         index = self._get_index()
         need_start = self.collision.clearance if start_clearance is None else start_clearance
         if index.tree is None:
-            free = self.collision.edges_clearance(start, goal)[0] >= need_start
+            free = self.collision.edges_free(start[None], goal[None], need_start)[0]
             return [], [], bool(free)
         k = min(self.k_nearest, len(index.ids))
         distance, rows = index.tree.query(np.vstack([start, goal]), k=k)
@@ -545,7 +553,7 @@ class GraphPlanner:
         b = np.vstack([goal, index.xy[rows[0]], index.xy[rows[1]]])
         need = np.concatenate([[need_start], np.full(k, need_start),
                                np.full(k, self.collision.clearance)])  # fmt: skip
-        free = self.collision.edges_clearance(a, b) >= need
+        free = self.collision.edges_free(a, b, need)
         sides = []
         for side, point, clearance in ((0, start, start_clearance), (1, goal, None)):
             ok = free[1 + side * k : 1 + (side + 1) * k]
@@ -761,9 +769,13 @@ def _point(value: Array, name: str) -> Array:
     return point[:2].copy()
 
 
+def _distinct(points: Points2) -> np.ndarray:
+    """(N,) bools: each vertex of points (N, 2) that does not repeat the one before."""
+    return np.concatenate([[True], np.linalg.norm(np.diff(points, axis=0), axis=1) > 1e-9])
+
+
 def _drop_repeats(points: Points2) -> Points2:
-    keep = np.concatenate([[True], np.linalg.norm(np.diff(points, axis=0), axis=1) > 1e-9])
-    return points[keep]
+    return points[_distinct(points)]
 
 
 def _no_path_message(start: Array, goal: Array, why: str) -> str:

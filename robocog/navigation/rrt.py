@@ -12,7 +12,7 @@ tuned for "find some free path between two points of a 2D segment map, reproduci
   alone. ``max_time_s`` (wall seconds) is off by default: a wall-clock cap makes the result
   depend on the machine's load, so only a real-time run may set it (the planner actor does,
   at ``--speed`` realtime; in ``--speed max`` iterations alone bound every search).
-- The path is pruned by line of sight (:func:`robocog.navigation.freespace.shortcut_path`).
+- The path is pruned by line of sight (:func:`robocog.navigation.shortcut.shortcut_path`).
 """
 
 from __future__ import annotations
@@ -23,7 +23,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from robocog.navigation.freespace import MapCollision, shortcut_path
+from robocog.navigation.freespace import MapCollision
+from robocog.navigation.shortcut import shortcut_path
 from robocog.geometry import Array, Points2
 
 

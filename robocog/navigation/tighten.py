@@ -1,6 +1,6 @@
 """Pull a free polyline tight around the corners it passes: the last percent of path length.
 
-The roadmap path, pruned by line of sight (:func:`robocog.navigation.freespace.shortcut_path`),
+The roadmap path, pruned by line of sight (:func:`robocog.navigation.shortcut.shortcut_path`),
 is optimal among its own vertices, but those vertices are roadmap nodes: they sit wherever the
 PRM happened to sample, often a few centimetres off the corner the true shortest path wraps
 around. A sparse (consolidated) roadmap has fewer nodes to choose from, so this gap grows.
@@ -28,7 +28,7 @@ def tighten_path(
     start_clearance: float | None = None,
     obstacles: Points2 | None = None,
     obstacle_radius: Array | None = None,
-    passes: int = 2,
+    passes: int = 1,
 ) -> Points2:
     """A path (N, 2) metres, world, no longer than ``path``, with the same ends, every hop free.
 
