@@ -69,6 +69,7 @@ from robocog.localization.fusion import (
     OdometryHistory,
     OdometryModel,
     fuse,
+    BLIND_TURN_M,
     mahalanobis2,
     measurement_covariance,
     propagate,
@@ -82,6 +83,9 @@ CONVERGING_TIMEOUT_S = 6.0  # converging this long without becoming confident: l
 CONSISTENCY_STRIDE = 4  # the consistency check ray casts every n-th laser ray
 FIX_AGREE_M, FIX_AGREE_RAD = 0.25, 0.15  # two global fixes in a row must agree this well
 FIX_STD = (0.08, 0.08, 0.04)  # belief spread (m, m, rad) right after a global fix
+
+
+OCCLUDED_MIN_EXPLAINED = 0.5  # of min_explained_fraction: what an occluded scan still matches
 
 
 class LocalizerActor(Actor):
@@ -120,6 +124,7 @@ class LocalizerActor(Actor):
         self.fused = 0
         self.refused = 0
         self.recoveries = 0
+        self._coasting = False
         self._filter: CGRFilter | None = None
         self._history = OdometryHistory()
         self._belief_odom: np.ndarray | None = None  # odometry the belief is referred to
@@ -207,19 +212,23 @@ class LocalizerActor(Actor):
             self._global_step(ctx, scan, odom_at_scan)
             return
         started = time.perf_counter()
-        self._filter.predict(relative2(self._filter_odom, odom_at_scan))
+        step = relative2(self._filter_odom, odom_at_scan)
+        self._filter.predict(step)
         self._filter_odom = odom_at_scan.copy()
+        moved = float(np.hypot(step[0], step[1]) + BLIND_TURN_M * abs(step[2]))
         result = self._filter.update(scan.ranges, scan.angles)
         self.update_ms.append(1e3 * (time.perf_counter() - started))
         self._last_result = result
         self._carry_belief(odom_at_scan)
         spread = float(np.sqrt(max(np.linalg.eigvalsh(result.cov[:2, :2]).max(), 0.0)))
+        coasted = self.belief
         before = self.belief.mean.copy()
         usable = (
             result.rays_used > 0
             and result.inlier_fraction >= self.monitor.config.min_inlier_fraction
             and spread <= self.spec.max_fusion_std_m
         )
+        fused_before = self.fused
         if usable:
             self._fuse(result)
         correction = float(np.hypot(*(self.belief.mean[:2] - before[:2])))
@@ -237,10 +246,30 @@ class LocalizerActor(Actor):
             self._consistency.explained >= self.spec.min_explained_fraction
             and self._consistency.contradicted <= self.spec.max_contradicted_fraction
         )
+        # hidden walls, not a wrong belief: nothing seen through a wall, and what is seen of
+        # the walls still matches (a covered laser matches nothing and is lost as before)
+        occluded = (
+            self._consistency.contradicted <= self.spec.max_contradicted_fraction
+            and self._consistency.explained
+            >= OCCLUDED_MIN_EXPLAINED * self.spec.min_explained_fraction
+        )
         previous = self.monitor.state
         change = self.monitor.update(
-            ctx.now, result.inlier_fraction, spread, correction, consistent=consistent
+            ctx.now, result.inlier_fraction, spread, correction, consistent=consistent,
+            occluded=occluded, moved_m=moved,
         )
+        if self.monitor.blind:
+            # nothing seen contradicts the belief, but too little is seen to correct it: keep
+            # the odometry's belief, and the particles with it (they would follow the boxes)
+            self.belief = coasted
+            self.fused = fused_before
+            self._filter.reset(self.belief.mean, self.belief.cov)
+            if not self._coasting:
+                self._coasting = True
+                ctx.log.info("localization_coasting", reason="the walls are hidden, nothing "
+                             "contradicts the belief", pose=[round(float(v), 4) for v in before])
+        else:
+            self._coasting = False
         if (
             change is None
             and self.monitor.state == CONVERGING
@@ -365,6 +394,7 @@ class LocalizerActor(Actor):
             "refused": self.refused,
             "lost": self.monitor.lost_count,
             "recoveries": self.recoveries,
+            "coasted_updates": self.monitor.blind_updates,
             "converged_at_s": self.monitor.converged_at,
             "global_search": bool(self._global),
             "explained": None if self._consistency is None

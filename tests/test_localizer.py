@@ -22,6 +22,7 @@ from robocog.localization.cgr import wall_faces
 from robocog.geometry import box_segments, compose2, pose2_to_matrix, relative2, wrap_angle
 from robocog.innermodel import build_innermodel, load_robot_frames
 from robocog.localization.fusion import (
+    CONVERGING,
     LOST,
     TRACKING,
     Gaussian2,
@@ -403,3 +404,29 @@ def test_apriltag_pose_from_a_rendered_image_is_within_a_centimetre() -> None:
     assert estimate is not None and len(estimate.tags) >= 2
     assert np.hypot(*(estimate.pose[:2] - truth[:2])) < 0.01
     assert abs(wrap_angle(estimate.pose[2] - truth[2])) < 0.01
+
+
+def test_an_occluded_scan_is_coasted_over_while_tracking_then_lost_after_blind_max_m() -> None:
+    # A box and a person right in front hide the walls: nothing contradicts the belief, so
+    # it coasts on odometry (no state change) until the robot has moved blind_max_m.
+    monitor = LocalizationMonitor(MonitorConfig(converged_updates=3, lost_after_s=1.0,
+                                                blind_max_m=0.5))
+    for t in range(3):
+        monitor.update(t * 0.1, 0.9, 0.01, 0.005)
+    assert monitor.confident
+    coasted = [monitor.update(1.0 + t * 0.1, 0.1, 0.01, np.inf, consistent=False,
+                              occluded=True, moved_m=0.04) for t in range(12)]
+    assert coasted == [None] * 12 and monitor.confident and monitor.blind
+    assert monitor.blind_updates == 12
+    # past 0.5 m of blind travel the updates are bad as before, and lost after lost_after_s
+    later = [monitor.update(2.2 + t * 0.1, 0.1, 0.01, np.inf, consistent=False,
+                            occluded=True, moved_m=0.04) for t in range(12)]
+    assert LOST in later and not monitor.confident
+
+
+def test_a_scan_that_sees_through_a_wall_is_never_coasted_over() -> None:
+    monitor = LocalizationMonitor(MonitorConfig(converged_updates=3))
+    for t in range(3):
+        monitor.update(t * 0.1, 0.9, 0.01, 0.005)
+    assert monitor.update(1.0, 0.6, 0.01, 0.005, consistent=False, occluded=False) == CONVERGING
+    assert not monitor.blind

@@ -166,6 +166,10 @@ class MonitorConfig:
     lost_std_m: ... and also when CGR's particle spread exceeds this.
     lost_after_s: bad updates for this long, with no good one in between, mean lost.
     recovered_updates: good updates in a row that end a lost (or converging) spell.
+    blind_max_m: while tracking, a scan that explains too little but contradicts nothing (the
+        walls hidden by a box and a person right in front) is no evidence against the belief:
+        the belief coasts on odometry instead, until the robot has moved this far (metres of
+        travel, a radian of turning counting as ``BLIND_TURN_M``) without a good update.
     """
 
     converged_innovation_m: float = 0.02
@@ -174,6 +178,10 @@ class MonitorConfig:
     lost_std_m: float = 0.5
     lost_after_s: float = 1.5
     recovered_updates: int = 5
+    blind_max_m: float = 1.0
+
+
+BLIND_TURN_M = 0.3  # a radian of turning wears odometry like this much travel (metres)
 
 
 CONVERGING, TRACKING, LOST = "converging", "tracking", "lost"
@@ -190,6 +198,9 @@ class LocalizationMonitor:
         self.lost_count = 0
         self.converged_at: float | None = None
         self.last_reason = ""
+        self.blind = False  # the last update was coasted over (occluded, nothing contradicted)
+        self.blind_travel_m = 0.0
+        self.blind_updates = 0
 
     @property
     def confident(self) -> bool:
@@ -203,6 +214,8 @@ class LocalizationMonitor:
         spread_m: float,
         correction_m: float,
         consistent: bool = True,
+        occluded: bool = False,
+        moved_m: float = 0.0,
     ) -> str | None:
         """Feed one CGR update's quality; returns the new state when it changes, else None.
 
@@ -213,12 +226,26 @@ class LocalizationMonitor:
         never lets the state become ``tracking``; once the localization has converged it
         counts as a bad update, and while tracking it drops the state to ``converging`` at
         once: the belief is not acted on while the scan contradicts it.
+
+        occluded: the scan's unexplained rays end short of the map's walls and none sees
+        through one. A bad update that is occluded, while tracking, is coasted over (see
+        ``blind_max_m``; ``moved_m`` is the odometry travel since the last update): the state
+        stays and :attr:`blind` tells the caller not to fuse this update.
         """
         cfg = self.config
         explained = inlier_fraction if np.isfinite(inlier_fraction) else 0.0
         collapsed = explained < cfg.min_inlier_fraction or spread_m > cfg.lost_std_m
         bad = collapsed or (not consistent and self.converged_at is not None)
         settled = not collapsed and consistent and correction_m < cfg.converged_innovation_m
+        self.blind = False
+        if bad and occluded and self.state == TRACKING:
+            if self.blind_travel_m + moved_m <= cfg.blind_max_m:
+                self.blind_travel_m += moved_m
+                self.blind = True
+                self.blind_updates += 1
+                return None
+        if not bad:
+            self.blind_travel_m = 0.0
         if bad:
             self._good_in_row = 0
             if self._bad_since is None:

@@ -88,7 +88,9 @@ class ClearanceField:
         """(free, blocked) for points (N, 2) metres: surely at least / surely less than
         ``need`` metres from every segment; neither where the field cannot tell."""
         if need > self.reach - self.half_diagonal:
-            raise ValueError(f"clearance {need:.3f} m is beyond the field's reach {self.reach:.3f} m")
+            raise ValueError(
+                f"clearance {need:.3f} m is beyond the field's reach {self.reach:.3f} m"
+            )
         d = self.at(np.asarray(points, dtype=float).reshape(-1, 2)).astype(float)
         slack = 1e-5  # float32 storage
         return d - self.half_diagonal - slack >= need, d + self.half_diagonal + slack < need
