@@ -177,3 +177,21 @@ def test_bad_maps_are_refused_in_one_line(tmp_path: Path, keys: dict, image: byt
         load_ros_map(path)
     message = str(caught.value)
     assert "\n" not in message and message.startswith(str(path)) and expected in message
+
+
+def test_the_simulated_walls_close_a_free_region_at_the_images_edge(tmp_path: Path) -> None:
+    # The line map ends a free region at the image's edge with a wall line; the simulated
+    # world must have a wall there too, or the laser sees past it (a warehouse lost itself).
+    pixels = np.full((10, 20), 254, dtype=np.uint8)  # all free, 5 cm cells: 1.0 x 0.5 m
+    occupancy = load_ros_map(write_map(tmp_path, pixels, resolution=0.05, origin=[0.0, 0.0, 0.0]))
+    boxes = occupancy.wall_boxes()
+
+    def covered(point: tuple[float, float]) -> bool:
+        x, y = point
+        near_x = np.abs(x - boxes[:, 0]) <= boxes[:, 2] / 2
+        near_y = np.abs(y - boxes[:, 1]) <= boxes[:, 3] / 2
+        return bool((near_x & near_y).any())
+
+    for outside in ((-0.02, 0.25), (1.02, 0.25), (0.5, -0.02), (0.5, 0.52)):
+        assert covered(outside), outside
+    assert not covered((0.5, 0.25)) and not covered((0.03, 0.03))

@@ -145,10 +145,16 @@ class OccupancyMap:
         return out
 
     def wall_boxes(self) -> Array:
-        """(B, 5) the not-free cells as boxes: centre x, y, size x, size y (metres), yaw."""
-        boxes = rectangles(~self.free)
+        """(B, 5) the not-free cells as boxes: centre x, y, size x, size y (metres), yaw.
+
+        Beyond the image counts as not free, as in the line map (a free region touching the
+        image's edge ends there in a wall line): a frame one cell wide around the image is
+        solid too, so the simulated laser does not see past the edge of the map.
+        """
+        boxes = rectangles(np.pad(~self.free, 1, constant_values=True))
         if boxes.shape[0] == 0:
             return np.zeros((0, 5))
+        boxes = boxes - 1  # back to the image's columns and rows (the frame at -1 and W, H)
         # A box covers columns c0..c1-1 and rows r0..r1-1; its map-frame centre:
         h = self.free.shape[0]
         cx = 0.5 * (boxes[:, 0] + boxes[:, 1]) * self.resolution
