@@ -102,6 +102,7 @@ AT_FAULT_SPEED = 0.05
 
 ROS_WALL_TILE_M = 2.0  # boxes are grouped into compounds tile by tile of this size
 ROS_WALL_CHUNK = 16  # wall boxes per compound body (bigger compounds lose ray hits in pybullet)
+ROS_WALL_LIFT_M = 0.1  # the walls' collision boxes start this high (see _build_floor)
 TAG_STANDOFF = 0.001  # m, wall tags are drawn this far in front of their position (no z-fight)
 PERSON_MARGIN = 0.05  # m, the gap a polite person keeps to the robot's footprint
 LINK_RADIUS = 0.05  # m, an arm link's half thickness beyond its frame origin
@@ -412,13 +413,29 @@ class SimWorld:
         return self._add_static(name, collision, visual, center, _quaternion_yaw(yaw))
 
     def _build_floor(self) -> None:
-        collision = self._call(pb.createCollisionShape, pb.GEOM_PLANE)
+        """The floor: an infinite plane; on a ROS map a thin box under the map instead.
+
+        Bullet pairs every body whose bounding box overlaps another's before it looks at the
+        collision masks, and a plane's box is infinite: with a building's walls in a hundred
+        compound bodies that pairing cost 0.7 ms of every 0.8 ms physics step (warehouse). A
+        finite floor under walls whose collision boxes start ROS_WALL_LIFT_M up overlaps none
+        of them (the base, 0-0.3 m tall, still meets them, and so does the laser's plane).
+        """
         segments = self.scenario.map.faces()
         low, high = (
             segments.reshape(-1, 2).min(axis=0) - 2.0,
             segments.reshape(-1, 2).max(axis=0) + 2.0,
         )
         half = np.append(0.5 * (high - low), 0.005)
+        if self.scenario.map.occupancy is None:
+            collision = self._call(pb.createCollisionShape, pb.GEOM_PLANE)
+        else:
+            collision = self._call(
+                pb.createCollisionShape,
+                pb.GEOM_BOX,
+                halfExtents=list(half),
+                collisionFramePosition=[*(0.5 * (high + low)), -0.005],
+            )
         visual = self._call(
             pb.createVisualShape,
             pb.GEOM_BOX,
@@ -452,8 +469,9 @@ class SimWorld:
         boxes = boxes[np.lexsort((tile[:, 1], tile[:, 0]))]  # neighbours share a compound
         for index in range(0, boxes.shape[0], ROS_WALL_CHUNK):
             chunk = boxes[index : index + ROS_WALL_CHUNK]
-            halves = [[0.5 * sx, 0.5 * sy, 0.5 * height] for _, _, sx, sy, _ in chunk]
-            positions = [[cx, cy, 0.5 * height] for cx, cy, _, _, _ in chunk]
+            halves = [[0.5 * sx, 0.5 * sy, 0.5 * (height - ROS_WALL_LIFT_M)]
+                      for _, _, sx, sy, _ in chunk]  # fmt: skip
+            positions = [[cx, cy, 0.5 * (height + ROS_WALL_LIFT_M)] for cx, cy, _, _, _ in chunk]
             orientations = [list(_quaternion_yaw(float(yaw))) for *_, yaw in chunk]
             collision = self._call(
                 pb.createCollisionShapeArray,

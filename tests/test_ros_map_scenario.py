@@ -114,3 +114,37 @@ def test_a_goal_on_the_arena_is_measured_against_the_extracted_lines(tmp_path: P
     assert goal["outcome"] == "reached"
     straight = float(np.hypot(-0.5 + 1.975, -1.6 - 0.075))
     assert goal["shortest_m"] is not None and straight - 0.01 < goal["shortest_m"] < 3.0 * straight
+
+
+def test_the_base_driven_at_a_ros_wall_is_stopped_and_the_contact_counted(tmp_path: Path) -> None:
+    # The ROS walls' collision boxes start above the floor (so bullet does not pair them with
+    # it); the base must still meet them. A 5 x 3 m room of 5 cm cells, driven at its east wall.
+    import cv2
+
+    from robocog.app import RunOptions, run_scenario
+
+    image = np.full((60, 100), 254, dtype=np.uint8)
+    image[:2, :] = image[-2:, :] = image[:, :2] = image[:, -2:] = 0  # walls 0.1 m thick
+    cv2.imwrite(str(tmp_path / "room.pgm"), image)
+    (tmp_path / "room.yaml").write_text(
+        "image: room.pgm\nresolution: 0.05\norigin: [0.0, 0.0, 0.0]\nnegate: 0\n"
+        "occupied_thresh: 0.65\nfree_thresh: 0.196\n"
+    )
+    path = tmp_path / "wall.toml"
+    path.write_text(
+        SCENARIO.format(ros_map="room.yaml", duration=12.0, drive=11.0)
+        .replace("start = [-1.0, 0.55, 0.0]", "start = [1.0, 1.5, 0.0]")
+        .replace("vx = 0.25, wz = 0.2", "vx = 0.4, wz = 0.0")
+    )
+    farthest = []
+
+    def watch(runtime) -> None:  # the evaluator's view: the true pose
+        truth = runtime.bb.get("truth/pose", None)
+        if truth is not None:
+            farthest.append(float(np.asarray(getattr(truth, "pose", truth))[0]))
+
+    options = RunOptions(data_dir=tmp_path / "data", sim_hook=watch)
+    report = asyncio.run(run_scenario(path, options)).report
+    assert report["collisions"] >= 1
+    # 4.4 m of commands, but the base (radius 0.28 m) never got into the wall's face at 4.9 m
+    assert 4.9 - 0.28 - 0.05 < max(farthest) < 4.9 - 0.28 + 0.02
