@@ -181,12 +181,17 @@ class BandActor(Actor):
         return self._scan_world
 
     def _faces_near(self, robot: Array) -> Points2:
-        """Map wall faces whose box comes within reach of the band."""
+        """Map wall faces in the grid cells within reach of the band (robot first, then its
+        nodes): along the band, not in its bounding box, which for a band across a building
+        holds hundreds of faces the band never comes near."""
         nodes = self.band.nodes
-        points = np.vstack([nodes, robot]) if len(nodes) else robot.reshape(1, 2)
+        points = np.vstack([robot, nodes]) if len(nodes) else robot.reshape(1, 2)
         reach = self.config.influence_distance
-        lo, hi = points.min(axis=0) - reach, points.max(axis=0) + reach
-        _, near = self._face_index.candidates(lo.reshape(1, 2), hi.reshape(1, 2))
+        if len(points) < 2:
+            lo, hi = points.min(axis=0) - reach, points.max(axis=0) + reach
+            _, near = self._face_index.candidates(lo.reshape(1, 2), hi.reshape(1, 2))
+        else:
+            _, near = self._face_index.corridor_candidates(points[:-1], points[1:], reach)
         return self.faces[np.unique(near)]
 
     # --- outputs --------------------------------------------------------------------------
