@@ -3,7 +3,8 @@
 ``python -m robocog bench soak [--hours H] [--scenario FILE]`` runs the scenario's world (the
 apartment by default) with a single ``tour`` task for H simulated hours at ``--speed max``, on
 a fresh roadmap in a temporary data directory, and prints one row per simulated half hour:
-roadmap nodes, edges, components; the query p50 / p99 (wall ms) and path length / shortest of
+roadmap nodes, edges, components; the query p50 / p99 (CPU ms of the probing thread, so
+other processes on the machine do not enter it) and path length / shortest of
 a fixed set of 100 start/goal pairs (the planning benchmark's, so the numbers compare), planned
 on a copy of the live roadmap; RRT calls so far; the process's resident memory; the real-time
 factor of that half hour (the probe's own time excluded). At the end: distance, collisions,
@@ -73,19 +74,20 @@ class QueryProbe:
         return cls(collision, starts, goals, reference_lengths(collision, starts, goals))
 
     def measure(self, graph: Any) -> dict[str, float]:
-        """Query the pairs on a copy of ``graph``: p50 / p99 wall ms, mean and max ratio."""
+        """Query the pairs on a copy of ``graph``: p50 / p99 CPU ms (this thread's), mean and
+        max ratio."""
         planner = GraphPlanner(
             graph.copy(), self.collision, np.random.default_rng(0), RRTBudget(5000)
         )
         times, ratios, failures = [], [], 0
         for start, goal, best in zip(self.starts, self.goals, self.shortest, strict=True):
-            began = time.perf_counter()
+            began = time.thread_time()
             try:
                 result = planner.plan(start, goal)
             except PlanningError:
                 failures += 1
                 continue
-            times.append(time.perf_counter() - began)
+            times.append(time.thread_time() - began)
             if np.isfinite(best):
                 ratios.append(result.length / best)
         ms = np.asarray(times) * 1e3 if times else np.full(1, np.nan)
