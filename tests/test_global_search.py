@@ -72,3 +72,17 @@ def test_a_wrong_pose_contradicts_the_scan_and_the_true_one_does_not() -> None:
     wrong = scan_consistency(faces, BASE_T_LASER, np.array([7.5, 1.5, 0.3]), ranges, ANGLES)
     assert right.explained > 0.95 and right.contradicted < 0.02
     assert wrong.contradicted > 0.15 and wrong.explained < 0.6
+
+
+def test_a_person_in_open_floor_beyond_the_lasers_range_of_any_wall_does_not_contradict() -> None:
+    # A hall 30 m long: ahead of the robot the map has no wall within the laser's 10 m, so a
+    # person there returns where the map predicts nothing. That shortens rays; it is not a
+    # wall seen through (the depot's start doubted itself so, with two boxes in view).
+    faces = np.array([[0.0, 0.0, 30.0, 0.0], [30.0, 0.0, 30.0, 6.0], [30.0, 6.0, 0.0, 6.0],
+                      [0.0, 6.0, 0.0, 0.0]])  # fmt: skip
+    pose = np.array([2.0, 3.0, 0.0])
+    person = np.array([[4.8, 2.6, 4.8, 3.4], [4.8, 3.4, 5.2, 3.4], [5.2, 3.4, 5.2, 2.6],
+                       [5.2, 2.6, 4.8, 2.6]])  # fmt: skip
+    ranges = _scan(np.vstack([faces, person]), pose, np.random.default_rng(3))
+    seen = scan_consistency(faces, BASE_T_LASER, pose, ranges, ANGLES)
+    assert seen.contradicted < 0.02 and seen.explained > 0.6

@@ -345,8 +345,8 @@ def scan_consistency(
     with np.errstate(invalid="ignore"):
         explained = predicted & returned & (np.abs(measured - expected) <= tolerance)
         beyond = predicted & (~returned | (measured > expected + tolerance)) & counted
-        # A return where the map predicts nothing within range: seen through a missing wall.
-        beyond |= ~predicted & returned
+        # A return where the map predicts nothing within range is a person or a box in open
+        # floor (a big hall), not a wall seen through: unexplained, never contradicting.
     return Consistency(float(explained.sum()) / total, float(beyond.sum()) / total, total)
 
 
