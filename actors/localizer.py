@@ -124,6 +124,7 @@ class LocalizerActor(Actor):
         self.fused = 0
         self.refused = 0
         self.recoveries = 0
+        self.aliases = 0  # CGR jumps refused because the scan fit the belief as well
         self._coasting = False
         self._filter: CGRFilter | None = None
         self._history = OdometryHistory()
@@ -230,7 +231,7 @@ class LocalizerActor(Actor):
         )
         fused_before = self.fused
         if usable:
-            self._fuse(result)
+            self._fuse(result, scan)
         correction = float(np.hypot(*(self.belief.mean[:2] - before[:2])))
         if not usable:
             correction = np.inf
@@ -279,7 +280,7 @@ class LocalizerActor(Actor):
         if change is not None:
             self._on_state_change(ctx, previous, change)
 
-    def _fuse(self, result: UpdateResult) -> None:
+    def _fuse(self, result: UpdateResult, scan: Scan) -> None:
         measurement_cov = measurement_covariance(
             result.cov, result.inlier_fraction, self.spec.min_std
         )
@@ -289,9 +290,32 @@ class LocalizerActor(Actor):
             self.refused += 1
             if self._refusals_in_row < GATE_REFUSALS:
                 return
+            if self._fits(self.belief.mean, scan):
+                # CGR insists on a pose odometry cannot have reached, yet the scan fits the
+                # belief as well: a repeating place (a warehouse aisle's shelf units, one
+                # period on). Odometry decides; the particles come back to the belief.
+                self._refusals_in_row = 0
+                self.aliases += 1
+                self._filter.reset(self.belief.mean, self.belief.cov)
+                return
         self._refusals_in_row = 0
         self.belief = fuse(self.belief, result.mean, measurement_cov)
         self.fused += 1
+
+    def _fits(self, pose: np.ndarray, scan: Scan) -> bool:
+        """Whether the scan, ray cast from pose (3,), is explained and not contradicted."""
+        check = scan_consistency(
+            self._faces,
+            self._base_T_laser,
+            pose,
+            np.asarray(scan.ranges)[::CONSISTENCY_STRIDE],
+            np.asarray(scan.angles)[::CONSISTENCY_STRIDE],
+            config=self._search.config if self._search is not None else None,
+        )
+        return (
+            check.explained >= self.spec.min_explained_fraction
+            and check.contradicted <= self.spec.max_contradicted_fraction
+        )
 
     def _on_state_change(self, ctx: ActorContext, previous: str, state: str) -> None:
         data = {"pose": [round(float(v), 4) for v in self.belief.mean], "stamp": ctx.now}
@@ -395,6 +419,7 @@ class LocalizerActor(Actor):
             "lost": self.monitor.lost_count,
             "recoveries": self.recoveries,
             "coasted_updates": self.monitor.blind_updates,
+            "aliases_refused": self.aliases,
             "converged_at_s": self.monitor.converged_at,
             "global_search": bool(self._global),
             "explained": None if self._consistency is None

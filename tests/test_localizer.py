@@ -430,3 +430,38 @@ def test_a_scan_that_sees_through_a_wall_is_never_coasted_over() -> None:
         monitor.update(t * 0.1, 0.9, 0.01, 0.005)
     assert monitor.update(1.0, 0.6, 0.01, 0.005, consistent=False, occluded=False) == CONVERGING
     assert not monitor.blind
+
+
+async def test_cgr_insisting_on_a_pose_odometry_cannot_reach_is_refused_while_the_scan_fits() -> None:
+    # In a repeating place (a warehouse aisle's shelf units) CGR can lock one period on and
+    # insist on it; the scan fits the belief as well, so odometry decides. Here CGR's answer
+    # is shifted 1 m for 4 s: the belief must not follow it.
+    import dataclasses
+
+    class Insisting(LocalizerActor):
+        def setup(self, ctx: ActorContext) -> None:
+            super().setup(ctx)
+            real = self._filter.update
+
+            def shifted(ranges: np.ndarray, angles: np.ndarray):
+                result = real(ranges, angles)
+                if 4.0 <= self.now <= 8.0:
+                    return dataclasses.replace(result, mean=result.mean + np.array([1.0, 0.0, 0.0]))
+                return result
+
+            self._filter.update = shifted
+
+        def step(self, ctx: ActorContext) -> None:
+            self.now = ctx.now
+            super().step(ctx)
+
+    scenario = room_scenario()
+    bb = room_board(scenario)
+    judge = Judge()
+    localizer = Insisting(scenario.knowledge())
+    runtime = Runtime(bb, [FakeRobot(scenario, circle), localizer, judge], SimClock(240.0), seed=3,
+                      grants={"evaluator": {READ_TRUTH}})
+    await runtime.run(10.0)
+    assert judge.errors(after=3.0).max() < 0.05
+    assert judge.rows[-1]["status"]["aliases_refused"] >= 1
+    assert judge.rows[-1]["status"]["state"] == TRACKING
