@@ -26,9 +26,11 @@ from scipy.sparse.csgraph import dijkstra
 
 from robocog.geometry import Array, Points2, Segments
 from robocog.mapping.segment_grid import SegmentGrid
+from robocog.navigation.clearance_field import ClearanceField
 
 __all__ = ["ShortestPaths"]
 
+FIELD_MIN_SEGMENTS = 300  # maps with more segments check sight lines through a clearance field
 TAUT_PASSES = 5  # line-of-sight pulls, alternately from either end (odd: ends forward)
 
 
@@ -46,6 +48,11 @@ class ShortestPaths:
         self.clearance = float(clearance)
         self.resolution = float(resolution)
         self.index = SegmentGrid(self.segments, cell_m=max(1.0, 2.0 * self.clearance))
+        self.field = None  # a building's map: line-of-sight candidates settled in batches
+        if len(self.segments) > FIELD_MIN_SEGMENTS:
+            bounds = np.concatenate([self.segments.reshape(-1, 2).min(axis=0),
+                                     self.segments.reshape(-1, 2).max(axis=0)])  # fmt: skip
+            self.field = ClearanceField(self.segments, bounds, self.clearance + 0.2, resolution)
         points = self.segments.reshape(-1, 2)
         if len(points) == 0:
             points = np.zeros((1, 2))
@@ -123,15 +130,32 @@ class ShortestPaths:
         return bool(self.index.distance(points, self.clearance).min() >= self.clearance - 1e-3)
 
     def _taut(self, raw: Points2) -> Points2:
-        """Line-of-sight pulling: from each kept vertex, the farthest later one in sight."""
+        """Line-of-sight pulling: from each kept vertex, the farthest later one in sight.
+
+        On a big map all candidates of a vertex first go through the clearance field in one
+        call: the farthest one it proves free wins unless a farther one it cannot decide
+        passes the sampled test; the ones it proves blocked are never sampled.
+        """
         kept = [0]
         last = len(raw) - 1
         while kept[-1] != last:
             here = kept[-1]
-            candidate = last
-            while candidate > here + 1 and not self._visible(raw[here], raw[candidate]):
-                candidate -= 1
-            kept.append(candidate)
+            candidates = np.arange(last, here + 1, -1)  # farthest first
+            if self.field is not None and len(candidates):
+                free, blocked = self.field.classify(
+                    np.repeat(raw[here][None], len(candidates), axis=0),
+                    raw[candidates],
+                    np.full(len(candidates), self.clearance - 1e-3),
+                    step=0.25,
+                )
+            else:
+                free = blocked = np.zeros(len(candidates), dtype=bool)
+            chosen = here + 1
+            for candidate, sure, never in zip(candidates.tolist(), free, blocked, strict=True):
+                if sure or (not never and self._visible(raw[here], raw[candidate])):
+                    chosen = candidate
+                    break
+            kept.append(chosen)
         return raw[kept]
 
 
