@@ -79,6 +79,8 @@ BACKOFF_REAR_CLEAR_M = 0.35  # backing off needs this much free travel straight 
 TRACKS_FRESH_S = 0.5  # people/tracks older than this are not used
 TURN_GAIN = 1.5  # rad/s per rad of heading error, turning to look at a way out
 ESCAPE_TURN_FACTOR = 0.0  # turning while stepping aside: off (see the note in _escape_twist)
+OMNI_CONE = float(np.radians(60.0))  # translate along the path while it lies this near ahead
+DIRECTION_STEP = 0.05  # rad: the safety check is cached per scan and per this much direction
 
 
 @dataclass(frozen=True)
@@ -130,6 +132,7 @@ class ControllerActor(Actor):
                 # Stop well before a person's keep-out distance so nobody waits for anybody.
                 safety_stop_distance=0.15,
                 safety_slow_distance=0.6,
+                omni_cone=OMNI_CONE,
             )
         self.base_config = base
         self.radius = robot.radius if robot is not None else 0.3
@@ -147,7 +150,7 @@ class ControllerActor(Actor):
         self._face_index: SegmentGrid | None = None
         self._blocked_since: float | None = None
         self._backoff_until: float | None = None
-        self._safety_cache: tuple[int, tuple[float, float, bool]] | None = None
+        self._safety_cache: tuple[tuple[int, int], tuple[float, float, bool]] | None = None
         self.backoffs = 0
         fov_deg = robot.laser.fov_deg if robot is not None else 270.0
         self.crossing_config = CrossingConfig(
@@ -250,10 +253,12 @@ class ControllerActor(Actor):
             path = self._progress.remaining()
             status["progress_m"] = round(self._progress.s, 4)
             status["left_m"] = round(self._progress.left, 4)
-        clearance, scale, rear_clear = self._safety_now(ctx, pose)
+        direction = self._controller.motion_direction(pose, path)
+        clearance, scale, rear_clear = self._safety_now(ctx, pose, direction)
         status["front_m"] = _rounded(clearance)
+        moving = np.array([pose[0], pose[1], pose[2] + direction])  # yaw: the way it moves
         if scale < 1.0 and source == "band" and len(path) and goal_within_free_travel(
-            pose, path[-1], clearance, self._controller.config.goal_tolerance
+            moving, path[-1], clearance, self._controller.config.goal_tolerance
         ):
             # the goal is nearer than what stands beyond it: creep up to the plain safety stop
             scale = self._controller.safety_scale(clearance)
@@ -348,38 +353,42 @@ class ControllerActor(Actor):
             self._controller.goal_reached = False
 
     def _safety_now(
-        self, ctx: ActorContext, pose: NDArray[np.float64]
+        self, ctx: ActorContext, pose: NDArray[np.float64], direction: float = 0.0
     ) -> tuple[float, float, bool]:
-        """:meth:`_safety` on the latest scan, computed once per scan (the laser is slower).
+        """:meth:`_safety` on the latest scan toward ``direction`` (radians, base frame: where
+        the base translates), computed once per scan and direction step (the laser is slower).
 
         No scan, or none for ``SCAN_FRESH_S``: the way counts as blocked, both ways.
         """
         scan: Scan | None = ctx.bb.get("laser/scan", None)
         if scan is None or ctx.now - scan.stamp > SCAN_FRESH_S:
             return 0.0, 0.0, False
-        version = ctx.bb.key_version("laser/scan")
-        if self._safety_cache is not None and self._safety_cache[0] == version:
+        key = (ctx.bb.key_version("laser/scan"), int(round(direction / DIRECTION_STEP)))
+        if self._safety_cache is not None and self._safety_cache[0] == key:
             return self._safety_cache[1]
         assert self._base_T_laser is not None
-        points = apply_transform(self._base_T_laser, scan.points())[:, :2]
-        self._points_base = points
-        result = self._safety(points, pose)
-        self._safety_cache = (version, result)
+        if self._safety_cache is None or self._safety_cache[0][0] != key[0]:
+            self._points_base = apply_transform(self._base_T_laser, scan.points())[:, :2]
+        result = self._safety(self._points_base, pose, key[1] * DIRECTION_STEP)
+        self._safety_cache = (key, result)
         return result
 
     def _safety(
-        self, points: NDArray[np.float64], pose: NDArray[np.float64]
+        self, points: NDArray[np.float64], pose: NDArray[np.float64], direction: float = 0.0
     ) -> tuple[float, float, bool]:
-        """Free travel ahead (m), the speed scale, and whether backing off is safe.
+        """Free travel (m) toward ``direction``, the speed scale, and whether backing off is
+        safe.
 
-        points: (K, 2) laser returns in the base frame; pose: the belief (3,), world.
+        points: (K, 2) laser returns in the base frame; pose: the belief (3,), world;
+        direction: radians, base frame, where the base translates (0: straight ahead).
         """
-        clearance = front_distance(points, self.radius)
+        c, s = np.cos(direction), np.sin(direction)
+        along = points @ np.array([[c, -s], [s, c]])  # x along the direction of travel
+        clearance = front_distance(along, self.radius)
         scale = self._controller.safety_scale(clearance)
         wide = self.radius + PERSON_MARGIN_M
-        candidates = points[
-            (points[:, 0] > 0.0) & (np.abs(points[:, 1]) < wide) & (points[:, 0] < LOOKOUT_M)
-        ]
+        near = (along[:, 0] > 0.0) & (np.abs(along[:, 1]) < wide) & (along[:, 0] < LOOKOUT_M)
+        candidates = points[near]
         if candidates.shape[0] and self._faces.shape[0]:
             world = apply_transform(
                 pose2_to_matrix(pose), np.column_stack([candidates, np.zeros(len(candidates))])
@@ -390,7 +399,7 @@ class ControllerActor(Actor):
                 if faces.shape[0]
                 else np.zeros(len(world), dtype=bool)
             )
-            travel = front_distance(candidates[~explained], wide)
+            travel = front_distance(along[near][~explained], wide)
             person_scale = (travel - PERSON_STOP_M) / (PERSON_SLOW_M - PERSON_STOP_M)
             scale = min(scale, float(np.clip(person_scale, 0.0, 1.0)))
             clearance = min(clearance, travel)

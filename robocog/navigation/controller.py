@@ -86,6 +86,14 @@ class ControllerConfig:
     """Free travel ahead (metres, see :func:`front_distance`) at which the advance stops."""
     safety_slow_distance: float = 0.5
     """From this free travel down to the stop distance the advance ramps down linearly."""
+    omni_cone: float = 0.0
+    """Radians; above 0 the base translates along the path (omnidirectional following, see
+    :meth:`PathController.motion_direction`) at full speed while the path's direction lies
+    within this angle of its heading; 0: eq. 1 literally (drive along the heading)."""
+    omni_beta: float = 1.5
+    """Gain inside the Gaussian on the angle by which the path's direction leaves the cone."""
+    max_lateral_acceleration: float = 0.5
+    """m/s^2, omnidirectional following: speed <= sqrt(this / |C|) on a bend."""
 
 
 class PathGeometry(NamedTuple):
@@ -142,6 +150,8 @@ class PathController:
         if len(points) == 1:
             points = np.vstack([pose[:2], points])
         geometry = path_geometry(pose, points, cfg.curvature_lookahead, cfg.tangent_lookahead)
+        if cfg.omni_cone > 0.0:
+            return self._omni(geometry, distance_to_goal, dt, speed_scale)
 
         steer = cfg.heading_gain * geometry.heading_error + np.arctan(
             cfg.distance_gain * geometry.offset
@@ -171,6 +181,68 @@ class PathController:
             cfg.max_angular_speed,
         )
         target = Twist(float(advance), float(lateral), float(wz))
+        return self._emit(target, dt, hard_stop=scale == 0.0)
+
+    def motion_direction(self, pose: Array, path: Points2) -> float:
+        """Radians, base frame: the direction the base will translate in along ``path``
+        (0, straight ahead, in eq. 1's mode). The safety check measures the free travel
+        along it (:func:`front_distance` on the points rotated by minus this angle)."""
+        cfg = self.config
+        points = np.asarray(path, dtype=float).reshape(-1, 2)
+        if cfg.omni_cone <= 0.0 or len(points) == 0:
+            return 0.0
+        pose = np.asarray(pose, dtype=float).reshape(3)
+        if len(points) == 1:
+            points = np.vstack([pose[:2], points])
+        geometry = path_geometry(pose, points, cfg.curvature_lookahead, cfg.tangent_lookahead)
+        return self._relative_direction(geometry)
+
+    def _relative_direction(self, geometry: PathGeometry) -> float:
+        """The path's direction seen from the base (phi) bent toward the path by the offset,
+        clipped to the laser's side: never more than 90 degrees off the heading."""
+        cfg = self.config
+        angle = geometry.heading_error + float(np.arctan(cfg.distance_gain * geometry.offset))
+        return float(np.clip(wrap_angle(angle), -0.5 * np.pi, 0.5 * np.pi))
+
+    def _omni(
+        self, geometry: PathGeometry, distance_to_goal: float, dt: float, speed_scale: float
+    ) -> Twist:
+        """Omnidirectional following: translate along the path (toward it when off it) while
+        the heading turns to the path's tangent. Full speed while the direction of travel is
+        within ``omni_cone`` of the heading (the laser looks there), inhibited by a Gaussian
+        beyond it (a path behind the robot: it turns on the spot first); on a bend the speed
+        keeps the lateral acceleration within ``max_lateral_acceleration`` (the base need not
+        turn with the bend, so eq. 1's curvature inhibition is not needed)."""
+        cfg = self.config
+        direction = self._relative_direction(geometry)
+        raw = wrap_angle(geometry.heading_error + float(np.arctan(cfg.distance_gain * geometry.offset)))
+        excess = max(abs(float(raw)) - cfg.omni_cone, 0.0)
+        gaussian = float(np.exp(-((cfg.omni_beta * excess) ** 2)))
+        curvature = abs(geometry.curvature)
+        bend = cfg.max_speed
+        if curvature > 1e-6:
+            bend = float(np.sqrt(cfg.max_lateral_acceleration / curvature))
+        advance = min(cfg.max_speed, bend) * gaussian
+        remaining = max(geometry.remaining, distance_to_goal)
+        stop_speed = min(
+            np.sqrt(2.0 * cfg.max_linear_deceleration * remaining),
+            cfg.goal_slowdown_gain * remaining,
+        )
+        advance = min(advance, stop_speed)
+        if gaussian > 0.5:
+            advance = max(advance, min(cfg.min_speed, stop_speed))
+        scale = float(np.clip(speed_scale, 0.0, 1.0))
+        advance *= scale
+        # turn the heading to the tangent, with the bend's rate fed forward
+        wz = np.clip(
+            cfg.rotation_gain * cfg.heading_gain * geometry.heading_error
+            + advance * geometry.curvature,
+            -cfg.max_angular_speed,
+            cfg.max_angular_speed,
+        )
+        target = Twist(
+            float(advance * np.cos(direction)), float(advance * np.sin(direction)), float(wz)
+        )
         return self._emit(target, dt, hard_stop=scale == 0.0)
 
     def safety_scale(self, min_front_distance: float) -> float:
