@@ -451,6 +451,9 @@ class ControllerActor(Actor):
         apartment, a turn at 1 rad/s while sidestepping between a box and a person was
         followed by the localizer doubting and losing itself; stepping is limited to
         ``blind_room_m`` that way instead."""
+        speed = float(np.hypot(*escape))
+        if speed > self.base_config.max_speed:
+            escape = np.asarray(escape, dtype=float) * (self.base_config.max_speed / speed)
         c, s = np.cos(pose[2]), np.sin(pose[2])
         vx = float(c * escape[0] + s * escape[1])
         vy = float(-s * escape[0] + c * escape[1])

@@ -61,6 +61,8 @@ class CrossingConfig:
     """A meeting predicted later than this only slows the robot."""
     slow_scale: float = 0.5
     escape_speed: float = 0.4
+    retreat_margin: float = 0.1
+    """Retreating along someone's walk goes this much (m/s) faster than they walk."""
     escape_room_m: float = 0.12
     """Free travel (m) a direction needs before the robot steps that way."""
     lookout_m: float = 5.0
@@ -231,11 +233,18 @@ def _give_way(
     """
     robot = np.asarray(pose[:2], dtype=float)
     yaw = float(pose[2])
+    walk = velocity / max(float(np.hypot(*velocity)), 1e-9)
+    # retreating ahead of them is outrun by a faster walker: at least their pace and a bit
+    retreat_speed = max(cfg.escape_speed, float(np.hypot(*velocity)) + cfg.retreat_margin)
     if held is not None and float(np.hypot(*held)) > 1e-9:
         direction = np.asarray(held, dtype=float) / float(np.hypot(*held))
-        if _room(points_base, yaw, direction, cfg.robot_radius, cfg) > cfg.escape_room_m:
+        # a side step is kept while it has room; a retreat only until a side step clears
+        # their line (below), or the walker would be led all the way along a corridor
+        retreating = float(direction @ walk) > 0.9
+        if not retreating and (
+            _room(points_base, yaw, direction, cfg.robot_radius, cfg) > cfg.escape_room_m
+        ):
             return CrossingDecision("giving_way", 0.0, cfg.escape_speed * direction, track_id)
-    walk = velocity / max(float(np.hypot(*velocity)), 1e-9)
     normal = np.array([-walk[1], walk[0]])
     offset = float(normal @ (robot - position))
     side = 1.0 if offset >= 0.0 else -1.0
@@ -252,7 +261,8 @@ def _give_way(
         choice is None and abs(offset) < discs + 0.03 and rooms[2] > cfg.escape_room_m
         and not unseen(yaw, options[2], cfg)
     ):
-        choice = 2  # no side clears their line (a door): out of their way ahead of them
+        # no side clears their line (a door): out of their way ahead of them
+        return CrossingDecision("giving_way", 0.0, retreat_speed * walk, track_id)
     if choice is None:
         best = max(sides, key=lambda index: rooms[index])
         choice = best if rooms[best] > cfg.escape_room_m else None
