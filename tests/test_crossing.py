@@ -66,3 +66,21 @@ def test_someone_who_walked_at_the_robot_and_waits_in_front_of_it_is_given_way()
     assert decide(pose, np.array([[0.0, 2.0]]), [long_ago], np.zeros((0, 2)), CONFIG).mode != (
         "giving_way"
     )
+
+
+def test_in_a_door_someone_waiting_for_the_robot_is_not_given_way_by_a_useless_side_step() -> None:
+    # the robot stands in a door facing down into a room (jambs 0.45 m either side); someone
+    # walked up at it and waits 0.07 m in front of its disc. No side step clears their line
+    # and back is blind: it must not shuffle left and right in the door (it passes them by
+    # its band, or its safety stop and back-off handle it)
+    jambs = np.vstack([wall(0.45, -0.4, 0.45, 0.4), wall(-0.45, -0.4, -0.45, 0.4)])
+    pose = np.array([0.0, 0.0, -math.pi / 2])
+    c, s = math.cos(pose[2]), math.sin(pose[2])
+    points = jambs @ np.array([[c, -s], [s, c]])  # world -> base
+    points = points[np.abs(np.arctan2(points[:, 1], points[:, 0])) <= math.radians(135.0)]
+    waiting = walker(0.0, -0.62, 0.0, 0.0, moving=False, static_s=2.0, walk_vx=0.0, walk_vy=0.5)
+    decision = decide(pose, np.array([[0.0, -2.0]]), [waiting], points, CONFIG)
+    assert decision.escape is None and decision.mode != "cornered"
+    # in the open the same person is given way to, by a step that clears their line
+    open_decision = decide(pose, np.array([[0.0, -2.0]]), [waiting], np.zeros((0, 2)), CONFIG)
+    assert open_decision.mode == "giving_way" and abs(open_decision.escape[0]) > 0.3

@@ -166,7 +166,12 @@ def decide(
             walk = np.array([track.get("walk_vx", 0.0), track.get("walk_vy", 0.0)], dtype=float)
             if _waiting_for_robot(robot, position, walk, track, cfg):
                 held = previous_escape if previous == "giving_way" else None
-                return _give_way(pose, position, walk, points_base, cfg, int(track["id"]), held)
+                given = _give_way(
+                    pose, position, walk, points_base, cfg, int(track["id"]), held, partial=False
+                )
+                if given is not None:
+                    return given
+                continue  # no way clears their line: pass them by the band, they wait
             paused = track.get("moved") and float(track.get("static_s", 0.0)) < cfg.pause_wait_s
             near = np.linalg.norm(ahead - position, axis=1).min() < discs + cfg.pass_gap
             if paused and near and decision.scale > 0.0:
@@ -225,30 +230,36 @@ def _give_way(
     cfg: CrossingConfig,
     track_id: int,
     held: Array | None = None,
-) -> CrossingDecision:
+    partial: bool = True,
+) -> CrossingDecision | None:
     """Step aside from someone walking at the robot; retreat; or stand (cornered).
 
     ``held``: the escape velocity (2,), world, chosen at the last tick, kept while its way
-    has room.
+    has room. ``partial``: whether a step that does not clear their line (to the roomier
+    side) or standing cornered will do; without it (someone standing, waiting for the
+    robot: a step that leaves the robot in their way only makes it shuffle in a door) None
+    is returned when no way clears their line.
     """
     robot = np.asarray(pose[:2], dtype=float)
     yaw = float(pose[2])
     walk = velocity / max(float(np.hypot(*velocity)), 1e-9)
     # retreating ahead of them is outrun by a faster walker: at least their pace and a bit
     retreat_speed = max(cfg.escape_speed, float(np.hypot(*velocity)) + cfg.retreat_margin)
-    if held is not None and float(np.hypot(*held)) > 1e-9:
-        direction = np.asarray(held, dtype=float) / float(np.hypot(*held))
-        # a side step is kept while it has room; a retreat only until a side step clears
-        # their line (below), or the walker would be led all the way along a corridor
-        retreating = float(direction @ walk) > 0.9
-        if not retreating and (
-            _room(points_base, yaw, direction, cfg.robot_radius, cfg) > cfg.escape_room_m
-        ):
-            return CrossingDecision("giving_way", 0.0, cfg.escape_speed * direction, track_id)
     normal = np.array([-walk[1], walk[0]])
     offset = float(normal @ (robot - position))
     side = 1.0 if offset >= 0.0 else -1.0
     discs = cfg.robot_radius + cfg.person_radius
+    if held is not None and float(np.hypot(*held)) > 1e-9:
+        direction = np.asarray(held, dtype=float) / float(np.hypot(*held))
+        # a side step is kept while it has room (without ``partial``: room to clear their
+        # line); a retreat only until a side step clears it (below), or the walker would be
+        # led all the way along a corridor
+        retreating = float(direction @ walk) > 0.9
+        room = _room(points_base, yaw, direction, cfg.robot_radius, cfg)
+        away = float(direction @ normal) * offset >= 0.0
+        clears = room >= discs + cfg.contact_gap + (-1.0 if away else 1.0) * abs(offset)
+        if not retreating and room > cfg.escape_room_m and (partial or clears):
+            return CrossingDecision("giving_way", 0.0, cfg.escape_speed * direction, track_id)
     options = [side * normal, -side * normal, walk]
     rooms = [_room(points_base, yaw, option, cfg.robot_radius, cfg) for option in options]
     # sideways clears their line after this much (m): away from it, or across it
@@ -263,6 +274,8 @@ def _give_way(
     ):
         # no side clears their line (a door): out of their way ahead of them
         return CrossingDecision("giving_way", 0.0, retreat_speed * walk, track_id)
+    if choice is None and not partial:
+        return None
     if choice is None:
         best = max(sides, key=lambda index: rooms[index])
         choice = best if rooms[best] > cfg.escape_room_m else None
