@@ -69,6 +69,7 @@ from robocog.localization.fusion import (
     OdometryHistory,
     OdometryModel,
     fuse,
+    BLIND_TURN_M,
     mahalanobis2,
     measurement_covariance,
     propagate,
@@ -82,6 +83,9 @@ CONVERGING_TIMEOUT_S = 6.0  # converging this long without becoming confident: l
 CONSISTENCY_STRIDE = 4  # the consistency check ray casts every n-th laser ray
 FIX_AGREE_M, FIX_AGREE_RAD = 0.25, 0.15  # two global fixes in a row must agree this well
 FIX_STD = (0.08, 0.08, 0.04)  # belief spread (m, m, rad) right after a global fix
+
+
+OCCLUDED_MIN_EXPLAINED = 0.5  # of min_explained_fraction: what an occluded scan still matches
 
 
 class LocalizerActor(Actor):
@@ -120,6 +124,8 @@ class LocalizerActor(Actor):
         self.fused = 0
         self.refused = 0
         self.recoveries = 0
+        self.aliases = 0  # CGR jumps refused because the scan fit the belief as well
+        self._coasting = False
         self._filter: CGRFilter | None = None
         self._history = OdometryHistory()
         self._belief_odom: np.ndarray | None = None  # odometry the belief is referred to
@@ -207,21 +213,25 @@ class LocalizerActor(Actor):
             self._global_step(ctx, scan, odom_at_scan)
             return
         started = time.perf_counter()
-        self._filter.predict(relative2(self._filter_odom, odom_at_scan))
+        step = relative2(self._filter_odom, odom_at_scan)
+        self._filter.predict(step)
         self._filter_odom = odom_at_scan.copy()
+        moved = float(np.hypot(step[0], step[1]) + BLIND_TURN_M * abs(step[2]))
         result = self._filter.update(scan.ranges, scan.angles)
         self.update_ms.append(1e3 * (time.perf_counter() - started))
         self._last_result = result
         self._carry_belief(odom_at_scan)
         spread = float(np.sqrt(max(np.linalg.eigvalsh(result.cov[:2, :2]).max(), 0.0)))
+        coasted = self.belief
         before = self.belief.mean.copy()
         usable = (
             result.rays_used > 0
             and result.inlier_fraction >= self.monitor.config.min_inlier_fraction
             and spread <= self.spec.max_fusion_std_m
         )
+        fused_before = self.fused
         if usable:
-            self._fuse(result)
+            self._fuse(result, scan)
         correction = float(np.hypot(*(self.belief.mean[:2] - before[:2])))
         if not usable:
             correction = np.inf
@@ -237,10 +247,30 @@ class LocalizerActor(Actor):
             self._consistency.explained >= self.spec.min_explained_fraction
             and self._consistency.contradicted <= self.spec.max_contradicted_fraction
         )
+        # hidden walls, not a wrong belief: nothing seen through a wall, and what is seen of
+        # the walls still matches (a covered laser matches nothing and is lost as before)
+        occluded = (
+            self._consistency.contradicted <= self.spec.max_contradicted_fraction
+            and self._consistency.explained
+            >= OCCLUDED_MIN_EXPLAINED * self.spec.min_explained_fraction
+        )
         previous = self.monitor.state
         change = self.monitor.update(
-            ctx.now, result.inlier_fraction, spread, correction, consistent=consistent
+            ctx.now, result.inlier_fraction, spread, correction, consistent=consistent,
+            occluded=occluded, moved_m=moved,
         )
+        if self.monitor.blind:
+            # nothing seen contradicts the belief, but too little is seen to correct it: keep
+            # the odometry's belief, and the particles with it (they would follow the boxes)
+            self.belief = coasted
+            self.fused = fused_before
+            self._filter.reset(self.belief.mean, self.belief.cov)
+            if not self._coasting:
+                self._coasting = True
+                ctx.log.info("localization_coasting", reason="the walls are hidden, nothing "
+                             "contradicts the belief", pose=[round(float(v), 4) for v in before])
+        else:
+            self._coasting = False
         if (
             change is None
             and self.monitor.state == CONVERGING
@@ -250,7 +280,7 @@ class LocalizerActor(Actor):
         if change is not None:
             self._on_state_change(ctx, previous, change)
 
-    def _fuse(self, result: UpdateResult) -> None:
+    def _fuse(self, result: UpdateResult, scan: Scan) -> None:
         measurement_cov = measurement_covariance(
             result.cov, result.inlier_fraction, self.spec.min_std
         )
@@ -260,9 +290,32 @@ class LocalizerActor(Actor):
             self.refused += 1
             if self._refusals_in_row < GATE_REFUSALS:
                 return
+            if self._fits(self.belief.mean, scan):
+                # CGR insists on a pose odometry cannot have reached, yet the scan fits the
+                # belief as well: a repeating place (a warehouse aisle's shelf units, one
+                # period on). Odometry decides; the particles come back to the belief.
+                self._refusals_in_row = 0
+                self.aliases += 1
+                self._filter.reset(self.belief.mean, self.belief.cov)
+                return
         self._refusals_in_row = 0
         self.belief = fuse(self.belief, result.mean, measurement_cov)
         self.fused += 1
+
+    def _fits(self, pose: np.ndarray, scan: Scan) -> bool:
+        """Whether the scan, ray cast from pose (3,), is explained and not contradicted."""
+        check = scan_consistency(
+            self._faces,
+            self._base_T_laser,
+            pose,
+            np.asarray(scan.ranges)[::CONSISTENCY_STRIDE],
+            np.asarray(scan.angles)[::CONSISTENCY_STRIDE],
+            config=self._search.config if self._search is not None else None,
+        )
+        return (
+            check.explained >= self.spec.min_explained_fraction
+            and check.contradicted <= self.spec.max_contradicted_fraction
+        )
 
     def _on_state_change(self, ctx: ActorContext, previous: str, state: str) -> None:
         data = {"pose": [round(float(v), 4) for v in self.belief.mean], "stamp": ctx.now}
@@ -365,6 +418,8 @@ class LocalizerActor(Actor):
             "refused": self.refused,
             "lost": self.monitor.lost_count,
             "recoveries": self.recoveries,
+            "coasted_updates": self.monitor.blind_updates,
+            "aliases_refused": self.aliases,
             "converged_at_s": self.monitor.converged_at,
             "global_search": bool(self._global),
             "explained": None if self._consistency is None

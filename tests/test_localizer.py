@@ -22,6 +22,7 @@ from robocog.localization.cgr import wall_faces
 from robocog.geometry import box_segments, compose2, pose2_to_matrix, relative2, wrap_angle
 from robocog.innermodel import build_innermodel, load_robot_frames
 from robocog.localization.fusion import (
+    CONVERGING,
     LOST,
     TRACKING,
     Gaussian2,
@@ -403,3 +404,64 @@ def test_apriltag_pose_from_a_rendered_image_is_within_a_centimetre() -> None:
     assert estimate is not None and len(estimate.tags) >= 2
     assert np.hypot(*(estimate.pose[:2] - truth[:2])) < 0.01
     assert abs(wrap_angle(estimate.pose[2] - truth[2])) < 0.01
+
+
+def test_an_occluded_scan_is_coasted_over_while_tracking_then_lost_after_blind_max_m() -> None:
+    # A box and a person right in front hide the walls: nothing contradicts the belief, so
+    # it coasts on odometry (no state change) until the robot has moved blind_max_m.
+    monitor = LocalizationMonitor(MonitorConfig(converged_updates=3, lost_after_s=1.0,
+                                                blind_max_m=0.5))
+    for t in range(3):
+        monitor.update(t * 0.1, 0.9, 0.01, 0.005)
+    assert monitor.confident
+    coasted = [monitor.update(1.0 + t * 0.1, 0.1, 0.01, np.inf, consistent=False,
+                              occluded=True, moved_m=0.04) for t in range(12)]
+    assert coasted == [None] * 12 and monitor.confident and monitor.blind
+    assert monitor.blind_updates == 12
+    # past 0.5 m of blind travel the updates are bad as before, and lost after lost_after_s
+    later = [monitor.update(2.2 + t * 0.1, 0.1, 0.01, np.inf, consistent=False,
+                            occluded=True, moved_m=0.04) for t in range(12)]
+    assert LOST in later and not monitor.confident
+
+
+def test_a_scan_that_sees_through_a_wall_is_never_coasted_over() -> None:
+    monitor = LocalizationMonitor(MonitorConfig(converged_updates=3))
+    for t in range(3):
+        monitor.update(t * 0.1, 0.9, 0.01, 0.005)
+    assert monitor.update(1.0, 0.6, 0.01, 0.005, consistent=False, occluded=False) == CONVERGING
+    assert not monitor.blind
+
+
+async def test_cgr_insisting_on_a_pose_odometry_cannot_reach_is_refused_while_the_scan_fits() -> None:
+    # In a repeating place (a warehouse aisle's shelf units) CGR can lock one period on and
+    # insist on it; the scan fits the belief as well, so odometry decides. Here CGR's answer
+    # is shifted 1 m for 4 s: the belief must not follow it.
+    import dataclasses
+
+    class Insisting(LocalizerActor):
+        def setup(self, ctx: ActorContext) -> None:
+            super().setup(ctx)
+            real = self._filter.update
+
+            def shifted(ranges: np.ndarray, angles: np.ndarray):
+                result = real(ranges, angles)
+                if 4.0 <= self.now <= 8.0:
+                    return dataclasses.replace(result, mean=result.mean + np.array([1.0, 0.0, 0.0]))
+                return result
+
+            self._filter.update = shifted
+
+        def step(self, ctx: ActorContext) -> None:
+            self.now = ctx.now
+            super().step(ctx)
+
+    scenario = room_scenario()
+    bb = room_board(scenario)
+    judge = Judge()
+    localizer = Insisting(scenario.knowledge())
+    runtime = Runtime(bb, [FakeRobot(scenario, circle), localizer, judge], SimClock(240.0), seed=3,
+                      grants={"evaluator": {READ_TRUTH}})
+    await runtime.run(10.0)
+    assert judge.errors(after=3.0).max() < 0.05
+    assert judge.rows[-1]["status"]["aliases_refused"] >= 1
+    assert judge.rows[-1]["status"]["state"] == TRACKING
