@@ -16,9 +16,11 @@ While the localizer is not confident (``belief/status``: converging, or lost) th
 held still: driving on an unconverged belief would be driving blind. So it is while the laser
 is stale (its latest scan older than ``SCAN_STALE_PERIODS`` laser periods: no scans, or a
 driver repeating an old one): the controller posts ``scan_stale`` ``{scan_stamp}`` and
-commands zero at its first tick after, and ``scan_fresh`` when scans come back. The advance speed is
-scaled down, and stopped, by what the laser sees ahead (free travel of the robot's disc,
-:func:`robocog.navigation.controller.front_distance`). Returns the map does not explain (people,
+commands zero at its first tick after, and ``scan_fresh`` when scans come back. The base
+translates along the path (omnidirectional following, within 90 deg of its heading:
+``OMNI_CONE``); the advance speed is scaled down, and stopped, by what the laser sees in the
+direction of travel (free travel of the robot's disc that way,
+:func:`robocog.navigation.controller.front_distance` on the rotated returns). Returns the map does not explain (people,
 unmodeled boxes: farther than ``UNMODELED_M`` from every wall face, placed by the belief)
 get a wider berth, a corridor ``PERSON_MARGIN_M`` wider each side and earlier stopping,
 so the robot stops before it stands in a crossing person's way. People here are polite:

@@ -202,3 +202,64 @@ def test_a_goal_in_front_of_a_box_is_within_free_travel_and_one_beyond_it_is_not
     assert not goal_within_free_travel(pose, np.array([0.5, 0.0]), 0.25, 0.1)  # past the box
     assert not goal_within_free_travel(pose, np.array([0.3, 0.3]), 0.25, 0.1)  # off the heading
     assert not goal_within_free_travel(pose, np.array([-0.3, 0.0]), 0.25, 0.1)  # behind
+
+
+# ---- omnidirectional following (omni_cone > 0: what the controller actor uses) -------------
+
+OMNI = ControllerConfig(omni_cone=float(np.radians(60.0)))
+
+
+def test_omni_a_robot_heading_askew_translates_along_the_path_at_full_speed() -> None:
+    pose = np.array([0.0, 0.0, 0.6])  # 34 degrees off the path, within the cone
+    controller = PathController(OMNI)
+    twist = settle(controller, pose, STRAIGHT)
+    c, s = np.cos(pose[2]), np.sin(pose[2])
+    world = np.array([c * twist.vx - s * twist.vy, s * twist.vx + c * twist.vy])
+    assert abs(np.hypot(*world) - OMNI.max_speed) < 1e-6
+    assert abs(world[1]) < 1e-6 and world[0] > 0.0  # along the path, not along the heading
+    assert twist.wz < 0.0  # and the heading turns to the path
+    assert abs(controller.motion_direction(pose, STRAIGHT) + 0.6) < 1e-9
+
+
+def test_omni_a_path_behind_the_robot_is_turned_to_first_never_driven_backward() -> None:
+    pose = np.array([0.0, 0.0, np.pi])
+    controller = PathController(OMNI)
+    twist = settle(controller, pose, STRAIGHT)
+    assert np.hypot(twist.vx, twist.vy) < 0.01 and abs(twist.wz) == OMNI.max_angular_speed
+    assert abs(controller.motion_direction(pose, STRAIGHT)) <= np.pi / 2 + 1e-9
+
+
+def test_omni_a_bend_keeps_the_lateral_acceleration_within_its_limit() -> None:
+    radius = 0.5
+    angles = np.linspace(-np.pi / 2, np.pi / 2, 60)
+    bend = np.column_stack([radius * np.cos(angles), radius * np.sin(angles) + radius])
+    pose = np.array([bend[10, 0], bend[10, 1], float(angles[10] + np.pi / 2)])
+    twist = settle(PathController(OMNI), pose, bend)
+    speed = float(np.hypot(twist.vx, twist.vy))
+    assert speed ** 2 / radius <= OMNI.max_lateral_acceleration * 1.15
+    assert speed > 0.3
+
+
+def test_omni_closed_loop_follows_an_l_shaped_path_faster_than_eq1() -> None:
+    path = np.array([[0.0, 0.0], [3.0, 0.0], [3.0, 3.0]])
+    times, worsts = {}, {}
+    for name, config in (("eq1", ControllerConfig()), ("omni", OMNI)):
+        controller = PathController(config)
+        pose, dt, worst = np.array([0.0, 0.2, 2.0]), 0.05, 0.0
+        for tick in range(1200):
+            twist = controller.command(pose, path, dt)
+            if controller.goal_reached:
+                break
+            c, s = np.cos(pose[2]), np.sin(pose[2])
+            pose = pose + dt * np.array(
+                [c * twist.vx - s * twist.vy, s * twist.vx + c * twist.vy, twist.wz]
+            )
+            if tick > 40:
+                worst = max(
+                    worst,
+                    float(point_segment_distance(pose[:2], np.hstack([path[:-1], path[1:]])).min()),
+                )
+        assert controller.goal_reached, name
+        times[name], worsts[name] = tick * dt, worst
+    assert worsts["omni"] < 0.25  # eq. 1 swings 0.29 m wide, turning while it drives
+    assert times["omni"] < 0.85 * times["eq1"]

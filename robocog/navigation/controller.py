@@ -19,10 +19,17 @@ can stop within its deceleration, a ``goal_reached`` flag, and ``safety_scale`` 
 the linear speed to zero when the laser sees something closer than the safety distance ahead
 (measured as the free travel of the robot's disc straight ahead, :func:`front_distance`).
 
-The base is omnidirectional (Ursus has mecanum wheels) but the robot drives like the paper's,
-heading along the path. ``vy`` is only a small lateral correction toward the path,
-``lateral_gain * d`` clipped to ``max_lateral_speed``; set the gain to 0 for a pure
-(differential-drive) eq. 1 controller. Pure: the only state is the last command, for the
+The base is omnidirectional (Ursus has mecanum wheels). With ``omni_cone`` 0 the robot drives
+like the paper's, heading along the path; ``vy`` is only a small lateral correction toward the
+path, ``lateral_gain * d`` clipped to ``max_lateral_speed`` (set the gain to 0 for a pure,
+differential-drive eq. 1 controller). With ``omni_cone`` above 0 (what the controller actor
+uses) the base translates along the path, bent toward it by ``arctan(distance_gain * d)``,
+while its heading turns to the tangent: eq. 1's turning on the spot and its curvature
+inhibition cost the most time on a plain flat (loops at every goal, a crawl through doors
+met at an angle), and a holonomic base needs neither. Only the direction of travel is held
+near the heading (full speed within ``omni_cone``, a Gaussian beyond, never more than 90 deg
+off it), because the laser does not see behind; the caller measures the free travel along
+:meth:`PathController.motion_direction`. Pure: the only state is the last command, for the
 acceleration limits.
 """
 
