@@ -39,6 +39,9 @@ the base turns on the spot toward a way out the laser cannot see yet (behind it)
 Keys written: ``cmd/base`` (:class:`Twist`), ``controller/state`` (mode string: idle,
 stopped, teleop, no_scan, holding, following, blocked, waiting, giving_way, backing_off, arrived) and
 ``controller/status`` (which path, progress, whether its goal is reached, back-offs).
+
+Long: the precedence above and the laser's safety checks on every command are one tick's
+decision and read best in one place; the geometry lives in robocog.navigation.
 """
 
 from __future__ import annotations
