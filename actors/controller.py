@@ -408,8 +408,14 @@ class ControllerActor(Actor):
             person_scale = (travel - PERSON_STOP_M) / (PERSON_SLOW_M - PERSON_STOP_M)
             scale = min(scale, float(np.clip(person_scale, 0.0, 1.0)))
             clearance = min(clearance, travel)
-        # Backing off sweeps the disc straight back: mirror the scan and look ahead.
+        # Backing off sweeps the disc straight back: mirror the scan and look ahead. The laser
+        # is blind behind the base, so the map's walls there count too (a door jamb behind
+        # the robot was backed into).
         rear = front_distance(points * np.array([-1.0, 1.0]), self.radius)
+        if self._faces.shape[0]:
+            walls = _wall_points_in_base(self._faces_near(pose), pose)
+            if walls.shape[0]:
+                rear = min(rear, front_distance(walls * np.array([-1.0, 1.0]), self.radius))
         return clearance, scale, rear > BACKOFF_REAR_CLEAR_M
 
     def _standing(self, ctx: ActorContext) -> tuple[Twist, str, dict[str, Any]]:
@@ -510,3 +516,24 @@ class ControllerActor(Actor):
 
 def _rounded(value: float) -> float | None:
     return round(value, 4) if np.isfinite(value) else None
+
+
+WALL_SAMPLE_M = 0.02  # wall faces are sampled this densely for the rear check
+
+
+def _wall_points_in_base(
+    faces: NDArray[np.float64], pose: NDArray[np.float64]
+) -> NDArray[np.float64]:
+    """Points every WALL_SAMPLE_M along wall faces (F, 4) world, in the base frame at pose
+    (3,) (metres)."""
+    if faces.shape[0] == 0:
+        return np.zeros((0, 2))
+    a, b = faces[:, :2], faces[:, 2:]
+    counts = np.maximum(2, np.ceil(np.linalg.norm(b - a, axis=1) / WALL_SAMPLE_M).astype(int) + 1)
+    owner = np.repeat(np.arange(len(faces)), counts)
+    step = np.arange(len(owner)) - np.repeat(np.cumsum(counts) - counts, counts)
+    t = step / (counts[owner] - 1)
+    world = a[owner] + (b - a)[owner] * t[:, None]
+    c, s = np.cos(pose[2]), np.sin(pose[2])
+    d = world - pose[:2]
+    return np.column_stack([c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1]])

@@ -314,3 +314,12 @@ def test_the_report_has_the_localizer_and_apriltag_blocks(offset_run) -> None:
     assert apriltag["samples"] == apriltag["estimates"] > 0
     assert apriltag["apriltag_vs_truth"]["mean_m"] < 0.03
     assert apriltag["belief_vs_apriltag"]["mean_m"] < 0.03
+
+
+async def test_a_blocked_robot_does_not_back_off_into_a_wall_the_laser_cannot_see() -> None:
+    # The laser is blind behind the base; the map's wall 0.1 m behind the disc is known, so
+    # backing off (straight back, 0.35 m of free travel needed) must not start.
+    tap = await run_controller(Scene((0.42, 2.0, 0.0), obstacle_m=0.45), 6.0)
+    modes = [row[2] for row in tap.rows]
+    assert "blocked" in modes and "backing_off" not in modes
+    assert min(row[1].vx for row in tap.rows) >= 0.0
