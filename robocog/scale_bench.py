@@ -63,6 +63,8 @@ class Row:
     prm_edges: int
     query_p50_ms: float
     query_p99_ms: float
+    query_cpu_p50_ms: float
+    query_cpu_p99_ms: float
     cgr_p50_ms: float
     cgr_p99_ms: float
     cgr_mean_m: float
@@ -71,8 +73,9 @@ class Row:
     travelled_m: float
 
 
-def _roadmap(name: str) -> tuple[float, int, int, float, float]:
-    """PRM build seconds, nodes, edges and query p50 / p99 milliseconds on one map."""
+def _roadmap(name: str) -> tuple[float, int, int, float, float, float, float]:
+    """PRM build seconds, nodes, edges, query p50 / p99 wall milliseconds and the same in CPU
+    milliseconds of this thread (what the query itself costs on a shared machine)."""
     from actors.planner import planning_collision, roadmap_size
     from robocog.map_import import start_pose
     from robocog.mapping.ros_map import load_ros_map
@@ -107,20 +110,23 @@ def _roadmap(name: str) -> tuple[float, int, int, float, float]:
     index = {n: i for i, n in enumerate(graph.nodes)}
     points = xy[[index[n] for n in ids]]
     times: list[float] = []
+    cpu: list[float] = []
     for _ in range(QUERIES + WARMUP):
         a, b = points[rng.choice(len(points), 2, replace=False)]
-        started = time.perf_counter()
+        started, thread = time.perf_counter(), time.thread_time()
         try:
             planner.plan(a, b)
         except PlanningError:
             pass
         times.append(1e3 * (time.perf_counter() - started))
+        cpu.append(1e3 * (time.thread_time() - thread))
         while planner.pending_refinements:  # what an idle planner does between queries
             planner.improve()
         while planner.prepare():
             pass
-    times = times[WARMUP:]  # the first queries refine the fresh roadmap (RRT shortcuts)
-    return build_s, graph.number_of_nodes(), graph.number_of_edges(), *np.percentile(times, [50, 99])
+    times, cpu = times[WARMUP:], cpu[WARMUP:]  # the first queries refine the fresh roadmap
+    return (build_s, graph.number_of_nodes(), graph.number_of_edges(),
+            *np.percentile(times, [50, 99]), *np.percentile(cpu, [50, 99]))
 
 
 def _drive(name: str, seconds: float, folder: Path) -> tuple[float, float, float, float, float, float]:
@@ -157,11 +163,11 @@ def bench_scale(seconds: float | None) -> None:
             for _ in range(3):
                 occupancy = load_ros_map(path)
                 loads.append(occupancy.load_time_s)
-            build_s, nodes, edges, q50, q99 = _roadmap(name)
+            build_s, nodes, edges, q50, q99, qc50, qc99 = _roadmap(name)
             c50, c99, cmean, band, rtf, travelled = _drive(name, duration, Path(folder))
             rows.append(Row(name, occupancy.segments.shape[0], occupancy.free_area_m2,
                             float(np.median(loads)), build_s, nodes, edges, q50, q99,
-                            c50, c99, cmean, band, rtf, travelled))
+                            qc50, qc99, c50, c99, cmean, band, rtf, travelled))
             print(f"  done {name}", flush=True)
     rss_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
     load = Path("/proc/loadavg").read_text().split()[:3] if Path("/proc/loadavg").exists() else []
@@ -177,6 +183,8 @@ def bench_scale(seconds: float | None) -> None:
         ("prm_edges", "PRM edges", "{:.0f}"),
         ("query_p50_ms", "query p50 ms", "{:.2f}"),
         ("query_p99_ms", "query p99 ms", "{:.2f}"),
+        ("query_cpu_p50_ms", "query CPU p50", "{:.2f}"),
+        ("query_cpu_p99_ms", "query CPU p99", "{:.2f}"),
         ("cgr_p50_ms", "CGR p50 ms", "{:.2f}"),
         ("cgr_p99_ms", "CGR p99 ms", "{:.2f}"),
         ("cgr_mean_m", "CGR mean err m", "{:.4f}"),
