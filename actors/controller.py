@@ -81,6 +81,8 @@ BACKOFF_AFTER_S = 2.0  # blocked this long: back off
 BACKOFF_SPEED = 0.15  # m/s, straight back
 BACKOFF_S = 1.5  # for at most this long
 BACKOFF_REAR_CLEAR_M = 0.35  # backing off needs this much free travel straight back
+BACKOFF_WALL_START_M = 0.12  # ... and this much to the map's walls behind (the laser's blind side)
+BACKOFF_WALL_STOP_M = 0.03  # ... and stops this short of them
 TRACKS_FRESH_S = 0.5  # people/tracks older than this are not used
 TURN_GAIN = 1.5  # rad/s per rad of heading error, turning to look at a way out
 ESCAPE_TURN_FACTOR = 0.0  # turning while stepping aside: off (see the note in _escape_twist)
@@ -155,7 +157,7 @@ class ControllerActor(Actor):
         self._face_index: SegmentGrid | None = None
         self._blocked_since: float | None = None
         self._backoff_until: float | None = None
-        self._safety_cache: tuple[tuple[int, int], tuple[float, float, bool]] | None = None
+        self._safety_cache: tuple[tuple[int, int], tuple[float, float, bool, float]] | None = None
         self.backoffs = 0
         fov_deg = robot.laser.fov_deg if robot is not None else 270.0
         self.crossing_config = CrossingConfig(
@@ -259,7 +261,7 @@ class ControllerActor(Actor):
             status["progress_m"] = round(self._progress.s, 4)
             status["left_m"] = round(self._progress.left, 4)
         direction = self._controller.motion_direction(pose, path)
-        clearance, scale, rear_clear = self._safety_now(ctx, pose, direction)
+        clearance, scale, rear_clear, behind = self._safety_now(ctx, pose, direction)
         status["front_m"] = _rounded(clearance)
         moving = np.array([pose[0], pose[1], pose[2] + direction])  # yaw: the way it moves
         if scale < 1.0 and source == "band" and len(path) and goal_within_free_travel(
@@ -268,7 +270,7 @@ class ControllerActor(Actor):
             # the goal is nearer than what stands beyond it: creep up to the plain safety stop
             scale = self._controller.safety_scale(clearance)
         status["backoffs"] = self.backoffs
-        if self._backing_off(ctx.now, scale, rear_clear):
+        if self._backing_off(ctx.now, scale, rear_clear, behind):
             self._controller.reset()
             status["goal_reached"] = False
             return Twist(-BACKOFF_SPEED, 0.0, 0.0), "backing_off", status
@@ -359,7 +361,7 @@ class ControllerActor(Actor):
 
     def _safety_now(
         self, ctx: ActorContext, pose: NDArray[np.float64], direction: float = 0.0
-    ) -> tuple[float, float, bool]:
+    ) -> tuple[float, float, bool, float]:
         """:meth:`_safety` on the latest scan toward ``direction`` (radians, base frame: where
         the base translates), computed once per scan and direction step (the laser is slower).
 
@@ -367,7 +369,7 @@ class ControllerActor(Actor):
         """
         scan: Scan | None = ctx.bb.get("laser/scan", None)
         if scan is None or ctx.now - scan.stamp > SCAN_FRESH_S:
-            return 0.0, 0.0, False
+            return 0.0, 0.0, False, 0.0
         key = (ctx.bb.key_version("laser/scan"), int(round(direction / DIRECTION_STEP)))
         if self._safety_cache is not None and self._safety_cache[0] == key:
             return self._safety_cache[1]
@@ -380,9 +382,9 @@ class ControllerActor(Actor):
 
     def _safety(
         self, points: NDArray[np.float64], pose: NDArray[np.float64], direction: float = 0.0
-    ) -> tuple[float, float, bool]:
-        """Free travel (m) toward ``direction``, the speed scale, and whether backing off is
-        safe.
+    ) -> tuple[float, float, bool, float]:
+        """Free travel (m) toward ``direction``, the speed scale, whether the laser shows room
+        to back off, and the free travel (m) straight back to the map's walls.
 
         points: (K, 2) laser returns in the base frame; pose: the belief (3,), world;
         direction: radians, base frame, where the base translates (0: straight ahead).
@@ -412,11 +414,12 @@ class ControllerActor(Actor):
         # is blind behind the base, so the map's walls there count too (a door jamb behind
         # the robot was backed into).
         rear = front_distance(points * np.array([-1.0, 1.0]), self.radius)
+        behind = np.inf  # free travel straight back to the map's walls (known exactly)
         if self._faces.shape[0]:
             walls = _wall_points_in_base(self._faces_near(pose), pose)
             if walls.shape[0]:
-                rear = min(rear, front_distance(walls * np.array([-1.0, 1.0]), self.radius))
-        return clearance, scale, rear > BACKOFF_REAR_CLEAR_M
+                behind = front_distance(walls * np.array([-1.0, 1.0]), self.radius)
+        return clearance, scale, rear > BACKOFF_REAR_CLEAR_M, behind
 
     def _standing(self, ctx: ActorContext) -> tuple[Twist, str, dict[str, Any]]:
         """No path: stand, unless someone walks at the robot; then step out of their way."""
@@ -495,10 +498,13 @@ class ControllerActor(Actor):
         distance = point_segment_distance(pose[:2], faces)[0]
         return faces[distance < reach]
 
-    def _backing_off(self, now: float, scale: float, rear_clear: bool) -> bool:
-        """Whether to back off now: blocked for a while, with the sides behind clear."""
+    def _backing_off(self, now: float, scale: float, rear_clear: bool, behind: float) -> bool:
+        """Whether to back off now: blocked for a while, with the sides behind clear in the
+        laser and the map's walls behind (where the laser is blind) ``behind`` metres away:
+        a back-off starts with BACKOFF_WALL_START_M of room and stops BACKOFF_WALL_STOP_M
+        short of a wall."""
         if self._backoff_until is not None:
-            if now < self._backoff_until and rear_clear:
+            if now < self._backoff_until and rear_clear and behind > BACKOFF_WALL_STOP_M:
                 return True
             self._backoff_until = None
             self._blocked_since = None
@@ -507,7 +513,9 @@ class ControllerActor(Actor):
             return False
         if self._blocked_since is None:
             self._blocked_since = now
-        if now - self._blocked_since >= BACKOFF_AFTER_S and rear_clear:
+        if now - self._blocked_since >= BACKOFF_AFTER_S and rear_clear and (
+            behind > BACKOFF_WALL_START_M
+        ):
             self._backoff_until = now + BACKOFF_S
             self.backoffs += 1
             return True

@@ -318,8 +318,14 @@ def test_the_report_has_the_localizer_and_apriltag_blocks(offset_run) -> None:
 
 async def test_a_blocked_robot_does_not_back_off_into_a_wall_the_laser_cannot_see() -> None:
     # The laser is blind behind the base; the map's wall 0.1 m behind the disc is known, so
-    # backing off (straight back, 0.35 m of free travel needed) must not start.
+    # backing off must not start (it needs 0.12 m of room to the map's walls behind).
     tap = await run_controller(Scene((0.42, 2.0, 0.0), obstacle_m=0.45), 6.0)
     modes = [row[2] for row in tap.rows]
     assert "blocked" in modes and "backing_off" not in modes
     assert min(row[1].vx for row in tap.rows) >= 0.0
+
+
+async def test_a_blocked_robot_with_room_to_the_wall_behind_backs_off() -> None:
+    # 0.25 m of free travel to the wall behind: enough to start backing off (0.12 m)
+    tap = await run_controller(Scene((0.60, 2.0, 0.0), obstacle_m=0.45), 6.0)
+    assert "backing_off" in [row[2] for row in tap.rows]
