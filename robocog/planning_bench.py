@@ -98,6 +98,8 @@ class PlanningBenchmark:
     refinements: int = 0
     refinements_inserted: int = 0
     refine_s: float = 0.0
+    query_cpu_s: list[float] = field(default_factory=list)
+    """The roadmap queries' CPU seconds (this thread's): their own cost on a shared machine."""
     prepare_s: float = 0.0
     """Idle time spent rebuilding lookups (index, all-pairs table) between timed queries."""
     table_s: float = 0.0
@@ -133,6 +135,9 @@ class PlanningBenchmark:
                 + "".join(f" {ratio(r, what)}" for _, _, r, _ in columns)
             )
         rows.append(f"{'failed queries':28s}" + "".join(f" {f:9d}" for *_, f in columns))
+        if self.query_cpu_s:
+            rows.append(f"{'roadmap query CPU p50 / p99':28s} {ms(self.query_cpu_s, 50)} "
+                        f"{ms(self.query_cpu_s, 99)} ms")
         if self.peers and self.query_s:
             ours50 = np.percentile(self.query_s, 50)
             ours99 = np.percentile(self.query_s, 99)
@@ -210,13 +215,14 @@ def run_planning_benchmark(
         table_s=table_s,
     )
     for start, goal, best in zip(starts, goals, shortest, strict=True):
-        began = time.perf_counter()
+        began, thread = time.perf_counter(), time.thread_time()
         try:
             plan = planner.plan(start, goal)
         except PlanningError:
             result.query_failures += 1
             continue
         result.query_s.append(time.perf_counter() - began)
+        result.query_cpu_s.append(time.thread_time() - thread)
         result.query_used_rrt += plan.used_rrt
         if np.isfinite(best):
             result.query_ratio.append(plan.length / best)
