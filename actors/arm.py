@@ -23,7 +23,11 @@ ground truth: what it knows of the hand comes from the joint encoders and the he
   ``direct``: any exact IK solution with a free straight motion, for poses the grid does not
   hold), ``measure`` (false: the reach ends once the joints have settled, no image) and
   ``obstacles`` (axis-aligned boxes ``[cx, cy, cz, sx, sy, sz]`` in base_link, metres, that the
-  paths and IK solutions of this reach keep clear of: the table the object stands on). A new
+  paths and IK solutions of this reach keep clear of: the table the object stands on); for
+  the carrying pose's way in and out ``line`` (the hand along a straight line, its back up,
+  in short IK steps that never change branch; with ``inside_m`` the arm is pulled inside
+  that radius of the base's axis on the way, :mod:`robocog.arm.stow`) and ``speed_scale``
+  (a fraction of ``max_joint_speed``, for moves with a held object). A new
   target replaces the current one. ``arm_home`` sends the arm back to its hanging pose,
   ``arm_cancel`` stops, ``arm_forget`` clears the learned corrections.
 - **Step 1, the move**: a path through G_A (nearest cell to the hand, nearest to the target,
@@ -93,6 +97,7 @@ from robocog.scenario import Knowledge
 from robocog.arm.calibration import CalibratingServo, CalibrationEstimate
 from robocog.arm.ik_policy import ik_near
 from robocog.arm.servo import ServoConfig, VisualServo
+from robocog.arm.stow import compact_path
 from robocog.perception.tag_depth import refine_with_depth
 from robocog.perception.tags import BLACK_FRACTION, HAND_TAG_ID, detect_tags
 
@@ -362,7 +367,9 @@ class ArmActor(Actor):
         first_k = target if reach.correction is None else target @ reach.correction
         q_now = self._joint_reading(ctx)
         began = time.perf_counter()
-        if data.get("direct"):
+        if data.get("line"):
+            path = self._line(q_now, first_k, data.get("inside_m"))
+        elif data.get("direct"):
             path = self._direct(q_now, first_k, anywhere=bool(data.get("anywhere")))
         else:
             path = self._plan(q_now, first_k)
@@ -377,7 +384,7 @@ class ArmActor(Actor):
             self.counters["ik_misses"] += 1
         reach.ik_q = final.q
         reach.k = first_k
-        self._start_motion(ctx, reach, configs)
+        self._start_motion(ctx, reach, configs, float(data.get("speed_scale", 1.0) or 1.0))
 
     def _repeat_branch(
         self, target: Mat4, first_k: Mat4, configs: Array, final: IKResult
@@ -412,8 +419,10 @@ class ArmActor(Actor):
 
     # --- phases -----------------------------------------------------------------------------
 
-    def _start_motion(self, ctx: ActorContext, reach: _Reach, configs: Array) -> None:
-        reach.trajectory = JointTrajectory.through(configs, self.spec.max_joint_speed)
+    def _start_motion(self, ctx: ActorContext, reach: _Reach, configs: Array,
+                      speed_scale: float = 1.0) -> None:
+        scale = min(1.0, max(0.1, speed_scale))
+        reach.trajectory = JointTrajectory.through(configs, self.spec.max_joint_speed * scale)
         reach.motion_start_s = ctx.now
         reach.goal_q = np.asarray(configs[-1], dtype=float).copy()
         reach.phase = "moving"
@@ -686,6 +695,20 @@ class ArmActor(Actor):
         ):
             return None
         return np.vstack([q, solution.q]), solution
+
+    def _line(self, q: Array, target: Mat4, inside_m: Any) -> tuple[Array, IKResult] | None:
+        """The hand along a straight line to ``target``, its back up, in short IK steps from
+        ``q``, the arm pulled inside ``inside_m`` of the base's axis (None: not pulled;
+        :func:`robocog.arm.stow.compact_path`), every step a free motion; None when none."""
+        radius = None if inside_m is None else float(inside_m)
+        configs = compact_path(self.kin, q, [target], radius, self._obstacles)
+        if configs is None or not all(
+            self.kin.motion_free(a, b, self.store.config.check_step_rad, self._obstacles)
+            for a, b in zip(configs[:-1], configs[1:])
+        ):
+            return None
+        error = pose_error(self.kin.fk(configs[-1]), target)
+        return configs, IKResult(configs[-1], True, error[0], error[1], 0)
 
     def _ik_near(self, target: Mat4, q_seed: Array, *, anywhere: bool = False) -> IKResult | None:
         """Collision-free IK for ``target`` near ``q_seed`` (:func:`robocog.arm.ik_policy.ik_near`),

@@ -72,6 +72,7 @@ from robocog.arm.fetch import (
     to_base,
     to_world,
     carry_pose,
+    stowed_pose,
     tuck_pose,
 )
 from robocog.geometry import Mat4, invert_transform
@@ -93,6 +94,8 @@ TABLE_MARGIN_M = 0.01  # the arm keeps this far above a table top on the short, 
 DIRECT_DROP_M = 0.12
 ELBOW_ROOM_M = 0.12
 OPEN_LOOP_MARGIN_M = 0.08  # ... and this far on the long ones, whose open-loop error is large
+INSIDE_M = 0.24  # the stow pulls the arm inside this radius of the base's axis, m
+STOW_SPEED = 0.5  # the stow's line moves go at this fraction of the arm's joint speed
 LOOK_BACK_M = 0.35  # the base looks from this far behind the approach pose (the arm hangs)
 SEARCH_OFFSETS_M = (0.0, -0.6, 0.6, -1.2, 1.2)  # looks along the table, m from the middle
 
@@ -140,6 +143,7 @@ class BringRunner:
         self._trial: _Trial | None = None
         self._phase = "idle"
         self._result: tuple[bool, str, dict[str, Any]] | None = None
+        self._stowed = False  # the arm is in the stowed pose (the way out is a line move)
         # the held object's axis is PINCH_SHORT_M ahead of the pinch point (the grasp is taken
         # short of it): the place puts the object, not the pinch point, on ``place``
         self._in_hand = np.array([PINCH_SHORT_M, 0.0])
@@ -243,8 +247,7 @@ class BringRunner:
         learned = self._learned_approach()
         if learned is not None:
             if (yield from self._goto(self._backed_off(learned))):
-                result = yield from self._arm(tuck_pose(), direct=True, anywhere=True,
-                                              servo=False, measure=False)
+                result = yield from self._ready()
                 if result.get("success") and (yield from self._goto(learned)):
                     return "learned"
             self._ctx.log.info("bring_learned_approach_failed", pose=learned.round(3).tolist())
@@ -478,8 +481,7 @@ class BringRunner:
             return False
         reached = yield from self._goto(self._backed_off(choice.pose), watch_grip=True)
         if reached:
-            result = yield from self._arm(tuck_pose(), direct=True, anywhere=True, servo=False,
-                                          measure=False)
+            result = yield from self._ready()
             reached = bool(result.get("success")) and (
                 yield from self._goto(choice.pose, watch_grip=True))
         if not holding(self._gap(), self.model.radius):
@@ -490,7 +492,36 @@ class BringRunner:
         return reached
 
     def _stow(self) -> Wait:
-        return (yield from self._arm(carry_pose(), direct=True, anywhere=True, servo=False,
+        """To the carrying pose (any IK answer with a free straight motion), then along a
+        straight line to the stowed pose with the arm pulled inside the base's footprint
+        (the elbow of the first would stick out 0.46 m). A failed line leaves the arm in the
+        carrying pose (logged)."""
+        result = yield from self._arm(carry_pose(), direct=True, anywhere=True, servo=False,
+                                      measure=False)
+        if not result.get("success"):
+            return result
+        stowed = yield from self._arm(stowed_pose(), line=True, inside_m=INSIDE_M, servo=False,
+                                      measure=False, speed_scale=STOW_SPEED)
+        self._stowed = bool(stowed.get("success"))
+        if not self._stowed:
+            self._ctx.log.warning("bring_stow_failed", reason=stowed.get("reason"))
+        return result
+
+    def _unstow(self) -> Wait:
+        """From the stowed pose back to the carrying pose along the same line (any other
+        move from there could swing the held object through the torso)."""
+        if not self._stowed:
+            return
+        result = yield from self._arm(carry_pose(), line=True, servo=False, measure=False,
+                                      speed_scale=STOW_SPEED)
+        self._stowed = False
+        if not result.get("success"):
+            self._ctx.log.warning("bring_unstow_failed", reason=result.get("reason"))
+
+    def _ready(self) -> Wait:
+        """To the ready pose from the carrying (or stowed) pose."""
+        yield from self._unstow()
+        return (yield from self._arm(tuck_pose(), direct=True, anywhere=True, servo=False,
                                      measure=False))
 
     def _place(self, trial: _Trial) -> Wait:
@@ -565,6 +596,7 @@ class BringRunner:
                     return dict(answer.data)
 
     def _home(self) -> Wait:
+        yield from self._unstow()
         event = self._ctx.bb.post("arm_home", {})
         while True:
             yield
@@ -575,6 +607,7 @@ class BringRunner:
     def _tuck(self, *, from_home: bool = False) -> Wait:
         """To the carrying pose: from the hanging arm any IK solution with a free straight
         motion, else a short direct move (the hand is already in the grasp orientation)."""
+        yield from self._unstow()
         result = yield from self._arm(tuck_pose(), direct=True, anywhere=from_home, servo=False,
                                       measure=False, use_correction=not from_home,
                                       keep_correction=not from_home)
