@@ -109,6 +109,7 @@ HEAD_JOINTS = ("head_pan_joint", "head_tilt_joint")
 IMAGE_WAIT_S = 0.5  # re-request a camera image not delivered within this (sim seconds)
 BLIND_RETRY_S = 0.5  # a blank (black) image: wait this long, then ask again
 BLIND_LEVEL = 8  # an image whose brightest pixel is below this is blank (camera blacked out)
+LIMIT_MARGIN_RAD = 0.15  # an ``anywhere`` answer keeps this far from the joint limits if it can
 
 
 @dataclass
@@ -679,7 +680,8 @@ class ArmActor(Actor):
         ``anywhere`` to any exact solution whose straight motion is free (a pose the grid
         does not hold, such as the carrying pose)."""
         if anywhere:
-            for seed in range(4):
+            fallback = None
+            for seed in range(6):
                 # not seeded from q: the same pose gets the same configuration every time
                 solution = self.kin.ik(target, random_restarts=15, collision_free=True,
                                        rng=np.random.default_rng(seed),
@@ -687,8 +689,14 @@ class ArmActor(Actor):
                 if solution.success and self.kin.motion_free(
                     q, solution.q, self.store.config.check_step_rad, self._obstacles
                 ):
-                    return np.vstack([q, solution.q]), solution
-            return None
+                    # an answer at a joint limit is out of the real arm's reach when its
+                    # encoder is off toward the limit: it never settles (a 2 s timeout)
+                    margin = float(np.min(np.minimum(solution.q - self.kin.lower,
+                                                     self.kin.upper - solution.q)))
+                    if margin >= LIMIT_MARGIN_RAD:
+                        return np.vstack([q, solution.q]), solution
+                    fallback = fallback or (np.vstack([q, solution.q]), solution)
+            return fallback
         solution = self._ik_near(target, q)
         if solution is None or not self.kin.motion_free(
             q, solution.q, self.store.config.check_step_rad

@@ -24,8 +24,11 @@ the next tick):
    target from the markerless estimate), straight down around it with the servo's
    correction, close, lift, check from the robot's senses (finger gap, the cup seen in the
    hand and off the table); a miss is retried from above after looking again;
-4. *carry*: back away, tuck the arm (the cup upright inside the footprint), go to the ``to``
-   table's approach pose for ``place``; the finger gap is watched all the way (a drop is
+4. *carry*: back away, turn the hand in (the carrying pose) and stow the arm: the hand
+   along a straight line, the cup upright, the arm pulled inside the base's footprint
+   (:mod:`robocog.arm.stow`; the carrying pose alone sticks the elbow 0.46 m out, where it
+   touched door jambs); go to the ``to`` table's approach pose for ``place``, the arm back
+   along the same line before it goes out; the finger gap is watched all the way (a drop is
    noticed);
 5. *place*: above the place point with the servo, down to the table, open, up, tuck.
 
@@ -95,7 +98,7 @@ DIRECT_DROP_M = 0.12
 ELBOW_ROOM_M = 0.12
 OPEN_LOOP_MARGIN_M = 0.08  # ... and this far on the long ones, whose open-loop error is large
 INSIDE_M = 0.24  # the stow pulls the arm inside this radius of the base's axis, m
-STOW_SPEED = 0.5  # the stow's line moves go at this fraction of the arm's joint speed
+STOW_SPEED = 0.7  # the stow's line moves go at this fraction of the arm's joint speed
 LOOK_BACK_M = 0.35  # the base looks from this far behind the approach pose (the arm hangs)
 SEARCH_OFFSETS_M = (0.0, -0.6, 0.6, -1.2, 1.2)  # looks along the table, m from the middle
 
