@@ -185,11 +185,14 @@ def carry_pose() -> Mat4:
 
 def stowed_pose() -> Mat4:
     """base_T_pinch of the stowed carrying pose, for driving through doors: the hand turned
-    130 deg in, low in front of the torso's left, the object upright 0.19 m from the base's
-    axis. Reached from :func:`carry_pose` along a straight line with the arm pulled in
+    130 deg in, in front of the torso's left, the object upright 0.19 m from the base's axis.
+    Reached from :func:`carry_pose` along a straight line with the arm pulled in
     (:func:`robocog.arm.stow.compact_path`), it keeps the whole arm within the base's
-    0.28 m (the first IK answer of :func:`carry_pose` puts the elbow 0.46 m out)."""
-    return _horizontal_hand(130.0, (0.12, 0.15, 0.85))
+    0.28 m (the first IK answer of :func:`carry_pose` puts the elbow 0.46 m out). The
+    fingers' lowest point is 0.93 m up, above 0.8 m boxes: at 0.85 m the outer finger of
+    the miscalibrated arm (a few centimetres off the model's) touched such a box the base
+    drove close by."""
+    return _horizontal_hand(130.0, (0.12, 0.15, 0.95))
 
 
 @dataclass(frozen=True)
