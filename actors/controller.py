@@ -12,18 +12,21 @@ precedence each tick:
    :class:`RouteRequest`), consumed monotonically by :class:`robocog.navigation.route.RouteProgress`
    so that a route looping through the same rooms is followed pass by pass.
 
-While the localizer is not confident (``belief/status``) the base is held still (driving on
-an unconverged belief is driving blind), and so it is while the laser is stale (the latest
-scan older than ``SCAN_STALE_PERIODS`` laser periods): ``scan_stale`` ``{scan_stamp}`` is
-posted and zero commanded, ``scan_fresh`` when scans come back. The base translates along
-the path (omnidirectional following, ``OMNI_CONE``); the advance is scaled down, and
-stopped, by the free travel of the robot's disc in the direction of travel
-(:func:`robocog.navigation.controller.front_distance` on the rotated returns). Returns the
-map does not explain (people, boxes: farther than ``UNMODELED_M`` from every wall face) get
-a corridor ``PERSON_MARGIN_M`` wider each side and earlier stopping. A polite person whose
-next step would touch the robot waits, and a robot stopped within that reach would wait for
-them forever; so after ``BACKOFF_AFTER_S`` blocked the robot backs off a little along its
-heading (if the laser shows the sides behind it clear), then resumes.
+While the localizer is not confident (``belief/status``: converging, or lost) the base is
+held still: driving on an unconverged belief would be driving blind. So it is while the laser
+is stale (its latest scan older than ``SCAN_STALE_PERIODS`` laser periods: no scans, or a
+driver repeating an old one): the controller posts ``scan_stale`` ``{scan_stamp}`` and
+commands zero at its first tick after, and ``scan_fresh`` when scans come back. The base
+translates along the path (omnidirectional following, within 90 deg of its heading:
+``OMNI_CONE``); the advance speed is scaled down, and stopped, by what the laser sees in the
+direction of travel (free travel of the robot's disc that way,
+:func:`robocog.navigation.controller.front_distance` on the rotated returns). Returns the map does not explain (people,
+unmodeled boxes: farther than ``UNMODELED_M`` from every wall face, placed by the belief)
+get a wider berth, a corridor ``PERSON_MARGIN_M`` wider each side and earlier stopping,
+so the robot stops before it stands in a crossing person's way. People here are polite:
+one whose next step would touch the robot waits. A robot stopped within that reach would
+wait for the person forever; so after ``BACKOFF_AFTER_S`` blocked, the robot backs off a
+little along its heading (if the laser shows the sides behind it clear), then resumes.
 
 Along the band, the crossing policy (:mod:`robocog.navigation.crossing`) looks at the
 tracker's moving tracks (``people/tracks``): it slows or stops the advance while someone will
@@ -84,7 +87,7 @@ TRACKS_FRESH_S = 0.5  # people/tracks older than this are not used
 TURN_GAIN = 1.5  # rad/s per rad of heading error, turning to look at a way out
 ESCAPE_TURN_FACTOR = 0.0  # turning while stepping aside: off (see the note in _escape_twist)
 OMNI_CONE = float(np.radians(60.0))  # translate along the path while it lies this near ahead
-DIRECTION_STEP = 0.05  # rad: the safety check is cached per scan and this much direction
+DIRECTION_STEP = 0.05  # rad: the safety check is cached per scan and per this much direction
 
 
 @dataclass(frozen=True)
@@ -262,7 +265,8 @@ class ControllerActor(Actor):
         status["front_m"] = _rounded(clearance)
         moving = np.array([pose[0], pose[1], pose[2] + direction])  # yaw: the way it moves
         if scale < 1.0 and source == "band" and len(path) and goal_within_free_travel(
-                moving, path[-1], clearance, self._controller.config.goal_tolerance):
+            moving, path[-1], clearance, self._controller.config.goal_tolerance
+        ):
             # the goal is nearer than what stands beyond it: creep up to the plain safety stop
             scale = self._controller.safety_scale(clearance)
         status["backoffs"] = self.backoffs
@@ -456,12 +460,14 @@ class ControllerActor(Actor):
         return decision
 
     def _escape_twist(self, pose: NDArray[np.float64], escape: NDArray[np.float64]) -> Twist:
-        """The base command for a world escape velocity (2,), at most the base's top speed.
-        Turning toward a way the laser cannot see while stepping there
-        (``ESCAPE_TURN_FACTOR``) is off: in the apartment, a turn at 1 rad/s while
-        sidestepping between a box and a person preceded the localizer losing itself."""
-        escape = np.asarray(escape, dtype=float)
-        escape = escape * min(1.0, self.base_config.max_speed / max(np.hypot(*escape), 1e-9))
+        """The base command for a world escape velocity (2,). Turning toward a way the
+        laser cannot see while stepping there (``ESCAPE_TURN_FACTOR``) is off: in the
+        apartment, a turn at 1 rad/s while sidestepping between a box and a person was
+        followed by the localizer doubting and losing itself; stepping is limited to
+        ``blind_room_m`` that way instead."""
+        speed = float(np.hypot(*escape))
+        if speed > self.base_config.max_speed:
+            escape = np.asarray(escape, dtype=float) * (self.base_config.max_speed / speed)
         c, s = np.cos(pose[2]), np.sin(pose[2])
         vx = float(c * escape[0] + s * escape[1])
         vy = float(-s * escape[0] + c * escape[1])
