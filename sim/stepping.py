@@ -42,6 +42,13 @@ SETTLED_RAD_S = 0.02  # a joint moving slower than this (rad/s) ...
 # (5e-5 rad: 0.03 mm at the hand)
 JOINT_TOLERANCE_RAD = 5e-5
 SETTLED_M_S = 1e-3  # a watched body moving slower than this (m/s, rad/s) is at rest
+# the base stands upright on the floor: tilted less than 0.5 deg (as 1 - cos(tilt); driving
+# on the floor it tilts <= 0.013 deg), rising or sinking slower than 0.05 m/s and rolling or
+# pitching slower than 0.2 rad/s (the floor's contact gives up to 0.016 m/s and 0.06 rad/s
+# within a step); a push that tips the base gets the physics rate until it is down again
+UPRIGHT_TILT = 1.0 - math.cos(math.radians(0.5))
+SETTLED_M_S_VERTICAL = 0.05
+SETTLED_TILT_RAD_S = 0.2
 SETTLE_S = 0.25  # s of physics-rate steps after the robot is placed
 CLEARANCE_SLACK_M = 0.03  # margin beyond what can be closed in one coarse step, metres
 LOOKAHEAD_M = 0.5  # the swept query measures the nearest obstacle out to this far, metres
@@ -77,7 +84,6 @@ class AdaptiveSteps:
         self._closing_speed = closing_speed
         self._joints: list[int] = []
         self._targets: dict[int, float] = {}  # joint index -> true target, rad
-        self._joints_moving = True  # until first seen at rest
         self._watched: list[int] = []
         self._settle_left = 0  # physics steps still to take at the full rate
         self._free_steps = 0  # physics steps in which nothing can come within the slack
@@ -89,7 +95,6 @@ class AdaptiveSteps:
         self.robot = robot
         self._joints = list(joints)
         self._targets = {}
-        self._joints_moving = True
         self.placed()
 
     def placed(self) -> None:
@@ -100,7 +105,6 @@ class AdaptiveSteps:
     def joint_commanded(self, joint: int, target: float) -> None:
         """Joint ``joint`` (index) got a new true target (rad): fine steps until it is there."""
         self._targets[joint] = target
-        self._joints_moving = True
 
     def watch(self, body: int) -> None:
         """Keep the physics rate while this dynamic body moves (an object in the gripper)."""
@@ -122,7 +126,7 @@ class AdaptiveSteps:
         if touching or self._moving_watched():
             self._free_steps = 0
             return 1
-        if self.coarse <= 1 or remaining <= 1 or self._moving_joints():
+        if self.coarse <= 1 or remaining <= 1:
             return 1
         span = min(self.coarse, remaining)
         if self._free_steps < span:  # measure again how far the nearest obstacle is
@@ -131,6 +135,8 @@ class AdaptiveSteps:
             self._free_steps = math.floor((nearest - CLEARANCE_SLACK_M) / closing)
             if self._free_steps < span:
                 return 1
+        if not self._at_rest():
+            return 1
         return span
 
     def count(self, span: int) -> None:
@@ -142,17 +148,29 @@ class AdaptiveSteps:
         else:
             self.fine_steps += 1
 
-    def _moving_joints(self) -> bool:
-        if not self._joints_moving or not self._joints:
-            return self._joints_moving
-        states = pb.getJointStates(self.robot, self._joints, physicsClientId=self._client)
+    def _at_rest(self) -> bool:
+        """Every movable joint (arm, head, fingers) at rest on its target, and the base
+        upright on the floor, as physics left them *now*: measured before every glide, never
+        remembered, since any physics step (a push, a touch, the base's acceleration) may
+        have moved a joint that no command moved, or tipped the base."""
+        client = self._client
+        _, orientation = pb.getBasePositionAndOrientation(self.robot, physicsClientId=client)
+        qx, qy = orientation[0], orientation[1]
+        if 2.0 * (qx * qx + qy * qy) > UPRIGHT_TILT:  # 1 - cos(tilt) of the base's z axis
+            return False
+        linear, angular = pb.getBaseVelocity(self.robot, physicsClientId=client)
+        if (abs(linear[2]) > SETTLED_M_S_VERTICAL
+                or max(abs(angular[0]), abs(angular[1])) > SETTLED_TILT_RAD_S):
+            return False
+        if not self._joints:
+            return True
+        states = pb.getJointStates(self.robot, self._joints, physicsClientId=client)
         targets = self._targets
-        self._joints_moving = any(
-            abs(state[1]) > SETTLED_RAD_S
-            or abs(state[0] - targets.get(joint, state[0])) > JOINT_TOLERANCE_RAD
+        return all(
+            abs(state[1]) <= SETTLED_RAD_S
+            and abs(state[0] - targets.get(joint, state[0])) <= JOINT_TOLERANCE_RAD
             for joint, state in zip(self._joints, states, strict=True)
         )
-        return self._joints_moving
 
     def _moving_watched(self) -> bool:
         for body in self._watched:

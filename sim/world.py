@@ -545,6 +545,7 @@ class SimWorld:
                 f"person_{index}", collision, visual, (*path[0], 0.5 * spec.height)
             )
             self._people.append(_Person(body, spec, path, cumulative))
+        self._person_bodies = frozenset(person.body for person in self._people)
 
     def _build_tables(self) -> None:
         """Each map table is a solid box from the floor up to its height (an obstacle)."""
@@ -1094,13 +1095,19 @@ class SimWorld:
         PERSON_MARGIN) of the robot's centre, and closer than it is now, waits instead;
         stepping away from the robot is always allowed, so nobody is stuck for good.
         A person with ``yields = false`` walks on whatever the robot does: its cylinder is
-        moved into the base, and bullet's solver pushes the base out of the way.
+        moved into the base, and bullet's solver pushes the base out of the way -- but not
+        through a wall: while the robot it touches also touches something that does not give
+        (a wall, a box, a table; not another person), it waits instead of stepping closer, as
+        a person stops pushing what is pinned (a kinematic cylinder would otherwise crush the
+        robot into the wall until bullet's solver pops it up and tips it over).
         At either end of the path a person turns round after ``pause_s`` seconds, counted
         from when it got there (also within a step), so the walk's timing does not depend on
         the step length.
         """
         keep = self._robot_extent + PERSON_MARGIN
         robot_x, robot_y = float(robot_xy[0]), float(robot_xy[1])
+        touching = self._contacts.touching
+        pinned = bool(touching) and any(body not in self._person_bodies for body in touching)
         for person in self._people:
             walk = dt  # seconds of this step spent walking: what a pause leaves of it
             if person.pause_left > 0.0:
@@ -1117,7 +1124,10 @@ class SimWorld:
             gap_now = math.hypot(here[0] - robot_x, here[1] - robot_y)
             gap_next = math.hypot(there[0] - robot_x, there[1] - robot_y)
             limit = keep + person.spec.radius
-            person.waiting = person.spec.yields and gap_next < limit and gap_next <= gap_now
+            closing = gap_next < limit and gap_next <= gap_now
+            person.waiting = closing and (
+                person.spec.yields or (pinned and person.body in touching)
+            )
             if person.waiting:
                 continue
             person.s = s_next

@@ -135,3 +135,62 @@ def test_a_moving_arm_is_stepped_at_the_physics_rate_and_gliding_resumes_at_rest
         assert world.step_counts[0] > during[0]  # at rest again: glides
         true = world.true_joint_positions()  # and no glide froze a joint short of its target
         assert abs(true["arm_joint_2"] - 0.5) < 1e-4 and abs(true["arm_joint_4"] - 1.0) < 1e-4
+
+
+def test_an_arm_knocked_off_its_target_gets_the_physics_rate_until_it_is_back() -> None:
+    """Physics may move a held joint that no command moved (crowded_flat's robot, crushed
+    into a door jamb, had its arm knocked 1-2 rad): no glide may freeze it there; the motors
+    bring it back at the physics rate first. (The arm's motors are too stiff for a test's
+    shove -- 1 kN on the hand moves the base, not the joints -- so the knock is set.)"""
+    import pybullet as pb
+
+    with SimWorld(scenario((3.0, 2.0, 0.0)), SCENARIO_PATH,
+                  rng=np.random.default_rng(0)) as world:
+        ticks(world, 1.0)
+        assert world.step_counts[0] > 0  # at rest: gliding
+        joint = world._joint_index["arm_joint_1"]
+        pb.resetJointState(world.robot, joint, 0.3, 0.0, physicsClientId=world._client)
+        glided_while_off = 0
+        for _ in range(120):  # 2 s
+            off = abs(world.true_joint_positions()["arm_joint_1"])
+            glides = world.step_counts[0]
+            world.step(TICK)
+            if off > 1e-3 and world.step_counts[0] > glides:
+                glided_while_off += 1
+        assert glided_while_off == 0
+        assert abs(world.true_joint_positions()["arm_joint_1"]) < 1e-4  # back on target ...
+        glides = world.step_counts[0]
+        ticks(world, 0.5)
+        assert world.step_counts[0] > glides  # ... and gliding again
+
+
+def test_a_person_who_does_not_yield_stops_pushing_a_robot_pinned_in_a_corner() -> None:
+    """Walking into a robot that stands in a corner, a person stops once the robot touches
+    the walls (a kinematic cylinder walked on would crush it into the corner until bullet's
+    solver throws it up onto the wall): the robot stays upright on the floor."""
+    import pybullet as pb
+
+    corner = WALL_FACE_EAST - BASE_RADIUS - 0.03  # x = y of the robot, 3 cm from both walls
+    start_pose = (corner, 3.95 - BASE_RADIUS - 0.03, 0.0)  # the room's NE corner: (5.95, 3.95)
+    person = {"path": [[3.0, start_pose[1] - (corner - 3.0)],  # diagonally into the corner
+                       [5.95, start_pose[1] + (5.95 - corner)]],
+              "speed": 0.5, "radius": 0.25, "yields": False}
+    with SimWorld(scenario(start_pose, people=[person]), SCENARIO_PATH,
+                  rng=np.random.default_rng(0)) as world:
+        worst_tilt, highest = 0.0, 0.0
+        waited = False
+        for _ in range(10 * 60):
+            world.step(TICK)
+            position, orientation = pb.getBasePositionAndOrientation(
+                world.robot, physicsClientId=world._client)
+            qx, qy = orientation[0], orientation[1]
+            worst_tilt = max(worst_tilt, np.degrees(np.arccos(1.0 - 2.0 * (qx * qx + qy * qy))))
+            highest = max(highest, position[2])
+            waited = waited or world.people_waiting()[0]
+        assert world.collision_count >= 2  # the person, then the walls
+        assert "person_0" in world.new_contacts()
+        assert waited
+        assert worst_tilt < 3.0  # degrees: upright (crushed, it was thrown onto the wall)
+        assert highest < 0.12  # metres, its centre of mass on the floor (~0.10)
+        x, y, _ = world.true_pose()
+        assert x < WALL_FACE_EAST and y < 3.95  # still in the room
