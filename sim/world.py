@@ -290,6 +290,8 @@ class SimWorld:
         self._people: list[_Person] = []
         self._command = np.zeros(3)  # (vx, vy, wz) requested, robot frame
         self._applied = np.zeros(3)  # (vx, vy, wz) applied after the ramp, robot frame
+        self._command_floats = (0.0, 0.0, 0.0)  # the same two as plain floats (hot path)
+        self._applied_floats = (0.0, 0.0, 0.0)
         self._contacts = _ContactTracker()
         self._blocking_normals: list[tuple[float, float]] = []  # world xy, unit, last step
         self._textures: dict[int, int] = {}
@@ -698,6 +700,9 @@ class SimWorld:
         base_info = self._call(pb.getDynamicsInfo, self.robot, -1)
         self._base_T_com = _pose_matrix(base_info[3], base_info[4])
         self._com_T_base = invert_transform(self._base_T_com)
+        # the same as plain floats for the per-step base drive (_drive_base, _base_rotation)
+        self._base_com_offset = tuple(float(v) for v in self._base_T_com[:3, 3])
+        self._com_rotation_base = tuple(float(v) for v in self._com_T_base[:3, :3].ravel())
         self._commands = {}
         self._direction = {name: 0.0 for name in self.arm_calibration.joints}
         self._stepper.set_robot(self.robot, self._joint_index.values())
@@ -732,13 +737,14 @@ class SimWorld:
             span = self._stepper.span(remaining, touching)
             self._stepper.count(span)
             dt = span * self.physics_dt
-            world_T_base = self._world_T_base()
-            if self._people and self._steps >= self._extent_due:
-                self._robot_extent = self._horizontal_extent(world_T_base)
-                self._extent_due = self._steps + EXTENT_EVERY
-            self._walk_people(world_T_base[:2, 3], dt)
+            if self._people:
+                world_T_base = self._world_T_base()
+                if self._steps >= self._extent_due:
+                    self._robot_extent = self._horizontal_extent(world_T_base)
+                    self._extent_due = self._steps + EXTENT_EVERY
+                self._walk_people(world_T_base[:2, 3], dt)
             before = self._call(pb.getBaseVelocity, self.robot) if span > 1 else None
-            self._drive_base(world_T_base, dt)
+            self._drive_base(self._base_rotation(), dt)
             self._steps += span
             remaining -= span
             if before is not None:
@@ -769,13 +775,14 @@ class SimWorld:
         if not np.all(np.isfinite([*linear, turn])):
             raise ValueError(f"base command must be finite, got {(vx, vy, wz)}")
         self._command = np.array([linear[0], linear[1], turn])
+        self._command_floats = (float(linear[0]), float(linear[1]), turn)
 
     @property
     def applied_base_velocity(self) -> Array:
         """(vx, vy, wz) the base is being driven at after the ramp: robot frame, m/s, rad/s."""
         return self._applied.copy()
 
-    def _drive_base(self, world_T_base: Mat4, dt: float) -> None:
+    def _drive_base(self, rotation: tuple[float, ...], dt: float) -> None:
         """Ramp the base velocity one step toward the command and set it on the base.
 
         The applied velocity is a set point, like a drive's: it ramps toward the command at
@@ -783,10 +790,11 @@ class SimWorld:
         component into the obstacle is removed (contact normals of the last step), as the
         obstacle would stall a real drive: the base then slides along a wall or rests
         against it, instead of being re-launched into it at full speed every step.
-        Plain floats, not numpy: this runs every physics step. ``dt``: the step, seconds.
+        Plain floats, not numpy: this runs every physics step. ``rotation``: world_R_base's
+        first two rows (:meth:`_base_rotation`); ``dt``: the step, seconds.
         """
-        vx, vy, wz = self._applied
-        command_x, command_y, command_wz = self._command
+        vx, vy, wz = self._applied_floats
+        command_x, command_y, command_wz = self._command_floats
         ax, ay = command_x - vx, command_y - vy
         change = math.hypot(ax, ay)
         limit = self.robot_spec.max_accel * dt
@@ -794,7 +802,7 @@ class SimWorld:
             ax, ay = ax * limit / change, ay * limit / change
         limit = self.robot_spec.max_angular_accel * dt
         wz += min(max(command_wz - wz, -limit), limit)
-        cos, sin = world_T_base[0, 0], world_T_base[1, 0]
+        cos, sin = rotation[0], rotation[3]
         norm = math.hypot(cos, sin)
         cos, sin = cos / norm, sin / norm
         world_x = cos * (vx + ax) - sin * (vy + ay)
@@ -804,9 +812,13 @@ class SimWorld:
                 into = world_x * normal_x + world_y * normal_y
                 if into < 0.0:
                     world_x, world_y = world_x - into * normal_x, world_y - into * normal_y
-        self._applied[:] = (cos * world_x + sin * world_y, -sin * world_x + cos * world_y, wz)
+        applied = (cos * world_x + sin * world_y, -sin * world_x + cos * world_y, wz)
+        self._applied_floats = applied
+        self._applied[:] = applied
         # pybullet sets the centre of mass's velocity: add omega x (base origin -> com)
-        ox, oy = self._com_offset_world(world_T_base)
+        tx, ty, tz = self._base_com_offset
+        ox = rotation[0] * tx + rotation[1] * ty + rotation[2] * tz
+        oy = rotation[3] * tx + rotation[4] * ty + rotation[5] * tz
         vertical = self._call(pb.getBaseVelocity, self.robot)[0][2]
         self._call(
             pb.resetBaseVelocity,
@@ -815,10 +827,18 @@ class SimWorld:
             [0.0, 0.0, wz],
         )
 
-    def _com_offset_world(self, world_T_base: Mat4) -> tuple[float, float]:
-        """x, y of the vector from base_link's origin to the base's centre of mass, world."""
-        offset = world_T_base[:2, :3] @ self._base_T_com[:3, 3]
-        return float(offset[0]), float(offset[1])
+    def _base_rotation(self) -> tuple[float, ...]:
+        """world_R_base's first two rows (r00, r01, r02, r10, r11, r12), plain floats: the
+        centre of mass frame's rotation (pybullet's) times base_T_com's, summed as a 3x3
+        product (exactly :meth:`_world_T_base`'s entries when base_T_com does not turn)."""
+        orientation = self._call(pb.getBasePositionAndOrientation, self.robot)[1]
+        m = pb.getMatrixFromQuaternion(orientation)
+        c = self._com_rotation_base
+        return tuple(
+            m[3 * row] * c[col] + m[3 * row + 1] * c[3 + col] + m[3 * row + 2] * c[6 + col]
+            for row in (0, 1)
+            for col in (0, 1, 2)
+        )
 
     # ---- arm and head -----------------------------------------------------------------
 
@@ -1007,6 +1027,7 @@ class SimWorld:
         )
         self._call(pb.resetBaseVelocity, self.robot, [0.0, 0.0, 0.0], [0.0, 0.0, 0.0])
         self._applied[:] = 0.0
+        self._applied_floats = (0.0, 0.0, 0.0)
         self._blocking_normals = []
         self._odometry_pose = self.true_pose()
         self._stepper.placed()
@@ -1208,10 +1229,10 @@ class SimWorld:
         The drive's set point, not bullet's solved velocity: at a touch the solver has
         already stopped the base, while the drive was still pushing it there.
         """
-        world_T_base = self._world_T_base()
-        cos, sin = world_T_base[0, 0], world_T_base[1, 0]
+        rotation = self._base_rotation()
+        cos, sin = rotation[0], rotation[3]
         norm = math.hypot(cos, sin) or 1.0
-        vx, vy = float(self._applied[0]), float(self._applied[1])
+        vx, vy = self._applied_floats[0], self._applied_floats[1]
         return (cos * vx - sin * vy) / norm, (sin * vx + cos * vy) / norm
 
     def new_contacts(self) -> list[str]:
