@@ -93,6 +93,7 @@ from robocog.scenario import Knowledge
 from robocog.arm.calibration import CalibratingServo, CalibrationEstimate
 from robocog.arm.ik_policy import ik_near
 from robocog.arm.servo import ServoConfig, VisualServo
+from robocog.perception.roi import points_window, square_corners
 from robocog.perception.tag_depth import refine_with_depth
 from robocog.perception.tags import BLACK_FRACTION, HAND_TAG_ID, detect_tags
 
@@ -208,7 +209,8 @@ class ArmActor(Actor):
         self.save_failure: dict[str, str] | None = None  # the grid could not be saved at the end
         self.counters = {"reaches": 0, "succeeded": 0, "failed": 0, "ik_misses": 0,
                          "hand_not_seen": 0, "target_not_seen": 0, "images": 0,
-                         "depth_refusals": 0, "peeks": 0, "blind_images": 0}
+                         "depth_refusals": 0, "peeks": 0, "blind_images": 0,
+                         "window_images": 0, "window_misses": 0}
         self.detect_ms: list[float] = []
         self.plan_ms: list[float] = []
         self._reach: _Reach | None = None
@@ -218,6 +220,10 @@ class ArmActor(Actor):
         self._learned_q: dict[int, Array] = {}  # grid cell -> where its correction ended
         self._last_correction: Mat4 | None = None  # of the last successful servoed reach
         self._obstacles: list[tuple[Array, Array]] | None = None  # of the current reach
+        # the image window (perception/roi.py): the hand tag as last seen minus where the
+        # commanded configuration's nominal FK put it (base_link, m), and the camera's K
+        self._hand_offset = np.zeros(3)
+        self._camera_K: Array | None = None
 
     # --- hooks ------------------------------------------------------------------------------
 
@@ -464,13 +470,16 @@ class ArmActor(Actor):
             and abs(joints["head_tilt_joint"] - status["tilt"]) <= self.spec.settle_rad
         )
 
-    def _request_image(self, ctx: ActorContext, reach: _Reach) -> None:
+    def _request_image(self, ctx: ActorContext, reach: _Reach, whole: bool = False) -> None:
         spec = self.spec
-        ctx.bb.post(
-            "camera_request",
-            {"width": spec.camera_width, "height": spec.camera_height, "fov_deg": spec.camera_fov_deg},
-            parent=reach.event,
-        )
+        request: dict[str, Any] = {
+            "width": spec.camera_width, "height": spec.camera_height, "fov_deg": spec.camera_fov_deg
+        }
+        window = None if whole else self._window(ctx, reach)
+        if window is not None:
+            request["roi"] = list(window)
+            self.counters["window_images"] += 1
+        ctx.bb.post("camera_request", request, parent=reach.event)
         reach.request_s = ctx.now
         reach.phase = "measuring"
         self._publish_state(ctx, reach)
@@ -512,6 +521,10 @@ class ArmActor(Actor):
         self.detect_ms.append((time.perf_counter() - began) * 1e3)
         base_T_camera = ctx.bb.transform(BASE_FRAME, CAMERA_FRAME)
         hand = found.get(HAND_TAG_ID)
+        if hand is None and image.roi is not None:  # not where expected: look at it all
+            self.counters["window_misses"] += 1
+            self._request_image(ctx, reach, whole=True)
+            return
         if hand is None:
             self.counters["hand_not_seen"] += 1
             if not reach.peeking and self._peek(ctx, reach, q, base_T_camera):
@@ -520,6 +533,10 @@ class ArmActor(Actor):
             return
         peeked, reach.peeking = reach.peeking, False
         seen_hand = base_T_camera @ hand @ self.tag_T_grasp
+        if reach.ik_q is not None:
+            self._camera_K = np.asarray(image.K, dtype=float)
+            self._hand_offset = (base_T_camera @ hand)[:3, 3] - (
+                self.kin.fk(reach.ik_q) @ self.grasp_T_tag)[:3, 3]
         markers = {i: base_T_camera @ found[i] for i in TARGET_TAG_IDS if i in found}
         if reach.servo is None or len(markers) > reach.target_markers:
             self._start_servo(reach, markers)
@@ -549,15 +566,42 @@ class ArmActor(Actor):
         assert result.next_k is not None
         self._servo_motion(ctx, reach, q, result.next_k)
 
+    def _window(self, ctx: ActorContext, reach: _Reach) -> tuple[int, int, int, int] | None:
+        """Where in the image the hand tag (the commanded configuration's nominal FK, moved
+        by the last measurement's offset) and the target's marker plates are expected,
+        ``camera_roi_margin_m`` around them; None (the whole image) before the first
+        measurement gave the camera's K, or when the margin is 0."""
+        spec = self.spec
+        if spec.camera_roi_margin_m <= 0.0 or self._camera_K is None or reach.ik_q is None:
+            return None
+        tag = self.kin.fk(reach.ik_q) @ self.grasp_T_tag
+        tag[:3, 3] += self._hand_offset
+        half_plate = 0.5 * self.tag_sizes[HAND_TAG_ID] / BLACK_FRACTION
+        corners = [square_corners(tag, half_plate)]
+        corners += [square_corners(reach.target @ marker, 0.5 * TARGET_PLATE_M)
+                    for marker in self.target_T_markers.values()]
+        camera_T_base = invert_transform(ctx.bb.transform(BASE_FRAME, CAMERA_FRAME))
+        points = np.vstack(corners)
+        camera_points = points @ camera_T_base[:3, :3].T + camera_T_base[:3, 3]
+        return points_window(camera_points, self._camera_K, spec.camera_width,
+                             spec.camera_height, spec.camera_roi_margin_m)
+
     def _see(self, image: Any) -> dict[int, Mat4]:
         """camera_T_tag of each tag found: corners by ``detect_tags`` (solvePnP), range and
         plane from the depth image (:func:`robocog.perception.tag_depth.refine_with_depth`) when it
-        agrees, else the PnP pose."""
+        agrees, else the PnP pose. An image read out in a window is searched there only
+        (its pixels, with K's principal point moved by the window's corner: the same rays)."""
         poses: dict[int, Mat4] = {}
-        for detection in detect_tags(image.rgb, image.K, None, self.tag_sizes):
-            refined = refine_with_depth(
-                detection.corners, image.depth_m, image.K, detection.camera_T_tag
-            )
+        rgb, depth, K = image.rgb, image.depth_m, np.asarray(image.K, dtype=float)
+        if image.roi is not None:
+            u0, v0, u1, v1 = image.roi
+            rgb = np.ascontiguousarray(rgb[v0:v1, u0:u1])
+            depth = np.ascontiguousarray(depth[v0:v1, u0:u1])
+            K = K.copy()
+            K[0, 2] -= u0
+            K[1, 2] -= v0
+        for detection in detect_tags(rgb, K, None, self.tag_sizes):
+            refined = refine_with_depth(detection.corners, depth, K, detection.camera_T_tag)
             if refined is None:
                 self.counters["depth_refusals"] += 1
             poses[detection.id] = detection.camera_T_tag if refined is None else refined

@@ -54,9 +54,14 @@ class PoseEstimate:
 
 @dataclass(frozen=True)
 class CameraImage:
-    """A rendered head-camera image with the pinhole intrinsics it was rendered with."""
+    """A rendered head-camera image with the pinhole intrinsics it was rendered with.
+
+    ``roi``: (u0, v0, u1, v1) when only that window was read out (columns u0..u1-1, rows
+    v0..v1-1; the rest black, depth inf), None for the whole image.
+    """
 
     stamp: float
     rgb: NDArray[np.uint8]
     depth_m: NDArray[np.float32]
     K: NDArray[np.float64]  # 3x3 pinhole intrinsics, pixels
+    roi: tuple[int, int, int, int] | None = None

@@ -582,7 +582,10 @@ class ArmSpec(Strict):
     seed); backlash is a dead band of that width on every direction reversal. The model the
     arm plans with stays nominal. ``enabled``: None runs the arm and head actors when a task
     needs them or the web page is served. Camera: the head camera image the servo measures
-    (vertical ``camera_fov_deg``). ``max_joint_speed``: rad/s of the fastest joint along a path.
+    (vertical ``camera_fov_deg``); ``camera_roi_margin_m``: read out only the window around
+    where the hand tag and the target's markers are expected, this far around them (metres,
+    at their depth; 0: the whole image each time; a hand not found in it is looked for in a
+    whole image). ``max_joint_speed``: rad/s of the fastest joint along a path.
     """
 
     enabled: bool | None = None
@@ -600,6 +603,7 @@ class ArmSpec(Strict):
     camera_width: Annotated[int, Field(ge=64, le=4096)] = 640
     camera_height: Annotated[int, Field(ge=48, le=4096)] = 480
     camera_fov_deg: Annotated[float, Field(gt=5.0, lt=170.0)] = 60.0
+    camera_roi_margin_m: Annotated[float, Field(ge=0.0, le=1.0, allow_inf_nan=False)] = 0.06
     grid: ArmGridSpec = ArmGridSpec()
     servo: ArmServoSpec = ArmServoSpec()
 
@@ -927,6 +931,7 @@ class ArmKnowledge(Strict):
     camera_width: int
     camera_height: int
     camera_fov_deg: float
+    camera_roi_margin_m: float
     grid: ArmGridSpec
     servo: ArmServoSpec
 

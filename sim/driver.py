@@ -12,7 +12,9 @@ increments), ``laser/scan`` (:class:`robocog.messages.Scan`, at the laser's rate
 robot's movable joints in the InnerModel, and ``truth/*``.
 Keys read: ``cmd/base`` (:class:`Twist`), ``cmd/joints/{head,arm,gripper}`` (name -> target
 angle, rad, or finger opening, m).
-Events handled: ``camera_request`` (render the head camera at the next step);
+Events handled: ``camera_request`` ``{width, height, fov_deg, roi?}`` (render the head
+camera at the next step; ``roi`` [u0, v0, u1, v1] pixels: read out only that window, the
+rest black, for a fraction of the render's cost, see :meth:`SimWorld.render_camera`);
 ``arm_calibration`` ``{level, backlash_rad?}`` (inject that level's calibration errors into
 the simulated arm, :meth:`SimWorld.set_arm_calibration`; answered by ``arm_calibrated``
 ``{level}``); ``target_marker`` ``{x, y, z, roll, pitch, yaw, frame: "base_link"}`` (world
@@ -130,7 +132,7 @@ class SimActor(Actor):
         self._publish(ctx, scan=scan_now)
         requests = self._camera_requests.drain()
         if requests:
-            self._render(ctx, requests[-1].data)
+            self._render(ctx, [request.data for request in requests])
 
     def teardown(self, ctx: ActorContext) -> None:
         if self._world is not None:
@@ -228,17 +230,46 @@ class SimActor(Actor):
         )
         ctx.bb.set("truth/target", frozen_array(world_T_target))
 
-    def _render(self, ctx: ActorContext, request: Any) -> None:
+    def _render(self, ctx: ActorContext, requests: list[Any]) -> None:
+        """One image for this tick's requests: the last one's size and field of view; read
+        out only within a window when every request of that size asked for one (``roi``:
+        [u0, v0, u1, v1] pixels), the windows' union, else whole."""
+        request = requests[-1]
         width = int(request.get("width", 640))
         height = int(request.get("height", 480))
         fov = float(request.get("fov_deg", 60.0))
-        rgb, depth = self._world.render_camera(width=width, height=height, fov_deg=fov)
+        roi = _union_roi(requests, width, height)
+        try:
+            rgb, depth = self._world.render_camera(width, height, fov, roi)
+        except ValueError as error:  # a window off the image: the whole image
+            ctx.log.warning("camera_roi_refused", roi=list(roi or ()), error=str(error))
+            roi = None
+            rgb, depth = self._world.render_camera(width, height, fov)
         if self._faults.camera_black(ctx.now):
             rgb, depth = np.zeros_like(rgb), np.full_like(depth, np.inf)
         K = self._world.camera_intrinsics(width, height, fov)
         ctx.bb.update(
             {
-                "camera/image": CameraImage(ctx.now, rgb, depth, frozen_array(K)),
+                "camera/image": CameraImage(ctx.now, rgb, depth, frozen_array(K), roi),
                 "truth/hand": frozen_array(self._world.true_hand_pose()),
             }
         )
+
+
+def _union_roi(requests: list[Any], width: int, height: int) -> tuple[int, int, int, int] | None:
+    """The bounding window of the requests' ``roi`` (pixels), or None (the whole image) if
+    one of the requests of this size asked for all of it or gave no valid window."""
+    windows = []
+    for request in requests:
+        if int(request.get("width", 640)) != width or int(request.get("height", 480)) != height:
+            continue  # answered by this image's size anyway: it does not widen the window
+        roi = request.get("roi")
+        try:
+            u0, v0, u1, v1 = (int(value) for value in roi)
+        except (TypeError, ValueError):
+            return None
+        windows.append((u0, v0, u1, v1))
+    if not windows:
+        return None
+    return (min(w[0] for w in windows), min(w[1] for w in windows),
+            max(w[2] for w in windows), max(w[3] for w in windows))

@@ -1095,34 +1095,71 @@ class SimWorld:
     camera_intrinsics = staticmethod(camera_intrinsics)
 
     def render_camera(
-        self, width: int = 640, height: int = 480, fov_deg: float = 60.0
+        self,
+        width: int = 640,
+        height: int = 480,
+        fov_deg: float = 60.0,
+        roi: tuple[int, int, int, int] | None = None,
     ) -> tuple[NDArray[np.uint8], NDArray[np.float32]]:
         """Render the head camera from ``camera_optical_frame`` (tiny renderer, no shadows).
 
         Returns (rgb (H, W, 3) uint8, depth (H, W) float32 metres along the optical axis,
         ``inf`` where nothing is within CAMERA_FAR). ``fov_deg`` is vertical; the matching
         K is :func:`camera_intrinsics` (width, height, fov_deg).
+
+        ``roi`` = (u0, v0, u1, v1), pixel columns u0..u1-1 and rows v0..v1-1 of that image:
+        only that window is read out, as a camera's region-of-interest readout does; the
+        rest is black with no depth. The window is rendered as its own off-axis frustum (the
+        same pixels as the full image's crop, to one intensity level on its edge rows), so
+        its cost is its own pixel count: the tiny renderer's cost is pixel fill (640 x 480:
+        100-160 ms, a 160 x 120 window ~12 ms).
         """
         world_T_optical = self.true_link_pose(CAMERA_OPTICAL_FRAME)
         # OpenGL's camera looks down -z with y up: the optical frame turned about its x
         world_T_gl = world_T_optical @ np.diag([1.0, -1.0, -1.0, 1.0])
         view = invert_transform(world_T_gl).T.reshape(-1)  # column-major, as OpenGL
-        projection = pb.computeProjectionMatrixFOV(fov_deg, width / height, CAMERA_NEAR, CAMERA_FAR)
+        if roi is None:
+            u0, v0, u1, v1 = 0, 0, width, height
+            projection = pb.computeProjectionMatrixFOV(
+                fov_deg, width / height, CAMERA_NEAR, CAMERA_FAR
+            )
+        else:
+            u0, v0 = max(0, int(roi[0])), max(0, int(roi[1]))
+            u1, v1 = min(width, int(roi[2])), min(height, int(roi[3]))
+            if u1 - u0 < 1 or v1 - v0 < 1:
+                raise ValueError(f"camera roi {roi} holds no pixel of a {width} x {height} image")
+            # the full frustum's near-plane window, cut to the roi's columns and rows
+            top = CAMERA_NEAR * math.tan(math.radians(fov_deg) / 2.0)
+            right = top * width / height
+            projection = pb.computeProjectionMatrix(
+                -right + 2.0 * right * u0 / width,
+                -right + 2.0 * right * u1 / width,
+                top - 2.0 * top * v1 / height,
+                top - 2.0 * top * v0 / height,
+                CAMERA_NEAR,
+                CAMERA_FAR,
+            )
         _, _, rgba, depth_buffer, _ = self._call(
             pb.getCameraImage,
-            width,
-            height,
+            u1 - u0,
+            v1 - v0,
             view.tolist(),
             projection,
             shadow=0,
             renderer=pb.ER_TINY_RENDERER,
             flags=pb.ER_NO_SEGMENTATION_MASK,
         )
-        rgb = np.asarray(rgba, dtype=np.uint8).reshape(height, width, 4)[:, :, :3].copy()
-        buffer = np.asarray(depth_buffer, dtype=np.float64).reshape(height, width)
-        depth = CAMERA_FAR * CAMERA_NEAR / (CAMERA_FAR - (CAMERA_FAR - CAMERA_NEAR) * buffer)
-        depth[buffer >= 1.0 - 1e-7] = np.inf
-        return rgb, depth.astype(np.float32)
+        window = np.asarray(rgba, dtype=np.uint8).reshape(v1 - v0, u1 - u0, 4)[:, :, :3]
+        buffer = np.asarray(depth_buffer, dtype=np.float64).reshape(v1 - v0, u1 - u0)
+        window_depth = CAMERA_FAR * CAMERA_NEAR / (CAMERA_FAR - (CAMERA_FAR - CAMERA_NEAR) * buffer)
+        window_depth[buffer >= 1.0 - 1e-7] = np.inf
+        if roi is None:
+            return window.copy(), window_depth.astype(np.float32)
+        rgb = np.zeros((height, width, 3), dtype=np.uint8)
+        depth = np.full((height, width), np.inf, dtype=np.float32)
+        rgb[v0:v1, u0:u1] = window
+        depth[v0:v1, u0:u1] = window_depth
+        return rgb, depth
 
     # ---- people -----------------------------------------------------------------------
 

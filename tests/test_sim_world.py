@@ -363,6 +363,39 @@ def test_the_camera_sees_the_hand_tag_when_the_hand_is_before_the_chest():
     assert rotation_angle(seen, camera_T_truth) < 0.05
 
 
+def test_a_window_render_is_the_whole_image_cut_to_it_and_finds_the_same_hand_pose():
+    """A region-of-interest readout (render_camera(roi=...)): the window holds the whole
+    render's pixels (to one intensity level), the rest is black without depth, and the hand
+    tag's pose measured in it is the whole image's."""
+    from robocog.perception.roi import points_window, square_corners
+
+    pose = {"arm_joint_2": 0.4, "arm_joint_4": 1.3, "arm_joint_6": 0.3,
+            "head_tilt_joint": 0.75, "head_pan_joint": -0.35}
+    K = camera_intrinsics(640, 480, 60.0)
+    with make_world(scenario()) as world:
+        world.set_joint_targets(pose)
+        seconds(world, 2.0)
+        rgb, depth = world.render_camera(640, 480, 60.0)
+        camera_T_tag = (invert_transform(world.true_link_pose("camera_optical_frame"))
+                        @ world.true_hand_tag_pose())
+        roi = points_window(square_corners(camera_T_tag, world.hand_tag_size), K, 640, 480, 0.03)
+        assert roi is not None
+        u0, v0, u1, v1 = roi
+        assert (u1 - u0) * (v1 - v0) < 0.1 * 640 * 480
+        cut_rgb, cut_depth = world.render_camera(640, 480, 60.0, roi)
+    assert cut_rgb.shape == rgb.shape and cut_depth.shape == depth.shape
+    window = np.abs(cut_rgb[v0:v1, u0:u1].astype(int) - rgb[v0:v1, u0:u1])
+    assert window.max() <= 1 and np.mean(window.max(axis=2) == 0) > 0.99
+    outside = np.ones(depth.shape, dtype=bool)
+    outside[v0:v1, u0:u1] = False
+    assert not cut_rgb[outside].any() and np.isinf(cut_depth[outside]).all()
+    whole = detect_tags(rgb, K, None, {HAND_TAG_ID: world.hand_tag_size})
+    cut = detect_tags(cut_rgb, K, None, {HAND_TAG_ID: world.hand_tag_size})
+    assert [d.id for d in cut] == [HAND_TAG_ID] == [d.id for d in whole]
+    assert np.linalg.norm(cut[0].camera_T_tag[:3, 3] - whole[0].camera_T_tag[:3, 3]) < 5e-4
+    assert rotation_angle(cut[0].camera_T_tag, whole[0].camera_T_tag) < 5e-3
+
+
 def test_a_render_has_the_requested_size_and_metric_depth():
     with make_world(scenario((WALL_FACE_EAST - 2.0, 2.0, 0.0), wall_height=2.0)) as world:
         rgb, depth = world.render_camera(320, 240, 60.0)
