@@ -1079,9 +1079,10 @@ class SimWorld:
         directions = self._laser_directions @ world_T_laser[:3, :3].T
         ends = origin + laser.max_range_m * directions
         starts = np.repeat(origin[None, :], len(ends), axis=0)
-        # numpy arrays go in faster than lists; numThreads=0 lets bullet use every core
+        # numpy arrays go in faster than lists; one thread: bullet's pool (numThreads=0)
+        # costs ~20 % more CPU for 541 rays (0.89 vs 0.73 ms), the same hits
         hits = self._call(
-            pb.rayTestBatch, starts, ends, numThreads=0, collisionFilterMask=LASER_HITS
+            pb.rayTestBatch, starts, ends, numThreads=1, collisionFilterMask=LASER_HITS
         )
         fractions = np.array([hit[2] if hit[0] >= 0 else np.inf for hit in hits])
         ranges = fractions * laser.max_range_m
