@@ -14,10 +14,13 @@ has been used up (by steps of any kind).
 Everything that makes physics matter gets the full rate back, decided before each step:
 
 * the robot was just placed (start, reload, teleport: SETTLE_S of landing on the floor);
-* a movable joint (arm, head; a gripper's later) is farther than JOINT_TOLERANCE_RAD from its
+* a movable joint (arm, head, the gripper's fingers) is farther than JOINT_TOLERANCE_RAD from its
   target or moves faster than SETTLED_RAD_S (the base's accelerations shake a held arm by
   a few mrad/s; a joint on its way moves at tenths of rad/s), so a glide never freezes a
-  joint short of where bullet would have settled it;
+  joint short of where bullet would have settled it. Measured before every glide, never
+  remembered from the last command: a push or a crush moves joints no command moved;
+* the base not upright on the floor (tilted over 0.5 deg, rising, sinking or rocking: a
+  push that tips it);
 * a body the robot touched in the last step, or a blocking normal is active;
 * any obstacle (wall, box, person; a table's, an object's) within that swept distance:
   every touch, push and rising contact edge happens at the physics rate, as before;
@@ -126,7 +129,7 @@ class AdaptiveSteps:
         if touching or self._moving_watched():
             self._free_steps = 0
             return 1
-        if self.coarse <= 1 or remaining <= 1:
+        if self.coarse <= 1 or remaining <= 1 or not self._at_rest():
             return 1
         span = min(self.coarse, remaining)
         if self._free_steps < span:  # measure again how far the nearest obstacle is
@@ -135,8 +138,6 @@ class AdaptiveSteps:
             self._free_steps = math.floor((nearest - CLEARANCE_SLACK_M) / closing)
             if self._free_steps < span:
                 return 1
-        if not self._at_rest():
-            return 1
         return span
 
     def count(self, span: int) -> None:

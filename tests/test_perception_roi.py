@@ -36,3 +36,15 @@ def test_the_window_is_clipped_to_the_image() -> None:
     assert window is not None
     u0, v0, u1, v1 = window
     assert 0 <= u0 < u1 <= 640 and 0 <= v0 < v1 <= 480 and u1 == 640 and v1 == 480
+
+
+def test_one_render_serves_a_tick_of_requests_with_the_union_of_their_windows() -> None:
+    from sim.driver import _union_roi
+
+    small = {"width": 640, "height": 480, "roi": [100, 100, 200, 180]}
+    other = {"width": 640, "height": 480, "roi": [150, 50, 260, 120]}
+    whole = {"width": 640, "height": 480}
+    assert _union_roi([small, other], 640, 480) == (100, 50, 260, 180)
+    assert _union_roi([small, whole], 640, 480) is None  # someone wants all of it
+    assert _union_roi([{"roi": "no"}], 640, 480) is None
+    assert _union_roi([{"width": 320, "height": 240}, small], 640, 480) == (100, 100, 200, 180)
