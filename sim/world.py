@@ -291,6 +291,8 @@ class SimWorld:
         self._people: list[_Person] = []
         self._command = np.zeros(3)  # (vx, vy, wz) requested, robot frame
         self._applied = np.zeros(3)  # (vx, vy, wz) applied after the ramp, robot frame
+        self._command_floats = (0.0, 0.0, 0.0)  # the same two as plain floats (hot path)
+        self._applied_floats = (0.0, 0.0, 0.0)
         self._contacts = _ContactTracker()
         self._blocking_normals: list[tuple[float, float]] = []  # world xy, unit, last step
         self._textures: dict[int, int] = {}
@@ -563,6 +565,7 @@ class SimWorld:
                 f"person_{index}", collision, visual, (*path[0], 0.5 * spec.height)
             )
             self._people.append(_Person(body, spec, path, cumulative))
+        self._person_bodies = frozenset(person.body for person in self._people)
 
     def _build_tables(self) -> None:
         """Each map table is a solid box from the floor up to its height (an obstacle)."""
@@ -715,6 +718,9 @@ class SimWorld:
         base_info = self._call(pb.getDynamicsInfo, self.robot, -1)
         self._base_T_com = _pose_matrix(base_info[3], base_info[4])
         self._com_T_base = invert_transform(self._base_T_com)
+        # the same as plain floats for the per-step base drive (_drive_base, _base_rotation)
+        self._base_com_offset = tuple(float(v) for v in self._base_T_com[:3, 3])
+        self._com_rotation_base = tuple(float(v) for v in self._com_T_base[:3, :3].ravel())
         self._commands = {}
         self._direction = {name: 0.0 for name in self.arm_calibration.joints}
         self._stepper.set_robot(self.robot, self._joint_index.values())
@@ -749,13 +755,14 @@ class SimWorld:
             span = self._stepper.span(remaining, touching)
             self._stepper.count(span)
             dt = span * self.physics_dt
-            world_T_base = self._world_T_base()
-            if self._people and self._steps >= self._extent_due:
-                self._robot_extent = self._horizontal_extent(world_T_base)
-                self._extent_due = self._steps + EXTENT_EVERY
-            self._walk_people(world_T_base[:2, 3], dt)
+            if self._people:
+                world_T_base = self._world_T_base()
+                if self._steps >= self._extent_due:
+                    self._robot_extent = self._horizontal_extent(world_T_base)
+                    self._extent_due = self._steps + EXTENT_EVERY
+                self._walk_people(world_T_base[:2, 3], dt)
             before = self._call(pb.getBaseVelocity, self.robot) if span > 1 else None
-            self._drive_base(world_T_base, dt)
+            self._drive_base(self._base_rotation(), dt)
             self._steps += span
             remaining -= span
             if before is not None:
@@ -786,13 +793,14 @@ class SimWorld:
         if not np.all(np.isfinite([*linear, turn])):
             raise ValueError(f"base command must be finite, got {(vx, vy, wz)}")
         self._command = np.array([linear[0], linear[1], turn])
+        self._command_floats = (float(linear[0]), float(linear[1]), turn)
 
     @property
     def applied_base_velocity(self) -> Array:
         """(vx, vy, wz) the base is being driven at after the ramp: robot frame, m/s, rad/s."""
         return self._applied.copy()
 
-    def _drive_base(self, world_T_base: Mat4, dt: float) -> None:
+    def _drive_base(self, rotation: tuple[float, ...], dt: float) -> None:
         """Ramp the base velocity one step toward the command and set it on the base.
 
         The applied velocity is a set point, like a drive's: it ramps toward the command at
@@ -800,10 +808,11 @@ class SimWorld:
         component into the obstacle is removed (contact normals of the last step), as the
         obstacle would stall a real drive: the base then slides along a wall or rests
         against it, instead of being re-launched into it at full speed every step.
-        Plain floats, not numpy: this runs every physics step. ``dt``: the step, seconds.
+        Plain floats, not numpy: this runs every physics step. ``rotation``: world_R_base's
+        first two rows (:meth:`_base_rotation`); ``dt``: the step, seconds.
         """
-        vx, vy, wz = self._applied
-        command_x, command_y, command_wz = self._command
+        vx, vy, wz = self._applied_floats
+        command_x, command_y, command_wz = self._command_floats
         ax, ay = command_x - vx, command_y - vy
         change = math.hypot(ax, ay)
         limit = self.robot_spec.max_accel * dt
@@ -811,7 +820,7 @@ class SimWorld:
             ax, ay = ax * limit / change, ay * limit / change
         limit = self.robot_spec.max_angular_accel * dt
         wz += min(max(command_wz - wz, -limit), limit)
-        cos, sin = world_T_base[0, 0], world_T_base[1, 0]
+        cos, sin = rotation[0], rotation[3]
         norm = math.hypot(cos, sin)
         cos, sin = cos / norm, sin / norm
         world_x = cos * (vx + ax) - sin * (vy + ay)
@@ -821,9 +830,13 @@ class SimWorld:
                 into = world_x * normal_x + world_y * normal_y
                 if into < 0.0:
                     world_x, world_y = world_x - into * normal_x, world_y - into * normal_y
-        self._applied[:] = (cos * world_x + sin * world_y, -sin * world_x + cos * world_y, wz)
+        applied = (cos * world_x + sin * world_y, -sin * world_x + cos * world_y, wz)
+        self._applied_floats = applied
+        self._applied[:] = applied
         # pybullet sets the centre of mass's velocity: add omega x (base origin -> com)
-        ox, oy = self._com_offset_world(world_T_base)
+        tx, ty, tz = self._base_com_offset
+        ox = rotation[0] * tx + rotation[1] * ty + rotation[2] * tz
+        oy = rotation[3] * tx + rotation[4] * ty + rotation[5] * tz
         vertical = self._call(pb.getBaseVelocity, self.robot)[0][2]
         self._call(
             pb.resetBaseVelocity,
@@ -832,10 +845,18 @@ class SimWorld:
             [0.0, 0.0, wz],
         )
 
-    def _com_offset_world(self, world_T_base: Mat4) -> tuple[float, float]:
-        """x, y of the vector from base_link's origin to the base's centre of mass, world."""
-        offset = world_T_base[:2, :3] @ self._base_T_com[:3, 3]
-        return float(offset[0]), float(offset[1])
+    def _base_rotation(self) -> tuple[float, ...]:
+        """world_R_base's first two rows (r00, r01, r02, r10, r11, r12), plain floats: the
+        centre of mass frame's rotation (pybullet's) times base_T_com's, summed as a 3x3
+        product (exactly :meth:`_world_T_base`'s entries when base_T_com does not turn)."""
+        orientation = self._call(pb.getBasePositionAndOrientation, self.robot)[1]
+        m = pb.getMatrixFromQuaternion(orientation)
+        c = self._com_rotation_base
+        return tuple(
+            m[3 * row] * c[col] + m[3 * row + 1] * c[3 + col] + m[3 * row + 2] * c[6 + col]
+            for row in (0, 1)
+            for col in (0, 1, 2)
+        )
 
     # ---- arm and head -----------------------------------------------------------------
 
@@ -1024,6 +1045,7 @@ class SimWorld:
         )
         self._call(pb.resetBaseVelocity, self.robot, [0.0, 0.0, 0.0], [0.0, 0.0, 0.0])
         self._applied[:] = 0.0
+        self._applied_floats = (0.0, 0.0, 0.0)
         self._blocking_normals = []
         self._odometry_pose = self.true_pose()
         self._stepper.placed()
@@ -1057,9 +1079,10 @@ class SimWorld:
         directions = self._laser_directions @ world_T_laser[:3, :3].T
         ends = origin + laser.max_range_m * directions
         starts = np.repeat(origin[None, :], len(ends), axis=0)
-        # numpy arrays go in faster than lists; numThreads=0 lets bullet use every core
+        # numpy arrays go in faster than lists; one thread: bullet's pool (numThreads=0)
+        # costs ~20 % more CPU for 541 rays (0.89 vs 0.73 ms), the same hits
         hits = self._call(
-            pb.rayTestBatch, starts, ends, numThreads=0, collisionFilterMask=LASER_HITS
+            pb.rayTestBatch, starts, ends, numThreads=1, collisionFilterMask=LASER_HITS
         )
         fractions = np.array([hit[2] if hit[0] >= 0 else np.inf for hit in hits])
         ranges = fractions * laser.max_range_m
@@ -1073,34 +1096,71 @@ class SimWorld:
     camera_intrinsics = staticmethod(camera_intrinsics)
 
     def render_camera(
-        self, width: int = 640, height: int = 480, fov_deg: float = 60.0
+        self,
+        width: int = 640,
+        height: int = 480,
+        fov_deg: float = 60.0,
+        roi: tuple[int, int, int, int] | None = None,
     ) -> tuple[NDArray[np.uint8], NDArray[np.float32]]:
         """Render the head camera from ``camera_optical_frame`` (tiny renderer, no shadows).
 
         Returns (rgb (H, W, 3) uint8, depth (H, W) float32 metres along the optical axis,
         ``inf`` where nothing is within CAMERA_FAR). ``fov_deg`` is vertical; the matching
         K is :func:`camera_intrinsics` (width, height, fov_deg).
+
+        ``roi`` = (u0, v0, u1, v1), pixel columns u0..u1-1 and rows v0..v1-1 of that image:
+        only that window is read out, as a camera's region-of-interest readout does; the
+        rest is black with no depth. The window is rendered as its own off-axis frustum (the
+        same pixels as the full image's crop, to one intensity level on its edge rows), so
+        its cost is its own pixel count: the tiny renderer's cost is pixel fill (640 x 480:
+        100-160 ms, a 160 x 120 window ~12 ms).
         """
         world_T_optical = self.true_link_pose(CAMERA_OPTICAL_FRAME)
         # OpenGL's camera looks down -z with y up: the optical frame turned about its x
         world_T_gl = world_T_optical @ np.diag([1.0, -1.0, -1.0, 1.0])
         view = invert_transform(world_T_gl).T.reshape(-1)  # column-major, as OpenGL
-        projection = pb.computeProjectionMatrixFOV(fov_deg, width / height, CAMERA_NEAR, CAMERA_FAR)
+        if roi is None:
+            u0, v0, u1, v1 = 0, 0, width, height
+            projection = pb.computeProjectionMatrixFOV(
+                fov_deg, width / height, CAMERA_NEAR, CAMERA_FAR
+            )
+        else:
+            u0, v0 = max(0, int(roi[0])), max(0, int(roi[1]))
+            u1, v1 = min(width, int(roi[2])), min(height, int(roi[3]))
+            if u1 - u0 < 1 or v1 - v0 < 1:
+                raise ValueError(f"camera roi {roi} holds no pixel of a {width} x {height} image")
+            # the full frustum's near-plane window, cut to the roi's columns and rows
+            top = CAMERA_NEAR * math.tan(math.radians(fov_deg) / 2.0)
+            right = top * width / height
+            projection = pb.computeProjectionMatrix(
+                -right + 2.0 * right * u0 / width,
+                -right + 2.0 * right * u1 / width,
+                top - 2.0 * top * v1 / height,
+                top - 2.0 * top * v0 / height,
+                CAMERA_NEAR,
+                CAMERA_FAR,
+            )
         _, _, rgba, depth_buffer, _ = self._call(
             pb.getCameraImage,
-            width,
-            height,
+            u1 - u0,
+            v1 - v0,
             view.tolist(),
             projection,
             shadow=0,
             renderer=pb.ER_TINY_RENDERER,
             flags=pb.ER_NO_SEGMENTATION_MASK,
         )
-        rgb = np.asarray(rgba, dtype=np.uint8).reshape(height, width, 4)[:, :, :3].copy()
-        buffer = np.asarray(depth_buffer, dtype=np.float64).reshape(height, width)
-        depth = CAMERA_FAR * CAMERA_NEAR / (CAMERA_FAR - (CAMERA_FAR - CAMERA_NEAR) * buffer)
-        depth[buffer >= 1.0 - 1e-7] = np.inf
-        return rgb, depth.astype(np.float32)
+        window = np.asarray(rgba, dtype=np.uint8).reshape(v1 - v0, u1 - u0, 4)[:, :, :3]
+        buffer = np.asarray(depth_buffer, dtype=np.float64).reshape(v1 - v0, u1 - u0)
+        window_depth = CAMERA_FAR * CAMERA_NEAR / (CAMERA_FAR - (CAMERA_FAR - CAMERA_NEAR) * buffer)
+        window_depth[buffer >= 1.0 - 1e-7] = np.inf
+        if roi is None:
+            return window.copy(), window_depth.astype(np.float32)
+        rgb = np.zeros((height, width, 3), dtype=np.uint8)
+        depth = np.full((height, width), np.inf, dtype=np.float32)
+        rgb[v0:v1, u0:u1] = window
+        depth[v0:v1, u0:u1] = window_depth
+        return rgb, depth
 
     # ---- people -----------------------------------------------------------------------
 
@@ -1112,13 +1172,19 @@ class SimWorld:
         PERSON_MARGIN) of the robot's centre, and closer than it is now, waits instead;
         stepping away from the robot is always allowed, so nobody is stuck for good.
         A person with ``yields = false`` walks on whatever the robot does: its cylinder is
-        moved into the base, and bullet's solver pushes the base out of the way.
+        moved into the base, and bullet's solver pushes the base out of the way -- but not
+        through a wall: while the robot it touches also touches something that does not give
+        (a wall, a box, a table; not another person), it waits instead of stepping closer, as
+        a person stops pushing what is pinned (a kinematic cylinder would otherwise crush the
+        robot into the wall until bullet's solver pops it up and tips it over).
         At either end of the path a person turns round after ``pause_s`` seconds, counted
         from when it got there (also within a step), so the walk's timing does not depend on
         the step length.
         """
         keep = self._robot_extent + PERSON_MARGIN
         robot_x, robot_y = float(robot_xy[0]), float(robot_xy[1])
+        touching = self._contacts.touching
+        pinned = bool(touching) and any(body not in self._person_bodies for body in touching)
         for person in self._people:
             walk = dt  # seconds of this step spent walking: what a pause leaves of it
             if person.pause_left > 0.0:
@@ -1135,7 +1201,10 @@ class SimWorld:
             gap_now = math.hypot(here[0] - robot_x, here[1] - robot_y)
             gap_next = math.hypot(there[0] - robot_x, there[1] - robot_y)
             limit = keep + person.spec.radius
-            person.waiting = person.spec.yields and gap_next < limit and gap_next <= gap_now
+            closing = gap_next < limit and gap_next <= gap_now
+            person.waiting = closing and (
+                person.spec.yields or (pinned and person.body in touching)
+            )
             if person.waiting:
                 continue
             person.s = s_next
@@ -1216,10 +1285,10 @@ class SimWorld:
         The drive's set point, not bullet's solved velocity: at a touch the solver has
         already stopped the base, while the drive was still pushing it there.
         """
-        world_T_base = self._world_T_base()
-        cos, sin = world_T_base[0, 0], world_T_base[1, 0]
+        rotation = self._base_rotation()
+        cos, sin = rotation[0], rotation[3]
         norm = math.hypot(cos, sin) or 1.0
-        vx, vy = float(self._applied[0]), float(self._applied[1])
+        vx, vy = self._applied_floats[0], self._applied_floats[1]
         return (cos * vx - sin * vy) / norm, (sin * vx + cos * vy) / norm
 
     def new_contacts(self) -> list[str]:
