@@ -38,6 +38,7 @@ class SegmentGrid:
             raise ValueError(f"cell_m must be positive, got {cell_m}")
         self.segments: Segments = segs
         self.cell_m = float(cell_m)
+        self._top = np.zeros(2, dtype=np.intp)  # the last cell's coordinates (set below)
         if segs.shape[0] == 0:
             self.origin = np.zeros(2)
             self.shape = (1, 1)
@@ -49,6 +50,7 @@ class SegmentGrid:
         extent = points.max(axis=0) + 1e-6 - self.origin
         nx, ny = (np.floor(extent / cell_m).astype(int) + 1).tolist()
         self.shape = (int(nx), int(ny))
+        self._top = np.array([nx - 1, ny - 1], dtype=np.intp)
         # Pieces of at most one cell's length; each piece's bounding box covers <= 2 x 2 cells.
         length = np.hypot(segs[:, 2] - segs[:, 0], segs[:, 3] - segs[:, 1])
         pieces = np.maximum(1, np.ceil(length / cell_m)).astype(np.intp)
@@ -79,7 +81,9 @@ class SegmentGrid:
     def _cell_of(self, points: Points2) -> IntArray:
         """(N, 2) integer cell coordinates of points (N, 2), clipped to the grid."""
         cell = np.floor((points - self.origin) / self.cell_m).astype(np.intp)
-        return np.clip(cell, 0, np.array(self.shape) - 1)
+        np.maximum(cell, 0, out=cell)  # (two ufuncs: np.clip's Python wrapper costs more)
+        np.minimum(cell, self._top, out=cell)
+        return cell
 
     def _gather(self, owner: IntArray, cells: IntArray) -> tuple[IntArray, IntArray]:
         """(query, segment) pairs for flat cell ids ``cells`` asked for by queries ``owner``."""

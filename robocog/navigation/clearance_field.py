@@ -73,6 +73,8 @@ class ClearanceField:
         np.minimum(values, self.reach, out=values)  # beyond reach a value may not be the nearest
         self._values = values
         self._limit = np.array([nx - 1, ny - 1])
+        self._stride = np.array([ny, 1], dtype=np.intp)  # flat index of a cell (x-major)
+        self._per_m = 1.0 / self.resolution
 
     @property
     def nbytes(self) -> int:
@@ -80,9 +82,10 @@ class ClearanceField:
 
     def at(self, points: Points2) -> Array:
         """(N,) the stored distance (metres, float32, at most reach) of each point's cell."""
-        cell = ((np.asarray(points, dtype=float) - self.origin) / self.resolution).astype(np.intp)
-        np.clip(cell, 0, self._limit, out=cell)
-        return self._values[cell[:, 0] * self.shape[1] + cell[:, 1]]
+        cell = ((np.asarray(points, dtype=float) - self.origin) * self._per_m).astype(np.intp)
+        np.maximum(cell, 0, out=cell)  # (two ufuncs: np.clip's Python wrapper costs more)
+        np.minimum(cell, self._limit, out=cell)
+        return self._values[cell @ self._stride]
 
     def classify_points(self, points: Points2, need: float) -> tuple[Bools, Bools]:
         """(free, blocked) for points (N, 2) metres: surely at least / surely less than

@@ -229,9 +229,11 @@ class MapCollision:
         pa, pb = _as_points(a), _as_points(b)
         if pa.shape != pb.shape:
             raise ValueError(f"edges_free needs a and b of one shape, got {pa.shape}, {pb.shape}")
-        need = np.broadcast_to(
-            np.asarray(self.clearance if clearance is None else clearance, dtype=float), len(pa)
-        )
+        asked = self.clearance if clearance is None else clearance
+        if np.ndim(asked) == 0:
+            need = np.full(len(pa), float(asked))
+        else:
+            need = np.broadcast_to(np.asarray(asked, dtype=float), len(pa))
         free = self.inside(pa) & self.inside(pb)
         index = np.flatnonzero(free)
         if len(index) and self.grid is not None:  # a small map's exact test is cheaper
