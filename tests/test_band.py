@@ -163,19 +163,3 @@ def test_an_update_with_60_nodes_and_a_full_scan_is_quick() -> None:
         band.update(ROBOT, scan, walls)
         times.append(time.process_time() - start)
     assert np.median(times) < 0.02  # target 5 ms; loose here so a busy CI machine passes
-
-
-def test_a_robot_grazing_a_box_is_not_blocked_by_a_band_that_leads_it_out() -> None:
-    # The base ended up 0.30 m from a box (inside radius + margin, 0.32 m): a band along the
-    # box no closer than that leads it out; one that closes in on the box is blocked.
-    # squeezed between the box and a shelf 0.31 m to the other side: the band cannot bend away
-    box = np.column_stack([np.linspace(-0.6, 0.6, 25), np.full(25, -0.30)])
-    shelf = np.column_stack([np.linspace(-0.6, 0.6, 25), np.full(25, 0.31)])
-    along = straight_band(3.0)
-    state = along.update(ROBOT, np.vstack([box, shelf]))
-    assert not state.blocked and state.min_clearance < 0.32, state
-    closer = ElasticBand()
-    closer.set_path(np.array([[0.0, 0.0], [0.3, -0.05], [3.0, -0.05]]))
-    wide = np.column_stack([np.linspace(-0.6, 3.0, 73), np.full(73, -0.30)])
-    state = closer.update(ROBOT, wide)
-    assert state.blocked and state.blocked_reason == "clearance"

@@ -183,8 +183,8 @@ def test_someone_walking_across_the_band_is_not_a_blocked_path(harness: Harness)
 
 def test_a_squeeze_by_mapped_walls_alone_is_not_posted() -> None:
     h = Harness()
-    h.robot(1.0, 0.6)
-    h.path([[1.0, 0.6], [1.6, 0.35], [9.0, 0.35]])  # closing in on the mapped wall at y = 0
+    h.robot(1.0, 0.35)
+    h.path([[1.0, 0.35], [9.0, 0.35]])  # hugging the mapped wall at y = 0
     wall = np.column_stack([np.linspace(0.5, 9.5, 80), np.full(80, 0.05)])
     h.scan(wall)
     h.step()

@@ -52,8 +52,6 @@ from robocog.geometry import (
 )
 
 
-LEAVING_SLACK_M = 0.01  # a band this much closer than the robot is now is blocked
-
 @dataclass(frozen=True)
 class BandConfig:
     """Band parameters; distances in metres (centre of robot to obstacle), gains unitless."""
@@ -199,13 +197,8 @@ class ElasticBand:
             if len(self._original)
             else 0.0
         )
-        # A robot already closer than that to something (it grazed a box, was walked up to)
-        # is not blocked by a band that keeps as far as it is now: that band leads it out.
-        need = cfg.robot_radius + cfg.blocked_margin
-        here = float(obstacles.distance(robot.reshape(1, 2))[0])
-        need = min(need, here - LEAVING_SLACK_M)
         reason = None
-        if min_clearance < need:
+        if min_clearance < cfg.robot_radius + cfg.blocked_margin:
             reason = "clearance"
         elif deformation > cfg.max_deformation:
             reason = "deformation"
