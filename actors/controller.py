@@ -56,7 +56,12 @@ from actors.runtime import Actor, ActorContext
 from robocog.keys import CONTROL
 from robocog.mapping.segment_grid import SegmentGrid
 from robocog.navigation.crossing import CrossingConfig, CrossingDecision, decide, unseen
-from robocog.geometry import apply_transform, point_segment_distance, pose2_to_matrix
+from robocog.geometry import (
+    apply_transform,
+    point_segment_distance,
+    pose2_to_matrix,
+    segment_samples,
+)
 from robocog.messages import Scan, Twist
 from robocog.navigation.controller import (
     DOCK_RADIUS_M,
@@ -396,11 +401,11 @@ class ControllerActor(Actor):
         wide = self.radius + PERSON_MARGIN_M
         near = (along[:, 0] > 0.0) & (np.abs(along[:, 1]) < wide) & (along[:, 0] < LOOKOUT_M)
         candidates = points[near]
+        faces = self._faces_near(pose) if self._faces.shape[0] else self._faces
         if candidates.shape[0] and self._faces.shape[0]:
             world = apply_transform(
                 pose2_to_matrix(pose), np.column_stack([candidates, np.zeros(len(candidates))])
             )[:, :2]
-            faces = self._faces_near(pose)
             explained = (
                 point_segment_distance(world, faces).min(axis=1) <= UNMODELED_M
                 if faces.shape[0]
@@ -415,8 +420,8 @@ class ControllerActor(Actor):
         # the robot was backed into).
         rear = front_distance(points * np.array([-1.0, 1.0]), self.radius)
         behind = np.inf  # free travel straight back to the map's walls (known exactly)
-        if self._faces.shape[0]:
-            walls = _wall_points_in_base(self._faces_near(pose), pose)
+        if faces.shape[0]:
+            walls = _wall_points_in_base(faces, pose)
             if walls.shape[0]:
                 behind = front_distance(walls * np.array([-1.0, 1.0]), self.radius)
         return clearance, scale, rear > BACKOFF_REAR_CLEAR_M, behind
@@ -536,12 +541,7 @@ def _wall_points_in_base(
     (3,) (metres)."""
     if faces.shape[0] == 0:
         return np.zeros((0, 2))
-    a, b = faces[:, :2], faces[:, 2:]
-    counts = np.maximum(2, np.ceil(np.linalg.norm(b - a, axis=1) / WALL_SAMPLE_M).astype(int) + 1)
-    owner = np.repeat(np.arange(len(faces)), counts)
-    step = np.arange(len(owner)) - np.repeat(np.cumsum(counts) - counts, counts)
-    t = step / (counts[owner] - 1)
-    world = a[owner] + (b - a)[owner] * t[:, None]
+    world, _ = segment_samples(faces[:, :2], faces[:, 2:], WALL_SAMPLE_M)
     c, s = np.cos(pose[2]), np.sin(pose[2])
     d = world - pose[:2]
     return np.column_stack([c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1]])

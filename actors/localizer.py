@@ -235,18 +235,8 @@ class LocalizerActor(Actor):
         correction = float(np.hypot(*(self.belief.mean[:2] - before[:2])))
         if not usable:
             correction = np.inf
-        self._consistency = scan_consistency(
-            self._faces,
-            self._base_T_laser,
-            self.belief.mean,
-            np.asarray(scan.ranges)[::CONSISTENCY_STRIDE],
-            np.asarray(scan.angles)[::CONSISTENCY_STRIDE],
-            config=self._search.config if self._search is not None else None,
-        )
-        consistent = (
-            self._consistency.explained >= self.spec.min_explained_fraction
-            and self._consistency.contradicted <= self.spec.max_contradicted_fraction
-        )
+        self._consistency = self._check(self.belief.mean, scan)
+        consistent = self._explains(self._consistency)
         # hidden walls, not a wrong belief: nothing seen through a wall, and what is seen of
         # the walls still matches (a covered laser matches nothing and is lost as before)
         occluded = (
@@ -290,7 +280,7 @@ class LocalizerActor(Actor):
             self.refused += 1
             if self._refusals_in_row < GATE_REFUSALS:
                 return
-            if self._fits(self.belief.mean, scan):
+            if self._explains(self._check(self.belief.mean, scan)):
                 # CGR insists on a pose odometry cannot have reached, yet the scan fits the
                 # belief as well: a repeating place (a warehouse aisle's shelf units, one
                 # period on). Odometry decides; the particles come back to the belief.
@@ -302,9 +292,9 @@ class LocalizerActor(Actor):
         self.belief = fuse(self.belief, result.mean, measurement_cov)
         self.fused += 1
 
-    def _fits(self, pose: np.ndarray, scan: Scan) -> bool:
-        """Whether the scan, ray cast from pose (3,), is explained and not contradicted."""
-        check = scan_consistency(
+    def _check(self, pose: np.ndarray, scan: Scan) -> Consistency:
+        """The scan (every CONSISTENCY_STRIDE-th ray) ray cast from pose (3,) on the map."""
+        return scan_consistency(
             self._faces,
             self._base_T_laser,
             pose,
@@ -312,6 +302,9 @@ class LocalizerActor(Actor):
             np.asarray(scan.angles)[::CONSISTENCY_STRIDE],
             config=self._search.config if self._search is not None else None,
         )
+
+    def _explains(self, check: Consistency) -> bool:
+        """Whether a consistency check explains the scan and contradicts little enough."""
         return (
             check.explained >= self.spec.min_explained_fraction
             and check.contradicted <= self.spec.max_contradicted_fraction

@@ -237,3 +237,15 @@ def box_segments(center: Array, size: Array, yaw: float) -> Segments:
     corners = np.array([[hx, hy], [-hx, hy], [-hx, -hy], [hx, -hy]]) @ rot_z(yaw)[:2, :2].T
     corners += np.asarray(center, dtype=float)
     return np.hstack([corners, np.roll(corners, -1, axis=0)])
+
+
+def segment_samples(a: Points2, b: Points2, step: float) -> tuple[Points2, NDArray[np.intp]]:
+    """Points along the segments a[i]-b[i] (N, 2), both ends included, at most ``step`` metres
+    apart: (S, 2) samples, segment by segment, and (N,) how many each segment has (>= 2)."""
+    delta = b - a
+    counts = np.ceil(np.hypot(delta[:, 0], delta[:, 1]) / step).astype(np.intp) + 1
+    np.maximum(counts, 2, out=counts)
+    first = np.cumsum(counts) - counts
+    owner = np.repeat(np.arange(len(a)), counts)
+    t = (np.arange(len(owner)) - first[owner]) / (counts[owner] - 1)
+    return a[owner] + delta[owner] * t[:, None], counts

@@ -117,7 +117,16 @@ def test_front_distance_is_the_free_travel_of_the_robot_disc() -> None:
 def test_closed_loop_the_robot_follows_an_l_shaped_path_to_the_goal() -> None:
     path = np.array([[0.0, 0.0], [3.0, 0.0], [3.0, 3.0]])
     controller = PathController()
-    pose, dt = np.array([0.0, 0.2, 0.3]), 0.05
+    _, worst = drive_closed_loop(controller, np.array([0.0, 0.2, 0.3]), path)
+    assert controller.goal_reached
+    assert worst < 0.25
+
+
+def drive_closed_loop(
+    controller: PathController, pose: np.ndarray, path: np.ndarray, dt: float = 0.05
+) -> tuple[float, float]:
+    """Integrate the controller's commands (an ideal omnidirectional base) until the goal or
+    60 s: (time taken s, worst distance m from the path after the first 2 s)."""
     worst = 0.0
     for tick in range(1200):
         twist = controller.command(pose, path, dt)
@@ -132,8 +141,7 @@ def test_closed_loop_the_robot_follows_an_l_shaped_path_to_the_goal() -> None:
                 worst,
                 float(point_segment_distance(pose[:2], np.hstack([path[:-1], path[1:]])).min()),
             )
-    assert controller.goal_reached
-    assert worst < 0.25
+    return tick * dt, worst
 
 
 def laser_scan(origin: np.ndarray, segments: np.ndarray, rays: int = 361) -> np.ndarray:
@@ -245,21 +253,7 @@ def test_omni_closed_loop_follows_an_l_shaped_path_faster_than_eq1() -> None:
     times, worsts = {}, {}
     for name, config in (("eq1", ControllerConfig()), ("omni", OMNI)):
         controller = PathController(config)
-        pose, dt, worst = np.array([0.0, 0.2, 2.0]), 0.05, 0.0
-        for tick in range(1200):
-            twist = controller.command(pose, path, dt)
-            if controller.goal_reached:
-                break
-            c, s = np.cos(pose[2]), np.sin(pose[2])
-            pose = pose + dt * np.array(
-                [c * twist.vx - s * twist.vy, s * twist.vx + c * twist.vy, twist.wz]
-            )
-            if tick > 40:
-                worst = max(
-                    worst,
-                    float(point_segment_distance(pose[:2], np.hstack([path[:-1], path[1:]])).min()),
-                )
+        times[name], worsts[name] = drive_closed_loop(controller, np.array([0.0, 0.2, 2.0]), path)
         assert controller.goal_reached, name
-        times[name], worsts[name] = tick * dt, worst
     assert worsts["omni"] < 0.25  # eq. 1 swings 0.29 m wide, turning while it drives
     assert times["omni"] < 0.85 * times["eq1"]

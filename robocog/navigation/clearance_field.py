@@ -26,7 +26,7 @@ import math
 import numpy as np
 from numpy.typing import NDArray
 
-from robocog.geometry import Array, Points2, Segments
+from robocog.geometry import Array, Points2, Segments, segment_samples
 from robocog.mapping.segment_grid import SegmentGrid
 
 __all__ = ["ClearanceField"]
@@ -118,16 +118,9 @@ class ClearanceField:
         if n == 0:
             empty = np.zeros(0, dtype=bool)
             return empty, empty
-        delta = b - a
-        length = np.hypot(delta[:, 0], delta[:, 1])
-        counts = np.ceil(length / step).astype(np.intp) + 1
-        np.maximum(counts, 2, out=counts)
-        first = np.cumsum(counts) - counts
-        owner = np.repeat(np.arange(n), counts)
-        t = (np.arange(len(owner)) - first[owner]) / (counts[owner] - 1)
-        samples = a[owner] + delta[owner] * t[:, None]
-        low = np.minimum.reduceat(self.at(samples), first).astype(float)
-        spacing = length / (counts - 1)
+        samples, counts = segment_samples(a, b, step)
+        low = np.minimum.reduceat(self.at(samples), np.cumsum(counts) - counts).astype(float)
+        spacing = np.hypot(b[:, 0] - a[:, 0], b[:, 1] - a[:, 1]) / (counts - 1)
         slack = 1e-5  # float32 storage
         free = low - self.half_diagonal - 0.5 * spacing - slack >= need
         blocked = low + self.half_diagonal + slack < need
