@@ -256,25 +256,27 @@ class GraphPlanner:
     def _plan(self, start: Array, goal: Array, now: float) -> PlanResult:
         collision = self.collision
         radius = collision.robot_radius
-        if not collision.points_free(start, radius)[0]:
+        # Both ends at the full clearance in one call (free there is free at the bare radius).
+        start_free, goal_free = collision.points_free(np.vstack([start, goal])).tolist()
+        if not start_free and not collision.points_free(start, radius)[0]:
             raise StartOccupied(
                 f"start ({start[0]:.3f}, {start[1]:.3f}) m is outside the map or within the "
                 f"robot radius {radius:.2f} m of a wall"
             )
-        if not collision.inside(goal)[0]:
+        if not goal_free and not collision.inside(goal)[0]:
             b = collision.bounds
             raise GoalOutsideMap(
                 f"goal ({goal[0]:.3f}, {goal[1]:.3f}) m is outside the map "
                 f"[{b[0]:.2f}, {b[2]:.2f}] x [{b[1]:.2f}, {b[3]:.2f}] m"
             )
-        if not collision.points_free(goal)[0]:
+        if not goal_free:
             raise GoalOccupied(
                 f"goal ({goal[0]:.3f}, {goal[1]:.3f}) m is within {collision.clearance:.2f} m "
                 f"of a wall"
             )
         # A robot that drifted into the margin may leave it: only hops from the start use the
         # bare radius, and only when the start is not free with the full clearance.
-        start_clearance = None if collision.points_free(start)[0] else radius
+        start_clearance = None if start_free else radius
         self._blocks.expire(now)
         places, radii = self._blocked_places()
         direct = np.vstack([start, goal])
