@@ -16,6 +16,8 @@ is every hop from the robot's start (its own clearance) or to a point that is no
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from numpy.typing import NDArray
 
@@ -27,6 +29,10 @@ __all__ = ["SightMemory", "shortcut_path"]
 IntArray = NDArray[np.int64]
 
 
+DENSE_ROWS = 4096  # a memory of up to this many rows is a flat byte table (<= 16 MB)
+SPARSE_CHAIN = 64  # pieces up to this many vertices pick their chain by a loop over pairs
+
+
 class SightMemory:
     """Which pairs of roadmap rows see each other on the map at the planner's clearance.
 
@@ -35,6 +41,10 @@ class SightMemory:
     costs a bounded few megabytes however long the robot lives. Valid only for one map, one
     clearance and one numbering of the rows: the planner drops it when the graph changes, and
     ``owner`` (the collision model it was measured with) lets it notice another map.
+
+    Up to ``DENSE_ROWS`` rows the answers sit in a flat byte table indexed by key (0 unknown,
+    1 blocked, 2 visible; allocated zeroed, so untouched pages cost nothing), which answers a
+    query's few hundred pairs in one gather; larger roadmaps keep a dict.
     """
 
     def __init__(self, rows: int, capacity: int = 60_000, owner: object = None) -> None:
@@ -42,11 +52,13 @@ class SightMemory:
         self.rows = int(rows)
         self.capacity = int(capacity)
         self._seen: dict[int, bool] = {}
+        self._table: NDArray[np.int8] | None = None
+        self._count = 0
         self.hits = 0
         self.misses = 0
 
     def __len__(self) -> int:
-        return len(self._seen)
+        return self._count if self.rows <= DENSE_ROWS else len(self._seen)
 
     def keys(self, a: IntArray, b: IntArray) -> IntArray:
         """(N,) pair keys of rows a, b (N,); -1 where either is not a row (negative)."""
@@ -55,19 +67,44 @@ class SightMemory:
 
     def recall(self, keys: IntArray) -> tuple[NDArray[np.bool_], NDArray[np.bool_]]:
         """(known, visible) for keys (N,): known where the pair was measured before."""
-        seen = self._seen
-        answers = [seen.get(k, -1) if k >= 0 else -1 for k in keys.tolist()]
-        codes = np.array(answers, dtype=np.int8)
-        known = codes >= 0
-        self.hits += int(known.sum())
-        self.misses += int((keys >= 0).sum() - known.sum())  # pairs it could have known
-        return known, codes == 1
+        if self.rows <= DENSE_ROWS:
+            valid = keys >= 0
+            if self._table is None:
+                codes = np.zeros(len(keys), dtype=np.int8)
+            else:
+                codes = self._table[np.where(valid, keys, 0)]
+                codes[~valid] = 0
+            known = codes > 0
+            visible = codes == 2
+            asked = int(np.count_nonzero(valid))
+        else:
+            seen = self._seen
+            answers = [seen.get(k, -1) if k >= 0 else -1 for k in keys.tolist()]
+            codes = np.array(answers, dtype=np.int8)
+            known = codes >= 0
+            visible = codes == 1
+            asked = int((keys >= 0).sum())
+        hits = int(np.count_nonzero(known))
+        self.hits += hits
+        self.misses += asked - hits  # pairs it could have known
+        return known, visible
 
     def remember(self, keys: IntArray, visible: NDArray[np.bool_]) -> None:
         """Store the map's answers for keys (N,) >= 0."""
-        if len(self._seen) + len(keys) > self.capacity:
-            self._seen.clear()
-        self._seen.update(zip(keys.tolist(), visible.tolist(), strict=True))
+        if self.rows > DENSE_ROWS:
+            if len(self._seen) + len(keys) > self.capacity:
+                self._seen.clear()
+            self._seen.update(zip(keys.tolist(), visible.tolist(), strict=True))
+            return
+        if self._table is None:
+            self._table = np.zeros(self.rows * self.rows, dtype=np.int8)
+        new = int(np.count_nonzero(self._table[keys] == 0))
+        if self._count + new > self.capacity:
+            self._table[:] = 0
+            self._count = 0
+            new = len(np.unique(keys))
+        self._table[keys] = np.where(visible, 2, 1)
+        self._count += new
 
 
 def shortcut_path(
@@ -132,6 +169,21 @@ def _order(
     return joined
 
 
+_PAIRS: dict[int, tuple[IntArray, IntArray]] = {}
+
+
+def _pairs(m: int) -> tuple[IntArray, IntArray]:
+    """(i, j) with i + 2 <= j < m, ordered by j then i (the order the chain relaxes them)."""
+    cached = _PAIRS.get(m)
+    if cached is None:
+        i, j = np.triu_indices(m, k=2)  # neighbours are the path's own free hops
+        order = np.lexsort((i, j))
+        cached = (i[order], j[order])
+        if len(_PAIRS) < 512:
+            _PAIRS[m] = cached
+    return cached
+
+
 def _sight(
     collision: MapCollision,
     p: Points2,
@@ -141,71 +193,100 @@ def _sight(
     obstacles: Points2 | None,
     obstacle_radius: float | Array,
     memory: SightMemory | None,
-) -> list[NDArray[np.bool_]]:
-    """For each piece (vertex indices into p), its (m, m) upper-triangular visibility."""
-    owner, first, second = [], [], []
-    for k, piece in enumerate(pieces):
-        i, j = np.triu_indices(len(piece), k=2)  # neighbours are the path's own free hops
-        owner.append(np.full(len(i), k))
-        first.append(piece[i])
-        second.append(piece[j])
-    who, i, j = np.concatenate(owner), np.concatenate(first), np.concatenate(second)
-    need = np.full(len(i), collision.clearance)
-    if start_clearance is not None:
-        need[i == 0] = start_clearance
+) -> list[tuple[IntArray, IntArray, NDArray[np.bool_]]]:
+    """For each piece (vertex indices into p), its pairs (i, j) (piece-local, i + 2 <= j,
+    ordered by j then i) and whether each is visible."""
+    local = [_pairs(len(piece)) for piece in pieces]
+    if len(pieces) == 1:
+        i, j = pieces[0][0] + local[0][0], pieces[0][0] + local[0][1]
+    else:
+        i = np.concatenate([piece[0] + li for piece, (li, _) in zip(pieces, local, strict=True)])
+        j = np.concatenate([piece[0] + lj for piece, (_, lj) in zip(pieces, local, strict=True)])
+    clearance = collision.clearance
+    need: float | Array = clearance
+    first = None
+    if start_clearance is not None and start_clearance != clearance:
+        first = i == 0
+        need = np.where(first, start_clearance, clearance)
     visible = np.zeros(len(i), dtype=bool)
-    ask = np.ones(len(i), dtype=bool)
+    check = None
     keys = None
     if memory is not None:
         keys = memory.keys(rows[i], rows[j])
-        keys[need != collision.clearance] = -1  # the start's own clearance: not the map's answer
+        if first is not None:
+            keys[first] = -1  # the start's own clearance: not the map's answer
         known, answer = memory.recall(keys)
         visible[known] = answer[known]
-        ask = ~known
-    check = np.flatnonzero(ask)
-    if len(check):
-        free = collision.edges_free(p[i[check]], p[j[check]], need[check])
+        check = np.flatnonzero(~known)
+    if check is None:
+        free = collision.edges_free(p[i], p[j], need)
+        visible[:] = free
+    elif len(check):
+        free = collision.edges_free(
+            p[i[check]], p[j[check]], need if first is None else need[check]
+        )
         visible[check] = free
-        if keys is not None:
-            store = keys[check] >= 0
-            memory.remember(keys[check][store], free[store])
+        assert keys is not None and memory is not None
+        store = keys[check] >= 0
+        memory.remember(keys[check][store], free[store])
     if obstacles is not None and len(obstacles):
-        check = np.flatnonzero(visible)
-        if len(check):
-            hops = np.hstack([p[i[check]], p[j[check]]])
+        look = np.flatnonzero(visible)
+        if len(look):
+            hops = np.hstack([p[i[look]], p[j[look]]])
             centres = np.asarray(obstacles, dtype=float).reshape(-1, 2)
             radii = np.broadcast_to(np.asarray(obstacle_radius, dtype=float), (len(centres),))
             near = point_segment_distance(centres, hops) < radii[:, None]
-            visible[check[near.any(axis=0)]] = False
+            visible[look[near.any(axis=0)]] = False
     out = []
-    for k, piece in enumerate(pieces):
-        m = len(piece)
-        seen = np.eye(m, k=1, dtype=bool)
-        mine = who == k
-        base = piece[0]
-        seen[i[mine] - base, j[mine] - base] = visible[mine]
-        out.append(seen)
+    lo = 0
+    for li, lj in local:
+        hi = lo + len(li)
+        out.append((li, lj, visible[lo:hi]))
+        lo = hi
     return out
 
 
-def _chain(p: Points2, seen: NDArray[np.bool_]) -> IntArray:
-    """The shortest chain 0 -> m-1 through visible pairs ``seen`` (m, m), i < j only.
+def _chain(p: Points2, sight: tuple[IntArray, IntArray, NDArray[np.bool_]]) -> IntArray:
+    """The shortest chain 0 -> m-1 of p (m, 2) through the visible pairs (i, j, visible)
+    of :func:`_sight` and the neighbouring vertices.
 
     The pairs only point forward, so one sweep over the vertices in order is the exact
     shortest path (a DAG); every hop also costs a picometre, so of two equal chains the one
-    with fewer hops wins.
+    with fewer hops wins, and of two equal predecessors the earlier one (both ways below).
+    A short piece relaxes its visible pairs in a plain loop (ordered by j then i, so every
+    predecessor is final when used); a long one sweeps a dense matrix of lengths.
     """
     m = len(p)
-    lengths = np.linalg.norm(p[:, None, :] - p[None, :, :], axis=2) + 1e-12
-    lengths[~seen] = np.inf
-    dist = np.full(m, np.inf)
-    dist[0] = 0.0
-    before = np.zeros(m, dtype=np.int64)
-    for j in range(1, m):
-        total = dist[:j] + lengths[:j, j]
-        best = int(np.argmin(total))
-        dist[j], before[j] = total[best], best
-    order = [m - 1]
-    while order[-1] != 0:
-        order.append(int(before[order[-1]]))
-    return np.array(order[::-1], dtype=np.int64)
+    i, j, seen = sight
+    if m <= SPARSE_CHAIN:
+        hop = np.arange(m - 1)
+        vi = np.concatenate([hop, i[seen]])
+        vj = np.concatenate([hop + 1, j[seen]])
+        order = np.lexsort((vi, vj))
+        vi, vj = vi[order], vj[order]
+        delta = p[vi] - p[vj]
+        lengths = (np.sqrt(np.add.reduce(delta * delta, axis=1)) + 1e-12).tolist()
+        dist = [math.inf] * m
+        dist[0] = 0.0
+        before = [0] * m
+        for a, b, length in zip(vi.tolist(), vj.tolist(), lengths, strict=True):
+            total = dist[a] + length
+            if total < dist[b]:
+                dist[b], before[b] = total, a
+    else:
+        matrix = np.eye(m, k=1, dtype=bool)
+        matrix[i, j] = seen
+        lengths = np.linalg.norm(p[:, None, :] - p[None, :, :], axis=2) + 1e-12
+        lengths[~matrix] = np.inf
+        dist_array = np.full(m, np.inf)
+        dist_array[0] = 0.0
+        before_array = np.zeros(m, dtype=np.int64)
+        for b in range(1, m):
+            total = dist_array[:b] + lengths[:b, b]
+            best = int(np.argmin(total))
+            dist_array[b], before_array[b] = total[best], best
+        before = before_array.tolist()
+    chain = [m - 1]
+    while chain[-1] != 0:
+        chain.append(before[chain[-1]])
+    return np.array(chain[::-1], dtype=np.int64)
