@@ -81,7 +81,7 @@ REFINE_CELL_M = 1.0  # refinements are remembered per (start cell, goal cell) of
 REFINE_MEMORY = 4096  # at most this many remembered refinement cells
 REFINE_PENDING = 16  # at most this many refinements wait for :meth:`GraphPlanner.improve`
 TABLE_AFTER_QUERIES = 8  # a graph asked this often since it changed gets its all-pairs table
-SHORTCUT_PIECE = 16  # line-of-sight pruning works on pieces of this many vertices, then whole
+SHORTCUT_PIECE = 32  # line-of-sight pruning works on pieces of this many vertices, then whole
 
 
 class PlanningError(Exception):
