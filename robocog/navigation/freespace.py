@@ -148,6 +148,11 @@ class MapCollision:
         boxes = np.vstack([np.minimum(segs[:, :2], segs[:, 2:]).T, np.maximum(segs[:, :2], segs[:, 2:]).T])
         boxes.setflags(write=False)
         object.__setattr__(self, "_boxes", boxes)
+        ends = np.ascontiguousarray(segs).view(np.complex128)  # (M, 2): x + iy of both ends
+        along = ends[:, 1] - ends[:, 0]
+        object.__setattr__(self, "_start_c", ends[:, 0].copy())
+        object.__setattr__(self, "_along_c", along)
+        object.__setattr__(self, "_inv_len2", 1.0 / np.maximum(_abs2(along), 1e-18))
 
     def clearance_field(self) -> ClearanceField:
         """The map's clearance field, built on first use (tens of ms for a flat, about a
@@ -234,7 +239,11 @@ class MapCollision:
             need = np.full(len(pa), float(asked))
         else:
             need = np.broadcast_to(np.asarray(asked, dtype=float), len(pa))
-        free = self.inside(pa) & self.inside(pb)
+        lo, hi = np.minimum(pa, pb), np.maximum(pa, pb)
+        bounds = self.bounds
+        free = (lo[:, 0] >= bounds[0]) & (lo[:, 1] >= bounds[1])
+        free &= hi[:, 0] <= bounds[2]
+        free &= hi[:, 1] <= bounds[3]
         index = np.flatnonzero(free)
         if len(index) and self.grid is not None:  # a small map's exact test is cheaper
             field = self.clearance_field()
@@ -244,9 +253,12 @@ class MapCollision:
                 index = index[~(sure | never)]
                 if len(index) == 0:
                     break
-        for lo in range(0, len(index), _CHUNK):
-            rows = index[lo : lo + _CHUNK]
-            free[rows] = self._sweep_distance(pa[rows], pb[rows]) >= need[rows]
+        for lo_row in range(0, len(index), _CHUNK):
+            rows = index[lo_row : lo_row + _CHUNK]
+            if len(rows) == len(pa):
+                free[:] = self._sweep_free(pa, pb, need, lo, hi)
+            else:
+                free[rows] = self._sweep_free(pa[rows], pb[rows], need[rows], lo[rows], hi[rows])
         return free
 
     def edges_clearance(self, a: Points2, b: Points2) -> Array:
@@ -265,38 +277,74 @@ class MapCollision:
             out[rows] = self._sweep_distance(pa[rows], pb[rows])
         return out
 
+    def _near_segments(
+        self, a: Points2, b: Points2, lo: Points2, hi: Points2
+    ) -> tuple[NDArray[np.intp], NDArray[np.intp]]:
+        """(motion, segment) rows of the map segments that may come within :attr:`clearance`
+        of the motions a[i] -> b[i] (N, 2), whose boxes are lo, hi (N, 2): the grid's corridor
+        cells on an indexed map, else the segments whose boxes come that close."""
+        reach = self.clearance
+        if self.grid is not None:
+            return self.grid.corridor_candidates(a, b, reach)
+        box = self._boxes
+        near = lo[:, 0:1] - reach <= box[2]
+        near &= hi[:, 0:1] + reach >= box[0]
+        near &= lo[:, 1:2] - reach <= box[3]
+        near &= hi[:, 1:2] + reach >= box[1]
+        return np.nonzero(near)
+
+    def _pair_distance(
+        self, a: Points2, b: Points2, edge_row: NDArray[np.intp], seg_row: NDArray[np.intp]
+    ) -> Array:
+        """(P,) distance, metres, between motion a[e]-b[e] and map segment s for each pair
+        (e, s) of edge_row, seg_row (0 where they cross).
+
+        Points are complex numbers x + iy, so for a point z and a segment s + t v, one product
+        w conj(v) with w = z - s gives both the projection (real part) and the side of the
+        line z lies on (imaginary part): the four end-to-segment distances and the crossing
+        test come out of one pass over the four (point, segment) cases stacked.
+        """
+        pc = np.ascontiguousarray(a).view(np.complex128)[:, 0]
+        qc = np.ascontiguousarray(b).view(np.complex128)[:, 0]
+        p0, p1 = pc[edge_row], qc[edge_row]
+        motion = p1 - p0
+        inv_motion = 1.0 / np.maximum(_abs2(motion), 1e-18)
+        q0, wall, inv_wall = self._start_c[seg_row], self._along_c[seg_row], self._inv_len2[seg_row]
+        point = np.concatenate([p0, p1, q0, q0 + wall])
+        w = point - np.concatenate([q0, q0, p0, p0])
+        along = np.concatenate([wall, wall, motion, motion])
+        product = w * along.conj()
+        t = product.real * np.concatenate([inv_wall, inv_wall, inv_motion, inv_motion])
+        np.maximum(t, 0.0, out=t)
+        np.minimum(t, 1.0, out=t)
+        w -= t * along
+        distance = np.abs(w).reshape(4, -1).min(axis=0)
+        side = product.imag.reshape(4, -1)  # orientations of p0, p1 to q and of q0, q1 to p
+        cross = side[0] * side[1] <= 0.0
+        cross &= side[2] * side[3] <= 0.0
+        cross &= (side[0] != 0.0) | (side[1] != 0.0)  # collinear: the end distances are exact
+        distance[cross] = 0.0
+        return distance
+
+    def _sweep_free(self, a: Points2, b: Points2, need: Array, lo: Points2, hi: Points2) -> Bools:
+        """(N,) whether the motions a[i] -> b[i] (N, 2) keep need[i] metres from the map."""
+        edge_row, seg_row = self._near_segments(a, b, lo, hi)
+        free = np.ones(len(a), dtype=bool)
+        if len(edge_row):
+            close = self._pair_distance(a, b, edge_row, seg_row) < need[edge_row]
+            free[edge_row[close]] = False
+        return free
+
     def _sweep_distance(self, a: Points2, b: Points2) -> Array:
         """(N,) minimum distance from segments a[i]-b[i] to the map (0 where they cross it).
 
-        Only map segments whose bounding box comes within ``clearance`` of the edge's box are
-        measured; the others report +inf, which is all :meth:`edges_free` needs.
+        Only map segments near the motion (:meth:`_near_segments`) are measured; the others
+        report +inf, which is all :meth:`edges_free` needs.
         """
-        segs = self.segments
-        reach = self.clearance
-        lo = np.minimum(a, b) - reach
-        hi = np.maximum(a, b) + reach
-        if self.grid is not None:
-            edge_row, seg_row = self.grid.corridor_candidates(a, b, reach)
-        else:
-            box = self._boxes
-            near = lo[:, 0:1] <= box[2]
-            near &= hi[:, 0:1] >= box[0]
-            near &= lo[:, 1:2] <= box[3]
-            near &= hi[:, 1:2] >= box[1]
-            edge_row, seg_row = np.nonzero(near)
+        edge_row, seg_row = self._near_segments(a, b, np.minimum(a, b), np.maximum(a, b))
         out = np.full(len(a), np.inf)
-        if len(edge_row) == 0:
-            return out
-        p0, p1 = a[edge_row], b[edge_row]
-        q0, q1 = segs[seg_row, 0:2], segs[seg_row, 2:4]
-        # the four end-to-segment distances in one call (numpy's per-call cost dominates here)
-        d2 = paired_point_segment_distance2(
-            np.concatenate([p0, p1, q0, q1]),
-            np.concatenate([q0, q0, p0, p0]),
-            np.concatenate([q1, q1, p1, p1]),
-        ).reshape(4, -1).min(axis=0)
-        d2[segments_cross(p0, p1, q0, q1)] = 0.0
-        np.minimum.at(out, edge_row, np.sqrt(d2))
+        if len(edge_row):
+            np.minimum.at(out, edge_row, self._pair_distance(a, b, edge_row, seg_row))
         return out
 
     def sample_free(self, n: int, rng: np.random.Generator, max_batches: int = 1000) -> Points2:
@@ -312,6 +360,11 @@ class MapCollision:
             if count >= n:
                 return np.vstack(kept)[:n]
         raise ValueError(f"found only {count} of {n} free points: is the map all obstacle?")
+
+
+def _abs2(z: NDArray[np.complex128]) -> Array:
+    """(N,) squared modulus of complex z (N,)."""
+    return z.real * z.real + z.imag * z.imag
 
 
 def _as_points(points: Points2) -> Points2:
