@@ -377,8 +377,12 @@ class GraphPlanner:
         remains. Call it when idle, like :meth:`improve`; queries never wait for it. The
         table costs about one Dijkstra run per node, so it is only built for a graph that has
         answered ``TABLE_AFTER_QUERIES`` queries since it last changed: a robot asking once
-        per goal while learning every half minute keeps planning with Dijkstra alone."""
+        per goal while learning every half minute keeps planning with Dijkstra alone. The
+        line-of-sight memory of the graph is made ready first (its pages faulted in)."""
         index = self._get_index()
+        if index.sight is None or index.sight.owner is not self.collision:
+            index.sight = SightMemory(len(index.ids), owner=self.collision)
+        index.sight.touch()
         n = len(index.ids)
         if n == 0 or n > ALL_PAIRS_MAX_NODES or index.queries < TABLE_AFTER_QUERIES:
             return False  # a graph that changes between every few queries is not worth it

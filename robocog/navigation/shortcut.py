@@ -43,8 +43,9 @@ class SightMemory:
     ``owner`` (the collision model it was measured with) lets it notice another map.
 
     Up to ``DENSE_ROWS`` rows the answers sit in a flat byte table indexed by key (0 unknown,
-    1 blocked, 2 visible; allocated zeroed, so untouched pages cost nothing), which answers a
-    query's few hundred pairs in one gather; larger roadmaps keep a dict.
+    1 blocked, 2 visible), which answers a query's few hundred pairs in one gather; larger
+    roadmaps keep a dict. The table is allocated zeroed (untouched pages cost no memory);
+    :meth:`touch` faults them in when the caller is idle.
     """
 
     def __init__(self, rows: int, capacity: int = 60_000, owner: object = None) -> None:
@@ -52,10 +53,19 @@ class SightMemory:
         self.rows = int(rows)
         self.capacity = int(capacity)
         self._seen: dict[int, bool] = {}
-        self._table: NDArray[np.int8] | None = None
+        dense = self.rows <= DENSE_ROWS
+        self._table = np.zeros(self.rows * self.rows if dense else 0, dtype=np.int8)
+        self._touched = not dense
         self._count = 0
         self.hits = 0
         self.misses = 0
+
+    def touch(self) -> None:
+        """Fault in the table's pages now (about a millisecond for 2,000 rows), so that the
+        queries do not pay a page fault per new pair; call it when idle."""
+        if not self._touched:
+            self._table[::4096] = 0
+            self._touched = True
 
     def __len__(self) -> int:
         return self._count if self.rows <= DENSE_ROWS else len(self._seen)
@@ -69,11 +79,8 @@ class SightMemory:
         """(known, visible) for keys (N,): known where the pair was measured before."""
         if self.rows <= DENSE_ROWS:
             valid = keys >= 0
-            if self._table is None:
-                codes = np.zeros(len(keys), dtype=np.int8)
-            else:
-                codes = self._table[np.where(valid, keys, 0)]
-                codes[~valid] = 0
+            codes = self._table[np.where(valid, keys, 0)]
+            codes[~valid] = 0
             known = codes > 0
             visible = codes == 2
             asked = int(np.count_nonzero(valid))
@@ -96,8 +103,6 @@ class SightMemory:
                 self._seen.clear()
             self._seen.update(zip(keys.tolist(), visible.tolist(), strict=True))
             return
-        if self._table is None:
-            self._table = np.zeros(self.rows * self.rows, dtype=np.int8)
         new = int(np.count_nonzero(self._table[keys] == 0))
         if self._count + new > self.capacity:
             self._table[:] = 0
