@@ -157,6 +157,26 @@ def test_corridor_candidates_hold_every_segment_near_a_long_edge_and_not_its_who
     assert len(query) < 0.7 * len(box_query)  # fewer than the edges' bounding boxes hold
 
 
+def test_corridor_pairs_gather_the_corridor_cells_segments() -> None:
+    segs = load_ros_map(MAPS / "tb3_sandbox.yaml").segments
+    grid = SegmentGrid(segs, cell_m=0.7)
+    rng = np.random.default_rng(2)
+    a = rng.uniform(-3, 3, size=(80, 2))
+    b = a + rng.normal(0.0, 1.5, size=(80, 2))
+    b[:10] = a[:10]  # a motion that does not move
+    query, seg = grid.corridor_candidates(a, b, reach=0.4)
+    pair_query, pair_seg = grid.corridor_pairs(a, b, reach=0.4)
+    pairs = set(zip(pair_query.tolist(), pair_seg.tolist()))
+    assert pairs >= set(zip(query.tolist(), seg.tolist()))
+    # the same cells, except that a box off the grid is clamped to its border cells
+    top = grid.origin + grid.cell_m * np.array(grid.shape)
+    within = np.all((np.minimum(a, b) - 0.4 >= grid.origin) & (np.maximum(a, b) + 0.4 < top), 1)
+    assert 20 < within.sum() < len(a)
+    assert {p for p in pairs if within[p[0]]} == {
+        p for p in zip(query.tolist(), seg.tolist()) if within[p[0]]
+    }
+
+
 @pytest.mark.parametrize(
     ("keys", "image", "expected"),
     [

@@ -8,6 +8,7 @@ gathers over (query, candidate) pairs instead of a (queries x all segments) bloc
 
 - :meth:`SegmentGrid.candidates` -- which segments lie in the cells an axis-aligned box covers;
 - :meth:`SegmentGrid.corridor_candidates` -- which lie near a straight motion (a roadmap edge);
+  :meth:`SegmentGrid.corridor_pairs` the same cells' segments for a collision test, leaner;
 - :meth:`SegmentGrid.distance` -- distance from points to the nearest segment, up to a reach;
 - :meth:`SegmentGrid.raycast` -- nearest hit of rays, marched outward in distance bands so a
   ray that hits a near wall stops gathering the cells behind it.
@@ -143,6 +144,41 @@ class SegmentGrid:
             return piece, seg
         key = np.unique(owner[piece] * self.segments.shape[0] + seg)
         return key // self.segments.shape[0], key % self.segments.shape[0]
+
+    def corridor_pairs(self, a: Points2, b: Points2, reach: float) -> tuple[IntArray, IntArray]:
+        """(query, segment) index pairs holding every segment in the cells within ``reach``
+        metres of the motion a[i] -> b[i] (N, 2) metres, world; a pair may repeat.
+
+        The same cells as :meth:`corridor_candidates` (pieces of at most one cell, each
+        piece's box grown by ``reach``), in fewer numpy passes for the planner's few motions
+        per call: a piece's box spans at most ``k`` cells a side, so its cells are a fixed
+        k x k block masked to the box, not a variable-length enumeration, and only the
+        (motion, cell) pairs are made unique, not the (motion, segment) pairs.
+        """
+        a = np.asarray(a, dtype=float).reshape(-1, 2)
+        b = np.asarray(b, dtype=float).reshape(-1, 2)
+        delta = b - a
+        cell_m = self.cell_m
+        pieces = np.ceil(np.hypot(delta[:, 0], delta[:, 1]) / cell_m).astype(np.intp)
+        np.maximum(pieces, 1, out=pieces)
+        owner = np.repeat(np.arange(a.shape[0]), pieces)
+        first = np.cumsum(pieces) - pieces
+        share = (1.0 / pieces)[owner]
+        t0 = (np.arange(owner.shape[0]) - first[owner]) * share
+        p0 = a[owner] + delta[owner] * t0[:, None]
+        p1 = p0 + delta[owner] * share[:, None]
+        c0 = self._cell_of(np.minimum(p0, p1) - reach)
+        c1 = self._cell_of(np.maximum(p0, p1) + reach)
+        k = int(np.ceil(1.0 + 2.0 * reach / cell_m)) + 1  # cells a piece's box may span
+        offset = np.arange(k)
+        cx = c0[:, 0:1] + offset  # (P, k)
+        cy = c0[:, 1:2] + offset
+        inside = (cx <= c1[:, 0:1])[:, :, None] & (cy <= c1[:, 1:2])[:, None, :]
+        flat = cx[:, :, None] * self.shape[1] + cy[:, None, :]
+        cells_total = self.shape[0] * self.shape[1]
+        key = np.sort((owner[:, None, None] * cells_total + flat)[inside])
+        key = key[np.concatenate([[True], key[1:] != key[:-1]])]  # (np.unique costs more)
+        return self._gather(key // cells_total, key % cells_total)
 
     def near(self, center: Array, radius: float) -> IntArray:
         """Sorted unique ids of the segments in the cells within ``radius`` m of ``center``."""

@@ -26,7 +26,7 @@ import math
 import numpy as np
 from numpy.typing import NDArray
 
-from robocog.geometry import Array, Points2, Segments, segment_samples
+from robocog.geometry import Array, Points2, Segments
 from robocog.mapping.segment_grid import SegmentGrid
 
 __all__ = ["ClearanceField"]
@@ -118,9 +118,22 @@ class ClearanceField:
         if n == 0:
             empty = np.zeros(0, dtype=bool)
             return empty, empty
-        samples, counts = segment_samples(a, b, step)
-        low = np.minimum.reduceat(self.at(samples), np.cumsum(counts) - counts).astype(float)
-        spacing = np.hypot(b[:, 0] - a[:, 0], b[:, 1] - a[:, 1]) / (counts - 1)
+        # Samples in cell units straight away (one pass: no world points, no clamping of
+        # the low side: a point off the grid's low edge truncates to cell 0, as a clamp would).
+        ua = (a - self.origin) * self._per_m
+        along = (b - self.origin) * self._per_m - ua
+        length = np.hypot(along[:, 0], along[:, 1]) * self.resolution
+        counts = np.ceil(length / step).astype(np.intp) + 1
+        np.maximum(counts, 2, out=counts)
+        first = np.cumsum(counts) - counts
+        owner = np.repeat(np.arange(n), counts)
+        t = (np.arange(len(owner)) - first[owner]) / (counts - 1)[owner]
+        cell = (ua[owner] + along[owner] * t[:, None]).astype(np.intp)
+        np.minimum(cell, self._limit, out=cell)
+        np.maximum(cell, 0, out=cell)
+        flat = cell[:, 0] * self._stride[0] + cell[:, 1]
+        low = np.minimum.reduceat(self._values[flat], first).astype(float)
+        spacing = length / (counts - 1)
         slack = 1e-5  # float32 storage
         free = low - self.half_diagonal - 0.5 * spacing - slack >= need
         blocked = low + self.half_diagonal + slack < need

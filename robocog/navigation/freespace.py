@@ -285,7 +285,7 @@ class MapCollision:
         cells on an indexed map, else the segments whose boxes come that close."""
         reach = self.clearance
         if self.grid is not None:
-            return self.grid.corridor_candidates(a, b, reach)
+            return self.grid.corridor_pairs(a, b, reach)
         box = self._boxes
         near = lo[:, 0:1] - reach <= box[2]
         near &= hi[:, 0:1] + reach >= box[0]
