@@ -292,8 +292,8 @@ class GraphPlanner:
             pair = self._node_pair(start, goal, start_clearance)
             if pair is None:  # pragma: no cover - the inserted path joins both sides
                 raise NoPathFound(_no_path_message(start, goal, "the RRT path did not connect"))
-        node_path = pair[0]
-        through_blocked = any(
+        node_path, path_rows = pair[0], pair[2]
+        through_blocked = bool(self._blocks.edges) and any(
             _key(u, v) in self._blocks.edges for u, v in itertools.pairwise(node_path)
         )
         if through_blocked and self.detour_with_rrt:
@@ -301,8 +301,8 @@ class GraphPlanner:
             if detour is not None:
                 return detour
         index = self._get_index()
-        points = np.vstack([start, [index.position[n] for n in node_path], goal])
-        rows = np.array([-1] + [index.row[n] for n in node_path] + [-1], dtype=np.int64)
+        points = np.vstack([start, index.xy[path_rows], goal])
+        rows = np.concatenate([[-1], path_rows, [-1]])
         keep = _distinct(points)
         points, rows = points[keep], rows[keep]
         if index.sight is None or index.sight.owner is not collision:
@@ -523,53 +523,59 @@ class GraphPlanner:
     def _reachable(self, point: Array, clearance: float | None) -> list[tuple[int, float]]:
         """(node, distance) of reachable nodes among the nearest, nearest first."""
         index = self._get_index()
+        rows, distance = self._reachable_rows(point, clearance)
+        return [(index.ids[r], d) for r, d in zip(rows.tolist(), distance.tolist(), strict=True)]
+
+    def _reachable_rows(self, point: Array, clearance: float | None) -> tuple[Array, Array]:
+        """Index rows (int64) and distances (metres) of the reachable nodes among the
+        nearest, nearest first; the search widens while none is reachable."""
+        index = self._get_index()
         if index.tree is None:
-            return []
+            return np.empty(0, dtype=np.int64), np.empty(0)
         n = len(index.ids)
         k = min(self.k_nearest, n)
         while True:
             distance, rows = index.tree.query(point, k=k)
-            distance, rows = np.atleast_1d(distance), np.atleast_1d(rows)
+            distance, rows = np.atleast_1d(distance), np.atleast_1d(rows).astype(np.int64)
             targets = index.xy[rows]
             free = self.collision.edges_free(
                 np.broadcast_to(point, targets.shape), targets, clearance
             )
             if free.any() or k == n or k >= 16 * self.k_nearest:
-                return [
-                    (index.ids[r], float(d))
-                    for r, d in zip(rows[free], distance[free], strict=True)
-                ]
+                return rows[free], distance[free]
             k = min(4 * k, n)
 
     def _reachable_both(
         self, start: Array, goal: Array, start_clearance: float | None
-    ) -> tuple[list[tuple[int, float]], list[tuple[int, float]], bool]:
-        """Reachable nodes of start and goal and whether the direct motion is free, in one
-        vectorised collision call (the common case); :meth:`_reachable` widens the search
-        for a side that has none among its k nearest."""
+    ) -> tuple[tuple[Array, Array], tuple[Array, Array], bool]:
+        """Reachable nodes (rows, distances) of start and goal and whether the direct motion
+        is free, in one vectorised collision call (the common case); :meth:`_reachable_rows`
+        widens the search for a side that has none among its k nearest."""
         index = self._get_index()
         need_start = self.collision.clearance if start_clearance is None else start_clearance
         if index.tree is None:
             free = self.collision.edges_free(start[None], goal[None], need_start)[0]
-            return [], [], bool(free)
+            none = (np.empty(0, dtype=np.int64), np.empty(0))
+            return none, none, bool(free)
         k = min(self.k_nearest, len(index.ids))
-        distance, rows = index.tree.query(np.vstack([start, goal]), k=k)
-        distance, rows = distance.reshape(2, -1), rows.reshape(2, -1)
-        a = np.vstack([start, np.repeat(start[None], k, 0), np.repeat(goal[None], k, 0)])
-        b = np.vstack([goal, index.xy[rows[0]], index.xy[rows[1]]])
-        need = np.concatenate([[need_start], np.full(k, need_start),
-                               np.full(k, self.collision.clearance)])  # fmt: skip
-        free = self.collision.edges_free(a, b, need)
+        ends = np.vstack([start, goal])
+        distance, rows = index.tree.query(ends, k=k)
+        distance, rows = distance.reshape(2, -1), rows.reshape(2, -1).astype(np.int64)
+        a = np.repeat(ends, [k + 1, k], axis=0)  # start (to the goal, to its k), goal (to its k)
+        b = np.vstack([goal, index.xy[rows.ravel()]])
+        if start_clearance is None:
+            free = self.collision.edges_free(a, b)
+        else:
+            free = self.collision.edges_free(
+                a, b, np.repeat([need_start, self.collision.clearance], [k + 1, k])
+            )
         sides = []
         for side, point, clearance in ((0, start, start_clearance), (1, goal, None)):
             ok = free[1 + side * k : 1 + (side + 1) * k]
             if ok.any():
-                sides.append(
-                    [(index.ids[r], float(d))
-                     for r, d in zip(rows[side][ok], distance[side][ok], strict=True)]
-                )  # fmt: skip
+                sides.append((rows[side][ok], distance[side][ok]))
             else:
-                sides.append(self._reachable(point, clearance))
+                sides.append(self._reachable_rows(point, clearance))
         return sides[0], sides[1], bool(free[0])
 
     def _node_pair(
@@ -577,39 +583,41 @@ class GraphPlanner:
         start: Array,
         goal: Array,
         start_clearance: float | None,
-        starts: list[tuple[int, float]] | None = None,
-        goals: list[tuple[int, float]] | None = None,
-    ) -> tuple[list[int], tuple[int, int]] | None:
-        """The node path (ids) and its (start node, goal node), or None when no reachable
-        start node and goal node share a component.
+        starts: tuple[Array, Array] | None = None,
+        goals: tuple[Array, Array] | None = None,
+    ) -> tuple[list[int], tuple[int, int], Array] | None:
+        """The node path (ids), its (start node, goal node) and its index rows (int64), or
+        None when no reachable start node and goal node share a component.
 
-        One Dijkstra run on the CSR adjacency from a virtual source linked to each reachable
-        start node at its straight distance; the goal node minimises the graph distance plus
-        its straight distance to the goal. Blocked edges cost ``blocked_penalty`` more.
+        starts, goals: the reachable nodes' (rows, distances) of each end (searched here
+        when not given). One Dijkstra run on the CSR adjacency from a virtual source linked
+        to each reachable start node at its straight distance; the goal node minimises the
+        graph distance plus its straight distance to the goal. Blocked edges cost
+        ``blocked_penalty`` more.
         """
         if starts is None or goals is None:
-            starts = self._reachable(start, start_clearance)
-            goals = self._reachable(goal, None)
-        if not starts or not goals:
+            starts = self._reachable_rows(start, start_clearance)
+            goals = self._reachable_rows(goal, None)
+        start_rows, start_d = starts
+        goal_rows, goal_d = goals
+        if not len(start_rows) or not len(goal_rows):
             return None
         index = self._get_index()
         index.queries += 1
-        start_rows = np.array([index.row[s] for s, _ in starts], dtype=np.int64)
-        goal_rows = np.array([index.row[g] for g, _ in goals], dtype=np.int64)
-        shared = np.isin(index.labels[start_rows], index.labels[goal_rows])
+        labels = index.labels
+        shared = (labels[start_rows][:, None] == labels[goal_rows][None, :]).any(axis=1)
         if not shared.any():
             return None
-        start_rows = start_rows[shared]
-        start_d = np.array([d for _, d in starts])[shared]
+        start_rows, start_d = start_rows[shared], start_d[shared]
         n = len(index.ids)
-        goal_d = np.array([d for _, d in goals])
         table = index.all_pairs
         if table is not None and table.complete and not self._blocks.edges:
             first, last, total = table.best(start_rows, start_d, goal_rows, goal_d)
             if not np.isfinite(total):
                 return None
-            path = [index.ids[r] for r in table.path(first, last)]
-            return path, (path[0], path[-1])
+            found = table.path(first, last)
+            path = [index.ids[r] for r in found]
+            return path, (path[0], path[-1]), np.array(found, dtype=np.int64)
         cost = index.cost
         if self._blocks.edges:
             cost = cost.copy()
@@ -646,8 +654,9 @@ class GraphPlanner:
             if parent == n or parent < 0:
                 break
             rows.append(parent)
-        path = [index.ids[r] for r in reversed(rows)]
-        return path, (path[0], path[-1])
+        rows.reverse()
+        path = [index.ids[r] for r in rows]
+        return path, (path[0], path[-1]), np.array(rows, dtype=np.int64)
 
     def _join_with_rrt(self, start: Array, goal: Array, start_clearance: float | None) -> int:
         """Run RRT-Connect from the start side to the goal side and insert the path."""
