@@ -249,3 +249,11 @@ def segment_samples(a: Points2, b: Points2, step: float) -> tuple[Points2, NDArr
     owner = np.repeat(np.arange(len(a)), counts)
     t = (np.arange(len(owner)) - first[owner]) / (counts[owner] - 1)
     return a[owner] + delta[owner] * t[:, None], counts
+
+
+def complex_points(points: Points2) -> NDArray[np.complex128]:
+    """(N,) points (N, 2) metres as complex numbers x + iy (a view when they are contiguous
+    floats). Hot paths gather and combine these: numpy gathers a 1-D array of N values many
+    times faster than N rows of an (N, 2) array."""
+    p = np.ascontiguousarray(points, dtype=np.float64).reshape(-1, 2)
+    return p.view(np.complex128)[:, 0]

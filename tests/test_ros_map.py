@@ -158,6 +158,8 @@ def test_corridor_candidates_hold_every_segment_near_a_long_edge_and_not_its_who
 
 
 def test_corridor_pairs_gather_the_corridor_cells_segments() -> None:
+    from robocog.geometry import complex_points
+
     segs = load_ros_map(MAPS / "tb3_sandbox.yaml").segments
     grid = SegmentGrid(segs, cell_m=0.7)
     rng = np.random.default_rng(2)
@@ -165,7 +167,7 @@ def test_corridor_pairs_gather_the_corridor_cells_segments() -> None:
     b = a + rng.normal(0.0, 1.5, size=(80, 2))
     b[:10] = a[:10]  # a motion that does not move
     query, seg = grid.corridor_candidates(a, b, reach=0.4)
-    pair_query, pair_seg = grid.corridor_pairs(a, b, reach=0.4)
+    pair_query, pair_seg = grid.corridor_pairs(complex_points(a), complex_points(b), reach=0.4)
     pairs = set(zip(pair_query.tolist(), pair_seg.tolist()))
     assert pairs >= set(zip(query.tolist(), seg.tolist()))
     # the same cells, except that a box off the grid is clamped to its border cells

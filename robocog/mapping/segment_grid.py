@@ -145,35 +145,45 @@ class SegmentGrid:
         key = np.unique(owner[piece] * self.segments.shape[0] + seg)
         return key // self.segments.shape[0], key % self.segments.shape[0]
 
-    def corridor_pairs(self, a: Points2, b: Points2, reach: float) -> tuple[IntArray, IntArray]:
+    def corridor_pairs(
+        self, a: NDArray[np.complex128], b: NDArray[np.complex128], reach: float
+    ) -> tuple[IntArray, IntArray]:
         """(query, segment) index pairs holding every segment in the cells within ``reach``
-        metres of the motion a[i] -> b[i] (N, 2) metres, world; a pair may repeat.
+        metres of the motion a[i] -> b[i], given as complex numbers x + iy (N,) metres,
+        world; a pair may repeat.
 
         The same cells as :meth:`corridor_candidates` (pieces of at most one cell, each
-        piece's box grown by ``reach``), in fewer numpy passes for the planner's few motions
-        per call: a piece's box spans at most ``k`` cells a side, so its cells are a fixed
-        k x k block masked to the box, not a variable-length enumeration, and only the
-        (motion, cell) pairs are made unique, not the (motion, segment) pairs.
+        piece's box grown by ``reach``; a box off the grid is clamped to its border cells),
+        in fewer numpy passes for the planner's few motions per call: a piece's box spans at
+        most ``k`` cells a side, so its cells are a fixed k x k block masked to the box, not
+        a variable-length enumeration, and only the (motion, cell) pairs are made unique.
         """
-        a = np.asarray(a, dtype=float).reshape(-1, 2)
-        b = np.asarray(b, dtype=float).reshape(-1, 2)
         delta = b - a
         cell_m = self.cell_m
-        pieces = np.ceil(np.hypot(delta[:, 0], delta[:, 1]) / cell_m).astype(np.intp)
+        pieces = np.ceil(np.abs(delta) / cell_m).astype(np.intp)
         np.maximum(pieces, 1, out=pieces)
         owner = np.repeat(np.arange(a.shape[0]), pieces)
         first = np.cumsum(pieces) - pieces
         share = (1.0 / pieces)[owner]
-        t0 = (np.arange(owner.shape[0]) - first[owner]) * share
-        p0 = a[owner] + delta[owner] * t0[:, None]
-        p1 = p0 + delta[owner] * share[:, None]
-        c0 = self._cell_of(np.minimum(p0, p1) - reach)
-        c1 = self._cell_of(np.maximum(p0, p1) + reach)
+        step = delta[owner]
+        p0 = a[owner] + step * ((np.arange(owner.shape[0]) - first[owner]) * share)
+        p1 = p0 + step * share
+        top = self._top
+        corner = []
+        for low, coordinate in ((True, "real"), (False, "real"), (True, "imag"), (False, "imag")):
+            u, v = getattr(p0, coordinate), getattr(p1, coordinate)
+            origin = self.origin[0 if coordinate == "real" else 1]
+            edge = (np.minimum(u, v) - reach) if low else (np.maximum(u, v) + reach)
+            cell = np.floor((edge - origin) / cell_m).astype(np.intp)
+            np.maximum(cell, 0, out=cell)
+            np.minimum(cell, top[0 if coordinate == "real" else 1], out=cell)
+            corner.append(cell)
+        x0, x1, y0, y1 = corner
         k = int(np.ceil(1.0 + 2.0 * reach / cell_m)) + 1  # cells a piece's box may span
         offset = np.arange(k)
-        cx = c0[:, 0:1] + offset  # (P, k)
-        cy = c0[:, 1:2] + offset
-        inside = (cx <= c1[:, 0:1])[:, :, None] & (cy <= c1[:, 1:2])[:, None, :]
+        cx = x0[:, None] + offset  # (P, k)
+        cy = y0[:, None] + offset
+        inside = (cx <= x1[:, None])[:, :, None] & (cy <= y1[:, None])[:, None, :]
         flat = cx[:, :, None] * self.shape[1] + cy[:, None, :]
         cells_total = self.shape[0] * self.shape[1]
         key = np.sort((owner[:, None, None] * cells_total + flat)[inside])

@@ -26,7 +26,7 @@ import math
 import numpy as np
 from numpy.typing import NDArray
 
-from robocog.geometry import Array, Points2, Segments
+from robocog.geometry import Array, Points2, Segments, complex_points
 from robocog.mapping.segment_grid import SegmentGrid
 
 __all__ = ["ClearanceField"]
@@ -75,6 +75,7 @@ class ClearanceField:
         self._limit = np.array([nx - 1, ny - 1])
         self._stride = np.array([ny, 1], dtype=np.intp)  # flat index of a cell (x-major)
         self._per_m = 1.0 / self.resolution
+        self._origin_c = complex(self.origin[0], self.origin[1])
 
     @property
     def nbytes(self) -> int:
@@ -108,6 +109,12 @@ class ClearanceField:
         """
         a = np.asarray(a, dtype=float).reshape(-1, 2)
         b = np.asarray(b, dtype=float).reshape(-1, 2)
+        return self.classify_complex(complex_points(a), complex_points(b), need, step)
+
+    def classify_complex(
+        self, a: NDArray[np.complex128], b: NDArray[np.complex128], need: Array, step: float
+    ) -> tuple[Bools, Bools]:
+        """:meth:`classify` for motions given as complex numbers x + iy (N,), metres."""
         need = np.asarray(need, dtype=float)
         if need.size and float(need.max()) > self.reach - self.half_diagonal - 0.5 * step:
             raise ValueError(
@@ -120,19 +127,24 @@ class ClearanceField:
             return empty, empty
         # Samples in cell units straight away (one pass: no world points, no clamping of
         # the low side: a point off the grid's low edge truncates to cell 0, as a clamp would).
-        ua = (a - self.origin) * self._per_m
-        along = (b - self.origin) * self._per_m - ua
-        length = np.hypot(along[:, 0], along[:, 1]) * self.resolution
+        ua = (a - self._origin_c) * self._per_m
+        along = (b - self._origin_c) * self._per_m - ua
+        length = np.abs(along) * self.resolution
         counts = np.ceil(length / step).astype(np.intp) + 1
         np.maximum(counts, 2, out=counts)
         first = np.cumsum(counts) - counts
         owner = np.repeat(np.arange(n), counts)
         t = (np.arange(len(owner)) - first[owner]) / (counts - 1)[owner]
-        cell = (ua[owner] + along[owner] * t[:, None]).astype(np.intp)
-        np.minimum(cell, self._limit, out=cell)
-        np.maximum(cell, 0, out=cell)
-        flat = cell[:, 0] * self._stride[0] + cell[:, 1]
-        low = np.minimum.reduceat(self._values[flat], first).astype(float)
+        sample = ua[owner] + along[owner] * t
+        column = sample.real.astype(np.intp)
+        row = sample.imag.astype(np.intp)
+        np.minimum(column, self._limit[0], out=column)
+        np.maximum(column, 0, out=column)
+        np.minimum(row, self._limit[1], out=row)
+        np.maximum(row, 0, out=row)
+        column *= self._stride[0]
+        column += row  # the flat cell index (x-major)
+        low = np.minimum.reduceat(self._values[column], first).astype(float)
         spacing = length / (counts - 1)
         slack = 1e-5  # float32 storage
         free = low - self.half_diagonal - 0.5 * spacing - slack >= need

@@ -44,6 +44,7 @@ from robocog.geometry import (
     Array,
     Points2,
     Segments,
+    complex_points,
     paired_point_segment_distance2,
     point_segment_distance,
     segments_cross,
@@ -245,20 +246,32 @@ class MapCollision:
         free &= hi[:, 0] <= bounds[2]
         free &= hi[:, 1] <= bounds[3]
         index = np.flatnonzero(free)
+        pc, qc = complex_points(pa), complex_points(pb)  # (1-D gathers are the fast ones)
+        whole = len(index) == len(pa)
         if len(index) and self.grid is not None:  # a small map's exact test is cheaper
             field = self.clearance_field()
+            if not whole:
+                pc, qc, need = pc[index], qc[index], need[index]
             for step in FIELD_STEPS_M:  # a sparse pass settles the clear cases cheaply
-                sure, never = field.classify(pa[index], pb[index], need[index], step)
+                sure, never = field.classify_complex(pc, qc, need, step)
                 free[index[never]] = False
-                index = index[~(sure | never)]
+                open_ = np.flatnonzero(~(sure | never))
+                if len(open_) == len(index):
+                    continue
+                index, pc, qc, need = index[open_], pc[open_], qc[open_], need[open_]
                 if len(index) == 0:
                     break
-        for lo_row in range(0, len(index), _CHUNK):
-            rows = index[lo_row : lo_row + _CHUNK]
-            if len(rows) == len(pa):
-                free[:] = self._sweep_free(pa, pb, need, lo, hi)
-            else:
-                free[rows] = self._sweep_free(pa[rows], pb[rows], need[rows], lo[rows], hi[rows])
+            whole = False  # pc, qc, need now hold the rows of index
+            lo = hi = None  # the grid finds the segments near a motion by itself
+        elif not whole:
+            pc, qc, need = pc[index], qc[index], need[index]
+            lo, hi = np.take(lo, index, axis=0), np.take(hi, index, axis=0)
+        for first in range(0, len(index), _CHUNK):
+            part = slice(first, first + _CHUNK)
+            free[index[part]] = self._sweep_free(
+                pc[part], qc[part], need[part],
+                None if lo is None else lo[part], None if hi is None else hi[part],
+            )  # fmt: skip
         return free
 
     def edges_clearance(self, a: Points2, b: Points2) -> Array:
@@ -278,14 +291,20 @@ class MapCollision:
         return out
 
     def _near_segments(
-        self, a: Points2, b: Points2, lo: Points2, hi: Points2
+        self,
+        a: NDArray[np.complex128],
+        b: NDArray[np.complex128],
+        lo: Points2 | None,
+        hi: Points2 | None,
     ) -> tuple[NDArray[np.intp], NDArray[np.intp]]:
         """(motion, segment) rows of the map segments that may come within :attr:`clearance`
-        of the motions a[i] -> b[i] (N, 2), whose boxes are lo, hi (N, 2): the grid's corridor
-        cells on an indexed map, else the segments whose boxes come that close."""
+        of the motions a[i] -> b[i] (N,) complex x + iy metres, whose boxes are lo, hi (N, 2):
+        the grid's corridor cells on an indexed map (which needs no boxes), else the segments
+        whose boxes come that close. A pair may repeat."""
         reach = self.clearance
         if self.grid is not None:
             return self.grid.corridor_pairs(a, b, reach)
+        assert lo is not None and hi is not None
         box = self._boxes
         near = lo[:, 0:1] - reach <= box[2]
         near &= hi[:, 0:1] + reach >= box[0]
@@ -294,22 +313,25 @@ class MapCollision:
         return np.nonzero(near)
 
     def _pair_distance(
-        self, a: Points2, b: Points2, edge_row: NDArray[np.intp], seg_row: NDArray[np.intp]
+        self,
+        a: NDArray[np.complex128],
+        b: NDArray[np.complex128],
+        edge_row: NDArray[np.intp],
+        seg_row: NDArray[np.intp],
     ) -> Array:
-        """(P,) distance, metres, between motion a[e]-b[e] and map segment s for each pair
-        (e, s) of edge_row, seg_row (0 where they cross).
+        """(P,) distance, metres, between motion a[e]-b[e] ((N,) complex x + iy) and map
+        segment s for each pair (e, s) of edge_row, seg_row (0 where they cross).
 
-        Points are complex numbers x + iy, so for a point z and a segment s + t v, one product
-        w conj(v) with w = z - s gives both the projection (real part) and the side of the
-        line z lies on (imaginary part): the four end-to-segment distances and the crossing
-        test come out of one pass over the four (point, segment) cases stacked.
+        For a point z and a segment s + t v, one product w conj(v) with w = z - s gives both
+        the projection (real part) and the side of the line z lies on (imaginary part): the
+        four end-to-segment distances and the crossing test come out of one pass over the
+        four (point, segment) cases stacked.
         """
-        pc = np.ascontiguousarray(a).view(np.complex128)[:, 0]
-        qc = np.ascontiguousarray(b).view(np.complex128)[:, 0]
-        p0, p1 = pc[edge_row], qc[edge_row]
+        p0, p1 = a[edge_row], b[edge_row]
         motion = p1 - p0
         inv_motion = 1.0 / np.maximum(_abs2(motion), 1e-18)
-        q0, wall, inv_wall = self._start_c[seg_row], self._along_c[seg_row], self._inv_len2[seg_row]
+        q0, wall = self._start_c[seg_row], self._along_c[seg_row]
+        inv_wall = self._inv_len2[seg_row]
         point = np.concatenate([p0, p1, q0, q0 + wall])
         w = point - np.concatenate([q0, q0, p0, p0])
         along = np.concatenate([wall, wall, motion, motion])
@@ -326,8 +348,16 @@ class MapCollision:
         distance[cross] = 0.0
         return distance
 
-    def _sweep_free(self, a: Points2, b: Points2, need: Array, lo: Points2, hi: Points2) -> Bools:
-        """(N,) whether the motions a[i] -> b[i] (N, 2) keep need[i] metres from the map."""
+    def _sweep_free(
+        self,
+        a: NDArray[np.complex128],
+        b: NDArray[np.complex128],
+        need: Array,
+        lo: Points2 | None,
+        hi: Points2 | None,
+    ) -> Bools:
+        """(N,) whether the motions a[i] -> b[i] ((N,) complex, metres) keep need[i] metres
+        from the map; lo, hi: their boxes (N, 2), needed on a map without a grid."""
         edge_row, seg_row = self._near_segments(a, b, lo, hi)
         free = np.ones(len(a), dtype=bool)
         if len(edge_row):
@@ -336,15 +366,15 @@ class MapCollision:
         return free
 
     def _sweep_distance(self, a: Points2, b: Points2) -> Array:
-        """(N,) minimum distance from segments a[i]-b[i] to the map (0 where they cross it).
-
-        Only map segments near the motion (:meth:`_near_segments`) are measured; the others
-        report +inf, which is all :meth:`edges_free` needs.
+        """(N,) minimum distance from segments a[i]-b[i] (N, 2) to the map (0 where they
+        cross it). Only map segments near the motion (:meth:`_near_segments`) are measured;
+        the others report +inf, which is all :meth:`edges_free` needs.
         """
-        edge_row, seg_row = self._near_segments(a, b, np.minimum(a, b), np.maximum(a, b))
+        ac, bc = complex_points(a), complex_points(b)
+        edge_row, seg_row = self._near_segments(ac, bc, np.minimum(a, b), np.maximum(a, b))
         out = np.full(len(a), np.inf)
         if len(edge_row):
-            np.minimum.at(out, edge_row, self._pair_distance(a, b, edge_row, seg_row))
+            np.minimum.at(out, edge_row, self._pair_distance(ac, bc, edge_row, seg_row))
         return out
 
     def sample_free(self, n: int, rng: np.random.Generator, max_batches: int = 1000) -> Points2:
