@@ -235,43 +235,56 @@ class MapCollision:
         pa, pb = _as_points(a), _as_points(b)
         if pa.shape != pb.shape:
             raise ValueError(f"edges_free needs a and b of one shape, got {pa.shape}, {pb.shape}")
+        return self.edges_free_complex(complex_points(pa), complex_points(pb), clearance)
+
+    def edges_free_complex(
+        self,
+        a: NDArray[np.complex128],
+        b: NDArray[np.complex128],
+        clearance: float | Array | None = None,
+    ) -> Bools:
+        """:meth:`edges_free` for motions given as complex numbers x + iy (N,), metres, world
+        (what callers that gather many motions from a few points use: 1-D gathers are many
+        times faster in numpy than gathers of (N, 2) rows)."""
         asked = self.clearance if clearance is None else clearance
+        n = len(a)
         if np.ndim(asked) == 0:
-            need = np.full(len(pa), float(asked))
+            need = np.full(n, float(asked))
         else:
-            need = np.broadcast_to(np.asarray(asked, dtype=float), len(pa))
-        lo, hi = np.minimum(pa, pb), np.maximum(pa, pb)
+            need = np.broadcast_to(np.asarray(asked, dtype=float), n)
+        ax, ay, bx, by = a.real, a.imag, b.real, b.imag
+        lox, hix = np.minimum(ax, bx), np.maximum(ax, bx)
+        loy, hiy = np.minimum(ay, by), np.maximum(ay, by)
         bounds = self.bounds
-        free = (lo[:, 0] >= bounds[0]) & (lo[:, 1] >= bounds[1])
-        free &= hi[:, 0] <= bounds[2]
-        free &= hi[:, 1] <= bounds[3]
+        free = lox >= bounds[0]
+        free &= loy >= bounds[1]
+        free &= hix <= bounds[2]
+        free &= hiy <= bounds[3]
         index = np.flatnonzero(free)
-        pc, qc = complex_points(pa), complex_points(pb)  # (1-D gathers are the fast ones)
-        whole = len(index) == len(pa)
+        whole = len(index) == n
+        box: tuple[Array, Array, Array, Array] | None = None
         if len(index) and self.grid is not None:  # a small map's exact test is cheaper
             field = self.clearance_field()
             if not whole:
-                pc, qc, need = pc[index], qc[index], need[index]
+                a, b, need = a[index], b[index], need[index]
             for step in FIELD_STEPS_M:  # a sparse pass settles the clear cases cheaply
-                sure, never = field.classify_complex(pc, qc, need, step)
+                sure, never = field.classify_complex(a, b, need, step)
                 free[index[never]] = False
-                open_ = np.flatnonzero(~(sure | never))
-                if len(open_) == len(index):
+                undecided = np.flatnonzero(~(sure | never))
+                if len(undecided) == len(index):
                     continue
-                index, pc, qc, need = index[open_], pc[open_], qc[open_], need[open_]
+                index, a, b, need = index[undecided], a[undecided], b[undecided], need[undecided]
                 if len(index) == 0:
                     break
-            whole = False  # pc, qc, need now hold the rows of index
-            lo = hi = None  # the grid finds the segments near a motion by itself
-        elif not whole:
-            pc, qc, need = pc[index], qc[index], need[index]
-            lo, hi = np.take(lo, index, axis=0), np.take(hi, index, axis=0)
+        elif whole:
+            box = (lox, hix, loy, hiy)
+        else:
+            a, b, need = a[index], b[index], need[index]
+            box = (lox[index], hix[index], loy[index], hiy[index])
         for first in range(0, len(index), _CHUNK):
             part = slice(first, first + _CHUNK)
-            free[index[part]] = self._sweep_free(
-                pc[part], qc[part], need[part],
-                None if lo is None else lo[part], None if hi is None else hi[part],
-            )  # fmt: skip
+            part_box = None if box is None else tuple(side[part] for side in box)
+            free[index[part]] = self._sweep_free(a[part], b[part], need[part], part_box)
         return free
 
     def edges_clearance(self, a: Points2, b: Points2) -> Array:
@@ -294,22 +307,24 @@ class MapCollision:
         self,
         a: NDArray[np.complex128],
         b: NDArray[np.complex128],
-        lo: Points2 | None,
-        hi: Points2 | None,
+        box: tuple[Array, Array, Array, Array] | None,
     ) -> tuple[NDArray[np.intp], NDArray[np.intp]]:
         """(motion, segment) rows of the map segments that may come within :attr:`clearance`
-        of the motions a[i] -> b[i] (N,) complex x + iy metres, whose boxes are lo, hi (N, 2):
-        the grid's corridor cells on an indexed map (which needs no boxes), else the segments
-        whose boxes come that close. A pair may repeat."""
+        of the motions a[i] -> b[i] (N,) complex x + iy metres: the grid's corridor cells on
+        an indexed map (which needs no boxes), else the segments whose boxes come that close
+        to the motions' boxes (xmin, xmax, ymin, ymax, each (N,) metres). A pair may repeat."""
         reach = self.clearance
         if self.grid is not None:
             return self.grid.corridor_pairs(a, b, reach)
-        assert lo is not None and hi is not None
-        box = self._boxes
-        near = lo[:, 0:1] - reach <= box[2]
-        near &= hi[:, 0:1] + reach >= box[0]
-        near &= lo[:, 1:2] - reach <= box[3]
-        near &= hi[:, 1:2] + reach >= box[1]
+        if box is None:
+            box = (np.minimum(a.real, b.real), np.maximum(a.real, b.real),
+                   np.minimum(a.imag, b.imag), np.maximum(a.imag, b.imag))  # fmt: skip
+        lox, hix, loy, hiy = box
+        seg = self._boxes
+        near = lox[:, None] - reach <= seg[2]
+        near &= hix[:, None] + reach >= seg[0]
+        near &= loy[:, None] - reach <= seg[3]
+        near &= hiy[:, None] + reach >= seg[1]
         return np.nonzero(near)
 
     def _pair_distance(
@@ -353,12 +368,11 @@ class MapCollision:
         a: NDArray[np.complex128],
         b: NDArray[np.complex128],
         need: Array,
-        lo: Points2 | None,
-        hi: Points2 | None,
+        box: tuple[Array, Array, Array, Array] | None,
     ) -> Bools:
         """(N,) whether the motions a[i] -> b[i] ((N,) complex, metres) keep need[i] metres
-        from the map; lo, hi: their boxes (N, 2), needed on a map without a grid."""
-        edge_row, seg_row = self._near_segments(a, b, lo, hi)
+        from the map; box: their bounding boxes as in :meth:`_near_segments`, or None."""
+        edge_row, seg_row = self._near_segments(a, b, box)
         free = np.ones(len(a), dtype=bool)
         if len(edge_row):
             close = self._pair_distance(a, b, edge_row, seg_row) < need[edge_row]
@@ -371,7 +385,7 @@ class MapCollision:
         the others report +inf, which is all :meth:`edges_free` needs.
         """
         ac, bc = complex_points(a), complex_points(b)
-        edge_row, seg_row = self._near_segments(ac, bc, np.minimum(a, b), np.maximum(a, b))
+        edge_row, seg_row = self._near_segments(ac, bc, None)
         out = np.full(len(a), np.inf)
         if len(edge_row):
             np.minimum.at(out, edge_row, self._pair_distance(ac, bc, edge_row, seg_row))

@@ -21,7 +21,7 @@ import math
 import numpy as np
 from numpy.typing import NDArray
 
-from robocog.geometry import Array, Points2, point_segment_distance
+from robocog.geometry import Array, Points2, complex_points, point_segment_distance
 from robocog.navigation.freespace import MapCollision
 
 __all__ = ["SightMemory", "shortcut_path"]
@@ -223,12 +223,13 @@ def _sight(
         known, answer = memory.recall(keys)
         visible[known] = answer[known]
         check = np.flatnonzero(~known)
+    pc = complex_points(p)  # (1-D gathers: many times faster than (N, 2) rows)
     if check is None:
-        free = collision.edges_free(p[i], p[j], need)
+        free = collision.edges_free_complex(pc[i], pc[j], need)
         visible[:] = free
     elif len(check):
-        free = collision.edges_free(
-            p[i[check]], p[j[check]], need if first is None else need[check]
+        free = collision.edges_free_complex(
+            pc[i[check]], pc[j[check]], need if first is None else need[check]
         )
         visible[check] = free
         assert keys is not None and memory is not None
@@ -237,7 +238,7 @@ def _sight(
     if obstacles is not None and len(obstacles):
         look = np.flatnonzero(visible)
         if len(look):
-            hops = np.hstack([p[i[look]], p[j[look]]])
+            hops = np.hstack([np.take(p, i[look], axis=0), np.take(p, j[look], axis=0)])
             centres = np.asarray(obstacles, dtype=float).reshape(-1, 2)
             radii = np.broadcast_to(np.asarray(obstacle_radius, dtype=float), (len(centres),))
             near = point_segment_distance(centres, hops) < radii[:, None]
@@ -269,7 +270,7 @@ def _chain(p: Points2, sight: tuple[IntArray, IntArray, NDArray[np.bool_]]) -> I
         vj = np.concatenate([hop + 1, j[seen]])
         order = np.lexsort((vi, vj))
         vi, vj = vi[order], vj[order]
-        delta = p[vi] - p[vj]
+        delta = np.take(p, vi, axis=0) - np.take(p, vj, axis=0)
         lengths = (np.sqrt(np.add.reduce(delta * delta, axis=1)) + 1e-12).tolist()
         dist = [math.inf] * m
         dist[0] = 0.0
