@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from robocog.geometry import Array, Points2, point_segment_distance
+from robocog.geometry import Array, Points2, complex_points, point_segment_distance
 from robocog.navigation.freespace import MapCollision
 
 STEPS = np.array([1.0, 0.5, 0.25])  # fractions of the way to the neighbours' midpoint
@@ -36,31 +36,31 @@ def tighten_path(
     obstacles (K, 2) metres and obstacle_radius (K,) metres: moved hops keep this far from
     them (the blocked places). passes: full odd+even sweeps.
     """
-    p = np.array(path, dtype=float)
+    p = np.array(path, dtype=float).reshape(-1, 2)
     n = len(p)
     if n < 3:
         return p
     centres = None if obstacles is None or len(obstacles) == 0 else np.asarray(obstacles)
+    z = complex_points(p).copy()  # x + iy: 1-D gathers and arithmetic, fewer numpy passes
     for _ in range(passes):
         moved = False
         for parity in (1, 2):
             rows = np.arange(parity, n - 1, 2)
             if len(rows) == 0:
                 continue
-            here, before, after = p[rows], p[rows - 1], p[rows + 1]
-            goal = 0.5 * (before + after)
-            # (S, R, 2) candidates: each step fraction for each vertex
-            cand = here[None] + STEPS[:, None, None] * (goal - here)[None]
-            a = np.concatenate([np.broadcast_to(before, cand.shape), cand]).reshape(-1, 2)
-            b = np.concatenate([cand, np.broadcast_to(after, cand.shape)]).reshape(-1, 2)
-            need = np.full(len(a), collision.clearance)
-            if start_clearance is not None:
+            here, before, after = z[rows], z[rows - 1], z[rows + 1]
+            # (S, R) candidates: each step fraction for each vertex
+            cand = here + STEPS[:, None] * (0.5 * (before + after) - here)
+            a = np.concatenate([np.broadcast_to(before, cand.shape), cand]).ravel()
+            b = np.concatenate([cand, np.broadcast_to(after, cand.shape)]).ravel()
+            need = None
+            if start_clearance is not None and parity == 1:
                 first = np.zeros((2, len(STEPS), len(rows)), dtype=bool)
-                first[0][:, rows == 1] = True  # the hop from the start to vertex 1
-                need[first.ravel()] = start_clearance
-            free = collision.edges_free(a, b, need)
+                first[0][:, 0] = True  # the hop from the start to vertex 1 (rows[0] == 1)
+                need = np.where(first.ravel(), start_clearance, collision.clearance)
+            free = collision.edges_free_complex(a, b, need)
             if centres is not None:
-                hops = np.hstack([a, b])
+                hops = np.column_stack([a.real, a.imag, b.real, b.imag])
                 near = point_segment_distance(centres, hops) < np.asarray(obstacle_radius)[:, None]
                 free &= ~near.any(axis=0)
             free = free.reshape(2, len(STEPS), len(rows)).all(axis=0)  # (S, R) both hops
@@ -68,8 +68,8 @@ def tighten_path(
             if not ok.any():
                 continue
             best = np.argmax(free, axis=0)  # the largest step that is free
-            p[rows[ok]] = cand[best[ok], np.flatnonzero(ok)]
+            z[rows[ok]] = cand[best[ok], np.flatnonzero(ok)]
             moved = True
         if not moved:
             break
-    return p
+    return z.view(np.float64).reshape(-1, 2).copy()
