@@ -56,6 +56,7 @@ from actors.runtime import Actor, ActorContext
 from robocog.keys import CONTROL
 from robocog.mapping.segment_grid import SegmentGrid
 from robocog.navigation.crossing import CrossingConfig, CrossingDecision, decide, unseen
+from robocog.navigation.escape import ObstacleMemory, choose_escape, escape_room
 from robocog.geometry import (
     apply_transform,
     point_segment_distance,
@@ -88,6 +89,7 @@ BACKOFF_S = 1.5  # for at most this long
 BACKOFF_REAR_CLEAR_M = 0.35  # backing off needs this much free travel straight back
 BACKOFF_WALL_START_M = 0.12  # ... and this much to the map's walls behind (the laser's blind side)
 BACKOFF_WALL_STOP_M = 0.03  # ... and stops this short of them
+MEMORY_REACH_M = 1.0  # unexplained returns this close are remembered for the blind sector
 TRACKS_FRESH_S = 0.5  # people/tracks older than this are not used
 TURN_GAIN = 1.5  # rad/s per rad of heading error, turning to look at a way out
 ESCAPE_TURN_FACTOR = 0.0  # turning while stepping aside: off (see the note in _escape_twist)
@@ -162,6 +164,8 @@ class ControllerActor(Actor):
         self._face_index: SegmentGrid | None = None
         self._blocked_since: float | None = None
         self._backoff_until: float | None = None
+        self._backoff_way: float | None = None  # base-frame direction of a step out, None: straight back
+        self._memory = ObstacleMemory()
         self._safety_cache: tuple[tuple[int, int], tuple[float, float, bool, float]] | None = None
         self.backoffs = 0
         fov_deg = robot.laser.fov_deg if robot is not None else 270.0
@@ -275,10 +279,11 @@ class ControllerActor(Actor):
             # the goal is nearer than what stands beyond it: creep up to the plain safety stop
             scale = self._controller.safety_scale(clearance)
         status["backoffs"] = self.backoffs
-        if self._backing_off(ctx.now, scale, rear_clear, behind):
+        backoff = self._backing_off(ctx.now, scale, rear_clear, behind, pose, direction)
+        if backoff is not None:
             self._controller.reset()
             status["goal_reached"] = False
-            return Twist(-BACKOFF_SPEED, 0.0, 0.0), "backing_off", status
+            return backoff, "backing_off", status
         crossing = self._crossing_now(ctx, pose, path) if source == "band" else None
         if crossing is not None and crossing.mode != "clear":
             status["crossing"] = crossing.mode
@@ -381,6 +386,7 @@ class ControllerActor(Actor):
         assert self._base_T_laser is not None
         if self._safety_cache is None or self._safety_cache[0][0] != key[0]:
             self._points_base = apply_transform(self._base_T_laser, scan.points())[:, :2]
+            self._remember(ctx.now, pose)
         result = self._safety(self._points_base, pose, key[1] * DIRECTION_STEP)
         self._safety_cache = (key, result)
         return result
@@ -503,28 +509,102 @@ class ControllerActor(Actor):
         distance = point_segment_distance(pose[:2], faces)[0]
         return faces[distance < reach]
 
-    def _backing_off(self, now: float, scale: float, rear_clear: bool, behind: float) -> bool:
-        """Whether to back off now: blocked for a while, with the sides behind clear in the
-        laser and the map's walls behind (where the laser is blind) ``behind`` metres away:
-        a back-off starts with BACKOFF_WALL_START_M of room and stops BACKOFF_WALL_STOP_M
-        short of a wall."""
+    def _remember(self, now: float, pose: NDArray[np.float64]) -> None:
+        """Adds the scan's unexplained returns within MEMORY_REACH_M to the obstacle memory
+        (world frame): what the base may back into once it no longer sees it."""
+        points = self._points_base
+        near = np.hypot(points[:, 0], points[:, 1]) < MEMORY_REACH_M
+        if not np.any(near):
+            self._memory.add(np.zeros((0, 2)), now, pose[:2])
+            return
+        world = apply_transform(
+            pose2_to_matrix(pose), np.column_stack([points[near], np.zeros(int(near.sum()))])
+        )[:, :2]
+        faces = self._faces_near(pose) if self._faces.shape[0] else self._faces
+        if faces.shape[0]:
+            world = world[point_segment_distance(world, faces).min(axis=1) > UNMODELED_M]
+        self._memory.add(world, now, pose[:2])
+
+    def _unseen_points(self, now: float, pose: NDArray[np.float64]) -> NDArray[np.float64]:
+        """What stands where the laser does not look (base frame, (M, 2)): the map's walls
+        near the base and the remembered returns in the laser's blind sector."""
+        walls = (
+            _wall_points_in_base(self._faces_near(pose), pose)
+            if self._faces.shape[0] else np.zeros((0, 2))
+        )
+        remembered = self._memory.recent(now)
+        if remembered.shape[0]:
+            c, s = np.cos(pose[2]), np.sin(pose[2])
+            d = remembered - pose[:2]
+            remembered = np.column_stack([c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1]])
+            cfg = self.crossing_config
+            bearing = np.abs(np.arctan2(remembered[:, 1], remembered[:, 0]))
+            remembered = remembered[bearing > 0.5 * cfg.field_of_view - cfg.blind_margin]
+        return np.vstack([walls, remembered])
+
+    def _backing_off(
+        self, now: float, scale: float, rear_clear: bool, behind: float,
+        pose: NDArray[np.float64], direction: float,
+    ) -> Twist | None:
+        """The back-off command, if the base backs off now (else None): blocked for
+        BACKOFF_AFTER_S, straight back when the laser shows the sides behind it clear and
+        the map's walls and the remembered returns behind (where the laser is blind) leave
+        BACKOFF_WALL_START_M; stopping BACKOFF_WALL_STOP_M short of them. With the way back
+        closed, it steps out toward the way with the most room instead
+        (:func:`robocog.navigation.escape.choose_escape`; an omnidirectional base wedged
+        beside a box, with someone waiting for it, used to stand there for good)."""
         if self._backoff_until is not None:
-            if now < self._backoff_until and rear_clear and behind > BACKOFF_WALL_STOP_M:
-                return True
+            if now < self._backoff_until and self._backoff_room(now, pose, rear_clear, behind):
+                return self._backoff_twist()
             self._backoff_until = None
             self._blocked_since = None
         if scale > 0.0:
             self._blocked_since = None
-            return False
+            return None
         if self._blocked_since is None:
             self._blocked_since = now
-        if now - self._blocked_since >= BACKOFF_AFTER_S and rear_clear and (
-            behind > BACKOFF_WALL_START_M
+        if now - self._blocked_since < BACKOFF_AFTER_S:
+            return None
+        unseen_points = self._unseen_points(now, pose)
+        if rear_clear and behind > BACKOFF_WALL_START_M and (
+            escape_room(unseen_points * np.array([-1.0, 1.0]), self.radius) > BACKOFF_WALL_START_M
         ):
-            self._backoff_until = now + BACKOFF_S
-            self.backoffs += 1
-            return True
-        return False
+            self._backoff_way = None
+        else:
+            cfg = self.crossing_config
+            choice = choose_escape(
+                self._points_base, unseen_points, direction + np.pi, self.radius,
+                cfg.field_of_view, cfg.blind_margin, BACKOFF_REAR_CLEAR_M,
+            )
+            if choice is None:
+                return None
+            self._backoff_way = choice[0]
+        self._backoff_until = now + BACKOFF_S
+        self.backoffs += 1
+        return self._backoff_twist()
+
+    def _backoff_room(
+        self, now: float, pose: NDArray[np.float64], rear_clear: bool, behind: float
+    ) -> bool:
+        """Whether the back-off under way still has room to go on."""
+        unseen_points = self._unseen_points(now, pose)
+        if self._backoff_way is None:
+            return rear_clear and behind > BACKOFF_WALL_STOP_M and (
+                escape_room(unseen_points * np.array([-1.0, 1.0]), self.radius)
+                > BACKOFF_WALL_STOP_M
+            )
+        c, s = np.cos(self._backoff_way), np.sin(self._backoff_way)
+        points = np.vstack([self._points_base, unseen_points]) @ np.array([[c, -s], [s, c]])
+        return escape_room(points, self.radius) > BACKOFF_WALL_STOP_M
+
+    def _backoff_twist(self) -> Twist:
+        """Straight back at BACKOFF_SPEED, or along the step-out direction."""
+        if self._backoff_way is None:
+            return Twist(-BACKOFF_SPEED, 0.0, 0.0)
+        return Twist(
+            BACKOFF_SPEED * float(np.cos(self._backoff_way)),
+            BACKOFF_SPEED * float(np.sin(self._backoff_way)), 0.0,
+        )
 
 
 def _rounded(value: float) -> float | None:
