@@ -318,11 +318,42 @@ def test_the_report_has_the_localizer_and_apriltag_blocks(offset_run) -> None:
 
 async def test_a_blocked_robot_does_not_back_off_into_a_wall_the_laser_cannot_see() -> None:
     # The laser is blind behind the base; the map's wall 0.1 m behind the disc is known, so
-    # backing off must not start (it needs 0.12 m of room to the map's walls behind).
+    # backing off straight back must not start (it needs 0.12 m of room to the map's walls
+    # behind): the base steps out sideways instead, never toward the wall.
     tap = await run_controller(Scene((0.42, 2.0, 0.0), obstacle_m=0.45), 6.0)
     modes = [row[2] for row in tap.rows]
-    assert "blocked" in modes and "backing_off" not in modes
-    assert min(row[1].vx for row in tap.rows) >= 0.0
+    assert "blocked" in modes
+    assert min(row[1].vx for row in tap.rows) >= -1e-9
+    stepping = [row[1] for row in tap.rows if row[2] == "backing_off"]
+    assert stepping and all(abs(twist.vy) > 0.1 for twist in stepping)
+
+
+class TurnedScene(Scene):
+    """Faces -x for the first second, seeing a box ``box_m`` ahead of the laser; then faces
+    +x (the box now behind, where the laser is blind), blocked by something ahead."""
+
+    def __init__(self, box_m: float) -> None:
+        super().__init__((2.0, 2.0, np.pi), obstacle_m=box_m)
+        self.box_m = box_m
+
+    def step(self, ctx: ActorContext) -> None:
+        if ctx.now >= 1.0:
+            self.pose, self.obstacle_m = np.array([2.0, 2.0, 0.0]), 0.45
+        super().step(ctx)
+
+
+async def test_a_blocked_robot_does_not_back_into_a_box_it_saw_before_turning() -> None:
+    # Seen at 0.15 m from the laser while facing -x, the box's face is 0.37 m behind the
+    # base's centre once the base faces +x: straight back would touch it (base radius 0.28).
+    tap = await run_controller(TurnedScene(0.15), 6.0)
+    box = np.array([2.0 - 0.22 - 0.15, 2.0])
+    stepping = [row[1] for row in tap.rows if row[0] >= 1.0 and row[2] == "backing_off"]
+    assert stepping
+    for twist in stepping:  # the closest approach to the box along the commanded step
+        way = np.array([twist.vx, twist.vy]) / np.hypot(twist.vx, twist.vy)
+        to_box = box - np.array([2.0, 2.0])
+        along = min(max(float(to_box @ way), 0.0), 0.3)
+        assert np.hypot(*(to_box - along * way)) >= 0.3
 
 
 async def test_a_blocked_robot_with_room_to_the_wall_behind_backs_off() -> None:
