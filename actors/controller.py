@@ -26,7 +26,9 @@ get a wider berth, a corridor ``PERSON_MARGIN_M`` wider each side and earlier st
 so the robot stops before it stands in a crossing person's way. People here are polite:
 one whose next step would touch the robot waits. A robot stopped within that reach would
 wait for the person forever; so after ``BACKOFF_AFTER_S`` blocked, the robot backs off a
-little along its heading (if the laser shows the sides behind it clear), then resumes.
+little along its heading (if the laser shows the sides behind it clear, and neither the map's
+walls nor the returns it saw there lately stand behind it), or, the way back closed, steps out
+toward the way with the most room (:mod:`robocog.navigation.escape`), then resumes.
 
 Along the band, the crossing policy (:mod:`robocog.navigation.crossing`) looks at the
 tracker's moving tracks (``people/tracks``): it slows or stops the advance while someone will
