@@ -4,7 +4,7 @@
 apartment by default) with a single ``tour`` task for H simulated hours at ``--speed max``, on
 a fresh roadmap in a temporary data directory, and prints one row per simulated half hour:
 roadmap nodes, edges, components; the query p50 / p99 (CPU ms of the probing thread, so
-other processes on the machine do not enter it) and path length / shortest of
+other processes on the machine do not enter it; each pair's least of REPEATS passes) and path length / shortest of
 a fixed set of 100 start/goal pairs (the planning benchmark's, so the numbers compare), planned
 on a copy of the live roadmap; RRT calls so far; the process's resident memory; the real-time
 factor of that half hour (the probe's own time excluded). At the end: distance, collisions,
@@ -44,6 +44,7 @@ from robocog.planning_bench import main_region_points, reference_lengths
 
 PERIOD_S = 1800.0  # one row per simulated half hour
 PAIRS = 100
+REPEATS = 3  # each pair's least CPU time of this many passes is its query time
 
 
 def rss_mb() -> float:
@@ -73,24 +74,32 @@ class QueryProbe:
         starts, goals = points[0::2], points[1::2]
         return cls(collision, starts, goals, reference_lengths(collision, starts, goals))
 
-    def measure(self, graph: Any) -> dict[str, float]:
+    def measure(self, graph: Any, repeats: int = REPEATS) -> dict[str, float]:
         """Query the pairs on a copy of ``graph``: p50 / p99 CPU ms (this thread's), mean and
-        max ratio."""
-        planner = GraphPlanner(
-            graph.copy(), self.collision, np.random.default_rng(0), RRTBudget(5000)
-        )
-        times, ratios, failures = [], [], 0
-        for start, goal, best in zip(self.starts, self.goals, self.shortest, strict=True):
-            began = time.thread_time()
-            try:
-                result = planner.plan(start, goal)
-            except PlanningError:
-                failures += 1
-                continue
-            times.append(time.thread_time() - began)
-            if np.isfinite(best):
-                ratios.append(result.length / best)
-        ms = np.asarray(times) * 1e3 if times else np.full(1, np.nan)
+        max ratio. The pairs are planned ``repeats`` times, each time by a fresh planner on a
+        fresh copy (so its caches start as cold as the first time), and each pair's least
+        time is kept: the machine's other jobs still slow a CPU-timed query (caches, memory
+        bandwidth) by up to a few tens of per cent, which a p99 of one pass would show."""
+        best_times = np.full(len(self.starts), np.inf)
+        ratios, failures = [], 0
+        for repeat in range(repeats):
+            planner = GraphPlanner(
+                graph.copy(), self.collision, np.random.default_rng(0), RRTBudget(5000)
+            )
+            for index, (start, goal, best) in enumerate(
+                zip(self.starts, self.goals, self.shortest, strict=True)
+            ):
+                began = time.thread_time()
+                try:
+                    result = planner.plan(start, goal)
+                except PlanningError:
+                    failures += repeat == 0
+                    continue
+                best_times[index] = min(best_times[index], time.thread_time() - began)
+                if repeat == 0 and np.isfinite(best):
+                    ratios.append(result.length / best)
+        times = best_times[np.isfinite(best_times)]
+        ms = times * 1e3 if times.size else np.full(1, np.nan)
         return {
             "p50_ms": float(np.percentile(ms, 50)),
             "p99_ms": float(np.percentile(ms, 99)),
