@@ -19,7 +19,10 @@ that is not a search:
   insertion and consolidation rules live in :mod:`robocog.navigation.learning`.
 
 Long: the map collision model and the roadmap built on it share the segment
-index; the roadmap's file format lives in ``roadmap_store.py``.
+index; the roadmap's file format lives in ``roadmap_store.py``. The exact motion test works on
+complex coordinates x + iy (:meth:`MapCollision.edges_free_complex`): at a query's few hundred
+motions numpy's per-call cost and its slow (N, 2) row gathers, not the arithmetic, set the
+price, and one complex product gives a projection and a side at once.
 """
 
 from __future__ import annotations
@@ -45,9 +48,7 @@ from robocog.geometry import (
     Points2,
     Segments,
     complex_points,
-    paired_point_segment_distance2,
     point_segment_distance,
-    segments_cross,
 )
 from robocog.mapping.segment_grid import SegmentGrid
 from robocog.navigation.clearance_field import ClearanceField
