@@ -187,7 +187,8 @@ class SegmentGrid:
         flat = cx[:, :, None] * self.shape[1] + cy[:, None, :]
         cells_total = self.shape[0] * self.shape[1]
         key = np.sort((owner[:, None, None] * cells_total + flat)[inside])
-        key = key[np.concatenate([[True], key[1:] != key[:-1]])]  # (np.unique costs more)
+        if len(key):
+            key = key[np.concatenate([[True], key[1:] != key[:-1]])]  # (np.unique costs more)
         return self._gather(key // cells_total, key % cells_total)
 
     def near(self, center: Array, radius: float) -> IntArray:
