@@ -21,6 +21,7 @@ from robocog.navigation.freespace import (
     RoadmapMissing,
     build_prm,
     count_components,
+    gap_points,
     load_graph,
     map_key,
     save_graph,
@@ -343,7 +344,7 @@ def test_shortcut_keeps_the_path_free_and_never_longer() -> None:
 
 def test_planner_joins_two_islands_with_rrt_and_the_roadmap_keeps_the_bridge() -> None:
     collision = two_rooms()
-    graph = build_prm(collision, 60, np.random.default_rng(0), k_neighbors=6)
+    graph = build_prm(collision, 60, np.random.default_rng(0), k_neighbors=6, doors=False)
     assert count_components(graph) == 2  # the door is too narrow for the sparse PRM
     planner = GraphPlanner(graph, collision, np.random.default_rng(1))
     result = planner.plan(np.array([1.0, 0.6]), np.array([7.0, 0.8]))
@@ -481,7 +482,9 @@ def without_edges_through(graph: nx.Graph, low: float, high: float) -> nx.Graph:
 
 def test_a_blocked_door_the_roadmap_cannot_avoid_is_bypassed_by_rrt_and_the_detour_learned() -> None:
     collision = two_doors()
-    graph = without_edges_through(build_prm(collision, 500, np.random.default_rng(2)), 3.0, 6.0)
+    graph = without_edges_through(
+        build_prm(collision, 500, np.random.default_rng(2), doors=False), 3.0, 6.0
+    )
     planner = GraphPlanner(graph, collision, np.random.default_rng(2), refine_ratio=None)
     start, goal = np.array([2.0, 1.5]), np.array([6.0, 1.5])
     box = np.column_stack([np.full(7, 3.7), np.linspace(0.9, 2.1, 7)])
@@ -524,3 +527,24 @@ def test_a_long_roadmap_detour_is_refined_by_rrt_and_the_short_way_learned() -> 
     again = planner.plan(start - [0.2, 0.0], goal)
     assert not again.used_rrt and again.length < 5.5
     assert not planner.improve() and planner.stats.refinements == 1  # noted once per cells
+
+
+def test_door_nodes_join_rooms_a_sparse_prm_leaves_apart() -> None:
+    collision = two_rooms()
+    doors = gap_points(collision)
+    assert len(doors) > 0 and collision.points_free(doors).all()
+    plain = build_prm(collision, 60, np.random.default_rng(0), k_neighbors=6, doors=False)
+    graph = build_prm(collision, 60, np.random.default_rng(0), k_neighbors=6)
+    assert count_components(plain) == 2 and count_components(graph) == 1
+    assert graph.number_of_nodes() == 60 + len(doors)
+    planner = GraphPlanner(graph, collision, np.random.default_rng(1))
+    result = planner.plan(np.array([1.0, 0.6]), np.array([7.0, 0.8]))
+    assert not result.used_rrt and path_is_free(collision, result.path)
+
+
+def test_corners_and_walls_give_no_door_nodes() -> None:
+    # a closed square room: every segment end is a corner shared by two segments
+    collision = MapCollision(
+        np.array([[0, 0, 4, 0], [4, 0, 4, 4], [4, 4, 0, 4], [0, 4, 0, 0]], dtype=float), 0.3, 0.05
+    )
+    assert gap_points(collision).shape == (0, 2)

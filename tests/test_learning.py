@@ -34,7 +34,7 @@ def edges_valid(graph: nx.Graph, collision: MapCollision) -> bool:
 
 def bloated(collision: MapCollision) -> tuple[nx.Graph, list[int]]:
     """A PRM plus every node duplicated within 5 cm and wired to everything within 1 m."""
-    graph = build_prm(collision, 200, np.random.default_rng(0), k_neighbors=10)
+    graph = build_prm(collision, 200, np.random.default_rng(0), k_neighbors=10, doors=False)
     original = sorted(graph.nodes)
     rng = np.random.default_rng(1)
     for node in original:

@@ -11,7 +11,7 @@ import pytest
 from actors.planner import FREESPACE_NODE, PlannerActor, planning_collision
 from actors.runtime import ActorContext
 from blackboard import Blackboard, Event, NodeType
-from robocog.navigation.freespace import load_graph, save_graph
+from robocog.navigation.freespace import gap_points, load_graph, save_graph
 from robocog.messages import PoseEstimate, frozen_array
 from robocog.navigation.roadmap_store import RoadmapStore, default_data_dir, roadmap_path
 from robocog.scenario import Scenario, parse_scenario
@@ -113,7 +113,9 @@ def test_the_first_setup_builds_saves_and_publishes_the_roadmap(
     node = harness.bb.node(FREESPACE_NODE)
     assert node.type == NodeType.FREESPACE and node.parent == "world"
     nodes, edges = node.attributes["nodes"], node.attributes["edges"]
-    assert nodes.shape == (300, 2) and edges.shape[1] == 2 and edges.dtype.kind == "i"
+    # the 300 samples and the map's door nodes
+    doors = len(gap_points(planning_collision(harness.scenario)))
+    assert nodes.shape == (300 + doors, 2) and edges.shape[1] == 2 and edges.dtype.kind == "i"
     assert edges.max() < len(nodes)
     assert harness.bb.get("planner/status")["state"] == "ready"
     assert harness.actor.roadmap_origin == "built"

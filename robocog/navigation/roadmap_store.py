@@ -112,7 +112,7 @@ class RoadmapStore:
             graph,
             self.path,
             "built",
-            f"no stored roadmap at {self.path}; built one with {n_nodes} nodes "
+            f"no stored roadmap at {self.path}; built one with {graph.number_of_nodes()} nodes "
             f"({graph.number_of_edges()} edges) in {build_s:.2f} s and saved it",
             build_s,
         )
