@@ -329,7 +329,8 @@ class PlannerActor(Actor):
     def _load(self, ctx: ActorContext) -> None:
         try:
             loaded = self.store.load_or_build(
-                self.prm_nodes, ctx.rng, k_neighbors=self.spec.k_neighbors
+                self.prm_nodes, ctx.rng, k_neighbors=self.spec.k_neighbors,
+                doors=self.spec.door_nodes,
             )
         except RoadmapRefused as error:
             self.refused = str(error)

@@ -478,6 +478,7 @@ class PlannerSpec(Strict):
     prm_nodes: Annotated[int, Field(ge=1, le=50000)] = 800  # the count, or the cap with a density
     prm_density: Positive | None = None  # nodes per m^2 of free space (robot centre free)
     k_neighbors: Annotated[int, Field(ge=1, le=100)] = 10
+    door_nodes: bool = True  # the PRM gets nodes in the map's doors (gaps between wall ends)
     margin_m: NonNegative = 0.05
     rrt_max_iterations: Annotated[int, Field(ge=1)] = 5000
     rrt_max_time_s: Positive = 2.0

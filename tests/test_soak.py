@@ -14,8 +14,8 @@ def test_a_short_soak_prints_rows_of_the_live_roadmap_and_the_totals() -> None:
     )
     assert HEADER in lines and any(line.startswith("totals: ") for line in lines)
     assert len(rows) >= 3  # t = 0, every 3 sim s, and the end
-    first, last = rows[0], rows[-1]
-    assert first["nodes"] == 800 and first["edges"] > 800 and first["components"] >= 1
+    first, last = rows[0], rows[-1]  # 800 samples and the door nodes
+    assert first["nodes"] >= 800 and first["edges"] > 800 and first["components"] >= 1
     assert first["failures"] == 0 and 1.0 <= first["ratio_mean"] < 1.1
     assert last["sim_h"] >= 0.002 - 1e-6 and last["distance_m"] > 0.5
     assert last["collisions"] == 0 and last["rss_mb"] > 50

@@ -82,9 +82,10 @@ class RoadmapStore:
         self.path = roadmap_path(self.data_dir, self.key)
 
     def load_or_build(
-        self, n_nodes: int, rng: np.random.Generator, k_neighbors: int = 10
+        self, n_nodes: int, rng: np.random.Generator, k_neighbors: int = 10, doors: bool = True
     ) -> LoadedRoadmap:
-        """The stored roadmap, or a new PRM of ``n_nodes`` saved at once if there is none.
+        """The stored roadmap, or a new PRM of ``n_nodes`` (and, with ``doors``, the map's door
+        nodes) saved at once if there is none.
 
         Raises RoadmapRefused (file left in place) when the stored file is corrupt or was
         built for another map. Temporary files a killed writer left are removed first.
@@ -105,7 +106,7 @@ class RoadmapStore:
                 f"{graph.number_of_edges()} edges)",
             )
         began = time.perf_counter()
-        graph = build_prm(self.collision, n_nodes, rng, k_neighbors=k_neighbors)
+        graph = build_prm(self.collision, n_nodes, rng, k_neighbors=k_neighbors, doors=doors)
         build_s = time.perf_counter() - began
         self.save(graph)
         return LoadedRoadmap(
