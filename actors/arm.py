@@ -21,12 +21,15 @@ ground truth: what it knows of the hand comes from the joint encoders and the he
   near the current configuration instead of a grid path), ``keep_correction`` (start from
   the correction the last successful servoed reach ended with), ``anywhere`` (with
   ``direct``: any exact IK solution with a free straight motion, for poses the grid does not
-  hold), ``measure`` (false: the reach ends once the joints have settled, no image) and
+  hold; the answer a pose got is kept for this run and taken again whenever its motion is
+  free, so the ready pose is on one branch every time), ``measure`` (false: the reach ends once the joints have settled, no image) and
   ``obstacles`` (axis-aligned boxes ``[cx, cy, cz, sx, sy, sz]`` in base_link, metres, that the
   paths and IK solutions of this reach keep clear of: the table the object stands on); for
   the carrying pose's way in and out ``line`` (the hand along a straight line, its back up,
   in short IK steps that never change branch; with ``inside_m`` the arm is pulled inside
-  that radius of the base's axis on the way, :mod:`robocog.arm.stow`) and ``speed_scale``
+  that radius of the base's axis on the way, :mod:`robocog.arm.stow`; with ``anywhere``
+  instead, for an empty hand, one straight joint motion to an IK answer pulled inside it,
+  whose footprint is within ``max_footprint_m``) and ``speed_scale``
   (a fraction of ``max_joint_speed``, for moves with a held object). A new
   target replaces the current one. ``arm_home`` sends the arm back to its hanging pose,
   ``arm_cancel`` stops, ``arm_forget`` clears the learned corrections.
@@ -91,13 +94,13 @@ from robocog.arm.grid import ArmGrid, ArmGridMissing, ArmPlanningError
 from robocog.arm.grid_store import ArmGridRefused, ArmGridStore, LoadedArmGrid, grid_config
 from robocog.geometry import Array, Mat4, invert_transform, make_transform, rot_axis
 from robocog.arm.kinematics import ARM_JOINTS, ArmKinematics, IKResult, pose_error
-from robocog.arm.motion import JointTrajectory
+from robocog.arm.motion import JointTrajectory, short_only_at_limits
 from robocog.report import os_error_text
 from robocog.scenario import Knowledge
 from robocog.arm.calibration import CalibratingServo, CalibrationEstimate
 from robocog.arm.ik_policy import ik_near
 from robocog.arm.servo import ServoConfig, VisualServo
-from robocog.arm.stow import compact_path
+from robocog.arm.stow import compact_answer, compact_path
 from robocog.perception.roi import points_window, square_corners
 from robocog.perception.tag_depth import refine_with_depth
 from robocog.perception.tags import BLACK_FRACTION, HAND_TAG_ID, detect_tags
@@ -111,6 +114,7 @@ IMAGE_WAIT_S = 0.5  # re-request a camera image not delivered within this (sim s
 BLIND_RETRY_S = 0.5  # a blank (black) image: wait this long, then ask again
 BLIND_LEVEL = 8  # an image whose brightest pixel is below this is blank (camera blacked out)
 LIMIT_MARGIN_RAD = 0.15  # an ``anywhere`` answer keeps this far from the joint limits if it can
+STALL_S = 0.3  # joints still this long short of a goal near their limit count as settled
 
 
 @dataclass
@@ -134,6 +138,7 @@ class _Reach:
     request_s: float | None = None
     settle_start_s: float = 0.0
     still_steps: int = 0
+    stalled_steps: int = 0  # steps without joint motion (arrived or not)
     k: Mat4 | None = None  # the IK target last sent (base_link)
     peeking: bool = False  # the motion under way turns the hand tag to the camera
     blind: bool = False  # the last image was blank: waiting to ask again
@@ -224,6 +229,7 @@ class ArmActor(Actor):
         self._dirty = False
         self._last_q: Array | None = None
         self._learned_q: dict[int, Array] = {}  # grid cell -> where its correction ended
+        self._anywhere_q: dict[tuple[float, ...], Array] = {}  # pose -> its ``anywhere`` answer
         self._last_correction: Mat4 | None = None  # of the last successful servoed reach
         self._obstacles: list[tuple[Array, Array]] | None = None  # of the current reach
         # the image window (perception/roi.py): the hand tag as last seen minus where the
@@ -377,7 +383,11 @@ class ArmActor(Actor):
         if data.get("line"):
             path = self._line(q_now, first_k, data.get("inside_m"))
         elif data.get("direct"):
-            path = self._direct(q_now, first_k, anywhere=bool(data.get("anywhere")))
+            if data.get("anywhere") and data.get("inside_m") is not None:
+                path = self._compact(q_now, first_k, float(data["inside_m"]),
+                                     float(data.get("max_footprint_m", data["inside_m"])))
+            else:
+                path = self._direct(q_now, first_k, anywhere=bool(data.get("anywhere")))
         else:
             path = self._plan(q_now, first_k)
         self.plan_ms.append((time.perf_counter() - began) * 1e3)
@@ -444,6 +454,7 @@ class ArmActor(Actor):
             reach.phase = "settling"
             reach.settle_start_s = ctx.now
             reach.still_steps = 0
+            reach.stalled_steps = 0
         self._publish_state(ctx, reach, q)
 
     def _settle(self, ctx: ActorContext, reach: _Reach, q: Array, joints: dict[str, float]) -> None:
@@ -454,7 +465,15 @@ class ArmActor(Actor):
             np.max(np.abs(q - self._last_q)) > spec.settle_velocity * ctx.dt
         )
         reach.still_steps = reach.still_steps + 1 if arrived and not moving else 0
+        reach.stalled_steps = reach.stalled_steps + 1 if not moving else 0
         settled = reach.still_steps >= 2 and (reach.home or self._head_settled(ctx, reach, joints))
+        if not settled and self._stalled_at_limit(ctx, reach, q) and (
+            reach.home or self._head_settled(ctx, reach, joints)
+        ):
+            # as near as the real arm gets: waiting out the timeout would change nothing
+            ctx.log.info("arm_settled_at_limit", target_id=reach.id,
+                         error_rad=round(float(np.max(np.abs(q - reach.goal_q))), 5))
+            settled = True
         if not settled and ctx.now - reach.settle_start_s < spec.settle_timeout_s:
             return
         if not settled:
@@ -467,6 +486,16 @@ class ArmActor(Actor):
             self._finish(ctx, True, "moved (not measured)")
             return
         self._request_image(ctx, reach)
+
+    def _stalled_at_limit(self, ctx: ActorContext, reach: _Reach, q: Array) -> bool:
+        """Whether the joints have stood still for STALL_S short of their goal only where the
+        goal is within LIMIT_MARGIN_RAD of a joint limit: an encoder off toward that limit
+        puts the goal beyond the real joint's stop, which it never reaches (every other
+        shortfall is waited out, up to the settle timeout)."""
+        assert reach.goal_q is not None
+        return reach.stalled_steps * ctx.dt >= STALL_S and short_only_at_limits(
+            q, reach.goal_q, self.kin.lower, self.kin.upper, self.spec.settle_rad,
+            LIMIT_MARGIN_RAD)
 
     def _head_settled(self, ctx: ActorContext, reach: _Reach, joints: dict[str, float]) -> bool:
         """The head has taken up this reach's look-at point and stands still on it."""
@@ -724,6 +753,16 @@ class ArmActor(Actor):
         ``anywhere`` to any exact solution whose straight motion is free (a pose the grid
         does not hold, such as the carrying pose)."""
         if anywhere:
+            key = _pose_key(target)
+            known = self._anywhere_q.get(key)
+            if known is not None and self.kin.motion_free(
+                q, known, self.store.config.check_step_rad, self._obstacles
+            ):
+                # the answer this pose got last time: the same branch every time (a grasp
+                # started from another branch of the ready pose met other arm errors than the
+                # learned corrections were made for)
+                error = pose_error(self.kin.fk(known), target)
+                return np.vstack([q, known]), IKResult(known.copy(), True, error[0], error[1], 0)
             fallback = None
             for seed in range(6):
                 # not seeded from q: the same pose gets the same configuration every time
@@ -738,8 +777,11 @@ class ArmActor(Actor):
                     margin = float(np.min(np.minimum(solution.q - self.kin.lower,
                                                      self.kin.upper - solution.q)))
                     if margin >= LIMIT_MARGIN_RAD:
+                        self._anywhere_q[key] = solution.q.copy()
                         return np.vstack([q, solution.q]), solution
                     fallback = fallback or (np.vstack([q, solution.q]), solution)
+            if fallback is not None:
+                self._anywhere_q[key] = fallback[1].q.copy()
             return fallback
         solution = self._ik_near(target, q)
         if solution is None or not self.kin.motion_free(
@@ -747,6 +789,17 @@ class ArmActor(Actor):
         ):
             return None
         return np.vstack([q, solution.q]), solution
+
+    def _compact(self, q: Array, target: Mat4, inside_m: float,
+                 max_footprint_m: float) -> tuple[Array, IKResult] | None:
+        """A straight joint motion to an IK answer of ``target`` pulled inside ``inside_m``
+        (:func:`robocog.arm.stow.compact_answer`); for an empty hand. None when none."""
+        end = compact_answer(self.kin, q, target, inside_m, max_footprint_m, LIMIT_MARGIN_RAD,
+                             self._obstacles, self.store.config.check_step_rad)
+        if end is None:
+            return None
+        error = pose_error(self.kin.fk(end), target)
+        return np.vstack([q, end]), IKResult(end, True, error[0], error[1], 0)
 
     def _line(self, q: Array, target: Mat4, inside_m: Any) -> tuple[Array, IKResult] | None:
         """The hand along a straight line to ``target``, its back up, in short IK steps from
@@ -890,6 +943,11 @@ class ArmActor(Actor):
             ),
             "grid_load_s": round(self.grid_load_s, 3),
         }
+
+
+def _pose_key(target: Mat4) -> tuple[float, ...]:
+    """A pose (4x4) as a hashable key, to the millimetre and milliradian."""
+    return tuple(np.round(np.asarray(target)[:3, :4], 3).ravel().tolist())
 
 
 def _boxes(data: Any) -> list[tuple[Array, Array]] | None:

@@ -98,7 +98,9 @@ DIRECT_DROP_M = 0.12
 ELBOW_ROOM_M = 0.12
 OPEN_LOOP_MARGIN_M = 0.08  # ... and this far on the long ones, whose open-loop error is large
 INSIDE_M = 0.24  # the stow pulls the arm inside this radius of the base's axis, m
-STOW_SPEED = 0.7  # the stow's line moves go at this fraction of the arm's joint speed
+FOOTPRINT_M = 0.28  # ... and a stowed arm reaches no farther out (the base's radius), m
+STOW_SPEED = 0.7  # the stow's line moves with the object in the hand go at this fraction of
+# the arm's joint speed (empty-handed at full speed)
 LOOK_BACK_M = 0.35  # the base looks from this far behind the approach pose (the arm hangs)
 SEARCH_OFFSETS_M = (0.0, -0.6, 0.6, -1.2, 1.2)  # looks along the table, m from the middle
 
@@ -147,6 +149,8 @@ class BringRunner:
         self._phase = "idle"
         self._result: tuple[bool, str, dict[str, Any]] | None = None
         self._stowed = False  # the arm is in the stowed pose (the way out is a line move)
+        self._closed = False  # the fingers were last commanded closed (the object may be held)
+        self._stowed_by_line = False  # ... along the line from the carrying pose
         # the held object's axis is PINCH_SHORT_M ahead of the pinch point (the grasp is taken
         # short of it): the place puts the object, not the pinch point, on ``place``
         self._in_hand = np.array([PINCH_SHORT_M, 0.0])
@@ -498,28 +502,52 @@ class BringRunner:
         """To the carrying pose (any IK answer with a free straight motion), then along a
         straight line to the stowed pose with the arm pulled inside the base's footprint
         (the elbow of the first would stick out 0.46 m). A failed line leaves the arm in the
-        carrying pose (logged)."""
+        carrying pose (logged). Empty-handed (after the place), nothing has to stay upright:
+        one straight joint motion to an answer of the stowed pose pulled inside the same
+        footprint (about 1 rad of travel after a place instead of 3.5 rad plus the line),
+        else as with the object. The way out is then a joint motion too (:meth:`_unstow`)."""
+        if not self._closed:
+            result = yield from self._arm(stowed_pose(), direct=True, anywhere=True,
+                                          inside_m=INSIDE_M, max_footprint_m=FOOTPRINT_M,
+                                          servo=False, measure=False)
+            if result.get("success"):
+                self._stowed, self._stowed_by_line = True, False
+                return result
         result = yield from self._arm(carry_pose(), direct=True, anywhere=True, servo=False,
                                       measure=False)
         if not result.get("success"):
             return result
         stowed = yield from self._arm(stowed_pose(), line=True, inside_m=INSIDE_M, servo=False,
-                                      measure=False, speed_scale=STOW_SPEED)
+                                      measure=False, speed_scale=self._line_speed())
         self._stowed = bool(stowed.get("success"))
+        self._stowed_by_line = True
         if not self._stowed:
             self._ctx.log.warning("bring_stow_failed", reason=stowed.get("reason"))
         return result
 
     def _unstow(self) -> Wait:
         """From the stowed pose back to the carrying pose along the same line (any other
-        move from there could swing the held object through the torso)."""
+        move from there could swing the held object through the torso); an empty hand
+        stowed by a joint motion goes there by one (checked free). Every later move then
+        starts from the carrying pose's configuration: the ready pose straight from the
+        stowed one took another IK branch, and the grasp from there missed (its learned
+        corrections were made on the usual one)."""
         if not self._stowed:
             return
+        if not self._closed and not self._stowed_by_line:
+            self._stowed = False
+            yield from self._arm(carry_pose(), direct=True, anywhere=True, servo=False,
+                                 measure=False)
+            return
         result = yield from self._arm(carry_pose(), line=True, servo=False, measure=False,
-                                      speed_scale=STOW_SPEED)
+                                      speed_scale=self._line_speed())
         self._stowed = False
         if not result.get("success"):
             self._ctx.log.warning("bring_unstow_failed", reason=result.get("reason"))
+
+    def _line_speed(self) -> float:
+        """STOW_SPEED while the fingers are closed (on the object), else full speed."""
+        return STOW_SPEED if self._closed else 1.0
 
     def _ready(self) -> Wait:
         """To the ready pose from the carrying (or stowed) pose."""
@@ -592,6 +620,8 @@ class BringRunner:
             for answer in self._queue.drain():
                 if answer.type == "arm_result" and answer.data.get("target_id") == event.id:
                     self._ctx.log.info("bring_arm", phase=self._phase, success=answer.data.get("success"),
+                                       at_s=round(self._ctx.now, 2),
+                                       took_s=round(self._ctx.now - event.stamp, 2),
                                        reason=answer.data.get("reason"),
                                        iterations=answer.data.get("iterations"),
                                        seen_m=answer.data.get("seen_m"),
@@ -622,6 +652,7 @@ class BringRunner:
 
     def _gripper(self, opening_m: float, wait_s: float) -> Wait:
         self._ctx.bb.set("cmd/joints/gripper", {name: float(opening_m) for name in FINGERS})
+        self._closed = opening_m <= CLOSED_M
         until = self._ctx.now + wait_s
         while self._ctx.now < until - 1e-9:
             yield

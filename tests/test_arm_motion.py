@@ -1,4 +1,5 @@
-"""The arm's motion: trajectory timing (robocog/arm/motion.py), IK near a seed (ik_policy.py)."""
+"""The arm's motion: trajectory timing and the stop check (robocog/arm/motion.py), IK near a
+seed (ik_policy.py)."""
 
 from __future__ import annotations
 
@@ -9,7 +10,7 @@ import pytest
 
 from robocog.arm.kinematics import ArmKinematics
 from robocog.arm.ik_policy import MAX_IK_JUMP_RAD, ik_near, joint_jump
-from robocog.arm.motion import JointTrajectory
+from robocog.arm.motion import JointTrajectory, short_only_at_limits
 from robocog.geometry import make_transform
 
 URDF = Path(__file__).resolve().parent.parent / "scenarios" / "robots" / "ursus.urdf"
@@ -71,3 +72,17 @@ def test_an_unreachable_target_gives_a_flagged_near_miss_not_an_error(kin, free_
     far = make_transform(translation=np.array([3.0, 0.0, 1.0]))
     result = ik_near(kin, far, free_q)
     assert result is None or (not result.success and not kin.in_collision(result.q))
+
+
+def test_a_joint_short_of_a_goal_by_its_limit_counts_as_at_its_stop_and_no_other():
+    lower, upper = -np.full(3, 2.09), np.full(3, 2.09)
+    goal = np.array([0.3, 2.02, -1.0])  # the middle joint's goal 0.07 rad inside its limit
+    at_stop = goal - [0.0, 0.077, 0.0]  # an encoder 4.5 deg off: the joint stops that short
+    assert short_only_at_limits(at_stop, goal, lower, upper, 0.002, 0.15)
+    # arrived: nothing is short
+    assert not short_only_at_limits(goal + 0.001, goal, lower, upper, 0.002, 0.15)
+    # a joint short of a goal far from its limit is still on its way (or blocked): wait
+    on_way = at_stop - [0.05, 0.0, 0.0]
+    assert not short_only_at_limits(on_way, goal, lower, upper, 0.002, 0.15)
+    # a narrower margin no longer calls 0.07 rad from the limit "at the limit"
+    assert not short_only_at_limits(at_stop, goal, lower, upper, 0.002, 0.05)

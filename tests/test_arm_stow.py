@@ -1,5 +1,6 @@
 """The carrying pose's way in and out (robocog/arm/stow.py): straight hand lines, the arm
-pulled inside the base's footprint, the held object upright on the way."""
+pulled inside the base's footprint, the held object upright on the way; the empty hand's
+one-motion stow."""
 
 from __future__ import annotations
 
@@ -9,9 +10,17 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from robocog.arm.fetch import carry_pose, stowed_pose
+from robocog.arm.fetch import carry_pose, grasp_poses, stowed_pose, tuck_pose
 from robocog.arm.kinematics import ArmKinematics, pose_error
-from robocog.arm.stow import MAX_STEP_JUMP_RAD, STEP_M, compact_path, footprint, hand_pose, line_poses
+from robocog.arm.stow import (
+    MAX_STEP_JUMP_RAD,
+    STEP_M,
+    compact_answer,
+    compact_path,
+    footprint,
+    hand_pose,
+    line_poses,
+)
 from robocog.geometry import invert_transform
 from robocog.urdf import parse_urdf
 
@@ -86,3 +95,24 @@ def test_line_poses_are_short_steps_ending_on_each_waypoint(kin) -> None:
     assert any(np.allclose(p, middle) for p in poses)
     np.testing.assert_allclose(poses[-1], end, atol=1e-12)
     assert all(abs(p[2, 0] - 1.0) < 1e-12 for p in poses)  # the hand's back up throughout
+
+
+def test_the_empty_hand_stows_in_one_short_free_motion_inside_the_base(kin, pinch_T_grasp) -> None:
+    # where the place leaves the hand: above the living table's place point, from the ready pose
+    ready = kin.ik(tuck_pose() @ pinch_T_grasp, random_restarts=15, collision_free=True,
+                   rng=np.random.default_rng(0)).q
+    up = grasp_poses((0.60, -0.24), 0.75 + 0.045)["grasp"]
+    up[2, 3] += 0.12
+    q_up = kin.ik(up @ pinch_T_grasp, q_init=ready, random_restarts=0).q
+    target = stowed_pose() @ pinch_T_grasp
+    end = compact_answer(kin, q_up, target, INSIDE_M, BASE_RADIUS_M, 0.15)
+    assert end is not None
+    assert footprint(kin, end) <= BASE_RADIUS_M
+    assert pose_error(kin.fk(end), target)[0] < 1e-3
+    assert kin.motion_free(q_up, end, 0.05)
+    # shorter than the way with the object: the carrying pose, then the line
+    carrying = kin.ik(carry_pose() @ pinch_T_grasp, random_restarts=15, collision_free=True,
+                      rng=np.random.default_rng(0)).q
+    assert np.max(np.abs(end - q_up)) < np.max(np.abs(carrying - q_up))
+    # nothing qualifies inside a radius the fixed shoulder already exceeds
+    assert compact_answer(kin, q_up, target, INSIDE_M, 0.2, 0.15) is None

@@ -173,8 +173,11 @@ def _horizontal_hand(yaw_deg: float, position: Sequence[float]) -> Mat4:
 def tuck_pose() -> Mat4:
     """base_T_pinch of the ready pose: the grasp's own orientation, high above the grasp band
     (above any table), so that every move between it and a table is a short direct one. The
-    hand is then 0.55 m ahead of the base's centre: it is taken only next to a table."""
-    return _horizontal_hand(0.0, (0.50, -0.25, 1.15))
+    hand is then 0.6 m ahead of the base's centre: it is taken only next to a table. At
+    x = 0.55 m its IK answers keep the elbow 0.26 rad inside its limit; at 0.50 m every
+    answer bent the elbow to 2.02 of 2.09 rad, beyond the reach of an arm whose encoder is
+    4.5 deg off toward the limit (the joint stopped short and never settled)."""
+    return _horizontal_hand(0.0, (0.55, -0.25, 1.15))
 
 
 def carry_pose() -> Mat4:

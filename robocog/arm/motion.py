@@ -4,6 +4,7 @@
 that moves most goes at the given speed (rad/s) and the others arrive with it; the arm actor
 samples it at its rate. Pure and frozen, taken out of the arm actor so it is tested on its
 own. Which configuration to move to (the IK restart policy) is :mod:`robocog.arm.ik_policy`.
+:func:`short_only_at_limits` tells a joint stopped at its stop from one still on its way.
 """
 
 from __future__ import annotations
@@ -45,3 +46,15 @@ class JointTrajectory:
         span = self.times[index + 1] - self.times[index]
         fraction = 0.0 if span <= 0.0 else (elapsed_s - self.times[index]) / span
         return self.configs[index] + fraction * (self.configs[index + 1] - self.configs[index])
+
+
+def short_only_at_limits(q: Array, goal: Array, lower: Array, upper: Array,
+                         tolerance: float, margin: float) -> bool:
+    """Whether the joints ``q`` (J,) rad fall short of ``goal`` (J,) by more than
+    ``tolerance`` somewhere, and only in joints whose goal lies within ``margin`` of their
+    limit (``lower``, ``upper``). An arm standing still so is at its stops: an encoder off
+    toward a limit puts such a goal beyond the real joint's reach, and waiting changes
+    nothing (the arm actor then counts it settled instead of waiting out its timeout)."""
+    short = np.abs(np.asarray(q) - goal) > tolerance
+    near_limit = np.minimum(goal - lower, upper - goal) < margin
+    return bool(short.any() and np.all(near_limit[short]))

@@ -20,7 +20,9 @@ configurations (to be executed as one joint trajectory), or None when a step has
 answer near the last or collides.
 
 :func:`footprint` measures what a configuration sticks out: the largest horizontal distance
-of the arm's collision shapes from the base's axis.
+of the arm's collision shapes from the base's axis. :func:`compact_answer` is the empty
+hand's shortcut: nothing to keep upright, so one straight joint motion to an IK answer of the
+pose pulled inside the radius (the least joint travel of a few).
 
 Pure and synchronous (pinocchio and coal shapes only). Frames: ``base_link``, metres, rad;
 the poses are the kinematics' tip frame (``grasp_frame``).
@@ -194,3 +196,40 @@ def compact_path(
             path.append(previous + (config - previous) * (i / count))
         path.append(config)
     return np.array(path)
+
+
+def compact_answer(
+    kin: ArmKinematics,
+    q_start: Array,
+    target: Mat4,
+    radius: float,
+    max_footprint: float,
+    limit_margin: float,
+    obstacles: Sequence[Box] | None = None,
+    check_step: float = 0.05,
+    seeds: int = 6,
+) -> Array | None:
+    """A configuration (7,) rad reaching ``target`` (base_T_tip) exactly, pulled inside
+    ``radius`` m of the base's axis (:func:`compact_path` at the pose), whose
+    :func:`footprint` is within ``max_footprint`` m and joined to ``q_start`` by a
+    collision-free straight joint motion (checked every ``check_step`` rad); of the IK
+    answers of ``seeds`` seeded restarts (the same pose gets the same answers every time),
+    the one with the least joint travel, preferring those ``limit_margin`` rad inside every
+    joint limit. None when none qualifies. The motion may turn the hand: for an empty hand
+    only."""
+    best: tuple[tuple[bool, float], Array] | None = None
+    for seed in range(seeds):
+        solution = kin.ik(target, random_restarts=15, collision_free=True,
+                          rng=np.random.default_rng(seed), extra_obstacles=obstacles)
+        if not solution.success:
+            continue
+        pulled = compact_path(kin, solution.q, [target], radius, obstacles)
+        if pulled is None:
+            continue
+        end = pulled[-1]
+        margin = float(np.min(np.minimum(end - kin.lower, kin.upper - end)))
+        key = (margin < limit_margin, float(np.max(np.abs(end - np.asarray(q_start)))))
+        if (footprint(kin, end) <= max_footprint and (best is None or key < best[0])
+                and kin.motion_free(q_start, end, check_step, obstacles)):
+            best = (key, end)
+    return None if best is None else best[1]
