@@ -22,7 +22,8 @@ ground truth: what it knows of the hand comes from the joint encoders and the he
   the correction the last successful servoed reach ended with), ``anywhere`` (with
   ``direct``: any exact IK solution with a free straight motion, for poses the grid does not
   hold; the answer a pose got is kept for this run and taken again whenever its motion is
-  free, so the ready pose is on one branch every time), ``measure`` (false: the reach ends once the joints have settled, no image) and
+  free, so the ready pose is on one branch every time; with ``upright``, for a held object,
+  the answer whose straight motion leans the hand least), ``measure`` (false: the reach ends once the joints have settled, no image) and
   ``obstacles`` (axis-aligned boxes ``[cx, cy, cz, sx, sy, sz]`` in base_link, metres, that the
   paths and IK solutions of this reach keep clear of: the table the object stands on); for
   the carrying pose's way in and out ``line`` (the hand along a straight line, its back up,
@@ -100,7 +101,7 @@ from robocog.scenario import Knowledge
 from robocog.arm.calibration import CalibratingServo, CalibrationEstimate
 from robocog.arm.ik_policy import ik_near
 from robocog.arm.servo import ServoConfig, VisualServo
-from robocog.arm.stow import compact_answer, compact_path
+from robocog.arm.stow import compact_answer, compact_path, swing_tilt
 from robocog.perception.roi import points_window, square_corners
 from robocog.perception.tag_depth import refine_with_depth
 from robocog.perception.tags import BLACK_FRACTION, HAND_TAG_ID, detect_tags
@@ -387,7 +388,8 @@ class ArmActor(Actor):
                 path = self._compact(q_now, first_k, float(data["inside_m"]),
                                      float(data.get("max_footprint_m", data["inside_m"])))
             else:
-                path = self._direct(q_now, first_k, anywhere=bool(data.get("anywhere")))
+                path = self._direct(q_now, first_k, anywhere=bool(data.get("anywhere")),
+                                upright=bool(data.get("upright")))
         else:
             path = self._plan(q_now, first_k)
         self.plan_ms.append((time.perf_counter() - began) * 1e3)
@@ -747,11 +749,14 @@ class ArmActor(Actor):
             return None
         return np.vstack([q, solution.q]), solution
 
-    def _direct(self, q: Array, target: Mat4, *, anywhere: bool = False) -> tuple[Array, IKResult] | None:
+    def _direct(self, q: Array, target: Mat4, *, anywhere: bool = False,
+                upright: bool = False) -> tuple[Array, IKResult] | None:
         """A straight joint motion from ``q`` to an IK solution of ``target`` near ``q`` (the
         short moves of a grasp: no detour through the grid, no change of IK branch), or with
         ``anywhere`` to any exact solution whose straight motion is free (a pose the grid
         does not hold, such as the carrying pose)."""
+        if anywhere and upright:
+            return self._upright(q, target)
         if anywhere:
             key = _pose_key(target)
             known = self._anywhere_q.get(key)
@@ -789,6 +794,34 @@ class ArmActor(Actor):
         ):
             return None
         return np.vstack([q, solution.q]), solution
+
+    def _upright(self, q: Array, target: Mat4) -> tuple[Array, IKResult] | None:
+        """``anywhere`` with a held object: of the answers (the remembered one and 6 seeded
+        restarts) with a free straight motion from ``q``, the one that leans the hand least
+        on the way (:func:`robocog.arm.stow.swing_tilt`), preferring those away from the
+        joint limits; remembered for the pose."""
+        key = _pose_key(target)
+        step = self.store.config.check_step_rad
+        candidates = [] if key not in self._anywhere_q else [self._anywhere_q[key]]
+        for seed in range(6):
+            solution = self.kin.ik(target, random_restarts=15, collision_free=True,
+                                   rng=np.random.default_rng(seed),
+                                   extra_obstacles=self._obstacles)
+            if solution.success:
+                candidates.append(solution.q)
+        best: tuple[tuple[bool, float], Array] | None = None
+        for answer in candidates:
+            if not self.kin.motion_free(q, answer, step, self._obstacles):
+                continue
+            margin = float(np.min(np.minimum(answer - self.kin.lower, self.kin.upper - answer)))
+            rank = (margin < LIMIT_MARGIN_RAD, swing_tilt(self.kin, q, answer))
+            if best is None or rank < best[0]:
+                best = (rank, answer)
+        if best is None:
+            return None
+        self._anywhere_q[key] = best[1].copy()
+        error = pose_error(self.kin.fk(best[1]), target)
+        return np.vstack([q, best[1]]), IKResult(best[1].copy(), True, error[0], error[1], 0)
 
     def _compact(self, q: Array, target: Mat4, inside_m: float,
                  max_footprint_m: float) -> tuple[Array, IKResult] | None:

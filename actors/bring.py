@@ -24,7 +24,8 @@ the next tick):
    target from the markerless estimate), straight down around it with the servo's
    correction, close, lift, check from the robot's senses (finger gap, the cup seen in the
    hand and off the table); a miss is retried from above after looking again;
-4. *carry*: back away, turn the hand in (the carrying pose) and stow the arm: the hand
+4. *carry*: back away, draw the hand back and turn it in (the carrying pose, by the joint
+   motion that leans the object least) and stow the arm: the hand
    along a straight line, the cup upright, the arm pulled inside the base's footprint
    (:mod:`robocog.arm.stow`; the carrying pose alone sticks the elbow 0.46 m out, where it
    touched door jambs); go to the ``to`` table's approach pose for ``place``, the arm back
@@ -75,6 +76,7 @@ from robocog.arm.fetch import (
     to_base,
     to_world,
     carry_pose,
+    retract_pose,
     stowed_pose,
     tuck_pose,
 )
@@ -97,6 +99,7 @@ TABLE_MARGIN_M = 0.01  # the arm keeps this far above a table top on the short, 
 DIRECT_DROP_M = 0.12
 ELBOW_ROOM_M = 0.12
 OPEN_LOOP_MARGIN_M = 0.08  # ... and this far on the long ones, whose open-loop error is large
+SWING_SPEED = 0.6  # joint motions with the object held go at this fraction of the joint speed
 INSIDE_M = 0.24  # the stow pulls the arm inside this radius of the base's axis, m
 FOOTPRINT_M = 0.28  # ... and a stowed arm reaches no farther out (the base's radius), m
 STOW_SPEED = 0.7  # the stow's line moves with the object in the hand go at this fraction of
@@ -499,10 +502,12 @@ class BringRunner:
         return reached
 
     def _stow(self) -> Wait:
-        """To the carrying pose (any IK answer with a free straight motion), then along a
-        straight line to the stowed pose with the arm pulled inside the base's footprint
-        (the elbow of the first would stick out 0.46 m). A failed line leaves the arm in the
-        carrying pose (logged). Empty-handed (after the place), nothing has to stay upright:
+        """With the object: drawn back along a line (:func:`robocog.arm.fetch.retract_pose`),
+        turned to the carrying pose by the straight joint motion that leans it least
+        (``upright``, at SWING_SPEED: straight from the lift every answer leant it 58-83 deg
+        and one arm draw lost the cup there), then along a straight line to the stowed pose
+        with the arm pulled inside the base's footprint (the elbow of the carrying pose
+        sticks out 0.46 m). A failed line leaves the arm in the carrying pose (logged). Empty-handed (after the place), nothing has to stay upright:
         one straight joint motion to an answer of the stowed pose pulled inside the same
         footprint (about 1 rad of travel after a place instead of 3.5 rad plus the line),
         else as with the object. The way out is then a joint motion too (:meth:`_unstow`)."""
@@ -513,12 +518,21 @@ class BringRunner:
             if result.get("success"):
                 self._stowed, self._stowed_by_line = True, False
                 return result
+        if self._closed:
+            # the object upright: drawn back along a line first, then the least-leaning turn
+            drawn = yield from self._arm(retract_pose(), line=True, servo=False, measure=False,
+                                         speed_scale=STOW_SPEED)
+            if not drawn.get("success"):
+                self._ctx.log.warning("bring_retract_failed", reason=drawn.get("reason"))
         result = yield from self._arm(carry_pose(), direct=True, anywhere=True, servo=False,
-                                      measure=False)
+                                      measure=False, upright=self._closed,
+                                      speed_scale=SWING_SPEED if self._closed else 1.0)
+        self._ctx.log.info("bring_grip", after="carrying pose", gap_m=round(self._gap(), 4))
         if not result.get("success"):
             return result
         stowed = yield from self._arm(stowed_pose(), line=True, inside_m=INSIDE_M, servo=False,
                                       measure=False, speed_scale=self._line_speed())
+        self._ctx.log.info("bring_grip", after="stow line", gap_m=round(self._gap(), 4))
         self._stowed = bool(stowed.get("success"))
         self._stowed_by_line = True
         if not self._stowed:
@@ -550,10 +564,12 @@ class BringRunner:
         return STOW_SPEED if self._closed else 1.0
 
     def _ready(self) -> Wait:
-        """To the ready pose from the carrying (or stowed) pose."""
+        """To the ready pose from the carrying (or stowed) pose; with the object by the
+        answer whose motion leans it least (34 deg instead of 67), at SWING_SPEED."""
         yield from self._unstow()
         return (yield from self._arm(tuck_pose(), direct=True, anywhere=True, servo=False,
-                                     measure=False))
+                                     measure=False, upright=self._closed,
+                                     speed_scale=SWING_SPEED if self._closed else 1.0))
 
     def _place(self, trial: _Trial) -> Wait:
         local = to_base(self._belief(), self.task.place) - self._in_hand

@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from robocog.arm.fetch import carry_pose, grasp_poses, stowed_pose, tuck_pose
+from robocog.arm.fetch import carry_pose, grasp_poses, retract_pose, stowed_pose, tuck_pose
 from robocog.arm.kinematics import ArmKinematics, pose_error
 from robocog.arm.stow import (
     MAX_STEP_JUMP_RAD,
@@ -20,6 +20,7 @@ from robocog.arm.stow import (
     footprint,
     hand_pose,
     line_poses,
+    swing_tilt,
 )
 from robocog.geometry import invert_transform
 from robocog.urdf import parse_urdf
@@ -116,3 +117,35 @@ def test_the_empty_hand_stows_in_one_short_free_motion_inside_the_base(kin, pinc
     assert np.max(np.abs(end - q_up)) < np.max(np.abs(carrying - q_up))
     # nothing qualifies inside a radius the fixed shoulder already exceeds
     assert compact_answer(kin, q_up, target, INSIDE_M, 0.2, 0.15) is None
+
+
+def _best_swing(kin, q_from, target) -> float:
+    """The least lean (rad) of a straight joint motion from ``q_from`` to any of 6 seeded IK
+    answers of ``target`` (what the arm actor's ``upright`` picks)."""
+    tilts = []
+    for seed in range(6):
+        answer = kin.ik(target, random_restarts=15, collision_free=True, rng=np.random.default_rng(seed))
+        if answer.success and kin.motion_free(q_from, answer.q, 0.05):
+            tilts.append(swing_tilt(kin, q_from, answer.q))
+    return min(tilts)
+
+
+def test_drawing_the_hand_back_first_halves_the_lean_of_the_turn_to_the_carrying_pose(kin, pinch_T_grasp) -> None:
+    ready = kin.ik(tuck_pose() @ pinch_T_grasp, random_restarts=15, collision_free=True,
+                   rng=np.random.default_rng(0)).q
+    lift = grasp_poses((0.55, -0.24), 0.85 + 0.045)["lift"]
+    q_lift = kin.ik(lift @ pinch_T_grasp, q_init=ready, random_restarts=0).q
+    carry = carry_pose() @ pinch_T_grasp
+    straight = _best_swing(kin, q_lift, carry)
+    path = compact_path(kin, q_lift, [retract_pose() @ pinch_T_grasp], None)
+    assert path is not None
+    assert max(_tilt(kin, q) for q in path) < 0.02  # the line keeps the object upright
+    drawn = _best_swing(kin, path[-1], carry)
+    assert straight > math.radians(50.0)  # straight from the lift: the cup slid out
+    assert drawn < math.radians(35.0) and drawn < 0.6 * straight
+
+
+def test_swing_tilt_is_zero_for_a_motion_that_keeps_the_hand_upright(kin, carrying_q, pinch_T_grasp) -> None:
+    path = compact_path(kin, carrying_q, [stowed_pose() @ pinch_T_grasp], INSIDE_M)
+    assert swing_tilt(kin, path[0], path[1]) < 0.02
+    assert swing_tilt(kin, carrying_q, carrying_q) == pytest.approx(_tilt(kin, carrying_q))

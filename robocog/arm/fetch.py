@@ -180,6 +180,16 @@ def tuck_pose() -> Mat4:
     return _horizontal_hand(0.0, (0.55, -0.25, 1.15))
 
 
+def retract_pose() -> Mat4:
+    """base_T_pinch of the hand drawn back beside the right shoulder from a lift, in the
+    grasp's own orientation (reached along a straight line, the object upright). From
+    there a straight joint motion turns the hand to :func:`carry_pose` leaning a held
+    object about 18 deg on its best IK answer; straight from the lift, every answer leant
+    it 58-83 deg (the cup slid out of the fingers of one arm draw). The line itself cannot
+    turn the hand: past about 50 deg of turn the wrist meets the forearm."""
+    return _horizontal_hand(0.0, (0.49, -0.35, 1.07))
+
+
 def carry_pose() -> Mat4:
     """base_T_pinch of the carrying pose, for driving: the hand turned 150 deg in, in front of
     the torso, the object upright within the base's footprint and above any table."""

@@ -22,7 +22,8 @@ answer near the last or collides.
 :func:`footprint` measures what a configuration sticks out: the largest horizontal distance
 of the arm's collision shapes from the base's axis. :func:`compact_answer` is the empty
 hand's shortcut: nothing to keep upright, so one straight joint motion to an IK answer of the
-pose pulled inside the radius (the least joint travel of a few).
+pose pulled inside the radius (the least joint travel of a few). :func:`swing_tilt` says how
+far a straight joint motion leans a held object.
 
 Pure and synchronous (pinocchio and coal shapes only). Frames: ``base_link``, metres, rad;
 the poses are the kinematics' tip frame (``grasp_frame``).
@@ -233,3 +234,14 @@ def compact_answer(
                 and kin.motion_free(q_start, end, check_step, obstacles)):
             best = (key, end)
     return None if best is None else best[1]
+
+
+def swing_tilt(kin: ArmKinematics, q_start: Array, q_end: Array, step: float = 0.05) -> float:
+    """The largest tilt (rad) of the hand's back from straight up along the straight joint
+    motion from ``q_start`` to ``q_end`` (7,) rad, sampled every ``step`` rad of the joint that
+    moves most: how far a held upright object leans on the way."""
+    q_start, q_end = np.asarray(q_start, dtype=float), np.asarray(q_end, dtype=float)
+    count = max(1, math.ceil(float(np.max(np.abs(q_end - q_start))) / step))
+    return max(math.acos(float(np.clip(kin.fk(q_start + (q_end - q_start) * (i / count))[2, 0],
+                                       -1.0, 1.0)))
+               for i in range(count + 1))
