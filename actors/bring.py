@@ -596,9 +596,15 @@ class BringRunner:
         return True
 
     def _recover(self) -> Wait:
-        """After a failed trial: let go and tuck the arm, so the next one starts clean."""
+        """After a failed trial: let go and tuck the arm, so the next one starts clean. A
+        stowed arm lets go where it is and stays stowed: the base may stand anywhere (a
+        trial that ran out of time wedged between a box, the sofa and a person), and the
+        swing out to the ready pose there hit the person and the sofa."""
         self._phase = "recover"
         self._ctx.bb.post("goal_cancel", {})
+        if self._stowed:
+            yield from self._gripper(OPEN_M, 0.6)
+            return
         yield from self._gripper(OPEN_M, 0.6)
         yield from self._tuck()
         yield from self._goto(self._backed_off(self._belief()))
