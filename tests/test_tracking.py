@@ -178,3 +178,30 @@ def test_the_indexed_unexplained_test_gives_the_full_tests_answer() -> None:
     indexed = unexplained(points, faces, 0.12, SegmentGrid(faces, cell_m=0.5))
     assert 0 < len(full) < len(points)
     np.testing.assert_array_equal(indexed, full)
+
+
+def test_a_box_seen_through_a_door_as_the_robot_drives_by_does_not_walk() -> None:
+    # a wall along y = 0, a wall x 7.95..8.05 across it with a door at y 1.0..1.9, and a
+    # 0.6 x 0.5 m box in the room beyond it; the robot drives west past the door at 0.6 m/s.
+    # The box comes out from behind the jamb as a growing straight edge, whose centre slid
+    # at 0.3 m/s: no person's circle fits a box's face, so it is never a walker
+    walls = [((0.0, -0.05), (12.0, 0.05)), ((7.95, 0.0), (8.05, 1.0)), ((7.95, 1.9), (8.05, 3.2))]
+    faces = np.array([
+        face for (x0, y0), (x1, y1) in walls
+        for face in ([x0, y0, x1, y0], [x1, y0, x1, y1], [x1, y1, x0, y1], [x0, y1, x0, y0])
+    ])
+    solids = [(np.array(low), np.array(high)) for low, high in walls]
+    box = (np.array([7.1, 0.15]), np.array([7.7, 0.65]))
+    tracker = PeopleTracker()
+    rng = np.random.default_rng(5)
+    seen = False
+    for k in range(60):
+        now = 0.1 * k
+        sensor = np.array([9.5 - 0.6 * now, 1.44])
+        points = scan(sensor, [], [box, *solids], rng=rng)
+        bearing = np.arctan2(points[:, 1] - sensor[1], points[:, 0] - sensor[0])
+        points = points[np.cos(bearing - math.pi) >= math.cos(math.radians(135.0))]  # 270 deg
+        tracks = tracker.update(unexplained(points, faces, 0.12), sensor, now)
+        seen = seen or bool(tracks)
+        assert all(not track.moving and not track.moved for track in tracks), tracks
+    assert seen

@@ -17,7 +17,11 @@ Each :meth:`PeopleTracker.update` (one laser scan):
    A centroid rule alone slid sideways by 0.2 m when the arc was cut (a person at the edge
    of the laser's field of view, or half hidden by a door jamb), and a person walking at
    the robot then seemed to pass on the wrong side. Wider clusters (boxes, furniture) keep
-   their centroid;
+   their centroid. How badly that circle fits (``misfit``, RMS of the distances to it) tells
+   a box's face or corner from a person: a box seen through a door, its visible part growing
+   and shrinking behind the jamb as the robot drove by, slid its fitted centre at 0.3 m/s
+   and made a "walker" the robot gave way to (a person's arc fits within 0.015 m at 0.01 m
+   range noise, that box within 0.05 m);
 2. **association**: the tracks' constant-velocity predictions are matched to cluster
    centres by the Hungarian method (``scipy.optimize.linear_sum_assignment``) on Euclidean
    distance, pairs farther than ``gate`` refused. Prediction is what keeps two people who
@@ -27,7 +31,9 @@ Each :meth:`PeopleTracker.update` (one laser scan):
 4. **life**: a track is *confirmed* after ``confirm_hits`` updates, deleted when unseen for
    ``max_missed_s`` (tentative tracks after one miss);
 5. **motion**: a track is *moving* once its filtered speed exceeds ``moving_speed`` for
-   ``moving_confirm_s`` and *static* again below ``static_speed`` (hysteresis); ``moved``
+   ``moving_confirm_s``, while it is no wider than a person and a person's circle fits it
+   (its misfit at most ``person_misfit``), and *static* again below
+   ``static_speed`` (hysteresis); ``moved``
    remembers that it was ever moving (a person, not a box; a track born where a walking
    track was just lost inherits it: the same person, seen again), ``walk`` the velocity it
    last walked with, and ``static_s`` how long it has stood still.
@@ -67,6 +73,9 @@ class TrackerConfig:
     """Clusters up to this wide (m) are treated as a cylinder's visible arc."""
     person_radius: float = 0.25
     """Radius (m) of the circle fitted to such an arc (a person's body, seen at laser height)."""
+    person_misfit: float = 0.03
+    """A track whose clusters that circle fits worse than this (m, RMS; the latest or the
+    smoothed misfit) is no person (a box's face or corner) and does not start walking."""
     gate: float = 0.7
     """Largest distance (m) from a track's prediction to a cluster it may take."""
     measurement_std: float = 0.05
@@ -95,6 +104,7 @@ class Cluster:
     centre: Array  # (2,) metres, world
     width: float  # largest extent across, metres
     points: Points2  # (K, 2)
+    misfit: float = 0.0  # RMS distance (m) of the points to a person's circle at the centre
 
 
 @dataclass
@@ -107,6 +117,9 @@ class Track:
     born: float
     last_seen: float
     width: float
+    misfit: float = 0.0
+    """:attr:`Cluster.misfit` of its clusters, metres: the latest, or the smoothed one when
+    that is larger."""
     hits: int = 1
     confirmed: bool = False
     moving: bool = False
@@ -149,6 +162,7 @@ class Track:
             "walk_vx": round(float(self.walk[0]), 4),
             "walk_vy": round(float(self.walk[1]), 4),
             "width": round(self.width, 3),
+            "misfit": round(self.misfit, 4),
             "age_s": round(now - self.born, 3),
         }
 
@@ -188,14 +202,15 @@ def clusters(points: Points2, sensor: Array, config: TrackerConfig) -> list[Clus
         centroid = members.mean(axis=0)
         width = float(2.0 * np.max(np.linalg.norm(members - centroid, axis=1)))
         centre = centroid
+        radius = config.person_radius
         if width <= config.person_width:
             away = centroid - np.asarray(sensor, dtype=float)
             distance = float(np.hypot(*away))
             if distance > 1e-6:
-                radius = config.person_radius
                 start = centroid + away / distance * ARC_CENTROID * min(0.5 * width, radius)
                 centre = fit_circle(members, start, radius)
-        out.append(Cluster(centre, width, members))
+        misfit = float(np.sqrt(np.mean((np.linalg.norm(members - centre, axis=1) - radius) ** 2)))
+        out.append(Cluster(centre, width, members, misfit))
     return out
 
 
@@ -321,6 +336,8 @@ class PeopleTracker:
         track.last_seen = now
         track.stamp = now
         track.width = 0.7 * track.width + 0.3 * cluster.width
+        # rises at once, falls slowly: one bad fit is enough to doubt a walker
+        track.misfit = max(cluster.misfit, 0.7 * track.misfit + 0.3 * cluster.misfit)
         if track.hits >= self.config.confirm_hits:
             track.confirmed = True
 
@@ -331,7 +348,10 @@ class PeopleTracker:
              cfg.initial_speed_std**2, cfg.initial_speed_std**2]
         )
         state = np.array([cluster.centre[0], cluster.centre[1], 0.0, 0.0])
-        track = Track(self._next_id, state, cov, now, now, cluster.width, still_since=now, stamp=now)
+        track = Track(
+            self._next_id, state, cov, now, now, cluster.width, cluster.misfit,
+            still_since=now, stamp=now,
+        )
         track.moved = any(
             np.hypot(*(xy - cluster.centre)) <= cfg.heir_distance for xy, _ in self._lost
         )
@@ -344,8 +364,10 @@ class PeopleTracker:
         speed = track.speed
         # a velocity is only believed once the filter has seen a few updates
         settled = track.hits >= cfg.confirm_hits + 2
-        # something wider than a person (a box seen from a changing viewpoint) never walks
-        if settled and speed > cfg.moving_speed and track.width <= cfg.person_width:
+        # something wider than a person, or that a person's circle does not fit (a box seen
+        # from a changing viewpoint), never walks
+        person = track.width <= cfg.person_width and track.misfit <= cfg.person_misfit
+        if settled and speed > cfg.moving_speed and person:
             if track.fast_since is None:
                 track.fast_since = now
             if not track.moving and now - track.fast_since >= cfg.moving_confirm_s:
