@@ -32,7 +32,8 @@ Along the band, the crossing policy (:mod:`robocog.navigation.crossing`) looks a
 tracker's moving tracks (``people/tracks``): it slows or stops the advance while someone will
 cross the path ahead (mode ``waiting``), keeps the pace of someone walking ahead, and steps
 the base aside (``giving_way``, a velocity in any direction: the base is omnidirectional)
-from someone who would walk into it even if it stood still; cornered, it stands. Waiting for
+from someone who would walk into it even if it stood still, unless driving its path on
+carries it out of their way; cornered, it stands. Waiting for
 a person does not count toward the back-off, which is for the laser's own stop. Cornered,
 the base turns on the spot toward a way out the laser cannot see yet (behind it).
 
@@ -455,9 +456,11 @@ class ControllerActor(Actor):
             self._crossing = "clear"
             self._escape = None
             return None
+        last = self._controller.last_command
         decision = decide(
             pose, path, list(entry.value), self._points_base, self.crossing_config,
             previous=self._crossing, previous_escape=self._escape,
+            speed=float(np.hypot(last.vx, last.vy)),
         )
         self._crossing = decision.mode
         self._escape = decision.escape

@@ -84,3 +84,25 @@ def test_in_a_door_someone_waiting_for_the_robot_is_not_given_way_by_a_useless_s
     # in the open the same person is given way to, by a step that clears their line
     open_decision = decide(pose, np.array([[0.0, -2.0]]), [waiting], np.zeros((0, 2)), CONFIG)
     assert open_decision.mode == "giving_way" and abs(open_decision.escape[0]) > 0.3
+
+
+def test_someone_walking_at_where_the_robot_is_is_passed_when_its_path_leads_out_of_their_way(
+) -> None:
+    # the robot drives east along a corridor at 0.5 m/s; someone comes up out of a door
+    # 1.3 m to its south, walking north at where it is now. Driving on takes it out of
+    # their way: no step back against its own way
+    pose = np.array([0.0, 0.0, 0.0])
+    east = np.array([[1.0, 0.0], [4.0, 0.0]])
+    out_of_door = [walker(0.0, -1.3, 0.0, 0.5)]
+    driving = decide(pose, east, out_of_door, np.zeros((0, 2)), CONFIG, speed=0.5)
+    assert driving.escape is None and driving.scale == 1.0
+    # standing, or with its path leading into them, it still gives way
+    assert decide(pose, east, out_of_door, np.zeros((0, 2)), CONFIG).mode == "giving_way"
+    south = np.array([[0.0, -1.0], [0.0, -4.0]])
+    into = decide(np.array([0.0, 0.0, -math.pi / 2]), south, out_of_door, np.zeros((0, 2)),
+                  CONFIG, speed=0.5)
+    assert into.mode == "giving_way"
+    # and so it does when someone else stops it (it will not drive on after all)
+    ahead = walker(1.4, -1.0, 0.0, 0.5, id=2)  # crosses its path ahead: it slows
+    stopped = decide(pose, east, out_of_door + [ahead], np.zeros((0, 2)), CONFIG, speed=0.5)
+    assert stopped.mode == "giving_way" and stopped.track_id == 1

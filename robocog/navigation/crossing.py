@@ -25,6 +25,12 @@ moving tracks (world frame, constant velocity over ``horizon_s``):
   other would last for ever. Once chosen, a way out is kept while it has room
   (``previous_escape``): a person walking straight at the robot is on neither side, and
   choosing afresh each tick made the robot shuffle left and right in front of them.
+  Not when the robot's own path carries it out of their way: driving on (from its speed
+  now, at ``drive_accel`` up to ``cruise_speed``, the path within ``drive_cone`` of its
+  heading) keeps ``pass_gap`` plus ``drive_margin`` from them all the way, and nobody else
+  slows it. Someone coming out of a door at where the robot is, as it drives past along
+  the corridor, was given way to by a step back along the corridor, against the robot's
+  own way (and the way there driven twice).
 
 Pure: numbers in, a :class:`CrossingDecision` out. Frames: world (poses, paths, tracks)
 and base (laser points); metres, seconds, m/s.
@@ -82,6 +88,13 @@ class CrossingConfig:
     blind_margin: float = math.radians(20.0)
     blind_room_m: float = 0.3
     pause_wait_s: float = 2.5
+    drive_cone: float = math.radians(60.0)
+    """Driving on past someone walking at the robot needs the path this near its heading
+    (rad): the follower translates at full speed there."""
+    drive_accel: float = 0.5
+    """Acceleration (m/s^2) assumed when driving on is predicted from the speed now."""
+    drive_margin: float = 0.05
+    """Driving on needs this much (m) more than ``pass_gap`` between the discs."""
     """Someone seen walking who stopped near the path ahead (a pause at the end of their
     walk, a person about to turn round) is waited for this long before being passed."""
 
@@ -141,12 +154,15 @@ def decide(
     config: CrossingConfig | None = None,
     previous: str = "clear",
     previous_escape: Array | None = None,
+    speed: float | None = None,
 ) -> CrossingDecision:
     """The crossing decision for the robot at belief ``pose`` (3,) following ``path`` (N, 2),
     with the tracker's ``tracks`` (dicts with x, y, vx, vy, moving, id) and the laser's
     returns ``points_base`` (K, 2) in the base frame. ``previous``: the last decision's mode
     (giving way goes on a little longer than strictly needed, to clear the way well);
-    ``previous_escape``: the last decision's escape velocity (2,), world, if it gave way."""
+    ``previous_escape``: the last decision's escape velocity (2,), world, if it gave way.
+    ``speed``: the base's speed now (m/s); without it the robot never drives on past
+    someone walking at it (it gives way)."""
     cfg = config or CrossingConfig()
     robot = np.asarray(pose[:2], dtype=float)
     times = np.arange(0.0, cfg.horizon_s + 1e-9, cfg.step_s)
@@ -156,6 +172,8 @@ def decide(
     norm = float(np.hypot(*direction))
     direction = direction / norm if norm > 1e-6 else np.array([math.cos(pose[2]), math.sin(pose[2])])
     decision = CLEAR
+    drive = _drive_on(robot, float(pose[2]), path, direction, times, speed, previous, cfg)
+    passed: list[tuple[Array, Array, int]] = []  # walking at the robot, out of the way by driving
     for track in tracks:
         position = np.array([track["x"], track["y"]], dtype=float)
         velocity = np.array([track["vx"], track["vy"]], dtype=float)
@@ -181,6 +199,10 @@ def decide(
         stay = np.linalg.norm(person - robot, axis=1)
         contact = discs + cfg.contact_gap + (0.03 if previous == "giving_way" else 0.0)
         if stay.min() < contact and float(velocity @ (robot - position)) > 0.0:
+            clear_m = discs + cfg.pass_gap + cfg.drive_margin
+            if drive is not None and np.linalg.norm(person - drive, axis=1).min() >= clear_m:
+                passed.append((position, velocity, int(track["id"])))
+                continue
             held = previous_escape if previous == "giving_way" else None
             return _give_way(pose, position, velocity, points_base, cfg, int(track["id"]), held)
         go = np.linalg.norm(person - ahead, axis=1)
@@ -200,7 +222,32 @@ def decide(
             candidate = CrossingDecision("waiting", 0.0, None, int(track["id"]))
         if candidate.scale < decision.scale:
             decision = candidate
+    if passed and decision.scale < 1.0:
+        # someone else slows or stops the robot: it will not drive out of the way after all
+        position, velocity, track_id = passed[0]
+        held = previous_escape if previous == "giving_way" else None
+        return _give_way(pose, position, velocity, points_base, cfg, track_id, held)
     return decision
+
+
+def _drive_on(
+    robot: Array, yaw: float, path: Points2, direction: Array, times: Array,
+    speed: float | None, previous: str, cfg: CrossingConfig,
+) -> Points2 | None:
+    """Where the robot (2,) will be at ``times`` (T,) driving its path on from ``speed``
+    (world, (T, 2)); None when it will not drive on now: no speed given, giving way already
+    (a step is finished, not dropped halfway), or the path too far off its heading."""
+    if speed is None or previous == "giving_way":
+        return None
+    off = math.atan2(float(direction[1]), float(direction[0])) - yaw
+    if abs(math.atan2(math.sin(off), math.cos(off))) > cfg.drive_cone:
+        return None
+    v0 = min(max(float(speed), 0.0), cfg.cruise_speed)
+    rise = (cfg.cruise_speed - v0) / cfg.drive_accel  # seconds to cruise speed
+    early = np.minimum(times, rise)
+    travelled = v0 * early + 0.5 * cfg.drive_accel * early**2
+    travelled = travelled + cfg.cruise_speed * np.maximum(times - rise, 0.0)
+    return _path_samples(robot, path, travelled)
 
 
 def _waiting_for_robot(
