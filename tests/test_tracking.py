@@ -205,3 +205,18 @@ def test_a_box_seen_through_a_door_as_the_robot_drives_by_does_not_walk() -> Non
         seen = seen or bool(tracks)
         assert all(not track.moving and not track.moved for track in tracks), tracks
     assert seen
+
+
+def test_something_too_wide_to_walk_that_moves_is_not_standing() -> None:
+    # a 1 m wide cart pushed at 0.5 m/s (or two people whose returns merge into one cluster):
+    # wider than a person, so it does not count as walking; but it has not stood still
+    # either (what blocks a path is what stands)
+    tracker = PeopleTracker()
+    rng = np.random.default_rng(8)
+    sensor = np.array([0.0, 0.0])
+    for k in range(50):
+        now = 0.1 * k
+        low = np.array([0.5 + 0.5 * now, 1.5])
+        tracks = tracker.update(scan(sensor, [], [(low, low + [1.0, 0.4])], rng=rng), sensor, now)
+    assert tracks and all(not track.moving for track in tracks)
+    assert all(track.static_s(now) < 1.0 for track in tracks)

@@ -36,7 +36,8 @@ Each :meth:`PeopleTracker.update` (one laser scan):
    ``static_speed`` (hysteresis); ``moved``
    remembers that it was ever moving (a person, not a box; a track born where a walking
    track was just lost inherits it: the same person, seen again), ``walk`` the velocity it
-   last walked with, and ``static_s`` how long it has stood still.
+   last walked with, and ``static_s`` how long it has stood still (within ``stand_radius``
+   of one place, walker or not).
 
 Pure numpy/scipy, synchronous, deterministic. Frames: world; units metres, seconds.
 """
@@ -93,6 +94,9 @@ class TrackerConfig:
     heir_s: float = 3.0
     """A track born within ``heir_distance`` (m) of where a walking track was lost less than
     ``heir_s`` ago is taken to be that person again (it keeps ``moved``), not a new box."""
+    stand_radius: float = 0.35
+    """A track that is not walking but has gone this far (m) from where it stood is not
+    standing (two people walking side by side are one cluster too wide to walk)."""
     forget_walk_s: float = 15.0
     """A track that has stood still this long is static again (``moved`` cleared): a person
     lost beside a box hands ``moved`` to the box (as an heir, or by the association sliding
@@ -127,6 +131,8 @@ class Track:
     fast_since: float | None = None
     still_since: float = 0.0
     stamp: float = 0.0
+    anchor: Array = field(default_factory=lambda: np.zeros(2))
+    """(2,) metres, world: where it stood since ``still_since``."""
     walk: Array = field(default_factory=lambda: np.zeros(2))
     """(2,) m/s, world: the velocity when last seen walking (zero if never)."""
     history: list[Array] = field(default_factory=list)
@@ -350,7 +356,7 @@ class PeopleTracker:
         state = np.array([cluster.centre[0], cluster.centre[1], 0.0, 0.0])
         track = Track(
             self._next_id, state, cov, now, now, cluster.width, cluster.misfit,
-            still_since=now, stamp=now,
+            still_since=now, stamp=now, anchor=np.asarray(cluster.centre, dtype=float).copy(),
         )
         track.moved = any(
             np.hypot(*(xy - cluster.centre)) <= cfg.heir_distance for xy, _ in self._lost
@@ -378,6 +384,14 @@ class PeopleTracker:
         if track.moving and speed < cfg.static_speed:
             track.moving = False
             track.still_since = now
+            track.anchor = track.state[:2].copy()
+        went = float(np.hypot(*(track.state[:2] - track.anchor)))
+        if not track.moving and went > cfg.stand_radius:
+            # not a walker, but not standing either: someone whose cluster merged with
+            # another's (walking past a person in a door) stood for seconds "since birth" and
+            # was taken for a box blocking the door
+            track.still_since = now
+            track.anchor = track.state[:2].copy()
         if track.moving and speed >= cfg.moving_speed:
             track.walk = track.state[2:].copy()
         if track.moved and not track.moving and now - track.still_since >= cfg.forget_walk_s:
