@@ -24,7 +24,12 @@ Events posted:
 
 People: the tracker's moving tracks (``people/tracks``) are added to the laser field as rings
 where each will be in 0.5 s, so the band bends around a person *and* where the person
-is going. A blocked band is posted only after ``BLOCKED_CONFIRM_S`` and only for what stands
+is going; but not someone walking across the plan (more than ``CROSSING_ANGLE`` off its
+direction where they are nearest to it, :func:`crossers`): their returns are left out of the
+field, and the controller's crossing policy waits for them or passes. A band bent round a
+crosser was pushed ahead of them and round the end of a pacing person's walk (1.5 m more in
+the crowded flat), or toward another door and back (4 m), though a second later the plan was
+free again. A blocked band is posted only after ``BLOCKED_CONFIRM_S`` and only for what stands
 still (:func:`static_blockers`): returns of someone walking, or who was seen walking and has
 stood for less than ``STANDING_PERSON_S``, are left to the controller's crossing policy; and
 only when those static returns lie on the plan itself (within the robot's radius plus
@@ -58,6 +63,7 @@ PREDICT_S = (0.5,)  # a moving track's predicted positions the band keeps clear 
 RING_POINTS = 12  # each predicted person is a ring of this many points
 TRACK_MARGIN_M = 0.15  # a return this close to a track's disc belongs to it
 MIN_BLOCK_POINTS = 3  # fewer unexplained returns are noise, not an obstacle
+CROSSING_ANGLE = float(np.radians(50.0))  # a walk this far off the plan's direction crosses it
 BLOCKED_CONFIRM_S = 1.0  # blocked this long before path_blocked is posted
 STATIC_OBSTACLE_S = 3.0  # an object never seen walking blocks once it stood this long
 STANDING_PERSON_S = 8.0  # someone seen walking blocks only after standing this long
@@ -122,7 +128,10 @@ class BandActor(Actor):
         robot = np.asarray(estimate.pose[:2], dtype=float)
         obstacles = self._laser_world(ctx)
         tracks = self._tracks(ctx)
-        predicted = predicted_rings(tracks or [])
+        crossing = crossers(tracks or [], self.band.plan_from(robot))
+        if crossing:
+            obstacles = _off_tracks(obstacles, crossing)
+        predicted = predicted_rings([t for t in tracks or [] if t not in crossing])
         field = np.vstack([obstacles, predicted]) if len(predicted) else obstacles
         state = self.band.update(robot, field, self._faces_near(robot))
         self._write(ctx, state)
@@ -332,6 +341,40 @@ class BandActor(Actor):
 
 def _track_radius(track: dict[str, Any]) -> float:
     return float(np.clip(0.5 * float(track.get("width", 0.5)), 0.15, 0.35))
+
+
+def crossers(tracks: list[dict[str, Any]], plan: Points2) -> list[dict[str, Any]]:
+    """The moving tracks that walk across the plan (N, 2), world, where they are nearest to
+    it: their velocity more than CROSSING_ANGLE off the plan's direction there."""
+    plan = np.asarray(plan, dtype=float).reshape(-1, 2)
+    if len(plan) < 2:
+        return []
+    segments = np.hstack([plan[:-1], plan[1:]])
+    out = []
+    for track in tracks:
+        velocity = np.array([track["vx"], track["vy"]], dtype=float)
+        speed = float(np.hypot(*velocity))
+        if not track.get("moving") or speed < 1e-6:
+            continue
+        position = np.array([[track["x"], track["y"]]], dtype=float)
+        nearest = int(np.argmin(point_segment_distance(position, segments)[0]))
+        tangent = plan[nearest + 1] - plan[nearest]
+        norm = float(np.hypot(*tangent))
+        if norm < 1e-9:
+            continue
+        if abs(float(tangent @ velocity)) / (norm * speed) < np.cos(CROSSING_ANGLE):
+            out.append(track)
+    return out
+
+
+def _off_tracks(points: Points2, tracks: list[dict[str, Any]]) -> Points2:
+    """The points (K, 2) not on the discs (plus TRACK_MARGIN_M) of ``tracks``."""
+    if len(points) == 0:
+        return points
+    centres = np.array([[t["x"], t["y"]] for t in tracks], dtype=float)
+    reach = np.array([_track_radius(t) + TRACK_MARGIN_M for t in tracks])
+    distance = np.linalg.norm(points[:, None, :] - centres[None, :, :], axis=-1)
+    return points[np.all(distance > reach[None, :], axis=1)]
 
 
 def predicted_rings(tracks: list[dict[str, Any]]) -> Points2:

@@ -176,9 +176,28 @@ def test_someone_walking_across_the_band_is_not_a_blocked_path(harness: Harness)
         tracker.set("people/tracks", [track])
         harness.at(t).scan(ring)
         harness.step()
-    assert harness.bb.get("band/state")["blocked"]
+    # the band is not bent round them (nor blocked): the controller waits for them to cross
+    state = harness.bb.get("band/state")
+    assert not state["blocked"] and state["deformation_m"] < 0.05
     assert not harness.of("path_blocked")
-    assert harness.actor.stats()["blocked_by_people_steps"] > 0
+
+
+def test_someone_walking_along_the_band_still_bends_it(harness: Harness) -> None:
+    # off the plan's line by 0.2 m, walking at the robot along it: the band goes round them
+    person = np.array([4.0, 1.7])
+    ring = person + 0.25 * np.column_stack(
+        [np.cos(np.linspace(0, 2 * np.pi, 30)), np.sin(np.linspace(0, 2 * np.pi, 30))]
+    )
+    track = {"id": 7, "x": 4.0, "y": 1.7, "vx": -0.6, "vy": 0.0, "speed": 0.6, "moving": True,
+             "moved": True, "static_s": 0.0, "width": 0.5, "age_s": 3.0}
+    tracker = harness.bb.client("tracker", writes=["people/*"])
+    for step in range(40):
+        tracker.set("people/tracks", [track])
+        harness.at(0.05 * step).scan(ring)
+        harness.step()
+    nodes = np.asarray(harness.bb.get("band/nodes"))
+    near = nodes[np.abs(nodes[:, 0] - 4.0) < 0.5]
+    assert len(near) and np.all(np.hypot(near[:, 0] - 4.0, near[:, 1] - 1.7) > 0.3)
 
 
 def test_a_squeeze_by_mapped_walls_alone_is_not_posted() -> None:

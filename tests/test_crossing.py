@@ -106,3 +106,16 @@ def test_someone_walking_at_where_the_robot_is_is_passed_when_its_path_leads_out
     ahead = walker(1.4, -1.0, 0.0, 0.5, id=2)  # crosses its path ahead: it slows
     stopped = decide(pose, east, out_of_door + [ahead], np.zeros((0, 2)), CONFIG, speed=0.5)
     assert stopped.mode == "giving_way" and stopped.track_id == 1
+
+
+def test_waiting_for_someone_paused_at_the_end_of_their_walk_is_done_beside_their_line() -> None:
+    # the robot is about to go up through a door; someone walked up through it and paused
+    # just beyond it (a pacing person about to walk back down): it steps off their line to
+    # wait, sideways (never back down ahead of them), and waits once it is off it
+    pose = np.array([0.0, 0.0, math.pi / 2])
+    up = np.array([[0.0, 1.0], [0.0, 3.0]])
+    paused = walker(0.05, 1.25, 0.0, 0.0, moving=False, static_s=0.5, walk_vx=0.0, walk_vy=0.5)
+    step = decide(pose, up, [paused], np.zeros((0, 2)), CONFIG)
+    assert step.mode == "giving_way" and abs(step.escape[0]) > 0.3 and abs(step.escape[1]) < 0.05
+    beside = np.array([0.8, 0.0, math.pi / 2])
+    assert decide(beside, up, [paused], np.zeros((0, 2)), CONFIG).mode == "waiting"

@@ -7,7 +7,10 @@ moving tracks (world frame, constant velocity over ``horizon_s``):
 
 * **clear**: nobody's predicted path comes near the robot's;
 * **following**: someone walks ahead in the robot's direction: keep to their pace;
-* **slow** / **waiting**: someone will cross the path ahead: the robot, driving its path at
+* **slow** / **waiting**: someone will cross the path ahead, or paused near it (the end of
+  their walk; waited for ``pause_wait_s``; waiting on their line, the robot first steps off
+  it where a step clears it: a pacing person walks back along it, into the robot standing
+  in a door); the robot, driving its path at
   ``cruise_speed``, would come within ``pass_gap`` (between the two discs) of them: slow
   when the meeting is far off, stop at once when it is near, and go again when the
   prediction no longer meets (the gap has opened). In a door this is giving way: whoever
@@ -193,6 +196,17 @@ def decide(
             paused = track.get("moved") and float(track.get("static_s", 0.0)) < cfg.pause_wait_s
             near = np.linalg.norm(ahead - position, axis=1).min() < discs + cfg.pass_gap
             if paused and near and decision.scale > 0.0:
+                back = _on_their_line(robot, position, walk, cfg)
+                if back is not None:
+                    # waiting on their line, they walk on or back along it into the robot:
+                    # wait beside it (a step that clears it), not in their way
+                    held = previous_escape if previous == "giving_way" else None
+                    given = _give_way(
+                        pose, position, back, points_base, cfg, int(track["id"]), held,
+                        partial=False, retreat=False,
+                    )
+                    if given is not None:
+                        return given
                 decision = CrossingDecision("waiting", 0.0, None, int(track["id"]))
             continue
         person = position + times[:, None] * velocity
@@ -250,6 +264,26 @@ def _drive_on(
     return _path_samples(robot, path, travelled)
 
 
+def _on_their_line(
+    robot: Array, position: Array, walk: Array, cfg: CrossingConfig
+) -> Array | None:
+    """For someone paused (``walk``: the velocity they last walked with, world, m/s) with the
+    robot on their line within ``lookout_m``: their walk turned toward the robot (2,), the
+    velocity they would come at it with; else None."""
+    speed = float(np.hypot(*walk))
+    if speed < cfg.min_speed:
+        return None
+    unit = walk / speed
+    to_robot = robot - position
+    along = float(unit @ to_robot)
+    lateral = abs(float(unit[0] * to_robot[1] - unit[1] * to_robot[0]))
+    if lateral >= cfg.robot_radius + cfg.person_radius + cfg.contact_gap:
+        return None
+    if abs(along) > cfg.lookout_m:
+        return None
+    return walk if along >= 0.0 else -walk
+
+
 def _waiting_for_robot(
     robot: Array, position: Array, walk: Array, track: dict[str, Any], cfg: CrossingConfig
 ) -> bool:
@@ -278,6 +312,7 @@ def _give_way(
     track_id: int,
     held: Array | None = None,
     partial: bool = True,
+    retreat: bool = True,
 ) -> CrossingDecision | None:
     """Step aside from someone walking at the robot; retreat; or stand (cornered).
 
@@ -285,7 +320,8 @@ def _give_way(
     has room. ``partial``: whether a step that does not clear their line (to the roomier
     side) or standing cornered will do; without it (someone standing, waiting for the
     robot: a step that leaves the robot in their way only makes it shuffle in a door) None
-    is returned when no way clears their line.
+    is returned when no way clears their line. ``retreat``: whether retreating along their
+    walk will do (not for someone paused, who may not come at all).
     """
     robot = np.asarray(pose[:2], dtype=float)
     yaw = float(pose[2])
@@ -316,8 +352,8 @@ def _give_way(
         sides = [0, 1] if rooms[0] >= rooms[1] else [1, 0]
     choice = next((index for index in sides if rooms[index] >= need[index]), None)
     if (
-        choice is None and abs(offset) < discs + 0.03 and rooms[2] > cfg.escape_room_m
-        and not unseen(yaw, options[2], cfg)
+        retreat and choice is None and abs(offset) < discs + 0.03
+        and rooms[2] > cfg.escape_room_m and not unseen(yaw, options[2], cfg)
     ):
         # no side clears their line (a door): out of their way ahead of them
         return CrossingDecision("giving_way", 0.0, retreat_speed * walk, track_id)
