@@ -24,7 +24,8 @@ the next tick):
    target from the markerless estimate), straight down around it with the servo's
    correction, close, lift, check from the robot's senses (finger gap, the cup seen in the
    hand and off the table); a miss is retried from above after looking again;
-4. *carry*: back away, turn the hand in (the carrying pose) and stow the arm: the hand
+4. *carry*: back away, draw the hand back and turn it in (the carrying pose, by the joint
+   motion that leans the object least) and stow the arm: the hand
    along a straight line, the cup upright, the arm pulled inside the base's footprint
    (:mod:`robocog.arm.stow`; the carrying pose alone sticks the elbow 0.46 m out, where it
    touched door jambs); go to the ``to`` table's approach pose for ``place``, the arm back
@@ -75,6 +76,7 @@ from robocog.arm.fetch import (
     to_base,
     to_world,
     carry_pose,
+    retract_pose,
     stowed_pose,
     tuck_pose,
 )
@@ -97,8 +99,11 @@ TABLE_MARGIN_M = 0.01  # the arm keeps this far above a table top on the short, 
 DIRECT_DROP_M = 0.12
 ELBOW_ROOM_M = 0.12
 OPEN_LOOP_MARGIN_M = 0.08  # ... and this far on the long ones, whose open-loop error is large
+SWING_SPEED = 0.6  # joint motions with the object held go at this fraction of the joint speed
 INSIDE_M = 0.24  # the stow pulls the arm inside this radius of the base's axis, m
-STOW_SPEED = 0.7  # the stow's line moves go at this fraction of the arm's joint speed
+FOOTPRINT_M = 0.28  # ... and a stowed arm reaches no farther out (the base's radius), m
+STOW_SPEED = 0.7  # the stow's line moves with the object in the hand go at this fraction of
+# the arm's joint speed (empty-handed at full speed)
 LOOK_BACK_M = 0.35  # the base looks from this far behind the approach pose (the arm hangs)
 SEARCH_OFFSETS_M = (0.0, -0.6, 0.6, -1.2, 1.2)  # looks along the table, m from the middle
 
@@ -147,6 +152,8 @@ class BringRunner:
         self._phase = "idle"
         self._result: tuple[bool, str, dict[str, Any]] | None = None
         self._stowed = False  # the arm is in the stowed pose (the way out is a line move)
+        self._closed = False  # the fingers were last commanded closed (the object may be held)
+        self._stowed_by_line = False  # ... along the line from the carrying pose
         # the held object's axis is PINCH_SHORT_M ahead of the pinch point (the grasp is taken
         # short of it): the place puts the object, not the pinch point, on ``place``
         self._in_hand = np.array([PINCH_SHORT_M, 0.0])
@@ -495,37 +502,74 @@ class BringRunner:
         return reached
 
     def _stow(self) -> Wait:
-        """To the carrying pose (any IK answer with a free straight motion), then along a
-        straight line to the stowed pose with the arm pulled inside the base's footprint
-        (the elbow of the first would stick out 0.46 m). A failed line leaves the arm in the
-        carrying pose (logged)."""
+        """With the object: drawn back along a line (:func:`robocog.arm.fetch.retract_pose`),
+        turned to the carrying pose by the straight joint motion that leans it least
+        (``upright``, at SWING_SPEED: straight from the lift every answer leant it 58-83 deg
+        and one arm draw lost the cup there), then along a straight line to the stowed pose
+        with the arm pulled inside the base's footprint (the elbow of the carrying pose
+        sticks out 0.46 m). A failed line leaves the arm in the carrying pose (logged). Empty-handed (after the place), nothing has to stay upright:
+        one straight joint motion to an answer of the stowed pose pulled inside the same
+        footprint (about 1 rad of travel after a place instead of 3.5 rad plus the line),
+        else as with the object. The way out is then a joint motion too (:meth:`_unstow`)."""
+        if not self._closed:
+            result = yield from self._arm(stowed_pose(), direct=True, anywhere=True,
+                                          inside_m=INSIDE_M, max_footprint_m=FOOTPRINT_M,
+                                          servo=False, measure=False)
+            if result.get("success"):
+                self._stowed, self._stowed_by_line = True, False
+                return result
+        if self._closed:
+            # the object upright: drawn back along a line first, then the least-leaning turn
+            drawn = yield from self._arm(retract_pose(), line=True, servo=False, measure=False,
+                                         speed_scale=STOW_SPEED)
+            if not drawn.get("success"):
+                self._ctx.log.warning("bring_retract_failed", reason=drawn.get("reason"))
         result = yield from self._arm(carry_pose(), direct=True, anywhere=True, servo=False,
-                                      measure=False)
+                                      measure=False, upright=self._closed,
+                                      speed_scale=SWING_SPEED if self._closed else 1.0)
+        self._ctx.log.info("bring_grip", after="carrying pose", gap_m=round(self._gap(), 4))
         if not result.get("success"):
             return result
         stowed = yield from self._arm(stowed_pose(), line=True, inside_m=INSIDE_M, servo=False,
-                                      measure=False, speed_scale=STOW_SPEED)
+                                      measure=False, speed_scale=self._line_speed())
+        self._ctx.log.info("bring_grip", after="stow line", gap_m=round(self._gap(), 4))
         self._stowed = bool(stowed.get("success"))
+        self._stowed_by_line = True
         if not self._stowed:
             self._ctx.log.warning("bring_stow_failed", reason=stowed.get("reason"))
         return result
 
     def _unstow(self) -> Wait:
         """From the stowed pose back to the carrying pose along the same line (any other
-        move from there could swing the held object through the torso)."""
+        move from there could swing the held object through the torso); an empty hand
+        stowed by a joint motion goes there by one (checked free). Every later move then
+        starts from the carrying pose's configuration: the ready pose straight from the
+        stowed one took another IK branch, and the grasp from there missed (its learned
+        corrections were made on the usual one)."""
         if not self._stowed:
             return
+        if not self._closed and not self._stowed_by_line:
+            self._stowed = False
+            yield from self._arm(carry_pose(), direct=True, anywhere=True, servo=False,
+                                 measure=False)
+            return
         result = yield from self._arm(carry_pose(), line=True, servo=False, measure=False,
-                                      speed_scale=STOW_SPEED)
+                                      speed_scale=self._line_speed())
         self._stowed = False
         if not result.get("success"):
             self._ctx.log.warning("bring_unstow_failed", reason=result.get("reason"))
 
+    def _line_speed(self) -> float:
+        """STOW_SPEED while the fingers are closed (on the object), else full speed."""
+        return STOW_SPEED if self._closed else 1.0
+
     def _ready(self) -> Wait:
-        """To the ready pose from the carrying (or stowed) pose."""
+        """To the ready pose from the carrying (or stowed) pose; with the object by the
+        answer whose motion leans it least (34 deg instead of 67), at SWING_SPEED."""
         yield from self._unstow()
         return (yield from self._arm(tuck_pose(), direct=True, anywhere=True, servo=False,
-                                     measure=False))
+                                     measure=False, upright=self._closed,
+                                     speed_scale=SWING_SPEED if self._closed else 1.0))
 
     def _place(self, trial: _Trial) -> Wait:
         local = to_base(self._belief(), self.task.place) - self._in_hand
@@ -552,9 +596,15 @@ class BringRunner:
         return True
 
     def _recover(self) -> Wait:
-        """After a failed trial: let go and tuck the arm, so the next one starts clean."""
+        """After a failed trial: let go and tuck the arm, so the next one starts clean. A
+        stowed arm lets go where it is and stays stowed: the base may stand anywhere (a
+        trial that ran out of time wedged between a box, the sofa and a person), and the
+        swing out to the ready pose there hit the person and the sofa."""
         self._phase = "recover"
         self._ctx.bb.post("goal_cancel", {})
+        if self._stowed:
+            yield from self._gripper(OPEN_M, 0.6)
+            return
         yield from self._gripper(OPEN_M, 0.6)
         yield from self._tuck()
         yield from self._goto(self._backed_off(self._belief()))
@@ -592,6 +642,8 @@ class BringRunner:
             for answer in self._queue.drain():
                 if answer.type == "arm_result" and answer.data.get("target_id") == event.id:
                     self._ctx.log.info("bring_arm", phase=self._phase, success=answer.data.get("success"),
+                                       at_s=round(self._ctx.now, 2),
+                                       took_s=round(self._ctx.now - event.stamp, 2),
                                        reason=answer.data.get("reason"),
                                        iterations=answer.data.get("iterations"),
                                        seen_m=answer.data.get("seen_m"),
@@ -622,6 +674,7 @@ class BringRunner:
 
     def _gripper(self, opening_m: float, wait_s: float) -> Wait:
         self._ctx.bb.set("cmd/joints/gripper", {name: float(opening_m) for name in FINGERS})
+        self._closed = opening_m <= CLOSED_M
         until = self._ctx.now + wait_s
         while self._ctx.now < until - 1e-9:
             yield
