@@ -7,7 +7,10 @@ moving tracks (world frame, constant velocity over ``horizon_s``):
 
 * **clear**: nobody's predicted path comes near the robot's;
 * **following**: someone walks ahead in the robot's direction: keep to their pace;
-* **slow** / **waiting**: someone will cross the path ahead: the robot, driving its path at
+* **slow** / **waiting**: someone will cross the path ahead, or paused near it (the end of
+  their walk; waited for ``pause_wait_s``; waiting on their line, the robot first steps off
+  it where a step clears it: a pacing person walks back along it, into the robot standing
+  in a door); the robot, driving its path at
   ``cruise_speed``, would come within ``pass_gap`` (between the two discs) of them: slow
   when the meeting is far off, stop at once when it is near, and go again when the
   prediction no longer meets (the gap has opened). In a door this is giving way: whoever
@@ -25,6 +28,12 @@ moving tracks (world frame, constant velocity over ``horizon_s``):
   other would last for ever. Once chosen, a way out is kept while it has room
   (``previous_escape``): a person walking straight at the robot is on neither side, and
   choosing afresh each tick made the robot shuffle left and right in front of them.
+  Not when the robot's own path carries it out of their way: driving on (from its speed
+  now, at ``drive_accel`` up to ``cruise_speed``, the path within ``drive_cone`` of its
+  heading) keeps ``pass_gap`` plus ``drive_margin`` from them all the way, and nobody else
+  slows it. Someone coming out of a door at where the robot is, as it drives past along
+  the corridor, was given way to by a step back along the corridor, against the robot's
+  own way (and the way there driven twice).
 
 Pure: numbers in, a :class:`CrossingDecision` out. Frames: world (poses, paths, tracks)
 and base (laser points); metres, seconds, m/s.
@@ -82,6 +91,13 @@ class CrossingConfig:
     blind_margin: float = math.radians(20.0)
     blind_room_m: float = 0.3
     pause_wait_s: float = 2.5
+    drive_cone: float = math.radians(60.0)
+    """Driving on past someone walking at the robot needs the path this near its heading
+    (rad): the follower translates at full speed there."""
+    drive_accel: float = 0.5
+    """Acceleration (m/s^2) assumed when driving on is predicted from the speed now."""
+    drive_margin: float = 0.05
+    """Driving on needs this much (m) more than ``pass_gap`` between the discs."""
     """Someone seen walking who stopped near the path ahead (a pause at the end of their
     walk, a person about to turn round) is waited for this long before being passed."""
 
@@ -141,12 +157,15 @@ def decide(
     config: CrossingConfig | None = None,
     previous: str = "clear",
     previous_escape: Array | None = None,
+    speed: float | None = None,
 ) -> CrossingDecision:
     """The crossing decision for the robot at belief ``pose`` (3,) following ``path`` (N, 2),
     with the tracker's ``tracks`` (dicts with x, y, vx, vy, moving, id) and the laser's
     returns ``points_base`` (K, 2) in the base frame. ``previous``: the last decision's mode
     (giving way goes on a little longer than strictly needed, to clear the way well);
-    ``previous_escape``: the last decision's escape velocity (2,), world, if it gave way."""
+    ``previous_escape``: the last decision's escape velocity (2,), world, if it gave way.
+    ``speed``: the base's speed now (m/s); without it the robot never drives on past
+    someone walking at it (it gives way)."""
     cfg = config or CrossingConfig()
     robot = np.asarray(pose[:2], dtype=float)
     times = np.arange(0.0, cfg.horizon_s + 1e-9, cfg.step_s)
@@ -156,6 +175,8 @@ def decide(
     norm = float(np.hypot(*direction))
     direction = direction / norm if norm > 1e-6 else np.array([math.cos(pose[2]), math.sin(pose[2])])
     decision = CLEAR
+    drive = _drive_on(robot, float(pose[2]), path, direction, times, speed, previous, cfg)
+    passed: list[tuple[Array, Array, int]] = []  # walking at the robot, out of the way by driving
     for track in tracks:
         position = np.array([track["x"], track["y"]], dtype=float)
         velocity = np.array([track["vx"], track["vy"]], dtype=float)
@@ -175,12 +196,27 @@ def decide(
             paused = track.get("moved") and float(track.get("static_s", 0.0)) < cfg.pause_wait_s
             near = np.linalg.norm(ahead - position, axis=1).min() < discs + cfg.pass_gap
             if paused and near and decision.scale > 0.0:
+                back = _on_their_line(robot, position, walk, cfg)
+                if back is not None:
+                    # waiting on their line, they walk on or back along it into the robot:
+                    # wait beside it (a step that clears it), not in their way
+                    held = previous_escape if previous == "giving_way" else None
+                    given = _give_way(
+                        pose, position, back, points_base, cfg, int(track["id"]), held,
+                        partial=False, retreat=False,
+                    )
+                    if given is not None:
+                        return given
                 decision = CrossingDecision("waiting", 0.0, None, int(track["id"]))
             continue
         person = position + times[:, None] * velocity
         stay = np.linalg.norm(person - robot, axis=1)
         contact = discs + cfg.contact_gap + (0.03 if previous == "giving_way" else 0.0)
         if stay.min() < contact and float(velocity @ (robot - position)) > 0.0:
+            clear_m = discs + cfg.pass_gap + cfg.drive_margin
+            if drive is not None and np.linalg.norm(person - drive, axis=1).min() >= clear_m:
+                passed.append((position, velocity, int(track["id"])))
+                continue
             held = previous_escape if previous == "giving_way" else None
             return _give_way(pose, position, velocity, points_base, cfg, int(track["id"]), held)
         go = np.linalg.norm(person - ahead, axis=1)
@@ -200,7 +236,52 @@ def decide(
             candidate = CrossingDecision("waiting", 0.0, None, int(track["id"]))
         if candidate.scale < decision.scale:
             decision = candidate
+    if passed and decision.scale < 1.0:
+        # someone else slows or stops the robot: it will not drive out of the way after all
+        position, velocity, track_id = passed[0]
+        held = previous_escape if previous == "giving_way" else None
+        return _give_way(pose, position, velocity, points_base, cfg, track_id, held)
     return decision
+
+
+def _drive_on(
+    robot: Array, yaw: float, path: Points2, direction: Array, times: Array,
+    speed: float | None, previous: str, cfg: CrossingConfig,
+) -> Points2 | None:
+    """Where the robot (2,) will be at ``times`` (T,) driving its path on from ``speed``
+    (world, (T, 2)); None when it will not drive on now: no speed given, giving way already
+    (a step is finished, not dropped halfway), or the path too far off its heading."""
+    if speed is None or previous == "giving_way":
+        return None
+    off = math.atan2(float(direction[1]), float(direction[0])) - yaw
+    if abs(math.atan2(math.sin(off), math.cos(off))) > cfg.drive_cone:
+        return None
+    v0 = min(max(float(speed), 0.0), cfg.cruise_speed)
+    rise = (cfg.cruise_speed - v0) / cfg.drive_accel  # seconds to cruise speed
+    early = np.minimum(times, rise)
+    travelled = v0 * early + 0.5 * cfg.drive_accel * early**2
+    travelled = travelled + cfg.cruise_speed * np.maximum(times - rise, 0.0)
+    return _path_samples(robot, path, travelled)
+
+
+def _on_their_line(
+    robot: Array, position: Array, walk: Array, cfg: CrossingConfig
+) -> Array | None:
+    """For someone paused (``walk``: the velocity they last walked with, world, m/s) with the
+    robot on their line within ``lookout_m``: their walk turned toward the robot (2,), the
+    velocity they would come at it with; else None."""
+    speed = float(np.hypot(*walk))
+    if speed < cfg.min_speed:
+        return None
+    unit = walk / speed
+    to_robot = robot - position
+    along = float(unit @ to_robot)
+    lateral = abs(float(unit[0] * to_robot[1] - unit[1] * to_robot[0]))
+    if lateral >= cfg.robot_radius + cfg.person_radius + cfg.contact_gap:
+        return None
+    if abs(along) > cfg.lookout_m:
+        return None
+    return walk if along >= 0.0 else -walk
 
 
 def _waiting_for_robot(
@@ -231,6 +312,7 @@ def _give_way(
     track_id: int,
     held: Array | None = None,
     partial: bool = True,
+    retreat: bool = True,
 ) -> CrossingDecision | None:
     """Step aside from someone walking at the robot; retreat; or stand (cornered).
 
@@ -238,7 +320,8 @@ def _give_way(
     has room. ``partial``: whether a step that does not clear their line (to the roomier
     side) or standing cornered will do; without it (someone standing, waiting for the
     robot: a step that leaves the robot in their way only makes it shuffle in a door) None
-    is returned when no way clears their line.
+    is returned when no way clears their line. ``retreat``: whether retreating along their
+    walk will do (not for someone paused, who may not come at all).
     """
     robot = np.asarray(pose[:2], dtype=float)
     yaw = float(pose[2])
@@ -269,8 +352,8 @@ def _give_way(
         sides = [0, 1] if rooms[0] >= rooms[1] else [1, 0]
     choice = next((index for index in sides if rooms[index] >= need[index]), None)
     if (
-        choice is None and abs(offset) < discs + 0.03 and rooms[2] > cfg.escape_room_m
-        and not unseen(yaw, options[2], cfg)
+        retreat and choice is None and abs(offset) < discs + 0.03
+        and rooms[2] > cfg.escape_room_m and not unseen(yaw, options[2], cfg)
     ):
         # no side clears their line (a door): out of their way ahead of them
         return CrossingDecision("giving_way", 0.0, retreat_speed * walk, track_id)
