@@ -247,7 +247,9 @@ def run_soak(
     probe = SoakProbe(QueryProbe.for_map(collision), period_s, out, trace_memory)
     out(
         f"soak: {scenario.name} ({scenario_path.name}), tour for {hours:g} sim h at --speed max, "
-        f"fresh roadmap of {scenario.planner.prm_nodes} nodes; rows every {period_s / 60:g} sim "
+        f"fresh roadmap of {scenario.planner.prm_nodes} samples"
+        f"{' and the door nodes' if scenario.planner.door_nodes else ''}; rows every "
+        f"{period_s / 60:g} sim "
         f"min; query columns: {PAIRS} fixed pairs on a copy of the live roadmap"
     )
     if trace_memory:
