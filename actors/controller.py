@@ -480,13 +480,25 @@ class ControllerActor(Actor):
         laser cannot see while stepping there (``ESCAPE_TURN_FACTOR``) is off: in the
         apartment, a turn at 1 rad/s while sidestepping between a box and a person was
         followed by the localizer doubting and losing itself; stepping is limited to
-        ``blind_room_m`` that way instead."""
+        ``blind_room_m`` that way instead. The step slows and stops for what the laser sees
+        that way, and the map's walls, as the advance along a path does."""
         speed = float(np.hypot(*escape))
         if speed > self.base_config.max_speed:
             escape = np.asarray(escape, dtype=float) * (self.base_config.max_speed / speed)
         c, s = np.cos(pose[2]), np.sin(pose[2])
         vx = float(c * escape[0] + s * escape[1])
         vy = float(-s * escape[0] + c * escape[1])
+        # the laser's (and the map's) stop applies to a step aside as to the path: a step at
+        # 0.6 m/s, kept while the crossing policy saw room, once ran the base into a wall
+        way = float(np.arctan2(vy, vx))
+        cw, sw = np.cos(way), np.sin(way)
+        walls = (
+            _wall_points_in_base(self._faces_near(pose), pose)
+            if self._faces.shape[0] else np.zeros((0, 2))
+        )
+        points = np.vstack([self._points_base, walls]) @ np.array([[cw, -sw], [sw, cw]])
+        scale = self._controller.safety_scale(escape_room(points, self.radius))
+        vx, vy = vx * scale, vy * scale
         wz = 0.0
         if unseen(float(pose[2]), escape, self.crossing_config):
             wz = ESCAPE_TURN_FACTOR * self._turn_rate(

@@ -360,3 +360,21 @@ async def test_a_blocked_robot_with_room_to_the_wall_behind_backs_off() -> None:
     # 0.25 m of free travel to the wall behind: enough to start backing off (0.12 m)
     tap = await run_controller(Scene((0.60, 2.0, 0.0), obstacle_m=0.45), 6.0)
     assert "backing_off" in [row[2] for row in tap.rows]
+
+
+def test_a_step_aside_slows_and_stops_for_a_wall_in_the_laser() -> None:
+    # giving way once kept stepping at 0.6 m/s until the crossing policy's room ran out, and
+    # the base touched a wall: the laser's stop applies to the step as to the path
+    controller = ControllerActor(corridor_scenario().knowledge())
+    pose = np.array([2.0, 2.0, 0.0])
+    wall_left = lambda y: np.column_stack([np.linspace(-1.0, 1.0, 101), np.full(101, y)])  # noqa: E731
+    controller._points_base = wall_left(1.5)
+    free = controller._escape_twist(pose, np.array([0.0, 0.6]))
+    assert free.vy == pytest.approx(0.6)
+    controller._points_base = wall_left(0.6)
+    slow = controller._escape_twist(pose, np.array([0.0, 0.6]))
+    assert 0.0 < slow.vy < 0.3
+    controller._points_base = wall_left(0.4)
+    assert controller._escape_twist(pose, np.array([0.0, 0.6])).vy == 0.0
+    # away from the wall the step is not held back by it
+    assert controller._escape_twist(pose, np.array([0.0, -0.6])).vy == pytest.approx(-0.6)
