@@ -59,7 +59,13 @@ from actors.runtime import Actor, ActorContext
 from robocog.keys import CONTROL
 from robocog.mapping.segment_grid import SegmentGrid
 from robocog.navigation.crossing import CrossingConfig, CrossingDecision, decide, unseen
-from robocog.navigation.escape import ObstacleMemory, choose_escape, escape_room
+from robocog.navigation.escape import (
+    ObstacleMemory,
+    choose_escape,
+    escape_room,
+    in_blind_sector,
+    room_toward,
+)
 from robocog.geometry import (
     apply_transform,
     point_segment_distance,
@@ -490,14 +496,9 @@ class ControllerActor(Actor):
         vy = float(-s * escape[0] + c * escape[1])
         # the laser's (and the map's) stop applies to a step aside as to the path: a step at
         # 0.6 m/s, kept while the crossing policy saw room, once ran the base into a wall
-        way = float(np.arctan2(vy, vx))
-        cw, sw = np.cos(way), np.sin(way)
-        walls = (
-            _wall_points_in_base(self._faces_near(pose), pose)
-            if self._faces.shape[0] else np.zeros((0, 2))
-        )
-        points = np.vstack([self._points_base, walls]) @ np.array([[cw, -sw], [sw, cw]])
-        scale = self._controller.safety_scale(escape_room(points, self.radius))
+        points = np.vstack([self._points_base, self._walls_in_base(pose)])
+        room = room_toward(points, float(np.arctan2(vy, vx)), self.radius)
+        scale = self._controller.safety_scale(room)
         vx, vy = vx * scale, vy * scale
         wz = 0.0
         if unseen(float(pose[2]), escape, self.crossing_config):
@@ -545,19 +546,18 @@ class ControllerActor(Actor):
     def _unseen_points(self, now: float, pose: NDArray[np.float64]) -> NDArray[np.float64]:
         """What stands where the laser does not look (base frame, (M, 2)): the map's walls
         near the base and the remembered returns in the laser's blind sector."""
-        walls = (
-            _wall_points_in_base(self._faces_near(pose), pose)
-            if self._faces.shape[0] else np.zeros((0, 2))
+        remembered = _in_base(self._memory.recent(now), pose)
+        cfg = self.crossing_config
+        blind = in_blind_sector(
+            np.arctan2(remembered[:, 1], remembered[:, 0]), cfg.field_of_view, cfg.blind_margin
         )
-        remembered = self._memory.recent(now)
-        if remembered.shape[0]:
-            c, s = np.cos(pose[2]), np.sin(pose[2])
-            d = remembered - pose[:2]
-            remembered = np.column_stack([c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1]])
-            cfg = self.crossing_config
-            bearing = np.abs(np.arctan2(remembered[:, 1], remembered[:, 0]))
-            remembered = remembered[bearing > 0.5 * cfg.field_of_view - cfg.blind_margin]
-        return np.vstack([walls, remembered])
+        return np.vstack([self._walls_in_base(pose), remembered[blind]])
+
+    def _walls_in_base(self, pose: NDArray[np.float64]) -> NDArray[np.float64]:
+        """The map's wall faces near the base, sampled, in the base frame ((M, 2) metres)."""
+        if self._faces.shape[0] == 0:
+            return np.zeros((0, 2))
+        return _wall_points_in_base(self._faces_near(pose), pose)
 
     def _backing_off(
         self, now: float, scale: float, rear_clear: bool, behind: float,
@@ -610,9 +610,8 @@ class ControllerActor(Actor):
                 escape_room(unseen_points * np.array([-1.0, 1.0]), self.radius)
                 > BACKOFF_WALL_STOP_M
             )
-        c, s = np.cos(self._backoff_way), np.sin(self._backoff_way)
-        points = np.vstack([self._points_base, unseen_points]) @ np.array([[c, -s], [s, c]])
-        return escape_room(points, self.radius) > BACKOFF_WALL_STOP_M
+        points = np.vstack([self._points_base, unseen_points])
+        return room_toward(points, self._backoff_way, self.radius) > BACKOFF_WALL_STOP_M
 
     def _backoff_twist(self) -> Twist:
         """Straight back at BACKOFF_SPEED, or along the step-out direction."""
@@ -639,6 +638,11 @@ def _wall_points_in_base(
     if faces.shape[0] == 0:
         return np.zeros((0, 2))
     world, _ = segment_samples(faces[:, :2], faces[:, 2:], WALL_SAMPLE_M)
+    return _in_base(world, pose)
+
+
+def _in_base(world: NDArray[np.float64], pose: NDArray[np.float64]) -> NDArray[np.float64]:
+    """World points (K, 2) in the base frame at pose (3,) (metres)."""
     c, s = np.cos(pose[2]), np.sin(pose[2])
-    d = world - pose[:2]
+    d = np.asarray(world, dtype=float).reshape(-1, 2) - pose[:2]
     return np.column_stack([c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1]])

@@ -29,7 +29,7 @@ import numpy as np
 
 from robocog.geometry import Array, Points2
 
-__all__ = ["ObstacleMemory", "choose_escape", "escape_room", "in_blind_sector"]
+__all__ = ["ObstacleMemory", "choose_escape", "escape_room", "in_blind_sector", "room_toward"]
 
 INSIDE_TOLERANCE_M = 0.01
 """A point inside the disc may come this much closer (m) as the base steps past it."""
@@ -58,19 +58,21 @@ def escape_room(points: Points2, radius: float, tolerance: float = INSIDE_TOLERA
     return float(max(travel.min(), 0.0))
 
 
-def in_blind_sector(angle: float, field_of_view: float, margin: float) -> bool:
-    """Whether a base-frame direction (rad) lies outside the laser's ``field_of_view`` (rad,
-    centred ahead) less ``margin`` (rad)."""
+def in_blind_sector(angle: float | Array, field_of_view: float, margin: float) -> bool | Array:
+    """Whether base-frame directions (rad; a float or an array) lie outside the laser's
+    ``field_of_view`` (rad, centred ahead) less ``margin`` (rad)."""
+    relative = np.abs(np.arctan2(np.sin(angle), np.cos(angle)))
     if field_of_view >= 2.0 * math.pi:
-        return False
-    relative = abs(math.atan2(math.sin(angle), math.cos(angle)))
+        return np.zeros_like(relative, dtype=bool) if np.ndim(relative) else False
     return relative > 0.5 * field_of_view - margin
 
 
-def _rotated(points: Points2, angle: float) -> Points2:
-    """Points (K, 2) in a frame whose +x is the base-frame direction ``angle``."""
+def room_toward(points: Points2, angle: float, radius: float) -> float:
+    """:func:`escape_room` of the disc stepping toward the base-frame direction ``angle``
+    (rad) among ``points`` (K, 2), base frame."""
     c, s = math.cos(angle), math.sin(angle)
-    return np.asarray(points, dtype=float).reshape(-1, 2) @ np.array([[c, -s], [s, c]])
+    rotated = np.asarray(points, dtype=float).reshape(-1, 2) @ np.array([[c, -s], [s, c]])
+    return escape_room(rotated, radius)
 
 
 def choose_escape(
@@ -100,7 +102,7 @@ def choose_escape(
     count = int(round(2.0 * math.pi / step))
     for k in range(count):
         angle = math.atan2(math.sin(preferred + k * step), math.cos(preferred + k * step))
-        room = escape_room(_rotated(every, angle), radius)
+        room = room_toward(every, angle, radius)
         if room < min_room:
             continue
         score = min(room, enough_m) + preference * math.cos(angle - preferred)
