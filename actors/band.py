@@ -46,10 +46,12 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
+from numpy.typing import NDArray
 
 from actors.runtime import Actor, ActorContext
 from robocog.keys import PLANNING
 from robocog.navigation.band import BandConfig, BandState, ElasticBand
+from robocog.navigation.escape import ObstacleMemory, in_blind_sector
 from robocog.mapping.segment_grid import SegmentGrid
 from robocog.geometry import Array, Points2, point_segment_distance
 from robocog.scenario import Knowledge
@@ -70,6 +72,8 @@ STANDING_PERSON_S = 8.0  # someone seen walking blocks only after standing this 
 STATIC_ON_PLAN_M = 0.1  # static returns this close to the robot's disc on the plan block it
 SAME_PLACE_M = 0.6  # blockers this close to the last ones posted are the same place...
 SAME_PLACE_S = 10.0  # ...and are not posted again this soon (the planner knows them)
+BEHIND_KEEP_S = 5.0  # unexplained returns now in the laser's blind sector stay this long...
+BEHIND_REACH_M = 1.5  # ...within this distance of the robot
 
 
 class BandActor(Actor):
@@ -107,6 +111,9 @@ class BandActor(Actor):
         self._blocked_since: float | None = None
         self._last_place: np.ndarray | None = None
         self.blocks_by_people = 0  # band blocked steps whose blockers were all people
+        self.field_of_view = float(np.radians(scenario.robot.laser.fov_deg))
+        self._behind = ObstacleMemory(keep_s=BEHIND_KEEP_S, reach_m=BEHIND_REACH_M)
+        self._behind_stamp: float | None = None
 
     def setup(self, ctx: ActorContext) -> None:
         self._events = ctx.bb.queue(["goal_reached", "goal_aborted"])
@@ -128,11 +135,13 @@ class BandActor(Actor):
         robot = np.asarray(estimate.pose[:2], dtype=float)
         obstacles = self._laser_world(ctx)
         tracks = self._tracks(ctx)
+        behind = self._remembered_behind(ctx, np.asarray(estimate.pose, dtype=float),
+                                         obstacles, tracks or [])
         crossing = crossers(tracks or [], self.band.plan_from(robot))
         if crossing:
             obstacles = _off_tracks(obstacles, crossing)
         predicted = predicted_rings([t for t in tracks or [] if t not in crossing])
-        field = np.vstack([obstacles, predicted]) if len(predicted) else obstacles
+        field = np.vstack([obstacles, behind, predicted])
         state = self.band.update(robot, field, self._faces_near(robot))
         self._write(ctx, state)
         if state.done:
@@ -188,6 +197,42 @@ class BandActor(Actor):
                 ctx.bb.transform("world", "laser_link", points)[:, :2] if len(points) else EMPTY
             )
         return self._scan_world
+
+    def _remembered_behind(
+        self, ctx: ActorContext, pose: Array, laser: Points2, tracks: list[dict[str, Any]]
+    ) -> Points2:
+        """Unexplained returns (K, 2), world, seen in the last BEHIND_KEEP_S within
+        BEHIND_REACH_M of the robot that now lie in the laser's blind sector, off every moving
+        track (their rings stand for them). A robot turning on the spot toward its path lost
+        sight of the person standing behind it: the band, relaxed without them, cut straight
+        through where they stood, and turning back to follow it brought them into view
+        again, a limit cycle that held the robot for minutes."""
+        robot = pose[:2]
+
+        def blind(points: Points2) -> NDArray[np.bool_]:
+            offset = points - robot
+            c, s = np.cos(pose[2]), np.sin(pose[2])
+            bearing = np.arctan2(c * offset[:, 1] - s * offset[:, 0],
+                                 c * offset[:, 0] + s * offset[:, 1])
+            return np.asarray(in_blind_sector(bearing, self.field_of_view, 0.0), dtype=bool)
+
+        if self._scan_stamp is not None and self._scan_stamp != self._behind_stamp:
+            # what the laser looks at now is what this scan says; the rest is remembered
+            self._behind_stamp = self._scan_stamp
+            self._behind.forget(lambda points: ~blind(points))
+            near = laser[np.linalg.norm(laser - robot, axis=1) < BEHIND_REACH_M] if len(laser) else EMPTY
+            faces = self._faces_near(robot)
+            if len(near) and len(faces):
+                near = near[point_segment_distance(near, faces).min(axis=1) > UNMODELED_M]
+            self._behind.add(near, ctx.now, robot)
+        remembered = self._behind.recent(ctx.now)
+        if len(remembered) == 0:
+            return EMPTY
+        remembered = remembered[blind(remembered)]
+        moving = [t for t in tracks if t.get("moving")]
+        if moving and len(remembered):
+            remembered = _off_tracks(remembered, moving)
+        return remembered
 
     def _faces_near(self, robot: Array) -> Points2:
         """Map wall faces in the grid cells within reach of the band (robot first, then its

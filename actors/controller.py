@@ -23,7 +23,8 @@ direction of travel (free travel of the robot's disc that way,
 :func:`robocog.navigation.controller.front_distance` on the rotated returns). Returns the map does not explain (people,
 unmodeled boxes: farther than ``UNMODELED_M`` from every wall face, placed by the belief)
 get a wider berth, a corridor ``PERSON_MARGIN_M`` wider each side and earlier stopping,
-so the robot stops before it stands in a crossing person's way. People here are polite:
+so the robot stops before it stands in a crossing person's way; what it would only pass
+beside (outside its own disc) slows it but does not stop it. People here are polite:
 one whose next step would touch the robot waits. A robot stopped within that reach would
 wait for the person forever; so after ``BACKOFF_AFTER_S`` blocked, the robot backs off a
 little along its heading (if the laser shows the sides behind it clear, and neither the map's
@@ -90,6 +91,7 @@ SCAN_STALE_PERIODS = 2.0  # a scan older than this many laser periods: stop foll
 UNMODELED_M = 0.12  # a laser return farther than this from the map is an unmodeled obstacle
 PERSON_MARGIN_M = 0.15  # extra corridor half-width for unmodeled obstacles
 PERSON_STOP_M, PERSON_SLOW_M = 0.25, 0.9  # their stop and slow-down free-travel distances
+BESIDE_MIN_SCALE = 0.3  # unmodeled returns the disc only passes beside slow it to this at most
 DOCK_PERSON_M = 0.55  # docking holds while an unmodeled return is this close (m, base)
 LOOKOUT_M = 1.6  # only returns this close are classified
 BACKOFF_AFTER_S = 2.0  # blocked this long: back off
@@ -426,9 +428,18 @@ class ControllerActor(Actor):
                 if faces.shape[0]
                 else np.zeros(len(world), dtype=bool)
             )
-            travel = front_distance(along[near][~explained], wide)
+            unexplained = along[near][~explained]
+            # what the disc would hit gets the wider berth and the earlier stop; what it only
+            # passes beside (the face of a box it drives along, 1-15 cm off) slows it, never
+            # stops it: stopped by that, a base standing beside an unmodeled box could not
+            # drive along it, and stood wedged by the box for minutes
+            hit = np.abs(unexplained[:, 1]) < self.radius
+            travel = front_distance(unexplained[hit], wide)
+            beside = front_distance(unexplained[~hit], wide)
             person_scale = (travel - PERSON_STOP_M) / (PERSON_SLOW_M - PERSON_STOP_M)
-            scale = min(scale, float(np.clip(person_scale, 0.0, 1.0)))
+            beside_scale = (beside - PERSON_STOP_M) / (PERSON_SLOW_M - PERSON_STOP_M)
+            scale = min(scale, float(np.clip(person_scale, 0.0, 1.0)),
+                        float(np.clip(beside_scale, BESIDE_MIN_SCALE, 1.0)))
             clearance = min(clearance, travel)
         # Backing off sweeps the disc straight back: mirror the scan and look ahead. The laser
         # is blind behind the base, so the map's walls there count too (a door jamb behind

@@ -178,6 +178,7 @@ class _Goal:
     person_since: float | None = None  # sim time a person first blocked its path
     declined: tuple[float, float, Array] | None = None  # a declined detour: when, the path
     # length left then (m), the blocked points (K, 2) world
+    wait_budget_s: float = 0.0  # how long waiting for the person is worth: the detour's cost
 
 
 @dataclass
@@ -455,18 +456,28 @@ class PlannerActor(Actor):
 
     def _after_waiting(self, ctx: ActorContext, goal: _Goal, belief: Array) -> None:
         """person_block_s after a declined detour: if the robot has moved on along its path
-        (the person let it pass), nothing to do; else the person still stands there (a
-        polite one waits for the robot: nobody would move), so block its edges again and take
-        the detour."""
+        (the person let it pass), nothing to do; else, while the wait so far is shorter than
+        the detour would take (``wait_budget_s``: its extra length at DETOUR_SPEED_M_S),
+        wait on, looking again every person_block_s; then block the edges again and take
+        the detour. Waiting as long as the detour costs and no longer is at most twice the
+        better choice, however long the person stays (the ski-rental rule); a fixed 6 s
+        sent the robot on an 11 m detour round the flat for someone resting 6 s at the end
+        of their walk."""
         assert self.planner is not None and self._path is not None and goal.declined is not None
         _, remaining, points = goal.declined
         goal.declined = None
         if remaining - _remaining_length(self._path, belief) > MOVED_ON_M:
             return
+        waited = ctx.now - (goal.person_since if goal.person_since is not None else ctx.now)
+        if waited < goal.wait_budget_s:
+            goal.declined = (ctx.now, remaining, points)
+            ctx.log.info("detour_still_declined", waited_s=round(waited, 3),
+                         budget_s=round(goal.wait_budget_s, 3))
+            return
         until = ctx.now + self.spec.person_block_s
         self.planner.block_edges_near(points, self.spec.block_radius_m, until)
         goal.person_since = -math.inf  # no more waiting for this goal
-        ctx.log.info("detour_taken", waited_s=round(self.spec.person_block_s, 3))
+        ctx.log.info("detour_taken", waited_s=round(waited, 3))
         self.counters.replans += 1
         self._plan(ctx, belief, parent=goal.event, replan=True)
 
@@ -477,12 +488,13 @@ class PlannerActor(Actor):
         hold while the person is in the way) instead of taking the detour: when driving the
         detour's extra length would take longer than the person is expected to block the
         way (``person_block_s`` at DETOUR_SPEED_M_S), and the person has not blocked this
-        goal for more than twice that already. After ``person_block_s`` the planner looks
-        again by itself (:meth:`_after_waiting`)."""
+        goal for longer than the detour costs (or twice person_block_s) already. Every
+        ``person_block_s`` the planner looks again by itself (:meth:`_after_waiting`)."""
         assert self.planner is not None
         if goal.person_since is None:
             goal.person_since = ctx.now
-        if ctx.now - goal.person_since > 2.0 * self.spec.person_block_s or self._path is None:
+        budget = max(2.0 * self.spec.person_block_s, goal.wait_budget_s)
+        if ctx.now - goal.person_since > budget or self._path is None:
             return False
         try:
             detour = self._plan_from(belief, goal.xy, ctx.now)
@@ -493,6 +505,7 @@ class PlannerActor(Actor):
         if extra <= DETOUR_SPEED_M_S * self.spec.person_block_s:
             return False
         self.counters.person_waits += 1
+        goal.wait_budget_s = max(self.spec.person_block_s, extra / DETOUR_SPEED_M_S)
         goal.declined = (ctx.now, remaining, points)
         ctx.log.info("detour_declined", extra_m=round(extra, 3), remaining_m=round(remaining, 3),
                      waiting_s=round(ctx.now - goal.person_since, 3))

@@ -16,6 +16,7 @@ import pytest
 
 from robocog.app import RunOptions, run_scenario
 from actors.controller import ControllerActor, RouteRequest
+from robocog.mapping.segment_grid import SegmentGrid
 from actors.runtime import Actor, ActorContext, Runtime, SimClock
 from blackboard import Blackboard
 from robocog.geometry import point_segment_distance, segment_segment_distance
@@ -378,3 +379,20 @@ def test_a_step_aside_slows_and_stops_for_a_wall_in_the_laser() -> None:
     assert controller._escape_twist(pose, np.array([0.0, 0.6])).vy == 0.0
     # away from the wall the step is not held back by it
     assert controller._escape_twist(pose, np.array([0.0, -0.6])).vy == pytest.approx(-0.6)
+
+
+def test_a_box_face_beside_the_base_slows_the_drive_along_it_but_does_not_stop_it() -> None:
+    # wedged beside an unmodeled box (its face 3 cm outside the disc), the wider berth for
+    # unmodeled returns stopped every drive along the face: the base stood there for minutes
+    knowledge = corridor_scenario().knowledge()
+    controller = ControllerActor(knowledge)
+    controller._faces = knowledge.map.faces()  # what setup takes from the blackboard
+    controller._face_index = SegmentGrid(controller._faces, cell_m=1.0)
+    pose = np.array([2.0, 2.0, 0.0])
+    face = np.column_stack([np.linspace(-0.3, 0.8, 56), np.full(56, controller.radius + 0.03)])
+    clearance, scale, _, _ = controller._safety(face, pose, 0.0)
+    assert 0.3 <= scale < 1.0 and clearance > 1.0
+    # the same box across the way ahead still stops the base before the wider berth
+    across = np.column_stack([np.full(21, 0.5), np.linspace(-0.2, 0.2, 21)])
+    clearance, scale, _, _ = controller._safety(across, pose, 0.0)
+    assert scale == 0.0 and clearance < 0.25

@@ -15,6 +15,7 @@ from robocog.messages import PoseEstimate, Scan, frozen_array
 from robocog.scenario import Scenario, parse_scenario
 
 LASER_X = 0.22  # laser_link ahead of base_link, metres
+EMPTY_POINTS = np.empty((0, 2))
 
 
 def corridor(**band: Any) -> Scenario:
@@ -241,3 +242,30 @@ def test_an_empty_path_clears_the_band(harness: Harness) -> None:
     harness.planner.set("path/points", np.empty((0, 2)))
     harness.step()
     assert len(harness.bb.get("band/nodes")) == 0
+
+
+def test_what_the_laser_saw_before_the_robot_turned_away_still_bends_the_band() -> None:
+    # facing west the laser sees a post beside the way; turned east (the post now in its blind
+    # sector, no returns there) the band must still keep off it: relaxed without it, the band
+    # cut through where a person stood and the robot turned back and forth for minutes
+    h = Harness()
+    post = np.array([1.4, 1.75])
+    ring = post + 0.15 * np.column_stack(
+        [np.cos(np.linspace(0, 2 * np.pi, 24)), np.sin(np.linspace(0, 2 * np.pi, 24))]
+    )
+    h.robot(2.0, 1.5, np.pi)
+    h.path([[2.0, 1.5], [0.5, 1.5]])
+    for step in range(10):
+        h.at(0.05 * step).scan(ring)
+        h.step()
+    h.robot(2.0, 1.5, 0.0)  # turned round: the post is behind, out of the laser's view
+    for step in range(10, 40):
+        h.at(0.05 * step).scan(np.array([[6.0, 1.5]]))  # a return far ahead, nothing behind
+        h.step()
+    nodes = np.asarray(h.bb.get("band/nodes"))
+    assert np.hypot(nodes[:, 0] - post[0], nodes[:, 1] - post[1]).min() > 0.4
+    # facing the post's place again, with nothing there now, the memory of it is dropped
+    h.robot(2.0, 1.5, np.pi)
+    h.at(2.5).scan(np.array([[0.2, 1.5]]))
+    h.step()
+    assert len(h.actor._remembered_behind(h.ctx, h.pose, EMPTY_POINTS, [])) == 0

@@ -8,7 +8,7 @@ from typing import Any
 import numpy as np
 import pytest
 
-from actors.planner import FREESPACE_NODE, PlannerActor, planning_collision
+from actors.planner import DETOUR_SPEED_M_S, FREESPACE_NODE, PlannerActor, planning_collision
 from actors.runtime import ActorContext
 from blackboard import Blackboard, Event, NodeType
 from robocog.navigation.freespace import gap_points, load_graph, save_graph
@@ -316,8 +316,9 @@ def test_save_graph_keeps_the_file_readable_by_others(tmp_path: Path) -> None:
 
 def test_a_long_detour_around_a_person_is_declined_for_a_while(tmp_path: Path) -> None:
     """A person in the near door: the way round through the far door is 8 m longer, more
-    than person_block_s (6 s) of driving, so the robot keeps its path and waits; if it has
-    not moved on person_block_s later (the person still stands there), or for a box at once,
+    than person_block_s (6 s) of driving, so the robot keeps its path and waits; while it
+    has not moved on, it waits as long as the detour would take to drive (its extra length
+    at DETOUR_SPEED_M_S), looking again every person_block_s; then, or for a box at once,
     it takes the detour."""
     segments = [[0.0, 0.0, 8.0, 0.0], [8.0, 0.0, 8.0, 8.0], [8.0, 8.0, 0.0, 8.0],
                 [0.0, 8.0, 0.0, 0.0], [4.0, 0.0, 4.0, 1.0], [4.0, 2.2, 4.0, 6.6],
@@ -344,22 +345,30 @@ def test_a_long_detour_around_a_person_is_declined_for_a_while(tmp_path: Path) -
     blocked(1.0, "person")
     assert len(h.of("path_planned")) == 1 and h.actor.counters.person_waits == 1
     assert h.bb.get("path/points")[-1].tolist() == [6.0, 1.6]
-    h.at(7.5).step()  # person_block_s later the robot has not moved on: go round
+    h.at(7.5).step()  # person_block_s later the robot has not moved on: waits on
+    assert len(h.of("path_planned")) == 1
+    straight = h.of("path_planned")[0].data["length_m"]
+    t = 7.5
+    while len(h.of("path_planned")) == 1 and t < 60.0:
+        t += 0.5
+        h.at(t).step()
     planned = h.of("path_planned")
     assert len(planned) == 2 and planned[-1].data["replan"] and planned[-1].data["length_m"] > 10.0
-    blocked(9.0, "person")  # no second wait for the same goal
+    budget = (planned[-1].data["length_m"] - straight) / DETOUR_SPEED_M_S  # roughly the extra
+    assert budget - 1.0 <= t - 1.0 <= budget + 6.5  # waited about as long as the detour takes
+    blocked(t + 1.5, "person")  # no second wait for the same goal
     assert h.actor.counters.person_waits == 1
     # a new goal; the person lets the robot pass within person_block_s: no detour
-    h.at(30.0).belief(2.0, 1.6)
+    h.at(70.0).belief(2.0, 1.6)
     h.web.post("goal", {"x": 6.0, "y": 1.6})
     h.step()
     count = len(h.of("path_planned"))
-    blocked(31.0, "person")
+    blocked(71.0, "person")
     assert h.actor.counters.person_waits == 2 and len(h.of("path_planned")) == count
-    h.at(37.5).belief(4.5, 1.6)
+    h.at(77.5).belief(4.5, 1.6)
     h.step()
     assert h.of("path_planned")[-1].data["length_m"] < 6.0
     h.web.post("goal", {"x": 6.0, "y": 1.6})
-    h.at(40.0).step()
-    blocked(41.0, "obstacle")  # a box stays: no waiting
+    h.at(80.0).step()
+    blocked(81.0, "obstacle")  # a box stays: no waiting
     assert h.of("path_planned")[-1].data["replan"]

@@ -135,6 +135,35 @@ def test_a_person_lost_for_a_moment_and_found_standing_is_still_a_person() -> No
     assert track.moved and not track.moving
 
 
+def test_a_paused_person_lost_and_found_again_keeps_standing_time_and_walk() -> None:
+    # a robot turning on the spot loses a paused person from view and finds them again; the
+    # new track must say how long they have really stood there (and which way they walked),
+    # or the crossing policy waits for someone who "just stopped" for ever
+    tracker = PeopleTracker()
+    rng = np.random.default_rng(9)
+    sensor = np.array([0.0, 0.0])
+    person = np.array([1.0, 2.0])
+    for k in range(30):  # walks 3 s east, then stands at (2.45, 2.0)
+        person = np.array([1.0 + 0.5 * 0.1 * k, 2.0])
+        tracker.update(scan(sensor, [(person, 0.25)], rng=rng), sensor, 0.1 * k)
+    now = 3.0
+    for _ in range(3):  # stands; seen 2 s, hidden 1.5 s (the track is dropped), three times
+        for _ in range(20):
+            now += 0.1
+            tracks = tracker.update(scan(sensor, [(person, 0.25)], rng=rng), sensor, now)
+        for _ in range(15):
+            now += 0.1
+            tracker.update(np.empty((0, 2)), sensor, now)
+        assert not tracker.confirmed()
+    for _ in range(10):
+        now += 0.1
+        tracks = tracker.update(scan(sensor, [(person, 0.25)], rng=rng), sensor, now)
+    (track,) = tracks
+    assert track.moved and not track.moving
+    assert track.static_s(now) > 8.0  # stood since about t = 3 s, through three re-births
+    assert track.walk[0] > 0.3 and abs(track.walk[1]) < 0.15  # the walk east is kept
+
+
 def test_a_box_that_takes_over_a_persons_walk_is_a_box_again_after_standing() -> None:
     tracker = PeopleTracker()
     rng = np.random.default_rng(8)

@@ -24,8 +24,10 @@ radians, seconds.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 
 import numpy as np
+from numpy.typing import NDArray
 
 from robocog.geometry import Array, Points2
 
@@ -139,6 +141,17 @@ class ObstacleMemory:
         ]
         for key in stale:
             del self._points[key]
+
+    def forget(self, drop: Callable[[Points2], NDArray[np.bool_]]) -> None:
+        """Forget the remembered points for which ``drop`` ((M, 2) world -> (M,) bool) says
+        so: say, those the laser looks at now (a new scan says what stands there)."""
+        if not self._points:
+            return
+        keys = list(self._points)
+        xy = np.array([self._points[key][:2] for key in keys], dtype=float)
+        for key, gone in zip(keys, drop(xy), strict=True):
+            if gone:
+                del self._points[key]
 
     def recent(self, now: float) -> Points2:
         """The remembered points (M, 2), world, seen within ``keep_s`` of ``now``."""

@@ -37,7 +37,10 @@ Each :meth:`PeopleTracker.update` (one laser scan):
    remembers that it was ever moving (a person, not a box; a track born where a walking
    track was just lost inherits it: the same person, seen again), ``walk`` the velocity it
    last walked with, and ``static_s`` how long it has stood still (within ``stand_radius``
-   of one place, walker or not).
+   of one place, walker or not). The heir of a lost walker also takes its ``walk`` and, if
+   it stood where the heir is born, its standing time: a robot turning on the spot lost
+   and found a paused person every second, each new track "just stopped", and the crossing
+   policy waited for them for good while they, polite, waited for the robot.
 
 Pure numpy/scipy, synchronous, deterministic. Frames: world; units metres, seconds.
 """
@@ -258,7 +261,7 @@ class PeopleTracker:
         self._now: float | None = None
         self.started = 0
         """Tracks begun so far (tentative ones included)."""
-        self._lost: list[tuple[Array, float]] = []  # (position, time) of lost walking tracks
+        self._lost: list[tuple[Track, float]] = []  # lost walking tracks, when lost
 
     def update(self, points: Points2, sensor: Array, now: float) -> list[Track]:
         """One scan: unexplained returns (K, 2) world, the sensor's (2,) position, sim time.
@@ -288,9 +291,9 @@ class PeopleTracker:
             if track.confirmed and missing <= cfg.max_missed_s:
                 kept.append(track)
             elif track.moved:
-                self._lost.append((track.position, now))
+                self._lost.append((track, now))
         self.tracks = kept
-        self._lost = [(xy, t) for xy, t in self._lost if now - t <= cfg.heir_s]
+        self._lost = [(lost, t) for lost, t in self._lost if now - t <= cfg.heir_s]
         for index, cluster in enumerate(found):
             if index not in taken:
                 self._birth(cluster, now)
@@ -358,12 +361,28 @@ class PeopleTracker:
             self._next_id, state, cov, now, now, cluster.width, cluster.misfit,
             still_since=now, stamp=now, anchor=np.asarray(cluster.centre, dtype=float).copy(),
         )
-        track.moved = any(
-            np.hypot(*(xy - cluster.centre)) <= cfg.heir_distance for xy, _ in self._lost
-        )
+        self._inherit(track, cluster.centre)
         self.tracks.append(track)
         self._next_id += 1
         self.started += 1
+
+    def _inherit(self, track: Track, centre: Array) -> None:
+        """A track born within ``heir_distance`` of where a walking track was lost is that
+        person again: it takes ``moved`` and the walk from the nearest such track, and its
+        standing time when it was standing within ``stand_radius`` of here."""
+        cfg = self.config
+        if not self._lost:
+            return
+        gaps = [float(np.hypot(*(lost.position - centre))) for lost, _ in self._lost]
+        nearest = int(np.argmin(gaps))
+        if gaps[nearest] > cfg.heir_distance:
+            return
+        lost = self._lost[nearest][0]
+        track.moved = True
+        track.walk = lost.walk.copy()
+        if not lost.moving and float(np.hypot(*(lost.anchor - centre))) <= cfg.stand_radius:
+            track.still_since = lost.still_since
+            track.anchor = lost.anchor.copy()
 
     def _classify(self, track: Track, now: float) -> None:
         cfg = self.config
