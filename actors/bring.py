@@ -23,7 +23,10 @@ the next tick):
 3. *grasp*: open, pre-grasp above the cup through G_A with the visual servo (hand tag seen,
    target from the markerless estimate), straight down around it with the servo's
    correction, close, lift, check from the robot's senses (finger gap, the cup seen in the
-   hand and off the table); a miss is retried from above after looking again;
+   hand and off the table); a miss is retried from above after looking again; a pre-grasp
+   the arm cannot reach from where the base stands (the cup at the edge of the grasp band)
+   sends the base back to look again with the arm hanging and re-place, once
+   (``MAX_REPLACES`` rounds of search and grasp);
 4. *carry*: back away, draw the hand back and turn it in (the carrying pose, by the joint
    motion that leans the object least) and stow the arm: the hand
    along a straight line, the cup upright, the arm pulled inside the base's footprint
@@ -89,7 +92,7 @@ FINGERS = ("finger_left_joint", "finger_right_joint")
 OPEN_M, CLOSED_M = 0.05, 0.0
 CAMERA = {"width": 640, "height": 480, "fov_deg": 60.0}
 MAX_GRASP_ATTEMPTS = 3
-MAX_REPLACES = 2
+MAX_REPLACES = 2  # search-and-grasp rounds a trial tries, the base re-placed between them
 MIN_CONFIDENCE = 0.3
 IN_HAND_CONFIDENCE = 0.0
 GRASP_FRACTION = 0.45  # the pinch at this fraction of the object's height
@@ -232,12 +235,22 @@ class BringRunner:
 
     def _fetch(self, trial: _Trial) -> Wait:
         seen = yield from self._timed(trial, "approach", self._approach(trial))
-        estimate = yield from self._timed(trial, "search", self._search(trial, seen))
-        if estimate is None:
-            return False
-        held = yield from self._timed(trial, "grasp", self._grasp(trial, estimate))
-        if not held:
-            return False
+        for attempt in range(MAX_REPLACES):
+            estimate = yield from self._timed(trial, "search", self._search(trial, seen))
+            if estimate is None:
+                return False
+            held = yield from self._timed(trial, "grasp", self._grasp(trial, estimate))
+            if held:
+                break
+            if not trial.reason.startswith("pre-grasp") or attempt + 1 == MAX_REPLACES:
+                return False
+            # the arm found no way to the pre-grasp from here (the cup near the edge of the
+            # grasp band, the joints at their limits): back away, look with the arm hanging,
+            # and stand where the cup, seen afresh, is in reach
+            self._ctx.log.info("bring_replace_after_pregrasp", reason=trial.reason)
+            yield from self._goto(self._backed_off(self._belief()))
+            yield from self._home()
+            seen = "viewing"
         carried = yield from self._timed(trial, "carry", self._carry(trial))
         if not carried:
             return False

@@ -183,3 +183,64 @@ def test_polite_people_keep_clear_of_an_arm_held_out() -> None:
         world.step(240 * 8)
         gap = np.linalg.norm(world.people_positions()[0] - world.true_pose()[:2])
         assert gap >= world._robot_extent + 0.25  # it waited clear of the arm
+
+
+def _stub_runner(grasp_reasons: list[str]):
+    """A bring runner on the bundled BringMe scenario whose robot parts are stubs: each
+    grasp fails with the next of ``grasp_reasons`` ("" succeeds). The calls, in order."""
+    from types import SimpleNamespace
+
+    from actors.bring import BringRunner, _Trial
+    from robocog.scenario import load_scenario
+
+    scenario = load_scenario(ROOT / "scenarios" / "bringme.toml")
+    knowledge = scenario.knowledge()
+    runner = BringRunner(knowledge.tasks[0], knowledge, ROOT / "scenarios" / "robots" / "ursus.urdf")
+    runner._ctx = SimpleNamespace(now=0.0, log=SimpleNamespace(info=lambda *a, **k: None))
+    calls: list[str] = []
+
+    def job(name, value=None):
+        def run(*args, **kwargs):
+            calls.append(name if name != "search" else f"search:{args[1]}")
+            yield
+            return value
+        return run
+
+    reasons = iter(grasp_reasons)
+
+    def grasp(trial, estimate):
+        calls.append("grasp")
+        yield
+        trial.reason = next(reasons)
+        return trial.reason == ""
+
+    runner._approach = job("approach", "learned")
+    runner._search = job("search", object())
+    runner._grasp = grasp
+    runner._carry = job("carry", True)
+    runner._place = job("place", True)
+    runner._goto = job("goto", True)
+    runner._home = job("home", {})
+    runner._belief = lambda: np.zeros(3)
+    runner._backed_off = lambda pose: pose
+    return runner, _Trial(0, 0.0), calls
+
+
+def _drive(generator):
+    while True:
+        try:
+            next(generator)
+        except StopIteration as stop:
+            return stop.value
+
+
+def test_a_pre_grasp_out_of_reach_re_places_the_base_once_and_goes_on() -> None:
+    runner, trial, calls = _stub_runner(["pre-grasp: no collision-free IK", ""])
+    assert _drive(runner._fetch(trial)) is True
+    assert calls == ["approach", "search:learned", "grasp", "goto", "home", "search:viewing",
+                     "grasp", "carry", "place"]
+    # twice out of reach: the trial gives up; a missed grasp (retried inside the grasp) too
+    runner, trial, calls = _stub_runner(["pre-grasp: no IK", "pre-grasp: no IK"])
+    assert _drive(runner._fetch(trial)) is False and calls.count("grasp") == 2
+    runner, trial, calls = _stub_runner(["grasp 3: the fingers closed on nothing"])
+    assert _drive(runner._fetch(trial)) is False and calls.count("grasp") == 1
