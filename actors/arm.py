@@ -18,7 +18,8 @@ ground truth: what it knows of the hand comes from the joint encoders and the he
   rad, ``base_link``; from task runners and the web page), with optional ``servo`` (default
   true), ``learn`` and ``use_correction`` (default ``arm.learn``) and ``timeout_s``; for the
   short moves of a grasp (issue #10) ``direct`` (a straight joint motion to an IK solution
-  near the current configuration instead of a grid path), ``keep_correction`` (start from
+  near the current configuration instead of a grid path; its servo's corrections are
+  straight motions too, and one that is not free ends the reach), ``keep_correction`` (start from
   the correction the last successful servoed reach ended with), ``anywhere`` (with
   ``direct``: any exact IK solution with a free straight motion, for poses the grid does not
   hold; the answer a pose got is kept for this run and taken again whenever its motion is
@@ -114,6 +115,7 @@ HEAD_JOINTS = ("head_pan_joint", "head_tilt_joint")
 IMAGE_WAIT_S = 0.5  # re-request a camera image not delivered within this (sim seconds)
 BLIND_RETRY_S = 0.5  # a blank (black) image: wait this long, then ask again
 BLIND_LEVEL = 8  # an image whose brightest pixel is below this is blank (camera blacked out)
+BRANCH_SWITCH_MAX_RAD = 0.5  # a repeated reach ends on its learned branch only this near
 LIMIT_MARGIN_RAD = 0.15  # an ``anywhere`` answer keeps this far from the joint limits if it can
 STALL_S = 0.3  # joints still this long short of a goal near their limit count as settled
 
@@ -149,6 +151,7 @@ class _Reach:
     last_seen: tuple[float, float] | None = None
     look_at: list[float] = field(default_factory=list)
     home: bool = False  # an arm_home: no servo, no measurement
+    direct: bool = False  # a ``direct`` reach: its servo steps never detour through the grid
     measure: bool = True  # False: the reach ends when the joints have settled
 
     @property
@@ -373,6 +376,7 @@ class ArmActor(Actor):
         self.counters["reaches"] += 1
         assert self.grid is not None
         reach.measure = bool(data.get("measure", True))
+        reach.direct = bool(data.get("direct"))
         self._obstacles = _boxes(data.get("obstacles"))
         if data.get("keep_correction") and self._last_correction is not None:
             reach.correction = self._last_correction.copy()
@@ -413,7 +417,8 @@ class ArmActor(Actor):
         The arm is redundant: the grid's last IK step may put the elbow elsewhere than last
         time, and there the arm's error, hence the right correction, is another. When the
         configuration a remembered correction ended on is known (this run only), the last
-        IK step starts from it instead, if that is a free motion from the grid path.
+        IK step starts from it instead, if that is a free motion from the grid path (clear of
+        the reach's obstacles) and no joint travels farther than BRANCH_SWITCH_MAX_RAD.
         """
         assert self.grid is not None
         cell = self.grid.nearest_cell(target[:3, 3])
@@ -422,9 +427,14 @@ class ArmActor(Actor):
             return configs, final
         again = self.kin.ik(first_k, q_init=seed, random_restarts=0, collision_free=True)
         start = configs[-2] if len(configs) > 1 else configs[-1]
+        if again.success and float(np.abs(again.q - final.q).max()) > BRANCH_SWITCH_MAX_RAD:
+            # another branch altogether (the place, reached with the object on the branch of
+            # the least-leaning turn, taught this cell a configuration 4 rad away): swinging
+            # there swept the fingers across the counter and knocked the cup over
+            return configs, final
         if not again.success or not self.kin.motion_free(
-            start, again.q, self.store.config.check_step_rad
-        ):
+            start, again.q, self.store.config.check_step_rad, self._obstacles
+        ):  # the way to that branch keeps clear of the reach's table too
             return configs, final
         return np.vstack([configs[:-1], again.q]), again
 
@@ -722,6 +732,12 @@ class ArmActor(Actor):
             self.counters["ik_misses"] += 1
         configs = np.vstack([reach.goal_q, solution.q])
         if not self.kin.motion_free(q, solution.q, self.store.config.check_step_rad, self._obstacles):
+            if reach.direct:
+                # a grasp's short servoed move: a detour through the grid (checked against
+                # the table lowered by the caller's margin) swept the fingers along the
+                # counter and knocked the cup over; the caller re-places the base instead
+                self._finish(ctx, False, "the corrected target is blocked")
+                return
             path = self._plan(q, k)
             if path is None:
                 self._finish(ctx, False, "the corrected target is blocked")

@@ -308,3 +308,31 @@ def test_the_hand_tag_offset_is_read_from_the_urdf_not_the_simulator():
         expected = invert_transform(world.true_hand_pose()) @ world.true_hand_tag_pose()
         assert world.hand_tag_size == pytest.approx(hand_tag_size(URDF))
     np.testing.assert_allclose(grasp_T_tag, expected, atol=1e-6)
+
+
+def test_a_repeated_reach_keeps_to_its_learned_branch_only_when_it_is_near(kin):
+    # the place taught a grid cell a configuration on another IK branch (4 rad away); the
+    # next pre-grasp in that cell swung the arm there and swept the fingers across the counter
+    from types import SimpleNamespace
+
+    from actors.arm import ArmActor
+    from robocog.arm.fetch import tuck_pose
+
+    actor = ArmActor.__new__(ArmActor)
+    actor.kin = kin
+    actor.grid = SimpleNamespace(nearest_cell=lambda point: 0)
+    actor.store = SimpleNamespace(config=SimpleNamespace(check_step_rad=0.1))
+    actor._obstacles = []
+    target = tuck_pose()
+    here = kin.ik(target, random_restarts=4, rng=np.random.default_rng(0), collision_free=True)
+    assert here.success
+    others = [kin.ik(target, random_restarts=4, rng=np.random.default_rng(seed),
+                     collision_free=True) for seed in range(1, 12)]
+    far = next(o for o in others if o.success and np.abs(o.q - here.q).max() > 1.0)
+    configs = np.vstack([kin.home, here.q])
+    actor._learned_q = {0: far.q}
+    kept, final = actor._repeat_branch(target, target, configs, here)
+    assert np.allclose(final.q, here.q) and np.allclose(kept, configs)
+    actor._learned_q = {0: here.q + 0.01}  # learned on this branch: its configuration is taken
+    kept, final = actor._repeat_branch(target, target, configs, here)
+    assert final.success and np.abs(final.q - here.q).max() < 0.1
