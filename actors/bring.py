@@ -34,7 +34,8 @@ the next tick):
    touched door jambs); go to the ``to`` table's approach pose for ``place``, the arm back
    along the same line before it goes out; the finger gap is watched all the way (a drop is
    noticed);
-5. *place*: above the place point with the servo, down to the table, open, up, tuck.
+5. *place*: above the place point with the servo, down to the table, open, the open fingers
+   centred on the object (held off their middle it still touched one), up, tuck.
 
 Learning (paper §2.5): the runner remembers where the cup was seen and where it stood when
 grasped (world); the arm remembers the servo's corrections per grid cell. A later fetch goes
@@ -98,6 +99,7 @@ IN_HAND_CONFIDENCE = 0.0
 GRASP_FRACTION = 0.45  # the pinch at this fraction of the object's height
 PLACE_LIFT_M = 0.06  # the place pose is first reached this far above the table
 PLACE_GAP_M = 0.004  # the object is let go this far above the table top
+CENTRE_MIN_M = 0.003  # held farther than this off the fingers' middle, they centre before rising
 TABLE_MARGIN_M = 0.01  # the arm keeps this far above a table top on the short, servoed moves
 DIRECT_DROP_M = 0.12
 ELBOW_ROOM_M = 0.12
@@ -597,8 +599,17 @@ class BringRunner:
             trial.reason = f"above the place: {result.get('reason')}"
         yield from self._arm(poses["grasp"], self.target, direct=True, keep_correction=True, servo=False,
                              measure=False)
+        off = self._off_centre()
         yield from self._gripper(OPEN_M, 0.8)
-        up = poses["grasp"].copy()
+        release = poses["grasp"].copy()
+        if abs(off) > CENTRE_MIN_M:
+            # held off the fingers' middle, the object still touches one finger once they
+            # are open: rising from there dragged the cup up that finger and tipped it over.
+            # First centre the open fingers on it, then rise
+            release[:3, 3] += off * release[:3, 1]
+            yield from self._arm(release, self.target, direct=True, keep_correction=True,
+                                 servo=False, measure=False)
+        up = release.copy()
         up[2, 3] += PREGRASP_UP_M
         yield from self._arm(up, self.target, direct=True, keep_correction=True, servo=False, measure=False)
         # away from the table with the hand held above the object (a big arm motion here
@@ -691,6 +702,13 @@ class BringRunner:
         until = self._ctx.now + wait_s
         while self._ctx.now < until - 1e-9:
             yield
+
+    def _off_centre(self) -> float:
+        """How far (m) the held object's axis sits from the middle between the fingers, along
+        the hand's y (toward the left finger), from the finger encoders: each finger stops on
+        it, so the middle of the two faces is its axis."""
+        joints = self._ctx.bb.get("joints/state", {}) or {}
+        return 0.5 * (joints.get(FINGERS[0], 0.0) - joints.get(FINGERS[1], 0.0))
 
     def _gap(self) -> float:
         joints = self._ctx.bb.get("joints/state", {}) or {}
