@@ -74,6 +74,7 @@ SAME_PLACE_M = 0.6  # blockers this close to the last ones posted are the same p
 SAME_PLACE_S = 10.0  # ...and are not posted again this soon (the planner knows them)
 BEHIND_KEEP_S = 5.0  # unexplained returns now in the laser's blind sector stay this long...
 BEHIND_REACH_M = 1.5  # ...within this distance of the robot
+VIEW_MARGIN = float(np.radians(5.0))  # only this far inside the laser's field of view is a point surely seen
 
 
 class BandActor(Actor):
@@ -208,18 +209,23 @@ class BandActor(Actor):
         through where they stood, and turning back to follow it brought them into view
         again, a limit cycle that held the robot for minutes."""
         robot = pose[:2]
+        world_T_laser = np.asarray(ctx.bb.transform("world", "laser_link"), dtype=float)
+        origin, yaw = world_T_laser[:2, 3], float(np.arctan2(world_T_laser[1, 0], world_T_laser[0, 0]))
 
-        def blind(points: Points2) -> NDArray[np.bool_]:
-            offset = points - robot
-            c, s = np.cos(pose[2]), np.sin(pose[2])
+        def seen(points: Points2) -> NDArray[np.bool_]:
+            """Surely in the laser's view now: bearing from the laser itself (it sits ahead of
+            the base's centre, so from the centre a point 129 deg round is 143 deg round from
+            the laser, out of its 270 deg) and VIEW_MARGIN inside the edge."""
+            offset = points - origin
+            c, s = np.cos(yaw), np.sin(yaw)
             bearing = np.arctan2(c * offset[:, 1] - s * offset[:, 0],
                                  c * offset[:, 0] + s * offset[:, 1])
-            return np.asarray(in_blind_sector(bearing, self.field_of_view, 0.0), dtype=bool)
+            return ~np.asarray(in_blind_sector(bearing, self.field_of_view, VIEW_MARGIN), dtype=bool)
 
         if self._scan_stamp is not None and self._scan_stamp != self._behind_stamp:
-            # what the laser looks at now is what this scan says; the rest is remembered
+            # what the laser surely looks at now is what this scan says; the rest is remembered
             self._behind_stamp = self._scan_stamp
-            self._behind.forget(lambda points: ~blind(points))
+            self._behind.forget(seen)
             near = laser[np.linalg.norm(laser - robot, axis=1) < BEHIND_REACH_M] if len(laser) else EMPTY
             faces = self._faces_near(robot)
             if len(near) and len(faces):
@@ -228,7 +234,7 @@ class BandActor(Actor):
         remembered = self._behind.recent(ctx.now)
         if len(remembered) == 0:
             return EMPTY
-        remembered = remembered[blind(remembered)]
+        remembered = remembered[~seen(remembered)]
         moving = [t for t in tracks if t.get("moving")]
         if moving and len(remembered):
             remembered = _off_tracks(remembered, moving)

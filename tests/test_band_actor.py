@@ -269,3 +269,26 @@ def test_what_the_laser_saw_before_the_robot_turned_away_still_bends_the_band() 
     h.at(2.5).scan(np.array([[0.2, 1.5]]))
     h.step()
     assert len(h.actor._remembered_behind(h.ctx, h.pose, EMPTY_POINTS, [])) == 0
+
+
+def test_a_post_just_outside_the_lasers_view_from_the_laser_is_still_remembered() -> None:
+    # 125 deg round from the base's centre, 0.56 m away, is 140 deg round from the laser 0.22 m
+    # ahead of it: out of the laser's 270 deg. Judged from the centre it counted as seen, so
+    # forgotten, while the scan had no return there; the band cut through the person again
+    h = Harness()
+    bearing = np.radians(125.0)
+    post = np.array([2.0, 1.5]) + 0.56 * np.array([np.cos(bearing), np.sin(bearing)])
+    ring = post + 0.03 * np.column_stack(
+        [np.cos(np.linspace(0, 2 * np.pi, 24)), np.sin(np.linspace(0, 2 * np.pi, 24))]
+    )
+    h.robot(2.0, 1.5, bearing)  # facing it
+    h.path([[2.0, 1.5], [post[0] - 0.1, post[1] + 1.0]])
+    for step in range(5):
+        h.at(0.05 * step).scan(ring)
+        h.step()
+    h.robot(2.0, 1.5, 0.0)  # turned: the post at 125 deg from the centre, unseen by the laser
+    for step in range(5, 10):
+        h.at(0.05 * step).scan(np.array([[6.0, 1.5]]))
+        h.step()
+    behind = h.actor._remembered_behind(h.ctx, h.pose, EMPTY_POINTS, [])
+    assert len(behind) and np.hypot(*(behind.mean(axis=0) - post)) < 0.15
