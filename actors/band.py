@@ -29,9 +29,14 @@ direction where they are nearest to it, :func:`crossers`): their returns are lef
 field, and the controller's crossing policy waits for them or passes. A band bent round a
 crosser was pushed ahead of them and round the end of a pacing person's walk (1.5 m more in
 the crowded flat), or toward another door and back (4 m), though a second later the plan was
-free again. A blocked band is posted only after ``BLOCKED_CONFIRM_S`` and only for what stands
-still (:func:`static_blockers`): returns of someone walking, or who was seen walking and has
-stood for less than ``STANDING_PERSON_S``, are left to the controller's crossing policy; and
+free again. Unexplained returns seen in the last ``BEHIND_KEEP_S`` within ``BEHIND_REACH_M``
+that the laser cannot see now (its blind sector behind, judged from the laser's own pose)
+stay in the field: turning on the spot, the robot lost the person behind it, the band cut
+through where they stood, and turning back brought them into view again.
+
+A blocked band is posted only after ``BLOCKED_CONFIRM_S`` and only for what stands still
+(:func:`static_blockers`): returns of someone walking, or who was seen walking and has stood
+for less than ``STANDING_PERSON_S``, are left to the controller's crossing policy; and
 only when those static returns lie on the plan itself (within the robot's radius plus
 ``STATIC_ON_PLAN_M``): a band squeezed onto a box beside the plan by a person walking past
 is not a blocked path (the box did not move; the planner's path is as good as before). The
@@ -74,7 +79,7 @@ SAME_PLACE_M = 0.6  # blockers this close to the last ones posted are the same p
 SAME_PLACE_S = 10.0  # ...and are not posted again this soon (the planner knows them)
 BEHIND_KEEP_S = 5.0  # unexplained returns now in the laser's blind sector stay this long...
 BEHIND_REACH_M = 1.5  # ...within this distance of the robot
-VIEW_MARGIN = float(np.radians(5.0))  # only this far inside the laser's field of view is a point surely seen
+VIEW_MARGIN = float(np.radians(5.0))  # a point this far inside the laser's view is surely seen
 
 
 class BandActor(Actor):
@@ -210,7 +215,8 @@ class BandActor(Actor):
         again, a limit cycle that held the robot for minutes."""
         robot = pose[:2]
         world_T_laser = np.asarray(ctx.bb.transform("world", "laser_link"), dtype=float)
-        origin, yaw = world_T_laser[:2, 3], float(np.arctan2(world_T_laser[1, 0], world_T_laser[0, 0]))
+        origin = world_T_laser[:2, 3]
+        yaw = float(np.arctan2(world_T_laser[1, 0], world_T_laser[0, 0]))
 
         def seen(points: Points2) -> NDArray[np.bool_]:
             """Surely in the laser's view now: bearing from the laser itself (it sits ahead of
@@ -220,13 +226,16 @@ class BandActor(Actor):
             c, s = np.cos(yaw), np.sin(yaw)
             bearing = np.arctan2(c * offset[:, 1] - s * offset[:, 0],
                                  c * offset[:, 0] + s * offset[:, 1])
-            return ~np.asarray(in_blind_sector(bearing, self.field_of_view, VIEW_MARGIN), dtype=bool)
+            blind = in_blind_sector(bearing, self.field_of_view, VIEW_MARGIN)
+            return ~np.asarray(blind, dtype=bool)
 
         if self._scan_stamp is not None and self._scan_stamp != self._behind_stamp:
             # what the laser surely looks at now is what this scan says; the rest is remembered
             self._behind_stamp = self._scan_stamp
             self._behind.forget(seen)
-            near = laser[np.linalg.norm(laser - robot, axis=1) < BEHIND_REACH_M] if len(laser) else EMPTY
+            near = EMPTY
+            if len(laser):
+                near = laser[np.linalg.norm(laser - robot, axis=1) < BEHIND_REACH_M]
             faces = self._faces_near(robot)
             if len(near) and len(faces):
                 near = near[point_segment_distance(near, faces).min(axis=1) > UNMODELED_M]
