@@ -303,7 +303,9 @@ class ControllerActor(Actor):
                 self._controller.reset()
                 status["goal_reached"] = False
                 return self._escape_twist(pose, crossing.escape), "giving_way", status
-            if crossing.mode == "cornered":
+            if crossing.mode == "cornered" or crossing.turn is not None:
+                # cornered, or waiting on someone's line with the way off it unseen: turn,
+                # standing, toward a way the laser cannot see yet
                 self._controller.reset()
                 status["goal_reached"] = False
                 return Twist(0.0, 0.0, self._turn_rate(pose, crossing.turn)), "waiting", status

@@ -119,3 +119,23 @@ def test_waiting_for_someone_paused_at_the_end_of_their_walk_is_done_beside_thei
     assert step.mode == "giving_way" and abs(step.escape[0]) > 0.3 and abs(step.escape[1]) < 0.05
     beside = np.array([0.8, 0.0, math.pi / 2])
     assert decide(beside, up, [paused], np.zeros((0, 2)), CONFIG).mode == "waiting"
+
+
+def test_waiting_on_a_paused_persons_line_with_the_way_off_it_unseen_turns_to_look_there() -> None:
+    # crowded_flat, seed 23 with glides: in a room below a door, facing east, the robot waits
+    # on the line of someone paused just beyond the door (they will walk back down at it).
+    # The step off their line, west (away from it), is behind the laser's field of view, and
+    # east crosses their line: it waited there, and when they came back it retreated ahead of
+    # them to the room's far wall, again and again (120 s, 30 m driven for a 5.5 m goal).
+    # Standing, it turns to look west; once it sees room there it steps off the line.
+    pose = np.array([5.8, 2.5, 0.2])
+    up = np.array([[6.0, 3.2], [7.0, 4.0]])
+    paused = walker(6.05, 3.75, 0.0, 0.0, moving=False, static_s=0.5, walk_vx=0.0, walk_vy=0.5)
+    east_wall = wall(8.0, 0.0, 8.0, 3.2) - pose[:2]  # in the base frame (yaw 0.2, near enough)
+    waiting = decide(pose, up, [paused], east_wall, CONFIG)
+    assert waiting.mode == "waiting" and waiting.escape is None
+    assert waiting.turn is not None and abs(abs(waiting.turn) - math.pi) < 0.1  # west
+    # facing west now, the laser sees the room's width that way: it steps off their line
+    turned = np.array([5.8, 2.5, math.pi - 0.3])
+    step = decide(turned, up, [paused], np.zeros((0, 2)), CONFIG)
+    assert step.mode == "giving_way" and step.escape[0] < -0.3

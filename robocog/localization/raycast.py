@@ -90,7 +90,7 @@ def raycast_with_index(
     miss = np.greater(u, 0.5)  # outside the segment, or NaN from a parallel ray
     miss |= ~(t >= min_range)
     miss |= t > max_range
-    t[miss] = np.inf
+    np.putmask(t, miss, np.inf)  # in place, faster than a boolean index's scatter
     index = np.argmin(t, axis=2)
     hit = np.isfinite(np.take_along_axis(t, index[:, :, None], axis=2)[:, :, 0])
     rows = np.arange(n_origins)[:, None]

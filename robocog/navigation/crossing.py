@@ -108,7 +108,7 @@ class CrossingDecision:
     scale: float  # factor on the path follower's advance, [0, 1]
     escape: Array | None = None  # (2,) world velocity, m/s, while giving way
     track_id: int | None = None
-    turn: float | None = None  # cornered: a world heading (rad) to face, to see a way out
+    turn: float | None = None  # a world heading (rad) to face, standing, to see a way out
 
 
 CLEAR = CrossingDecision("clear", 1.0)
@@ -207,6 +207,11 @@ def decide(
                     )
                     if given is not None:
                         return given
+                    # no step seen clears it: the step away from their line may be one the
+                    # laser does not see (behind); turn, standing, to look that way
+                    look = _look_away(pose, position, back, cfg)
+                    decision = CrossingDecision("waiting", 0.0, None, int(track["id"]), look)
+                    continue
                 decision = CrossingDecision("waiting", 0.0, None, int(track["id"]))
             continue
         person = position + times[:, None] * velocity
@@ -282,6 +287,20 @@ def _on_their_line(
     if abs(along) > cfg.lookout_m:
         return None
     return walk if along >= 0.0 else -walk
+
+
+def _look_away(
+    pose: Array, position: Array, walk: Array, cfg: CrossingConfig
+) -> float | None:
+    """The world heading (rad) of the step away from the line of someone walking (or about
+    to walk) at ``walk`` (world, m/s) from ``position``, when the laser does not see that
+    way from ``pose``; None when it does (then what it sees decides)."""
+    unit = walk / max(float(np.hypot(*walk)), 1e-9)
+    normal = np.array([-unit[1], unit[0]])
+    away = normal if float(normal @ (np.asarray(pose[:2], dtype=float) - position)) >= 0.0 else -normal
+    if not unseen(float(pose[2]), away, cfg):
+        return None
+    return math.atan2(float(away[1]), float(away[0]))
 
 
 def _waiting_for_robot(
