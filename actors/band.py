@@ -141,14 +141,15 @@ class BandActor(Actor):
         robot = np.asarray(estimate.pose[:2], dtype=float)
         obstacles = self._laser_world(ctx)
         tracks = self._tracks(ctx)
+        faces = self._faces_near(robot)
         behind = self._remembered_behind(ctx, np.asarray(estimate.pose, dtype=float),
-                                         obstacles, tracks or [])
+                                         obstacles, tracks or [], faces)
         crossing = crossers(tracks or [], self.band.plan_from(robot))
         if crossing:
             obstacles = _off_tracks(obstacles, crossing)
         predicted = predicted_rings([t for t in tracks or [] if t not in crossing])
         field = np.vstack([obstacles, behind, predicted])
-        state = self.band.update(robot, field, self._faces_near(robot))
+        state = self.band.update(robot, field, faces)
         self._write(ctx, state)
         if state.done:
             return
@@ -205,14 +206,16 @@ class BandActor(Actor):
         return self._scan_world
 
     def _remembered_behind(
-        self, ctx: ActorContext, pose: Array, laser: Points2, tracks: list[dict[str, Any]]
+        self, ctx: ActorContext, pose: Array, laser: Points2, tracks: list[dict[str, Any]],
+        faces: Points2 | None = None,
     ) -> Points2:
         """Unexplained returns (K, 2), world, seen in the last BEHIND_KEEP_S within
         BEHIND_REACH_M of the robot that now lie in the laser's blind sector, off every moving
         track (their rings stand for them). A robot turning on the spot toward its path lost
         sight of the person standing behind it: the band, relaxed without them, cut straight
         through where they stood, and turning back to follow it brought them into view
-        again, a limit cycle that held the robot for minutes."""
+        again, a limit cycle that held the robot for minutes. ``faces``: the map's wall faces
+        near the band (:meth:`_faces_near`, computed when not given)."""
         robot = pose[:2]
         world_T_laser = np.asarray(ctx.bb.transform("world", "laser_link"), dtype=float)
         origin = world_T_laser[:2, 3]
@@ -236,7 +239,8 @@ class BandActor(Actor):
             near = EMPTY
             if len(laser):
                 near = laser[np.linalg.norm(laser - robot, axis=1) < BEHIND_REACH_M]
-            faces = self._faces_near(robot)
+            if faces is None:
+                faces = self._faces_near(robot)
             if len(near) and len(faces):
                 near = near[point_segment_distance(near, faces).min(axis=1) > UNMODELED_M]
             self._behind.add(near, ctx.now, robot)

@@ -26,7 +26,7 @@ What it does not model: backlash (``--backlash`` adds a dead band like the simul
 occasional missing tag (the actor then turns the hand to the camera).
 
 Run:  python benchmarks/bench_servo.py [--seeds 0:10] [--levels 1:7] [--targets 50]
-          [--update broyden|constant] [--prior]
+          [--update model|broyden|constant] [--prior]
 Prints one line per level and seed (success, iterations median / mean / max, true error), then
 one line per level over all seeds.
 """
@@ -248,7 +248,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seeds", default="0:10", help="calibration seeds, a:b or a,b,c")
     parser.add_argument("--levels", default="1:7")
     parser.add_argument("--targets", type=int, default=50)
-    parser.add_argument("--update", choices=["broyden", "constant", "model"], default="broyden")
+    parser.add_argument("--update", choices=["model", "broyden", "constant"], default="model",
+                        help="the servo's update; default: the arm actor's (model)")
     parser.add_argument("--prior", action="store_true", help="start from learned corrections")
     parser.add_argument("--noise-mm", type=float, default=0.5)
     parser.add_argument("--noise-mrad", type=float, default=1.5)
