@@ -76,7 +76,7 @@ from robocog.navigation.freespace import (
     node_positions,
     prm_node_count,
 )
-from robocog.geometry import Array, Points2, wall_clearance, wrap_angle
+from robocog.geometry import Array, Points2, wrap_angle
 from robocog.navigation.planner import (
     GoalOccupied,
     GoalOutsideMap,

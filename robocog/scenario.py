@@ -56,7 +56,7 @@ from pydantic import (
     model_validator,
 )
 
-from robocog.geometry import box_segments, point_segment_distance, wall_clearance
+from robocog.geometry import box_segments, point_segment_distance
 from robocog.localization.cgr import wall_faces
 from robocog.mapping.ros_map import DEFAULT_LINE_TOLERANCE_M, OccupancyMap, load_ros_map
 

@@ -28,13 +28,11 @@ price, and one complex product gives a projection and a side at once.
 from __future__ import annotations
 
 import hashlib
-import itertools
 import math
 import os
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import NamedTuple
 from xml.etree import ElementTree
 
 import networkx as nx
