@@ -206,16 +206,14 @@ class BandActor(Actor):
         return self._scan_world
 
     def _remembered_behind(
-        self, ctx: ActorContext, pose: Array, laser: Points2, tracks: list[dict[str, Any]],
-        faces: Points2 | None = None,
+        self, ctx: ActorContext, pose: Array, laser: Points2, tracks: list[Any], faces: Points2
     ) -> Points2:
         """Unexplained returns (K, 2), world, seen in the last BEHIND_KEEP_S within
         BEHIND_REACH_M of the robot that now lie in the laser's blind sector, off every moving
         track (their rings stand for them). A robot turning on the spot toward its path lost
         sight of the person standing behind it: the band, relaxed without them, cut straight
         through where they stood, and turning back to follow it brought them into view
-        again, a limit cycle that held the robot for minutes. ``faces``: the map's wall faces
-        near the band (:meth:`_faces_near`, computed when not given)."""
+        again, a limit cycle that held the robot for minutes. ``faces``: :meth:`_faces_near`."""
         robot = pose[:2]
         world_T_laser = np.asarray(ctx.bb.transform("world", "laser_link"), dtype=float)
         origin = world_T_laser[:2, 3]
@@ -239,8 +237,6 @@ class BandActor(Actor):
             near = EMPTY
             if len(laser):
                 near = laser[np.linalg.norm(laser - robot, axis=1) < BEHIND_REACH_M]
-            if faces is None:
-                faces = self._faces_near(robot)
             if len(near) and len(faces):
                 near = near[point_segment_distance(near, faces).min(axis=1) > UNMODELED_M]
             self._behind.add(near, ctx.now, robot)

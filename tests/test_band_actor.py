@@ -268,7 +268,8 @@ def test_what_the_laser_saw_before_the_robot_turned_away_still_bends_the_band() 
     h.robot(2.0, 1.5, np.pi)
     h.at(2.5).scan(np.array([[0.2, 1.5]]))
     h.step()
-    assert len(h.actor._remembered_behind(h.ctx, h.pose, EMPTY_POINTS, [])) == 0
+    faces = h.actor._faces_near(h.pose[:2])
+    assert len(h.actor._remembered_behind(h.ctx, h.pose, EMPTY_POINTS, [], faces)) == 0
 
 
 def test_a_post_just_outside_the_lasers_view_from_the_laser_is_still_remembered() -> None:
@@ -290,5 +291,6 @@ def test_a_post_just_outside_the_lasers_view_from_the_laser_is_still_remembered(
     for step in range(5, 10):
         h.at(0.05 * step).scan(np.array([[6.0, 1.5]]))
         h.step()
-    behind = h.actor._remembered_behind(h.ctx, h.pose, EMPTY_POINTS, [])
+    faces = h.actor._faces_near(h.pose[:2])
+    behind = h.actor._remembered_behind(h.ctx, h.pose, EMPTY_POINTS, [], faces)
     assert len(behind) and np.hypot(*(behind.mean(axis=0) - post)) < 0.15
