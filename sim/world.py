@@ -105,6 +105,10 @@ ROS_WALL_CHUNK = 16  # wall boxes per compound body (bigger compounds lose ray h
 ROS_WALL_LIFT_M = 0.1  # the walls' collision boxes start this high (see _build_floor)
 TAG_STANDOFF = 0.001  # m, wall tags are drawn this far in front of their position (no z-fight)
 PERSON_MARGIN = 0.05  # m, the gap a polite person keeps to the robot's footprint
+# s a polite person waits for the robot before turning round (a robot that cannot make way,
+# cornered between a wall, a box and them, kept one waiting 2 cm from the end of their walk
+# for good in a 4 h soak: each waited for the other)
+PERSON_TURN_BACK_S = 10.0
 LINK_RADIUS = 0.05  # m, an arm link's half thickness beyond its frame origin
 EXTENT_EVERY = 24  # physics steps between updates of the robot's horizontal extent
 CLEARANCE_RANGE = 1.0  # m, min_clearance looks this far and reports it if nothing is closer
@@ -143,6 +147,7 @@ class _Person:
     direction: float = 1.0
     pause_left: float = 0.0
     waiting: bool = False
+    waited_s: float = 0.0  # how long it has been waiting for the robot, seconds
 
     @property
     def length(self) -> float:
@@ -1170,7 +1175,9 @@ class SimWorld:
         Polite (``yields``, the default): a person whose step would end within (its radius +
         the robot's horizontal extent (its footprint radius, or its arm held out) +
         PERSON_MARGIN) of the robot's centre, and closer than it is now, waits instead;
-        stepping away from the robot is always allowed, so nobody is stuck for good.
+        stepping away from the robot is always allowed, and after PERSON_TURN_BACK_S of waiting
+        it turns round (as at the end of its path, without the pause), so nobody is stuck for
+        good.
         A person with ``yields = false`` walks on whatever the robot does: its cylinder is
         moved into the base, and bullet's solver pushes the base out of the way -- but not
         through a wall: while the robot it touches also touches something that does not give
@@ -1206,7 +1213,12 @@ class SimWorld:
                 person.spec.yields or (pinned and person.body in touching)
             )
             if person.waiting:
+                person.waited_s += dt
+                if person.spec.yields and person.waited_s >= PERSON_TURN_BACK_S:
+                    person.direction = -person.direction  # steps away from now on
+                    person.waited_s = 0.0
                 continue
+            person.waited_s = 0.0
             person.s = s_next
             self._call(
                 pb.resetBasePositionAndOrientation,

@@ -10,7 +10,7 @@ import cv2
 import numpy as np
 import pytest
 
-from sim.world import SimWorld, camera_intrinsics
+from sim.world import PERSON_TURN_BACK_S, SimWorld, camera_intrinsics
 from robocog.geometry import compose2, invert_transform, make_transform, rot_axis, wrap_angle
 from robocog.scenario import Scenario, parse_scenario
 from robocog.perception.tags import BLACK_FRACTION, HAND_TAG_ID, detect_tags, tag_image, write_tag_texture
@@ -266,6 +266,23 @@ def test_a_person_waits_instead_of_walking_into_the_robot():
             waited |= world.people_waiting()[0]
         assert waited
         assert nearest >= 0.25 + world.robot_spec.radius + 0.05 - 1e-6
+        assert world.collision_count == 0
+
+
+def test_a_person_kept_waiting_by_a_robot_that_does_not_move_turns_round():
+    # the robot stands still in the person's way (a 4 h soak: cornered between a wall, a box
+    # and them, it could not make way, and they waited 2 cm from the end of their walk for
+    # good); after PERSON_TURN_BACK_S of waiting they walk back the way they came
+    person = {"path": [[3.0, 0.6], [3.0, 3.4]], "speed": 1.0, "radius": 0.25}
+    with make_world(scenario((3.0, 2.0, 0.0), world={"people": [person]})) as world:
+        seconds(world, 2.0)
+        assert world.people_waiting()[0]
+        stuck = world.people_positions()[0].copy()
+        seconds(world, PERSON_TURN_BACK_S - 2.5)
+        np.testing.assert_allclose(world.people_positions()[0], stuck, atol=1e-9)
+        seconds(world, 2.0)
+        assert not world.people_waiting()[0]
+        assert world.people_positions()[0][1] < stuck[1] - 0.3  # back toward where they came from
         assert world.collision_count == 0
 
 
