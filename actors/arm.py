@@ -725,6 +725,15 @@ class ArmActor(Actor):
         if isinstance(reach.servo, CalibratingServo) and reach.servo.next_q is not None:
             seed = reach.servo.next_q  # k is its nominal FK: IK from there returns it
         solution = self._ik_near(k, seed)
+        if (reach.direct and solution is not None
+                and float(np.abs(solution.q - q).max()) > BRANCH_SWITCH_MAX_RAD):
+            # a grasp's servo step is centimetres: one that swings a joint round (3.7 rad,
+            # the servo's seed on another branch) dipped the fingers 20 cm onto the counter,
+            # below the table the check lowers for the last centimetres; the nearest branch
+            # to where the arm stands, or none
+            solution = self._ik_near(k, q)
+            if solution is not None and float(np.abs(solution.q - q).max()) > BRANCH_SWITCH_MAX_RAD:
+                solution = None
         if solution is None:
             self._finish(ctx, False, "no collision-free IK solution for the corrected target")
             return

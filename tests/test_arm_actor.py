@@ -336,3 +336,32 @@ def test_a_repeated_reach_keeps_to_its_learned_branch_only_when_it_is_near(kin):
     actor._learned_q = {0: here.q + 0.01}  # learned on this branch: its configuration is taken
     kept, final = actor._repeat_branch(target, target, configs, here)
     assert final.success and np.abs(final.q - here.q).max() < 0.1
+
+
+def test_a_grasps_servo_step_stays_on_the_branch_the_arm_stands_on(kin):
+    # BringMe with glides, trial 6: the servo's seed lay on another IK branch, the step swung
+    # a joint 3.7 rad, and on the way the fingers dipped 20 cm onto the counter (below the
+    # table the check lowers for a grasp's last centimetres); the step is solved again from
+    # where the arm stands
+    from types import SimpleNamespace
+
+    from actors.arm import BRANCH_SWITCH_MAX_RAD, ArmActor
+    from robocog.arm.fetch import tuck_pose
+
+    target = tuck_pose()
+    here = kin.ik(target, random_restarts=4, rng=np.random.default_rng(0), collision_free=True)
+    others = [kin.ik(target, random_restarts=4, rng=np.random.default_rng(seed),
+                     collision_free=True) for seed in range(1, 12)]
+    far = next(o for o in others if o.success and np.abs(o.q - here.q).max() > 1.0)
+    sent: list[np.ndarray] = []
+    actor = ArmActor.__new__(ArmActor)
+    actor.kin = kin
+    actor.store = SimpleNamespace(config=SimpleNamespace(check_step_rad=0.1))
+    actor._obstacles = []
+    actor.counters = {"ik_misses": 0}
+    actor._start_motion = lambda ctx, reach, configs, *a: sent.append(configs[-1])
+    actor._finish = lambda ctx, ok, reason: sent.append(reason)
+    reach = SimpleNamespace(ik_q=far.q, goal_q=here.q, servo=None, direct=True, k=None)
+    actor._servo_motion(None, reach, here.q, target)
+    assert len(sent) == 1 and not isinstance(sent[0], str)
+    assert np.abs(sent[0] - here.q).max() <= BRANCH_SWITCH_MAX_RAD
