@@ -105,7 +105,7 @@ ROS_WALL_CHUNK = 16  # wall boxes per compound body (bigger compounds lose ray h
 ROS_WALL_LIFT_M = 0.1  # the walls' collision boxes start this high (see _build_floor)
 TAG_STANDOFF = 0.001  # m, wall tags are drawn this far in front of their position (no z-fight)
 PERSON_MARGIN = 0.05  # m, the gap a polite person keeps to the robot's footprint
-# s a polite person waits for the robot before turning round (a robot that cannot make way,
+# seconds a polite person waits for the robot before turning round (a robot that cannot make way,
 # cornered between a wall, a box and them, kept one waiting 2 cm from the end of their walk
 # for good in a 4 h soak: each waited for the other)
 PERSON_TURN_BACK_S = 10.0

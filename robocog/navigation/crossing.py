@@ -297,7 +297,8 @@ def _look_away(
     way from ``pose``; None when it does (then what it sees decides)."""
     unit = walk / max(float(np.hypot(*walk)), 1e-9)
     normal = np.array([-unit[1], unit[0]])
-    away = normal if float(normal @ (np.asarray(pose[:2], dtype=float) - position)) >= 0.0 else -normal
+    offset = float(normal @ (np.asarray(pose[:2], dtype=float) - position))
+    away = normal if offset >= 0.0 else -normal
     if not unseen(float(pose[2]), away, cfg):
         return None
     return math.atan2(float(away[1]), float(away[0]))
