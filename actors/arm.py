@@ -427,7 +427,7 @@ class ArmActor(Actor):
             return configs, final
         again = self.kin.ik(first_k, q_init=seed, random_restarts=0, collision_free=True)
         start = configs[-2] if len(configs) > 1 else configs[-1]
-        if again.success and float(np.abs(again.q - final.q).max()) > BRANCH_SWITCH_MAX_RAD:
+        if again.success and _other_branch(again.q, final.q):
             # another branch altogether (the place, reached with the object on the branch of
             # the least-leaning turn, taught this cell a configuration 4 rad away): swinging
             # there swept the fingers across the counter and knocked the cup over
@@ -725,14 +725,13 @@ class ArmActor(Actor):
         if isinstance(reach.servo, CalibratingServo) and reach.servo.next_q is not None:
             seed = reach.servo.next_q  # k is its nominal FK: IK from there returns it
         solution = self._ik_near(k, seed)
-        if (reach.direct and solution is not None
-                and float(np.abs(solution.q - q).max()) > BRANCH_SWITCH_MAX_RAD):
+        if reach.direct and solution is not None and _other_branch(solution.q, q):
             # a grasp's servo step is centimetres: one that swings a joint round (3.7 rad,
             # the servo's seed on another branch) dipped the fingers 20 cm onto the counter,
             # below the table the check lowers for the last centimetres; the nearest branch
             # to where the arm stands, or none
             solution = self._ik_near(k, q)
-            if solution is not None and float(np.abs(solution.q - q).max()) > BRANCH_SWITCH_MAX_RAD:
+            if solution is not None and _other_branch(solution.q, q):
                 solution = None
         if solution is None:
             self._finish(ctx, False, "no collision-free IK solution for the corrected target")
@@ -1006,6 +1005,12 @@ class ArmActor(Actor):
 def _pose_key(target: Mat4) -> tuple[float, ...]:
     """A pose (4x4) as a hashable key, to the millimetre and milliradian."""
     return tuple(np.round(np.asarray(target)[:3, :4], 3).ravel().tolist())
+
+
+def _other_branch(q: Array, other: Array) -> bool:
+    """Whether some joint travels farther than BRANCH_SWITCH_MAX_RAD between two
+    configurations: the arm swings round onto another IK branch, not a small step."""
+    return float(np.abs(q - other).max()) > BRANCH_SWITCH_MAX_RAD
 
 
 def _boxes(data: Any) -> list[tuple[Array, Array]] | None:
