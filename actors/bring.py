@@ -35,7 +35,9 @@ the next tick):
    along the same line before it goes out; the finger gap is watched all the way (a drop is
    noticed);
 5. *place*: above the place point with the servo, down to the table, open, the open fingers
-   centred on the object (held off their middle it still touched one), up, tuck.
+   centred on the object (held off their middle it still touched one), up, and look: seen
+   standing at the place point, tuck; risen with the fingers, down again, close on it, let
+   go and rise again (``PLACE_ATTEMPTS``); lying, or not seen, the trial has failed.
 
 Learning (paper §2.5): the runner remembers where the cup was seen and where it stood when
 grasped (world); the arm remembers the servo's corrections per grid cell. A later fetch goes
@@ -111,6 +113,11 @@ STOW_SPEED = 0.7  # the stow's line moves with the object in the hand go at this
 # the arm's joint speed (empty-handed at full speed)
 LOOK_BACK_M = 0.35  # the base looks from this far behind the approach pose (the arm hangs)
 SEARCH_OFFSETS_M = (0.0, -0.6, 0.6, -1.2, 1.2)  # looks along the table, m from the middle
+PLACE_ATTEMPTS = 2  # let go and look this many times before a place is given up
+PLACE_SEEN_M = 0.1  # after letting go, the object counts as at the place within this, m
+PLACE_LIFTED_M = 0.025  # ... and as risen with the fingers when its top is this much higher
+STANDING, IN_HAND, FALLEN, NOT_SEEN = (
+    "standing", "still in the hand", "lying on the table", "not seen at the place")
 
 Wait = Generator[None, None, Any]
 _DEBUG_DIR = os.environ.get("ROBOCOG_BRING_DEBUG_DIR")  # dump the images looked at (debugging)
@@ -215,7 +222,8 @@ class BringRunner:
             if not success:
                 yield from self._recover()
             record = {
-                "trial": index, "success": success, "reason": trial.reason or "placed",
+                "trial": index, "success": success,
+                "reason": "placed" if success else trial.reason or "not placed",
                 "grasp_attempts": trial.grasp_attempts, "servo_iterations": trial.servo_iterations,
                 "replaces": trial.replaces,
                 "phases": {k: round(v, 3) for k, v in trial.phases.items()},
@@ -587,7 +595,12 @@ class BringRunner:
                                      speed_scale=SWING_SPEED if self._closed else 1.0))
 
     def _place(self, trial: _Trial) -> Wait:
-        local = to_base(self._belief(), self.task.place) - self._in_hand
+        """Above the place point with the servo, down, let go, the open fingers centred on
+        the object, up; then look (:meth:`_placed`). Still in the hand (it rose with the
+        fingers): down again, close on it (which centres it), let go and rise again, up to
+        PLACE_ATTEMPTS times. True when it is seen standing at the place."""
+        place = to_base(self._belief(), self.task.place)
+        local = place - self._in_hand
         z = self.target.height + GRASP_FRACTION * self.model.height + PLACE_GAP_M
         poses = grasp_poses(local + [PINCH_SHORT_M, 0.0], z)  # grasp_poses steps short again
         above = poses["grasp"].copy()
@@ -597,27 +610,66 @@ class BringRunner:
         trial.servo_iterations += int(result.get("iterations", 0))
         if not result.get("success"):
             trial.reason = f"above the place: {result.get('reason')}"
-        yield from self._arm(poses["grasp"], self.target, direct=True, keep_correction=True, servo=False,
+        release = poses["grasp"].copy()
+        yield from self._arm(release, self.target, direct=True, keep_correction=True, servo=False,
                              measure=False)
         off = self._off_centre()
-        yield from self._gripper(OPEN_M, 0.8)
-        release = poses["grasp"].copy()
-        if abs(off) > CENTRE_MIN_M:
-            # held off the fingers' middle, the object still touches one finger once they
-            # are open: rising from there dragged the cup up that finger and tipped it over.
-            # First centre the open fingers on it, then rise
-            release[:3, 3] += off * release[:3, 1]
+        verdict = ""
+        for attempt in range(PLACE_ATTEMPTS):
+            yield from self._gripper(OPEN_M, 0.8)
+            if abs(off) > CENTRE_MIN_M:
+                # held off the fingers' middle, the object still touches one finger once they
+                # are open: rising from there dragged the cup up that finger and tipped it
+                # over. First centre the open fingers on it, then rise
+                release = release.copy()
+                release[:3, 3] += off * release[:3, 1]
+                yield from self._arm(release, self.target, direct=True, keep_correction=True,
+                                     servo=False, measure=False)
+            up = release.copy()
+            up[2, 3] += PREGRASP_UP_M
+            yield from self._arm(up, self.target, direct=True, keep_correction=True, servo=False,
+                                 measure=False)
+            verdict = yield from self._placed(place)
+            self._ctx.bb.set("bring/place", {"attempt": attempt + 1, "verdict": verdict})
+            self._ctx.log.info("bring_place_check", attempt=attempt + 1, verdict=verdict)
+            if verdict != IN_HAND or attempt + 1 == PLACE_ATTEMPTS:
+                break
+            # it rose with the fingers: back down (it stands on the table again), close on it,
+            # which centres it between them, and let go again
             yield from self._arm(release, self.target, direct=True, keep_correction=True,
                                  servo=False, measure=False)
-        up = release.copy()
-        up[2, 3] += PREGRASP_UP_M
-        yield from self._arm(up, self.target, direct=True, keep_correction=True, servo=False, measure=False)
+            yield from self._gripper(CLOSED_M, 1.2)
+            off = self._off_centre()
         # away from the table with the hand held above the object (a big arm motion here
         # could sweep through it), then the hand in, for driving
         yield from self._goto(self._backed_off(self._belief()))
+        if verdict == NOT_SEEN:  # the raised hand can hide it: look again from back here
+            verdict = yield from self._placed(to_base(self._belief(), self.task.place))
+            self._ctx.log.info("bring_place_check", attempt="backed off", verdict=verdict)
+        if verdict != STANDING:
+            trial.reason = f"after the place: {verdict}"
+            return False
         yield from self._gripper(OPEN_M * 0.6, 0.0)
         yield from self._stow()
         return True
+
+    def _placed(self, place: np.ndarray) -> Wait:
+        """Look at the place point (``place`` (2,) base_link) after letting go: STANDING (the
+        object seen within PLACE_SEEN_M of it, no higher than it stands), IN_HAND (seen at
+        least PLACE_LIFTED_M higher: it rose with the fingers), FALLEN (seen, its top nearer
+        the height of a lying one, its diameter, than of a standing one) or NOT_SEEN."""
+        look = np.array([place[0], place[1], self.target.height])
+        seen = yield from self._detect(look, self.target.height, near=look,
+                                       near_radius=PLACE_SEEN_M, min_confidence=IN_HAND_CONFIDENCE)
+        if seen is None:
+            return NOT_SEEN
+        lifted = seen.height_m - self.model.height  # the hand hides its lower part
+        if lifted >= PLACE_LIFTED_M:
+            return IN_HAND
+        lying = min(2.0 * self.model.radius, self.model.height)
+        if seen.height_m < 0.5 * (lying + self.model.height):
+            return FALLEN
+        return STANDING
 
     def _recover(self) -> Wait:
         """After a failed trial: let go and tuck the arm, so the next one starts clean. A

@@ -119,7 +119,8 @@ KEYS: tuple[Key, ...] = (
     Key("bring/*", "dict", "task", (),
         "`bring/seen`: the markerless estimate of the object (`position` in `base_link`, "
         "`world` x, y, `confidence`, fit residual and heights); `bring/grasp`: the last grasp "
-        "check (`attempt`, `ok`, `reason`, finger `gap_m`)"),
+        "check (`attempt`, `ok`, `reason`, finger `gap_m`); `bring/place`: the last look after "
+        "letting go (`attempt`, `verdict`)"),
     # -- planning -------------------------------------------------------------------------
     Key("path/*", "ndarray (N, 2), ...", "planner", ("controller", "band", "recorder"),
         "`path/points` the planned path (world), `path/goal`, `path/id`, `path/heading` (the "

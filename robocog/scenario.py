@@ -330,7 +330,7 @@ class SimSpec(Strict):
     driver_hz: Rate = 60.0  # base commands, odometry and joint states
     evaluator_hz: Rate = 10.0
     # One bullet step per driver tick while nothing needs the physics rate (sim/stepping.py)
-    adaptive_steps: bool = False  # off: bringme's glided draw left a cup in the hand (README)
+    adaptive_steps: bool = True  # glides: see sim/stepping.py; false steps every tick at physics_hz
 
     @model_validator(mode="after")
     def _rates_within_physics(self) -> SimSpec:

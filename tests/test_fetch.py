@@ -196,7 +196,8 @@ def _stub_runner(grasp_reasons: list[str]):
     scenario = load_scenario(ROOT / "scenarios" / "bringme.toml")
     knowledge = scenario.knowledge()
     runner = BringRunner(knowledge.tasks[0], knowledge, ROOT / "scenarios" / "robots" / "ursus.urdf")
-    runner._ctx = SimpleNamespace(now=0.0, log=SimpleNamespace(info=lambda *a, **k: None))
+    runner._ctx = SimpleNamespace(now=0.0, log=SimpleNamespace(info=lambda *a, **k: None),
+                                  bb=SimpleNamespace(set=lambda *a, **k: None))
     calls: list[str] = []
 
     def job(name, value=None):
@@ -244,3 +245,83 @@ def test_a_pre_grasp_out_of_reach_re_places_the_base_once_and_goes_on() -> None:
     assert _drive(runner._fetch(trial)) is False and calls.count("grasp") == 2
     runner, trial, calls = _stub_runner(["grasp 3: the fingers closed on nothing"])
     assert _drive(runner._fetch(trial)) is False and calls.count("grasp") == 1
+
+
+def _stub_place(verdicts: list[str]):
+    """A bring runner whose arm, fingers and base are stubs and whose look after letting go
+    gives the next of ``verdicts``. The calls, in order."""
+    runner, trial, _ = _stub_runner([])
+    del runner._place  # the real one
+    calls: list[str] = []
+    looks = iter(verdicts)
+
+    def step(name, value=None):
+        def run(*args, **kwargs):
+            calls.append(name)
+            yield
+            return value
+        return run
+
+    def gripper(opening_m, wait_s):
+        calls.append("close" if opening_m <= 0.0 else "open")
+        yield
+
+    def placed(place):
+        calls.append("look")
+        yield
+        return next(looks)
+
+    runner._arm = step("arm", {"success": True, "iterations": 1})
+    runner._gripper = gripper
+    runner._goto = step("goto", True)
+    runner._stow = step("stow", {"success": True})
+    runner._placed = placed
+    runner._off_centre = lambda: 0.0
+    runner._in_hand = np.zeros(2)
+    return runner, trial, calls
+
+
+def test_a_cup_that_rises_with_the_fingers_is_put_down_and_let_go_again() -> None:
+    from actors.bring import IN_HAND, NOT_SEEN, STANDING, FALLEN
+
+    # seen standing at once: above, down, open, up, look, back away, stow
+    runner, trial, calls = _stub_place([STANDING])
+    assert _drive(runner._place(trial)) is True
+    assert calls == ["arm", "arm", "open", "arm", "look", "goto", "open", "stow"]
+    # risen with the fingers: down again, close on it, let go, up, look again
+    runner, trial, calls = _stub_place([IN_HAND, STANDING])
+    assert _drive(runner._place(trial)) is True
+    assert calls[:9] == ["arm", "arm", "open", "arm", "look", "arm", "close", "open", "arm"]
+    assert calls.count("look") == 2 and calls[-1] == "stow"
+    # still in the hand after the last attempt: the trial has failed, and says why
+    runner, trial, calls = _stub_place([IN_HAND, IN_HAND])
+    assert _drive(runner._place(trial)) is False
+    assert trial.reason == "after the place: still in the hand" and "stow" not in calls
+    # hidden by the raised hand: looked at again once backed away
+    runner, trial, calls = _stub_place([NOT_SEEN, STANDING])
+    assert _drive(runner._place(trial)) is True and calls.index("goto") < calls.index("look", 5)
+    runner, trial, calls = _stub_place([FALLEN])
+    assert _drive(runner._place(trial)) is False and trial.reason == "after the place: lying on the table"
+
+
+def test_the_look_after_letting_go_tells_standing_risen_and_lying_apart() -> None:
+    from actors.bring import FALLEN, IN_HAND, NOT_SEEN, STANDING
+    from robocog.perception.objects import ObjectEstimate
+
+    runner, _, _ = _stub_runner([])
+    height = runner.model.height
+
+    def seen_with_top(top):
+        def detect(*args, **kwargs):
+            yield
+            if top is None:
+                return None
+            return ObjectEstimate(position=np.zeros(3), confidence=0.5, points=100,
+                                  residual_m=0.001, height_m=top, bottom_m=0.0, plane_z=0.75,
+                                  plane_normal=np.array([0.0, 0.0, 1.0]))
+        return detect
+
+    for top, verdict in ((height + 0.003, STANDING), (height + 0.1, IN_HAND),
+                         (2.0 * runner.model.radius, FALLEN), (None, NOT_SEEN)):
+        runner._detect = seen_with_top(top)
+        assert _drive(runner._placed(np.array([0.6, -0.2]))) == verdict

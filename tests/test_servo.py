@@ -191,3 +191,27 @@ def test_misuse_is_a_clear_error():
         VisualServo().start(np.eye(3))
     with pytest.raises(ValueError, match="gain"):
         ServoConfig(gain=1.5)
+
+
+def test_a_reach_right_at_the_first_measurement_keeps_the_correction_it_was_sent_with():
+    """The calibrating servo started from a remembered correction (the grid's, loaded from an
+    earlier run) with a fresh calibration estimate: the hand is on the target at the first
+    measurement. The correction kept for the next short move (and learned) must be the one
+    that got it there, not the nominal model's none."""
+    from pathlib import Path
+
+    from robocog.arm.calibration import CalibratingServo
+    from robocog.arm.kinematics import ArmKinematics
+
+    kin = ArmKinematics(Path(__file__).resolve().parent.parent / "scenarios" / "robots" / "ursus.urdf")
+    q_nominal = kin.random_configuration(np.random.default_rng(3))
+    target = kin.fk(q_nominal)
+    # the real arm's joints are off: it stands on the target with the encoders reading this
+    q_sent = q_nominal + np.array([0.03, -0.02, 0.025, 0.0, -0.03, 0.02, 0.0])[: len(q_nominal)]
+    servo = CalibratingServo(kin)
+    servo.start(target, q_sent)
+    step = servo.update(target, q_sent)
+    assert step.done and step.success
+    kept = servo.correction
+    np.testing.assert_allclose(target @ kept, kin.fk(q_sent), atol=1e-9)
+    assert pose_error(target @ kept, target)[0] > 0.01  # a real correction, centimetres

@@ -8,6 +8,7 @@ from typing import Any
 
 import cv2
 import numpy as np
+import pybullet as pb
 import pytest
 
 from sim.world import PERSON_TURN_BACK_S, SimWorld, camera_intrinsics
@@ -338,6 +339,23 @@ def test_camera_intrinsics_put_edges_where_the_renderer_draws_them(offset):
     assert first_column - 1 < cx + offset <= first_column
     assert first_row - 1 < cy + offset <= first_row
     assert depth[height - 5, width - 5] == pytest.approx(distance, abs=0.005)
+
+
+def test_the_camera_sees_nothing_of_the_bodies_only_rays_and_contacts_use():
+    """The laser's proxy mesh (and a ROS map's wall compounds) have no visual shape; pybullet
+    would draw their collision shapes instead, a second white copy of the walls over the real
+    ones. Removing them must change no pixel of what the camera sees."""
+    box = {"center": [4.5, 2.0], "size": [0.6, 0.6]}
+    with make_world(scenario((1.0, 2.2, 0.0), world={"boxes": [box]})) as world:
+        seconds(world, 0.3)
+        ray_only = [body for body, name in world._body_names.items() if name == "laser_proxy"]
+        assert ray_only
+        rgb, depth = world.render_camera(160, 120, 60.0)
+        for body in ray_only:
+            pb.removeBody(body, physicsClientId=world._client)
+        rgb_without, depth_without = world.render_camera(160, 120, 60.0)
+    np.testing.assert_array_equal(rgb, rgb_without)
+    np.testing.assert_array_equal(depth, depth_without)
 
 
 def test_the_camera_detects_a_wall_tag_at_its_true_pose():

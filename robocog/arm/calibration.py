@@ -292,6 +292,11 @@ class CalibratingServo:
         trans_err, rot_err = pose_error(self._target, measured)
         self.estimate.add(q_sent, measured)
         if trans_err <= self.config.tol_m and rot_err <= self.config.tol_rad:
+            # what reached the target is what was sent: its correction is the one to keep
+            # (reached at the first measurement, from a remembered correction, ``next_q`` is
+            # still the estimate's own answer; a fresh estimate's is the nominal IK, and the
+            # "correction" it gave was none: kept for the descent, the hand met the table)
+            self.next_q = np.asarray(q_sent, dtype=float).copy()
             self.done = self.success = True
             return ServoStep(True, True, None, trans_err, rot_err, self.iteration)
         if self.iteration >= self.config.max_iterations:

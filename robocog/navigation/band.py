@@ -36,10 +36,12 @@ world's geometry. Everything is numpy-vectorised (one cKDTree per update over th
 
 from __future__ import annotations
 
+import itertools
 import math
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.typing import NDArray
 from scipy.spatial import cKDTree
 
 from robocog.geometry import (
@@ -50,6 +52,8 @@ from robocog.geometry import (
     point_segment_distance,
     segments_intersect,
 )
+
+IntArray = NDArray[np.intp]
 
 
 @dataclass(frozen=True)
@@ -170,6 +174,8 @@ class ElasticBand:
 
         obstacles = _Obstacles(obstacle_points, map_segments, cfg.influence_distance)
         nodes = self._advance(robot)
+        # the free nodes' neighbourhoods; a relaxation step moves one at most max_step
+        obstacles.focus(nodes[1:-1], cfg.iterations * cfg.max_step + 1e-6)
         for _ in range(cfg.iterations):
             nodes = self._relax(nodes, obstacles)
         nodes = self._reduce(nodes, obstacles)
@@ -323,6 +329,29 @@ class _Obstacles:
         )
         self.segments = s
         self.reach = reach
+        self._pairs = self._near(np.empty((0, 2)), 0.0)
+        self._focused = -1  # how many nodes the pairs are for (-1: none)
+
+    def focus(self, nodes: Points2, margin: float) -> None:
+        """Until the next call, :meth:`side_distances` of as many nodes looks only at the
+        (node, point) pairs within ``reach + margin`` of each other here: of a node that has
+        since moved at most ``margin``, every point within reach (the same answers, at a
+        fraction of the cost: a node lies near a few dozen of a scan's points)."""
+        self._pairs = self._near(nodes, margin)
+        self._focused = len(nodes)
+
+    def _near(self, nodes: Points2, margin: float) -> tuple[IntArray, Points2, IntArray]:
+        """The pairs within ``reach + margin``: node indices (ascending), their points, and
+        where each node's run of pairs starts."""
+        nodes = np.asarray(nodes, dtype=float).reshape(-1, 2)
+        if self.tree is None or len(nodes) == 0:
+            empty = np.empty(0, dtype=np.intp)
+            return empty, np.empty((0, 2)), empty
+        found = self.tree.query_ball_point(nodes, self.reach + margin, return_sorted=False)
+        counts = np.fromiter((len(near) for near in found), dtype=np.intp, count=len(found))
+        rows = np.repeat(np.arange(len(nodes)), counts)
+        cols = np.fromiter(itertools.chain.from_iterable(found), dtype=np.intp, count=len(rows))
+        return rows, self.points[cols], np.flatnonzero(np.diff(rows, prepend=-1))
 
     def side_distances(self, nodes: Points2, normal: Points2) -> tuple[Array, Array]:
         """(N,) distances to the nearest obstacle on each side of the band, inf if beyond reach.
@@ -334,17 +363,17 @@ class _Obstacles:
         """
         left = np.full(len(nodes), np.inf)
         right = np.full(len(nodes), np.inf)
-        if self.tree is not None:
-            pairs = cKDTree(nodes).sparse_distance_matrix(
-                self.tree, self.reach, output_type="ndarray"
-            )
-            rows, cols, dist = pairs["i"], pairs["j"], pairs["v"]
-            # sparse_distance_matrix leaves out exact zeros; an obstacle on a node counts too.
-            on = self.tree.query(nodes, k=1, distance_upper_bound=1e-9)[0] == 0.0
-            side = np.einsum("ij,ij->i", self.points[cols] - nodes[rows], normal[rows]) > 0.0
-            np.minimum.at(left, rows[side], dist[side])
-            np.minimum.at(right, rows[~side], dist[~side])
-            right[on] = 0.0
+        rows, points, starts = self._pairs if self._focused == len(nodes) else self._near(nodes, 0.0)
+        if len(rows):
+            # node-point pairs picked once per update (:meth:`focus`), a few per node
+            delta = points - nodes[rows]
+            dist = np.sqrt(delta[:, 0] * delta[:, 0] + delta[:, 1] * delta[:, 1])
+            within = dist <= self.reach
+            # an obstacle exactly on a node counts on the right (no side)
+            side = np.einsum("ij,ij->i", delta, normal[rows]) > 0.0
+            first = rows[starts]
+            left[first] = np.minimum.reduceat(np.where(within & side, dist, np.inf), starts)
+            right[first] = np.minimum.reduceat(np.where(within & ~side, dist, np.inf), starts)
         if len(self.segments):
             distance, closest = closest_on_segments(nodes, self.segments)
             side = np.einsum("nmj,nj->nm", closest - nodes[:, None, :], normal) > 0.0
