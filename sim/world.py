@@ -402,8 +402,8 @@ class SimWorld:
         if visual < 0 <= collision:
             # pybullet's renderers draw a body without a visual shape by its collision shapes:
             # the laser proxy and the ROS walls' compounds then lay a second, white copy
-            # over the walls the camera should see (z-fighting speckle, and twice the fill:
-            # apartment renders 36 -> 17 ms). Fully transparent, the tiny renderer skips them
+            # over the walls the camera should see (z-fighting speckle, and more fill: a
+            # 320 x 240 apartment render 36 -> 25 ms). Fully transparent, the renderer skips them
             self._call(pb.changeVisualShape, body, -1, rgbaColor=[0.0, 0.0, 0.0, 0.0])
         if collision >= 0:
             self._call(

@@ -282,7 +282,7 @@ def _stub_place(verdicts: list[str]):
 
 
 def test_a_cup_that_rises_with_the_fingers_is_put_down_and_let_go_again() -> None:
-    from actors.bring import IN_HAND, NOT_SEEN, STANDING, FALLEN
+    from actors.bring import FALLEN, IN_HAND, NOT_SEEN, STANDING
 
     # seen standing at once: above, down, open, up, look, back away, stow
     runner, trial, calls = _stub_place([STANDING])
