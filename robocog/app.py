@@ -237,6 +237,7 @@ async def run_loaded(scenario: Scenario, path: Path, options: RunOptions) -> Run
             actors=result.stats,
             tasks=bb.get("task/outcomes", []),
             extra={
+                "sim": sim.report(),
                 "localizer": localizer.report(),
                 **({"apriltag": apriltag.report()} if apriltag is not None else {}),
                 **navigation_report(planner, band),

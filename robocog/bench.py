@@ -111,6 +111,10 @@ def bench_runtime(scenario_path: Path | None, seconds: float | None) -> None:
         print(f"  sim time {report['sim_time_s']:.1f} s, wall time {report['wall_time_s']:.2f} s "
               f"(CPU {cpu:.2f} s), real-time factor {report['real_time_factor']:.1f}; "
               f"load average {before} before, {load_average()} after")
+        stepping = report.get("sim", {})
+        if stepping:
+            print(f"  physics: {100.0 * stepping['glided_share']:.1f} % of the sim time in "
+                  f"{stepping['glides']} glides, {stepping['physics_steps']} bullet steps")
         for line in runtime_table(report):
             print(line)
         summary.append(f"  {report['scenario']:18s} real-time factor "

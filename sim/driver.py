@@ -88,11 +88,23 @@ class SimActor(Actor):
         self._published_joints: dict[str, float] = {}
         self._faults = FaultSchedule(scenario.faults)
         self._last_scan: Scan | None = None
+        self._stepping = (0, 0, 0.0)  # glides, physics steps, glided share: kept at close
 
     @property
     def world(self) -> Any:
         """The live SimWorld (for the evaluator's and tests' eyes only)."""
         return self._world
+
+    def report(self) -> dict[str, Any]:
+        """How physics was stepped (the report's ``sim`` block): ``glides`` (driver ticks
+        taken as one kinematic glide of the base, :mod:`sim.stepping`), ``physics_steps``
+        (bullet steps at the physics rate) and ``glided_share``, the part of the sim time
+        the glides covered."""
+        if self._world is not None:
+            self._stepping = (*self._world.step_counts, self._world.glided_share)
+        glides, fine, share = self._stepping
+        return {"glides": int(glides), "physics_steps": int(fine),
+                "glided_share": round(share, 4)}
 
     def setup(self, ctx: ActorContext) -> None:
         from sim.world import SimWorld  # the only pybullet door
@@ -145,6 +157,7 @@ class SimActor(Actor):
     def close(self) -> None:
         """Release the simulator; called by the application after the run."""
         if self._world is not None:
+            self._stepping = (*self._world.step_counts, self._world.glided_share)
             self._world.close()
             self._world = None
 

@@ -92,6 +92,7 @@ class AdaptiveSteps:
         self._free_steps = 0  # physics steps in which nothing can come within the slack
         self.glides = 0  # steps taken as glides, and at the physics rate (tests, benchmarks)
         self.fine_steps = 0
+        self.glided_steps = 0  # physics steps the glides stood for
 
     def set_robot(self, robot: int, joints: Iterable[int]) -> None:
         """The robot's body id and its movable joints' indices (again after a reload)."""
@@ -146,6 +147,7 @@ class AdaptiveSteps:
         self._free_steps -= span
         if span > 1:
             self.glides += 1
+            self.glided_steps += span
         else:
             self.fine_steps += 1
 

@@ -787,6 +787,12 @@ class SimWorld:
         """(glides, physics-rate steps) taken so far (see :mod:`sim.stepping`)."""
         return self._stepper.glides, self._stepper.fine_steps
 
+    @property
+    def glided_share(self) -> float:
+        """The part of the physics steps so far that glides stood for (0 before any)."""
+        glided, fine = self._stepper.glided_steps, self._stepper.fine_steps
+        return glided / (glided + fine) if glided + fine else 0.0
+
     # ---- base -------------------------------------------------------------------------
 
     def set_base_command(self, vx: float, vy: float, wz: float) -> None:

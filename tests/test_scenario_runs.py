@@ -47,6 +47,16 @@ async def test_the_report_has_actor_statistics_for_every_actor(smoke_runs: tuple
     assert all(stats["restarts"] == 0 for stats in actors.values())
 
 
+async def test_the_report_says_how_much_of_the_run_glided(smoke_runs: tuple) -> None:
+    report = smoke_runs[0].report
+    stepping = report["sim"]
+    # the smoke drive is open floor for the most part: nearly all of it glides, not all
+    assert 0.5 < stepping["glided_share"] < 1.0
+    assert stepping["glides"] > 0 and stepping["physics_steps"] > 0
+    # every driver tick is a glide or ends in physics-rate steps
+    assert stepping["glides"] <= report["actors"]["sim"]["ticks"]
+
+
 async def test_without_odometry_noise_dead_reckoning_matches_truth(tmp_path: Path) -> None:
     scenario = load_scenario(SMOKE)
     robot = scenario.robot.model_copy(
