@@ -100,11 +100,15 @@ class SimActor(Actor):
         taken as one kinematic glide of the base, :mod:`sim.stepping`), ``physics_steps``
         (bullet steps at the physics rate) and ``glided_share``, the part of the sim time
         the glides covered."""
-        if self._world is not None:
-            self._stepping = (*self._world.step_counts, self._world.glided_share)
-        glides, fine, share = self._stepping
+        glides, fine, share = self._stepping_now()
         return {"glides": int(glides), "physics_steps": int(fine),
                 "glided_share": round(share, 4)}
+
+    def _stepping_now(self) -> tuple[int, int, float]:
+        """(glides, physics steps, glided share) of the live world, or as it was closed."""
+        if self._world is not None:
+            self._stepping = (*self._world.step_counts, self._world.glided_share)
+        return self._stepping
 
     def setup(self, ctx: ActorContext) -> None:
         from sim.world import SimWorld  # the only pybullet door
@@ -157,7 +161,7 @@ class SimActor(Actor):
     def close(self) -> None:
         """Release the simulator; called by the application after the run."""
         if self._world is not None:
-            self._stepping = (*self._world.step_counts, self._world.glided_share)
+            self._stepping_now()  # kept for the report
             self._world.close()
             self._world = None
 

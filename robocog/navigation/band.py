@@ -329,7 +329,7 @@ class _Obstacles:
         )
         self.segments = s
         self.reach = reach
-        self._pairs = self._near(np.empty((0, 2)), 0.0)
+        self._pairs: tuple[IntArray, Points2, IntArray] | None = None  # see focus
         self._focused = -1  # how many nodes the pairs are for (-1: none)
 
     def focus(self, nodes: Points2, margin: float) -> None:
@@ -363,7 +363,8 @@ class _Obstacles:
         """
         left = np.full(len(nodes), np.inf)
         right = np.full(len(nodes), np.inf)
-        rows, points, starts = self._pairs if self._focused == len(nodes) else self._near(nodes, 0.0)
+        focused = self._pairs is not None and self._focused == len(nodes)
+        rows, points, starts = self._pairs if focused else self._near(nodes, 0.0)  # type: ignore[misc]
         if len(rows):
             # node-point pairs picked once per update (:meth:`focus`), a few per node
             delta = points - nodes[rows]
