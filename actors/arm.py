@@ -49,7 +49,13 @@ ground truth: what it knows of the hand comes from the joint encoders and the he
   closes in camera space; without markers the given target is used.
   :class:`robocog.arm.servo.VisualServo` decides: done, or the next IK target, which is solved
   near the current configuration (collision-free, never a jump to another IK branch) and
-  sent; ``commanded`` is the FK of what was sent, so an IK miss is not read as arm error. A
+  sent; ``commanded`` is the FK of what was sent, so an IK miss is not read as arm error, and
+  a hand that stopped short of it (held by a contact, still creeping at the settle timeout)
+  is measured at the encoders' reading when the image was asked for. A joint standing still
+  more than ``BLOCKED_RAD`` short of its command at ``BLOCKED_SETTLES`` settle timeouts in a
+  row ends the reach, ``blocked: ...``: the arm is pressing on something. A ``direct``
+  reach's calibrating servo keeps every joint within ``BRANCH_SWITCH_MAX_RAD`` of where it
+  stands, and a target its estimated arm cannot reach so ends the reach. A
   hand tag missing from the image is looked for once more with the hand turned to face the
   camera (:meth:`ArmActor._peek`). A blank (black) image, a camera blacked out, is not a
   miss: the arm posts ``arm_camera_blind`` once, waits ``BLIND_RETRY_S`` and asks again,
@@ -118,6 +124,9 @@ BLIND_LEVEL = 8  # an image whose brightest pixel is below this is blank (camera
 BRANCH_SWITCH_MAX_RAD = 0.5  # a repeated reach ends on its learned branch only this near
 LIMIT_MARGIN_RAD = 0.15  # an ``anywhere`` answer keeps this far from the joint limits if it can
 STALL_S = 0.3  # joints still this long short of a goal near their limit count as settled
+BLOCKED_RAD = 0.03  # a joint standing still this far short of its command at the settle timeout
+BLOCKED_SETTLES = 2  # ... at this many settles in a row ends the reach: it is pressing on something
+BLOCKED = "blocked"  # how the reason of a reach ended so begins
 
 
 @dataclass
@@ -139,9 +148,11 @@ class _Reach:
     servo: VisualServo | CalibratingServo | None = None
     target_markers: int = 0  # target markers the servo's target was seen with
     request_s: float | None = None
+    request_q: Array | None = None  # the encoders when the last image was asked for
     settle_start_s: float = 0.0
     still_steps: int = 0
     stalled_steps: int = 0  # steps without joint motion (arrived or not)
+    blocked: int = 0  # settles in a row that timed out with a joint held short (BLOCKED_RAD)
     k: Mat4 | None = None  # the IK target last sent (base_link)
     peeking: bool = False  # the motion under way turns the hand tag to the camera
     blind: bool = False  # the last image was blank: waiting to ask again
@@ -225,7 +236,7 @@ class ArmActor(Actor):
         self.counters = {"reaches": 0, "succeeded": 0, "failed": 0, "ik_misses": 0,
                          "hand_not_seen": 0, "target_not_seen": 0, "images": 0,
                          "depth_refusals": 0, "peeks": 0, "blind_images": 0,
-                         "window_images": 0, "window_misses": 0}
+                         "window_images": 0, "window_misses": 0, "blocked": 0}
         self.detect_ms: list[float] = []
         self.plan_ms: list[float] = []
         self._reach: _Reach | None = None
@@ -488,9 +499,21 @@ class ArmActor(Actor):
             settled = True
         if not settled and ctx.now - reach.settle_start_s < spec.settle_timeout_s:
             return
+        short = np.abs(q - reach.goal_q)
+        held = not settled and reach.stalled_steps * ctx.dt >= STALL_S and short.max() > BLOCKED_RAD
+        reach.blocked = reach.blocked + 1 if held else 0
         if not settled:
             ctx.log.warning("arm_settle_timeout", target_id=reach.id,
-                            error_rad=round(float(np.max(np.abs(q - reach.goal_q))), 5))
+                            error_rad=round(float(short.max()), 5), held=held)
+        if reach.blocked >= BLOCKED_SETTLES and not reach.home:
+            # a contact holds the arm (a finger on the object's rim, the hand on the table):
+            # the servo has no model of it, and pushing on for the rest of the reach's time
+            # tipped the object or pressed on the counter; the caller backs off instead
+            self.counters["blocked"] += 1
+            joint = ARM_JOINTS[int(np.argmax(short))]
+            self._finish(ctx, False, f"{BLOCKED}: {joint} held {short.max():.2f} rad short of "
+                         f"its command at {reach.blocked} settles in a row (a contact)")
+            return
         if reach.home:
             self._finish(ctx, True, "at home")
             return
@@ -532,6 +555,7 @@ class ArmActor(Actor):
             self.counters["window_images"] += 1
         ctx.bb.post("camera_request", request, parent=reach.event)
         reach.request_s = ctx.now
+        reach.request_q = self._joint_reading(ctx, clip=False)
         reach.phase = "measuring"
         self._publish_state(ctx, reach)
 
@@ -592,7 +616,13 @@ class ArmActor(Actor):
         if reach.servo is None or len(markers) > reach.target_markers:
             self._start_servo(reach, markers)
         assert reach.servo is not None and reach.ik_q is not None
-        commanded = self.kin.fk(reach.ik_q)
+        # the hand was seen where the encoders were, which is where it was sent unless it
+        # stopped short (held by a contact, or still creeping at the settle timeout)
+        short = reach.request_q is not None and (
+            float(np.max(np.abs(reach.request_q - reach.ik_q))) > self.spec.settle_rad
+        )
+        q_seen = reach.request_q if short else None
+        commanded = self.kin.fk(reach.ik_q if q_seen is None else q_seen)
         if not reach.servo_on:
             errors = pose_error(reach.servo.target, seen_hand)
             reach.iterations = 1
@@ -602,7 +632,7 @@ class ArmActor(Actor):
             self._finish(ctx, within, "open loop" if within else "open loop: not within tolerance")
             return
         if isinstance(reach.servo, CalibratingServo):
-            result = reach.servo.update(seen_hand, reach.ik_q)
+            result = reach.servo.update(seen_hand, reach.ik_q, q_seen)
         else:
             result = reach.servo.update(seen_hand, commanded=commanded)
         reach.iterations += 1
@@ -613,6 +643,14 @@ class ArmActor(Actor):
         if result.done:
             self._finish(ctx, result.success, "reached" if result.success else
                          f"servo gave up after {reach.iterations} measurements")
+            return
+        short = getattr(reach.servo, "short", None)
+        if short is not None and (short[0] > self.servo_config.tol_m or short[1] > self.servo_config.tol_rad):
+            # a direct reach stays on its IK branch, and on it the estimated arm stops short
+            # (a joint at its limit): sending it there anyway left the hand 8 cm off, measured
+            # again and again; the caller stands elsewhere instead
+            self._finish(ctx, False, f"out of reach on this IK branch: the estimated hand stops "
+                         f"{short[0] * 100:.1f} cm / {short[1]:.2f} rad from the target")
             return
         assert result.next_k is not None
         self._servo_motion(ctx, reach, q, result.next_k)
@@ -678,7 +716,8 @@ class ArmActor(Actor):
                 reach.servo.retarget(target)
                 return
             prior = self._calibration if reach.correction is not None or reach.learn else None
-            reach.servo = CalibratingServo(self.kin, self.servo_config, prior)
+            reach.servo = CalibratingServo(self.kin, self.servo_config, prior,
+                                           BRANCH_SWITCH_MAX_RAD if reach.direct else None)
             assert reach.ik_q is not None and self.grid is not None
             cell = self.grid.nearest_cell(target[:3, 3])
             seeds = list(self.grid.cell_configs(cell)) if cell is not None else []
@@ -879,9 +918,10 @@ class ArmActor(Actor):
 
     # --- output -----------------------------------------------------------------------------
 
-    def _joint_reading(self, ctx: ActorContext) -> Array:
+    def _joint_reading(self, ctx: ActorContext, clip: bool = True) -> Array:
         joints = ctx.bb.get("joints/state", None) or {}
-        return self.kin.clip(np.array([joints.get(name, 0.0) for name in ARM_JOINTS]))
+        q = np.array([joints.get(name, 0.0) for name in ARM_JOINTS])
+        return self.kin.clip(q) if clip else q
 
     def _command(self, ctx: ActorContext, q: Array) -> None:
         ctx.bb.set("cmd/joints/arm", {name: float(v) for name, v in zip(ARM_JOINTS, q, strict=True)})

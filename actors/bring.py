@@ -24,8 +24,9 @@ the next tick):
    target from the markerless estimate), straight down around it with the servo's
    correction, close, lift, check from the robot's senses (finger gap, the cup seen in the
    hand and off the table); a miss is retried from above after looking again; a pre-grasp
-   the arm cannot reach from where the base stands (the cup at the edge of the grasp band)
-   sends the base back to look again with the arm hanging and re-place, once
+   the arm cannot reach from where the base stands (the cup at the edge of the grasp band),
+   or a descent the arm reports ``blocked`` (a finger on the rim: not closed there, the hand
+   raised again) sends the base back to look again with the arm hanging and re-place, once
    (``MAX_REPLACES`` rounds of search and grasp);
 4. *carry*: back away, draw the hand back and turn it in (the carrying pose, by the joint
    motion that leans the object least) and stow the arm: the hand
@@ -64,6 +65,7 @@ from typing import Any
 
 import numpy as np
 
+from actors.arm import BLOCKED
 from actors.arm_tasks import arm_ready
 from actors.navigation import GOAL_ANSWERS, planner_ready
 from actors.planner import planning_collision
@@ -132,6 +134,7 @@ class _Trial:
     servo_iterations: int = 0
     replaces: int = 0
     reason: str = ""
+    look_again: bool = False  # the grasp failed where a fresh look from backed off may help
 
 
 class BringRunner:
@@ -252,12 +255,14 @@ class BringRunner:
             held = yield from self._timed(trial, "grasp", self._grasp(trial, estimate))
             if held:
                 break
-            if not trial.reason.startswith("pre-grasp") or attempt + 1 == MAX_REPLACES:
+            if not trial.look_again or attempt + 1 == MAX_REPLACES:
                 return False
             # the arm found no way to the pre-grasp from here (the cup near the edge of the
-            # grasp band, the joints at their limits): back away, look with the arm hanging,
-            # and stand where the cup, seen afresh, is in reach
-            self._ctx.log.info("bring_replace_after_pregrasp", reason=trial.reason)
+            # grasp band, the joints at their limits), or came down on the cup's rim: back
+            # away, look with the arm hanging (over the cup, the hand hides it), and stand
+            # where the cup, seen afresh, is in reach
+            trial.look_again = False
+            self._ctx.log.info("bring_replace", reason=trial.reason)
             yield from self._goto(self._backed_off(self._belief()))
             yield from self._home()
             seen = "viewing"
@@ -459,31 +464,34 @@ class BringRunner:
             trial.servo_iterations += int(result.get("iterations", 0))
             if not result.get("success"):
                 trial.reason = f"pre-grasp: {result.get('reason')}"
+                trial.look_again = True
                 yield from self._tuck()
                 return False
             result = yield from self._arm(poses["grasp"], self.source, direct=True, keep_correction=True,
                                           servo=True, learn=False)
             trial.servo_iterations += int(result.get("iterations", 0))
-            yield from self._gripper(CLOSED_M, 1.2)
-            yield from self._arm(poses["lift"], self.source, direct=True, keep_correction=True, servo=False,
-                                 measure=False)
-            gap = self._gap()
-            # in the hand the fingers hide part of it: any cluster of its colour and size
-            seen = yield from self._detect(poses["lift"][:3, 3], table_z,
-                                           near=poses["lift"][:3, 3], near_radius=0.1,
-                                           min_confidence=IN_HAND_CONFIDENCE)
-            offset = None if seen is None else float(np.linalg.norm(seen.position[:2] - poses["lift"][:2, 3]))
-            # lifted: its top, which the camera sees above the fingers, is higher than a
-            # standing object's (its lower part is hidden by the hand)
-            lifted = None if seen is None else seen.height_m - self.model.height
-            check = check_grasp(gap, self.model.radius, offset, lifted)
-            self._ctx.bb.set("bring/grasp", {"attempt": attempt + 1, "ok": check.ok,
-                                             "reason": check.reason, "gap_m": round(gap, 4)})
-            if check.ok:
-                if self.last_seen is not None:  # learned: where it usually stands
-                    self.seen_at_grasp.append(np.asarray(self.last_seen, dtype=float))
-                return True
-            trial.reason = f"grasp {attempt + 1}: {check.reason}"
+            if not str(result.get("reason", "")).startswith(BLOCKED):
+                check = yield from self._close_and_check(poses, table_z)
+                self._ctx.bb.set("bring/grasp", {"attempt": attempt + 1, "ok": check.ok,
+                                                 "reason": check.reason, "gap_m": round(check.gap_m, 4)})
+                if check.ok:
+                    if self.last_seen is not None:  # learned: where it usually stands
+                        self.seen_at_grasp.append(np.asarray(self.last_seen, dtype=float))
+                    return True
+                trial.reason = f"grasp {attempt + 1}: {check.reason}"
+            else:
+                # the fingers came down on the object's rim, or on the table, and the arm was
+                # held short of its command: closing there tips the object or grips nothing
+                # (pushing on, the servo pressed a finger on the rim for 30 s); rise, look again
+                trial.reason = f"grasp {attempt + 1}: descent: {result.get('reason')}"
+                self._ctx.bb.set("bring/grasp", {"attempt": attempt + 1, "ok": False,
+                                                 "reason": trial.reason, "gap_m": round(self._gap(), 4)})
+                self._ctx.log.info("bring_descent_failed", attempt=attempt + 1,
+                                   reason=result.get("reason"))
+                yield from self._arm(poses["pregrasp"], self.source, direct=True,
+                                     keep_correction=True, servo=False, measure=False)
+                trial.look_again = True
+                break
             yield from self._gripper(OPEN_M, 0.6)
             yield from self._arm(poses["pregrasp"], self.source, direct=True, keep_correction=True, servo=False,
                                  measure=False)
@@ -493,6 +501,22 @@ class BringRunner:
                 break
         yield from self._tuck()
         return False
+
+    def _close_and_check(self, poses: dict[str, Mat4], table_z: float) -> Wait:
+        """Close on the object, lift it and look: a :class:`GraspCheck`."""
+        yield from self._gripper(CLOSED_M, 1.2)
+        yield from self._arm(poses["lift"], self.source, direct=True, keep_correction=True, servo=False,
+                             measure=False)
+        gap = self._gap()
+        # in the hand the fingers hide part of it: any cluster of its colour and size
+        seen = yield from self._detect(poses["lift"][:3, 3], table_z,
+                                       near=poses["lift"][:3, 3], near_radius=0.1,
+                                       min_confidence=IN_HAND_CONFIDENCE)
+        offset = None if seen is None else float(np.linalg.norm(seen.position[:2] - poses["lift"][:2, 3]))
+        # lifted: its top, which the camera sees above the fingers, is higher than a
+        # standing object's (its lower part is hidden by the hand)
+        lifted = None if seen is None else seen.height_m - self.model.height
+        return check_grasp(gap, self.model.radius, offset, lifted)
 
     # --- carry and place ---------------------------------------------------------------------------
 

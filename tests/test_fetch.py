@@ -213,6 +213,7 @@ def _stub_runner(grasp_reasons: list[str]):
         calls.append("grasp")
         yield
         trial.reason = next(reasons)
+        trial.look_again = trial.reason.startswith("pre-grasp") or "descent: blocked" in trial.reason
         return trial.reason == ""
 
     runner._approach = job("approach", "learned")
@@ -245,6 +246,51 @@ def test_a_pre_grasp_out_of_reach_re_places_the_base_once_and_goes_on() -> None:
     assert _drive(runner._fetch(trial)) is False and calls.count("grasp") == 2
     runner, trial, calls = _stub_runner(["grasp 3: the fingers closed on nothing"])
     assert _drive(runner._fetch(trial)) is False and calls.count("grasp") == 1
+    # fingers down on the rim: a fresh look from backed off, as for a pre-grasp out of reach
+    runner, trial, calls = _stub_runner(["grasp 1: descent: blocked: arm_joint_3 held", ""])
+    assert _drive(runner._fetch(trial)) is True and calls.count("search:viewing") == 1
+
+
+def test_a_descent_held_by_the_rim_rises_without_closing_and_asks_for_a_fresh_look() -> None:
+    """The arm reports the descent blocked (a finger on the cup's rim): the fingers are not
+    closed there, the hand goes back up, and the grasp ends asking for a look from backed off."""
+    from actors.arm import BLOCKED
+    from robocog.perception.objects import ObjectEstimate
+
+    runner, trial, _ = _stub_runner([])
+    del runner._grasp  # the real one
+    calls: list[str] = []
+    answers = iter([{"success": True, "iterations": 2},  # the pre-grasp
+                    {"success": False, "iterations": 2,
+                     "reason": f"{BLOCKED}: arm_joint_3 held 0.19 rad short"}])
+
+    def arm(pose, *args, **kwargs):
+        calls.append(f"arm:{'servo' if kwargs.get('servo') else 'move'}:{pose[2, 3]:.3f}")
+        yield
+        return next(answers, {"success": True})
+
+    def gripper(opening_m, wait_s):
+        calls.append("close" if opening_m <= 0.0 else "open")
+        yield
+
+    def step(name):
+        def run(*args, **kwargs):
+            calls.append(name)
+            yield
+        return run
+
+    runner._arm, runner._gripper, runner._tuck = arm, gripper, step("tuck")
+    runner._close_and_check = step("close_and_check")
+    runner._gap = lambda: 0.07  # open
+    estimate = ObjectEstimate(np.array([0.5, -0.25, 0.95]), 0.9, 300, 0.002, 0.1, 0.0, 0.9,
+                              np.array([0.0, 0.0, 1.0]))
+    assert _drive(runner._grasp(trial, estimate)) is False
+    assert "close" not in calls and "close_and_check" not in calls
+    # pre-grasp (servoed), descent (servoed, blocked), back up to the pre-grasp height, tuck
+    assert [c.split(":")[1] for c in calls if c.startswith("arm")] == ["servo", "servo", "move"]
+    assert calls[-2].startswith("arm:move") and calls[-2].split(":")[2] == calls[1].split(":")[2]
+    assert calls[-1] == "tuck"
+    assert trial.look_again and "descent: blocked" in trial.reason
 
 
 def _stub_place(verdicts: list[str]):

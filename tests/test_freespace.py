@@ -174,6 +174,36 @@ def test_graphml_round_trip_keeps_nodes_edges_attributes_and_map_key(tmp_path: P
     assert "map_key" not in graph.graph  # the caller's graph is not modified
 
 
+def test_the_roadmap_file_is_the_one_networkx_writes_byte_for_byte(tmp_path: Path) -> None:
+    """save_graph formats GraphML itself (a tenth of networkx's time): the same bytes, so
+    every reader of the old files reads the new ones, and every value reads back exactly."""
+    import io
+
+    from robocog.navigation.freespace import saved_copy
+    from robocog.navigation.graphml import graphml_text
+
+    collision = two_rooms()
+    graph = build_prm(collision, 150, np.random.default_rng(4))
+    graph.graph.update({"name": 'a <b> & "c"', "built_s": 0.1 + 0.2, "seed": 4, "fresh": True})
+    u, v = next(iter(graph.edges))
+    graph.edges[u, v].update(traversed=3, blocked=1)
+    graph.nodes[u]["x"] = 1e-20
+    out = saved_copy(graph, collision.map_key)
+    reference = io.BytesIO()
+    nx.write_graphml(out, reference)
+    assert graphml_text(out).encode() == reference.getvalue()
+    target = tmp_path / "roadmap.graphml"
+    save_graph(graph, target, collision.map_key)
+    assert target.read_bytes() == reference.getvalue()
+    loaded = load_graph(target, collision.map_key)
+    assert loaded.nodes[u]["x"] == 1e-20 and loaded.graph["built_s"] == 0.1 + 0.2
+    assert loaded.edges[u, v]["traversed"] == 3 and loaded.graph["name"] == 'a <b> & "c"'
+    bad = nx.Graph()
+    bad.add_node(0, where=[1.0, 2.0])
+    with pytest.raises(TypeError, match="list"):
+        graphml_text(bad)
+
+
 def test_failed_rename_leaves_the_old_file_loadable_and_no_temp_file(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:

@@ -215,3 +215,68 @@ def test_a_reach_right_at_the_first_measurement_keeps_the_correction_it_was_sent
     kept = servo.correction
     np.testing.assert_allclose(target @ kept, kin.fk(q_sent), atol=1e-9)
     assert pose_error(target @ kept, target)[0] > 0.01  # a real correction, centimetres
+
+
+def _level3_arm():
+    from pathlib import Path
+
+    from robocog.arm.calibration import CalibratedArm
+    from robocog.arm.experiment import ArmCalibration
+    from robocog.arm.kinematics import ArmKinematics
+
+    kin = ArmKinematics(Path(__file__).resolve().parent.parent / "scenarios" / "robots" / "ursus.urdf")
+    drawn = ArmCalibration.draw(3, 8)
+    p_true = np.concatenate([drawn.offsets, drawn.displacements.ravel()])
+    truth = CalibratedArm(kin)
+    return kin, (lambda q: truth.fk(q, p_true))
+
+
+def test_the_calibration_is_fitted_to_where_the_encoders_stood_not_where_the_arm_was_sent():
+    """A finger on the cup's rim holds the arm 0.06 rad short of its command when the camera
+    sees the hand. Fitted to the configuration it was sent to, the model reads the shortfall
+    as calibration error and sends the arm centimetres off; fitted to the encoders' reading,
+    the next command (the arm free again) lands near the target, and the reach needs fewer
+    measurements."""
+    from robocog.arm.calibration import CalibratingServo
+
+    kin, plant = _level3_arm()
+    landed: dict[bool, list[float]] = {True: [], False: []}
+    measurements: dict[bool, int] = {True: 0, False: 0}
+    for seed in range(4):
+        q_start = kin.random_configuration(np.random.default_rng(seed))
+        target = kin.fk(q_start + 0.05)
+        for told in (True, False):
+            servo = CalibratingServo(kin)
+            _, q_sent = servo.start(target, q_start)
+            q_read = q_sent.copy()
+            q_read[1] -= 0.06  # held short
+            step = servo.update(plant(q_read), q_sent, q_read if told else None)
+            landed[told].append(pose_error(target, plant(servo.next_q))[0])
+            while not step.done:  # free from here on
+                q_sent = servo.next_q
+                step = servo.update(plant(q_sent), q_sent)
+            assert step.success
+            measurements[told] += step.iteration
+    assert np.mean(landed[True]) < 0.6 * np.mean(landed[False]), landed
+    assert measurements[True] < measurements[False], measurements
+
+
+def test_a_direct_reach_servo_never_swings_round_and_says_how_far_it_stays_short():
+    """With a bound on the joints' travel per command (a grasp's short moves near the table)
+    the servo keeps within it, and a target it cannot get to so is reported, not sent."""
+    from robocog.arm.calibration import CalibratingServo
+
+    kin, plant = _level3_arm()
+    q_start = np.array([0.3, -0.6, 0.2, 1.6, -0.1, 0.5, 0.1])[: kin.n_joints]
+    target = kin.fk(q_start + 0.05)
+    for bound, reachable in ((None, True), (0.5, True), (0.01, False)):
+        servo = CalibratingServo(kin, max_step_rad=bound)
+        _, q_sent = servo.start(target, q_start)
+        step = servo.update(plant(q_sent), q_sent)
+        assert not step.done
+        if bound is not None:
+            assert float(np.max(np.abs(servo.next_q - q_sent))) <= bound + 1e-9
+        if reachable:
+            assert servo.short is None
+        else:
+            assert servo.short is not None and servo.short[0] > 0.01

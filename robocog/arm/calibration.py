@@ -241,10 +241,17 @@ class CalibratingServo:
 
     def __init__(
         self, kin: ArmKinematics, config: ServoConfig | None = None,
-        prior: CalibrationEstimate | None = None,
+        prior: CalibrationEstimate | None = None, max_step_rad: float | None = None,
     ) -> None:
+        """max_step_rad: no joint of a command moves farther than this from where the arm
+        stands (a grasp's short moves, which must not swing round onto another IK branch near
+        the table); a target the estimated arm cannot reach so is reported in ``short``."""
         self.kin = kin
         self.config = config or ServoConfig()
+        self.max_step_rad = max_step_rad
+        # (m, rad) the estimated hand stays from the target at ``next_q``, when it cannot
+        # get there within ``max_step_rad``; else None
+        self.short: tuple[float, float] | None = None
         self.estimate = prior.copy() if prior is not None else CalibrationEstimate(
             CalibratedArm(kin)
         )
@@ -282,15 +289,23 @@ class CalibratingServo:
         """The target seen better (more markers): keep the estimate and the count, aim anew."""
         self._target = np.asarray(target, dtype=float).copy()
 
-    def update(self, measured: Mat4, q_sent: Array) -> ServoStep:
-        """One measured hand pose ``measured`` (4x4) with the encoders at ``q_sent``."""
+    def update(self, measured: Mat4, q_sent: Array, q_read: Array | None = None) -> ServoStep:
+        """One measured hand pose ``measured`` (4x4) after sending ``q_sent``.
+
+        q_read: what the encoders read when the image was taken, when the arm did not get all
+        the way to ``q_sent`` (held by a contact, or still creeping at the settle timeout).
+        The model is fitted to the configuration the hand was seen in: fitted to ``q_sent``
+        instead, a hand held 0.06 rad short was read as calibration error, and the next
+        commands left it 10 cm from the target, measurement after measurement.
+        """
         if self._target is None:
             raise RuntimeError("CalibratingServo.update before start")
         if self.done:
             raise RuntimeError("CalibratingServo.update after the loop ended; call start again")
         self.iteration += 1
         trans_err, rot_err = pose_error(self._target, measured)
-        self.estimate.add(q_sent, measured)
+        q_seen = np.asarray(q_sent if q_read is None else q_read, dtype=float)
+        self.estimate.add(q_seen, measured)
         if trans_err <= self.config.tol_m and rot_err <= self.config.tol_rad:
             # what reached the target is what was sent: its correction is the one to keep
             # (reached at the first measurement, from a remembered correction, ``next_q`` is
@@ -302,27 +317,42 @@ class CalibratingServo:
         if self.iteration >= self.config.max_iterations:
             self.done = True
             return ServoStep(True, False, None, trans_err, rot_err, self.iteration)
-        q = self._command(measured, q_sent)
+        q = self._command(measured, q_seen)
         self.next_q = q
         return ServoStep(False, False, self.kin.fk(q), trans_err, rot_err, self.iteration)
 
-    def _command(self, measured: Mat4, q_sent: Array) -> Array:
+    def _command(self, measured: Mat4, q_here: Array) -> Array:
         """The next configuration: the estimated model solved from where the arm stands; when
         that leaves the estimated hand off the target (a local minimum of the solve), also from
         the nominal IK of the constant-error correction ``t v^-1 k``, keeping the better."""
         assert self._target is not None
-        q = self.estimate.solve_command(self._target, q_sent)
-        if _off(self.estimate, q, self._target) < SOLVED_M:
+        target = self._target
+
+        def allowed(candidate: Array) -> bool:
+            return self.max_step_rad is None or (
+                float(np.max(np.abs(candidate - q_here))) <= self.max_step_rad
+            )
+
+        self.short = None
+        q = self.estimate.solve_command(target, q_here)
+        if _off(self.estimate, q, target) < SOLVED_M and allowed(q):
             return q
-        sent = self.kin.fk(q_sent)
-        guess = self._target @ invert_transform(measured) @ sent
-        ik = self.kin.ik(guess, q_init=q_sent, random_restarts=0)
-        best = q
-        for seed in (ik.q, self.kin.ik(self._target, q_init=q_sent, random_restarts=0).q):
-            candidate = self.estimate.solve_command(self._target, seed)
-            if _off(self.estimate, candidate, self._target) < _off(self.estimate, best, self._target):
+        here = self.kin.fk(q_here)
+        guess = target @ invert_transform(measured) @ here
+        ik = self.kin.ik(guess, q_init=q_here, random_restarts=0)
+        best = q if allowed(q) else np.asarray(q_here, dtype=float).copy()
+        for seed in (ik.q, self.kin.ik(target, q_init=q_here, random_restarts=0).q):
+            candidate = self.estimate.solve_command(target, seed)
+            if allowed(candidate) and _off(self.estimate, candidate, target) < _off(
+                self.estimate, best, target
+            ):
                 best = candidate
-        if _off(self.estimate, best, self._target) < SOLVED_M:
+        if _off(self.estimate, best, target) < SOLVED_M:
+            return best
+        if self.max_step_rad is not None:
+            # every other branch is a swing round: the nearest the estimated arm gets, and how
+            # far that leaves it (a direct reach ends on it rather than measure it again)
+            self.short = pose_error(target, self.estimate.predicted(best))
             return best
         # no solution on this IK branch (a joint would pass its limit): the model predicts the
         # error on every branch, so look on others, and take the solved one that moves least
@@ -337,5 +367,5 @@ class CalibratingServo:
             elif off < _off(self.estimate, best, self._target):
                 best = candidate
         if solved:
-            return min(solved, key=lambda c: float(np.max(np.abs(c - q_sent))))
+            return min(solved, key=lambda c: float(np.max(np.abs(c - q_here))))
         return best

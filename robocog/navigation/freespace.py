@@ -50,6 +50,7 @@ from robocog.geometry import (
 )
 from robocog.mapping.segment_grid import SegmentGrid
 from robocog.navigation.clearance_field import ClearanceField
+from robocog.navigation.graphml import graphml_text
 
 Bools = NDArray[np.bool_]
 
@@ -575,7 +576,13 @@ def save_graph(graph: nx.Graph, path: str | os.PathLike[str], map_key: str) -> N
     attributes ``map_key``, ``format_version`` and ``kind`` are added to the file (the caller's
     graph is not modified).
     """
-    target = Path(path)
+    with atomic_open(Path(path)) as handle:
+        handle.write(graphml_text(saved_copy(graph, map_key)).encode("utf-8"))
+
+
+def saved_copy(graph: nx.Graph, map_key: str) -> nx.Graph:
+    """What :func:`save_graph` writes of ``graph``: positions, edge lengths and counters, the
+    graph's plain attributes and the file's own."""
     out: nx.Graph = nx.Graph()
     out.graph.update(
         {k: v for k, v in graph.graph.items() if isinstance(v, (str, int, float, bool))}
@@ -596,8 +603,7 @@ def save_graph(graph: nx.Graph, path: str | os.PathLike[str], map_key: str) -> N
         )
         for u, v, d in graph.edges(data=True)
     )
-    with atomic_open(target) as handle:
-        nx.write_graphml(out, handle)
+    return out
 
 
 def load_graph(path: str | os.PathLike[str], map_key: str) -> nx.Graph:
