@@ -280,3 +280,30 @@ def test_a_direct_reach_servo_never_swings_round_and_says_how_far_it_stays_short
             assert servo.short is None
         else:
             assert servo.short is not None and servo.short[0] > 0.01
+
+
+def test_a_joint_that_stops_short_of_its_limit_is_not_sent_there_again():
+    """An encoder off toward its limit: the real joint stops 0.06 rad before the reading the
+    URDF allows, and the target needs the joint beyond that stop. Told where the arm stood,
+    the servo learns the stop and reaches the target with the other joints (the arm has one
+    to spare); sent to the same unreachable reading again, the hand stood a centimetre off,
+    measurement after measurement, and 4 of these 21 reaches failed."""
+    from robocog.arm.calibration import CalibratingServo
+
+    kin, plant = _level3_arm()
+    for joint in range(kin.n_joints):
+        for seed in range(3):
+            q_target = kin.random_configuration(np.random.default_rng(seed))
+            q_target[joint] = kin.upper[joint] - 0.02
+            stop = kin.upper[joint] - 0.06
+            target = plant(q_target)
+            servo = CalibratingServo(kin)
+            _, q_sent = servo.start(target, q_target - 0.03)
+            step = None
+            while step is None or not step.done:
+                q_read = q_sent.copy()
+                q_read[joint] = min(q_read[joint], stop)
+                short = float(np.max(np.abs(q_read - q_sent))) > 0.002
+                step = servo.update(plant(q_read), q_sent, q_read if short else None)
+                q_sent = servo.next_q
+            assert step.success and step.iteration <= 4, (joint, seed, step)

@@ -47,6 +47,8 @@ IK_STEPS = 100
 IK_DAMPING = 1e-4
 MAX_IK_STEP_RAD = 0.2
 SOLVED_M = 5e-4  # a command whose estimated hand is this close (weighted metres) is taken
+STOP_MARGIN_RAD = 0.15  # a joint sent this near its limit and read short of it has met its stop
+STOP_SHORT_RAD = 1e-3  # ... read this far short
 
 
 def _weighted(twist: Array) -> Array:
@@ -184,14 +186,23 @@ class CalibrationEstimate:
         """Where the hand is believed to be with the encoders at ``q``."""
         return self.arm.fk(q, self.mean)
 
-    def solve_command(self, target: Mat4, q_start: Array) -> Array:
+    def solve_command(
+        self, target: Mat4, q_start: Array, limits: tuple[Array, Array] | None = None
+    ) -> Array:
         """Encoder readings that put the *estimated* arm on ``target``, from ``q_start``.
 
-        Levenberg-Marquardt on the estimated model within the joint limits: a step that does
-        not lower the weighted error is refused and the damping raised, so the answer is never
-        worse than where it started; steps are capped at :data:`MAX_IK_STEP_RAD` per joint.
+        Levenberg-Marquardt on the estimated model within the joint limits (``limits``, lower
+        and upper encoder readings, when narrower than the URDF's): a step that does not lower
+        the weighted error is refused and the damping raised, so the answer is never worse
+        than where it started; steps are capped at :data:`MAX_IK_STEP_RAD` per joint.
         """
-        kin, q = self.arm.kin, kin_clip(self.arm.kin, q_start)
+        kin = self.arm.kin
+        lower, upper = (kin.lower, kin.upper) if limits is None else limits
+
+        def clip(q_: Array) -> Array:
+            return np.clip(np.asarray(q_, dtype=float), lower, upper)
+
+        q = clip(q_start)
         goal = pin.SE3(np.asarray(target, dtype=float))
 
         def error_at(q_: Array) -> tuple[Array, Array]:
@@ -209,7 +220,7 @@ class CalibrationEstimate:
             largest = float(np.max(np.abs(step)))
             if largest > MAX_IK_STEP_RAD:
                 step *= MAX_IK_STEP_RAD / largest
-            candidate = kin.clip(q + step)
+            candidate = clip(q + step)
             new_error, new_j = error_at(candidate)
             if new_error @ new_error < error @ error:
                 q, error, j_q = candidate, new_error, new_j
@@ -219,10 +230,6 @@ class CalibrationEstimate:
                 if damping > 1.0:
                     break
         return q
-
-
-def kin_clip(kin: ArmKinematics, q: Array) -> Array:
-    return kin.clip(np.asarray(q, dtype=float).copy())
 
 
 def _off(estimate: CalibrationEstimate, q: Array, target: Mat4) -> float:
@@ -256,6 +263,9 @@ class CalibratingServo:
             CalibratedArm(kin)
         )
         self._target: Mat4 | None = None
+        # the joints' reachable readings: the URDF limits, narrowed where a joint sent near one
+        # was read standing short of it (an encoder off toward the limit: the real stop)
+        self.limits = (kin.lower.copy(), kin.upper.copy())
         self.next_q: Array | None = None
         self.branch_seeds: list[Array] = []  # other configurations near the target, if stuck
         self.iteration = 0
@@ -271,6 +281,7 @@ class CalibratingServo:
         its cell), tried when the target cannot be solved from where the arm stands."""
         self._target = np.asarray(target, dtype=float).copy()
         self.branch_seeds = [np.asarray(s, dtype=float) for s in branch_seeds]
+        self.limits = (self.kin.lower.copy(), self.kin.upper.copy())
         ik = self.kin.ik(self._target, q_init=q_now, random_restarts=0)
         q0 = ik.q if ik.success else q_now
         q = self.estimate.solve_command(self._target, q0)
@@ -306,6 +317,8 @@ class CalibratingServo:
         trans_err, rot_err = pose_error(self._target, measured)
         q_seen = np.asarray(q_sent if q_read is None else q_read, dtype=float)
         self.estimate.add(q_seen, measured)
+        if q_read is not None:
+            self._learn_stops(np.asarray(q_sent, dtype=float), q_seen)
         if trans_err <= self.config.tol_m and rot_err <= self.config.tol_rad:
             # what reached the target is what was sent: its correction is the one to keep
             # (reached at the first measurement, from a remembered correction, ``next_q`` is
@@ -321,6 +334,17 @@ class CalibratingServo:
         self.next_q = q
         return ServoStep(False, False, self.kin.fk(q), trans_err, rot_err, self.iteration)
 
+    def _learn_stops(self, q_sent: Array, q_read: Array) -> None:
+        """Narrow :attr:`limits` to where joints sent near a limit stopped short of it: sent
+        beyond its real stop again, the joint stands there, the hand a centimetre off, and the
+        servo measured the same error fifteen times (the model knows no stops)."""
+        lower, upper = self.limits
+        kin = self.kin
+        up = (q_sent > q_read + STOP_SHORT_RAD) & (q_sent > kin.upper - STOP_MARGIN_RAD)
+        down = (q_sent < q_read - STOP_SHORT_RAD) & (q_sent < kin.lower + STOP_MARGIN_RAD)
+        upper[up] = np.minimum(upper[up], q_read[up])
+        lower[down] = np.maximum(lower[down], q_read[down])
+
     def _command(self, measured: Mat4, q_here: Array) -> Array:
         """The next configuration: the estimated model solved from where the arm stands; when
         that leaves the estimated hand off the target (a local minimum of the solve), also from
@@ -334,7 +358,7 @@ class CalibratingServo:
             )
 
         self.short = None
-        q = self.estimate.solve_command(target, q_here)
+        q = self.estimate.solve_command(target, q_here, self.limits)
         if _off(self.estimate, q, target) < SOLVED_M and allowed(q):
             return q
         here = self.kin.fk(q_here)
@@ -342,7 +366,7 @@ class CalibratingServo:
         ik = self.kin.ik(guess, q_init=q_here, random_restarts=0)
         best = q if allowed(q) else np.asarray(q_here, dtype=float).copy()
         for seed in (ik.q, self.kin.ik(target, q_init=q_here, random_restarts=0).q):
-            candidate = self.estimate.solve_command(target, seed)
+            candidate = self.estimate.solve_command(target, seed, self.limits)
             if allowed(candidate) and _off(self.estimate, candidate, target) < _off(
                 self.estimate, best, target
             ):
@@ -360,7 +384,7 @@ class CalibratingServo:
         seeds = [*self.branch_seeds, *(self.kin.random_configuration(rng) for _ in range(8))]
         solved = []
         for seed in seeds:
-            candidate = self.estimate.solve_command(self._target, seed)
+            candidate = self.estimate.solve_command(self._target, seed, self.limits)
             off = _off(self.estimate, candidate, self._target)
             if off < SOLVED_M and not self.kin.in_collision(candidate):
                 solved.append(candidate)
