@@ -500,7 +500,7 @@ class ArmActor(Actor):
         if not settled and ctx.now - reach.settle_start_s < spec.settle_timeout_s:
             return
         short = np.abs(q - reach.goal_q)
-        held = not settled and reach.stalled_steps * ctx.dt >= STALL_S and short.max() > BLOCKED_RAD
+        held = bool(not settled and reach.stalled_steps * ctx.dt >= STALL_S and short.max() > BLOCKED_RAD)
         reach.blocked = reach.blocked + 1 if held else 0
         if not settled:
             ctx.log.warning("arm_settle_timeout", target_id=reach.id,

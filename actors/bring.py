@@ -465,7 +465,7 @@ class BringRunner:
             if not result.get("success"):
                 trial.reason = f"pre-grasp: {result.get('reason')}"
                 trial.look_again = True
-                yield from self._tuck()
+                yield from self._tuck(table=self.source)
                 return False
             result = yield from self._arm(poses["grasp"], self.source, direct=True, keep_correction=True,
                                           servo=True, learn=False)
@@ -499,7 +499,7 @@ class BringRunner:
                                                near=poses["grasp"][:3, 3], near_radius=0.15)
             if estimate is None or not in_reach(estimate.position[:2]):
                 break
-        yield from self._tuck()
+        yield from self._tuck(table=self.source)
         return False
 
     def _close_and_check(self, poses: dict[str, Mat4], table_z: float) -> Wait:
@@ -759,17 +759,20 @@ class BringRunner:
                 if answer.type == "arm_result" and answer.data.get("target_id") == event.id:
                     return dict(answer.data)
 
-    def _tuck(self, *, from_home: bool = False) -> Wait:
+    def _tuck(self, *, from_home: bool = False, table: Table | None = None) -> Wait:
         """To the carrying pose: from the hanging arm any IK solution with a free straight
-        motion, else a short direct move (the hand is already in the grasp orientation)."""
+        motion, else a short direct move (the hand is already in the grasp orientation).
+        ``table``: the one the hand is over, which the motion keeps clear of."""
         yield from self._unstow()
-        result = yield from self._arm(tuck_pose(), direct=True, anywhere=from_home, servo=False,
-                                      measure=False, use_correction=not from_home,
+        result = yield from self._arm(tuck_pose(), table, direct=True, anywhere=from_home,
+                                      servo=False, measure=False, use_correction=not from_home,
                                       keep_correction=not from_home)
         if result.get("success") or from_home:
             return result
         # no IK solution near this configuration: any solution with a free straight motion
-        return (yield from self._arm(tuck_pose(), direct=True, anywhere=True, servo=False,
+        # (clear of the table: from a failed pre-grasp, one swept the forearm along the counter
+        # and knocked the cup over)
+        return (yield from self._arm(tuck_pose(), table, direct=True, anywhere=True, servo=False,
                                      measure=False))
 
     def _gripper(self, opening_m: float, wait_s: float) -> Wait:

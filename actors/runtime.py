@@ -194,6 +194,7 @@ class ActorStats:
     last_step_time: float | None = None
     last_error: str | None = None
     step_ms: Quantiles = field(default_factory=Quantiles)  # constant memory
+    setup_ms: float = 0.0  # wall time in ``setup`` (restarts included)
 
     def summary(self, period_ticks_hz: float) -> dict[str, Any]:
         samples = self.step_ms
@@ -208,6 +209,7 @@ class ActorStats:
             "step_ms_mean": round(samples.mean, 4) if samples else 0.0,
             "step_ms_max": round(samples.max, 4) if samples else 0.0,
             "overruns": self.overruns,
+            "setup_ms": round(self.setup_ms, 3),
             "restarts": self.restarts,
             "last_error": self.last_error,
         }
@@ -441,7 +443,11 @@ class Runtime:
                 tick = self.clock.tick
                 try:
                     if slot.needs_setup:
-                        await _call(actor.setup, ctx)
+                        began = time.perf_counter()
+                        try:
+                            await _call(actor.setup, ctx)
+                        finally:
+                            slot.stats.setup_ms += (time.perf_counter() - began) * 1e3
                         slot.needs_setup = False
                         if slot.stats.restarts:
                             self._client.post(

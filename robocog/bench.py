@@ -111,6 +111,10 @@ def bench_runtime(scenario_path: Path | None, seconds: float | None) -> None:
         print(f"  sim time {report['sim_time_s']:.1f} s, wall time {report['wall_time_s']:.2f} s "
               f"(CPU {cpu:.2f} s), real-time factor {report['real_time_factor']:.1f}; "
               f"load average {before} before, {load_average()} after")
+        setup = sum(float(stats.get("setup_ms", 0.0)) for stats in report["actors"].values()) / 1e3
+        loop = max(float(report["wall_time_s"]) - setup, 1e-9)
+        print(f"  the actors' set-up (world, roadmap, grids, imports) {setup:.2f} s of the wall "
+              f"time; the loop alone {report['sim_time_s'] / loop:.1f} times real time")
         stepping = report.get("sim", {})
         if stepping:
             print(f"  physics: {100.0 * stepping['glided_share']:.1f} % of the sim time in "

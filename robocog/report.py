@@ -26,7 +26,7 @@ from robocog.scenario import Scenario
 REPORT_VERSION = 1
 WALL_CLOCK_FIELDS = ("wall_time_s", "real_time_factor")
 WALL_CLOCK_ACTOR_FIELDS = (
-    "step_ms_p50", "step_ms_p99", "step_ms_mean", "step_ms_max", "overruns"
+    "step_ms_p50", "step_ms_p99", "step_ms_mean", "step_ms_max", "overruns", "setup_ms"
 )
 # Wall-clock fields inside other blocks: block -> fields
 WALL_CLOCK_BLOCK_FIELDS = {

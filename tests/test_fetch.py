@@ -279,7 +279,12 @@ def test_a_descent_held_by_the_rim_rises_without_closing_and_asks_for_a_fresh_lo
             yield
         return run
 
-    runner._arm, runner._gripper, runner._tuck = arm, gripper, step("tuck")
+    def tuck(**kwargs):
+        calls.append("tuck")
+        assert kwargs.get("table") is runner.source  # the motion keeps clear of the counter
+        yield
+
+    runner._arm, runner._gripper, runner._tuck = arm, gripper, tuck
     runner._close_and_check = step("close_and_check")
     runner._gap = lambda: 0.07  # open
     estimate = ObjectEstimate(np.array([0.5, -0.25, 0.95]), 0.9, 300, 0.002, 0.1, 0.0, 0.9,

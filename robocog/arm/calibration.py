@@ -244,6 +244,10 @@ class CalibratingServo:
     Same stopping rule and step record as :class:`robocog.arm.servo.VisualServo`; the answer
     also carries the configuration to send (``next_q``): the IK target ``next_k`` is its
     nominal forward kinematics, so an IK solver started there returns it.
+
+    Told where the encoders stood when the hand was seen (``q_read``: the arm stopped short),
+    it fits the model there, and a joint sent near its limit and read short of it narrows
+    :attr:`limits` for the rest of the reach: the model has no joint stops of its own.
     """
 
     def __init__(
