@@ -25,6 +25,9 @@ ground truth: what it knows of the hand comes from the joint encoders and the he
   hold; the answer a pose got is kept for this run and taken again whenever its motion is
   free, so the ready pose is on one branch every time; with ``upright``, for a held object,
   the answer whose straight motion leans the hand least), ``measure`` (false: the reach ends once the joints have settled, no image) and
+  ``approach_up_m`` (a servoed reach's first, open-loop move ends this far above the target,
+  base_link z: its centimetres of error then fall short of what stands below it, the servo
+  brings the hand down) and
   ``obstacles`` (axis-aligned boxes ``[cx, cy, cz, sx, sy, sz]`` in base_link, metres, that the
   paths and IK solutions of this reach keep clear of: the table the object stands on); for
   the carrying pose's way in and out ``line`` (the hand along a straight line, its back up,
@@ -394,6 +397,12 @@ class ArmActor(Actor):
         else:
             reach.correction = self.grid.correction_for(target) if use_correction else None
         first_k = target if reach.correction is None else target @ reach.correction
+        rise = float(data.get("approach_up_m", 0.0) or 0.0)
+        if rise > 0.0 and reach.servo_on and reach.measure:
+            # the open-loop move ends this far above (base_link z): its error, centimetres
+            # before the first measurement, is then not spent on what stands below the target
+            first_k = first_k.copy()
+            first_k[2, 3] += rise
         q_now = self._joint_reading(ctx)
         began = time.perf_counter()
         if data.get("line"):

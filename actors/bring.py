@@ -21,7 +21,8 @@ the next tick):
    grasp band there, that is all. Otherwise re-place the base
    (:func:`robocog.arm.fetch.approach_pose`) and go there with the arm raised;
 3. *grasp*: open, pre-grasp above the cup through G_A with the visual servo (hand tag seen,
-   target from the markerless estimate), straight down around it with the servo's
+   target from the markerless estimate; its open-loop move ends PREGRASP_APPROACH_UP_M
+   higher, clear of the cup's top), straight down around it with the servo's
    correction, close, lift, check from the robot's senses (finger gap, the cup seen in the
    hand and off the table); a miss is retried from above after looking again; a pre-grasp
    the arm cannot reach from where the base stands (the cup at the edge of the grasp band),
@@ -101,6 +102,9 @@ MAX_REPLACES = 2  # search-and-grasp rounds a trial tries, the base re-placed be
 MIN_CONFIDENCE = 0.3
 IN_HAND_CONFIDENCE = 0.0
 GRASP_FRACTION = 0.45  # the pinch at this fraction of the object's height
+PREGRASP_APPROACH_UP_M = 0.06  # the pre-grasp's open-loop move ends this far above it: its
+# 4-7 cm of error at level 3 put the open fingers on the cup's top (0.065 m below the pinch),
+# which held the arm short, and nudged or tipped the cup before the servo had measured anything
 PLACE_LIFT_M = 0.06  # the place pose is first reached this far above the table
 PLACE_GAP_M = 0.004  # the object is let go this far above the table top
 CENTRE_MIN_M = 0.003  # held farther than this off the fingers' middle, they centre before rising
@@ -460,7 +464,8 @@ class BringRunner:
             poses = grasp_poses(estimate.position[:2], table_z + GRASP_FRACTION * self.model.height)
             yield from self._gripper(OPEN_M, 0.5)
             result = yield from self._arm(poses["pregrasp"], self.source, direct=True,
-                                          servo=True, learn=True, use_correction=True)
+                                          servo=True, learn=True, use_correction=True,
+                                          approach_up_m=PREGRASP_APPROACH_UP_M)
             trial.servo_iterations += int(result.get("iterations", 0))
             if not result.get("success"):
                 trial.reason = f"pre-grasp: {result.get('reason')}"

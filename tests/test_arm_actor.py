@@ -365,3 +365,37 @@ def test_a_grasps_servo_step_stays_on_the_branch_the_arm_stands_on(kin):
     actor._servo_motion(None, reach, here.q, target)
     assert len(sent) == 1 and not isinstance(sent[0], str)
     assert np.abs(sent[0] - here.q).max() <= BRANCH_SWITCH_MAX_RAD
+
+
+def test_a_servoed_reach_can_end_its_open_loop_move_above_the_target(kin):
+    # BringMe, draw 5: the pre-grasp's open-loop move, 5-7 cm off at level 3, put the open
+    # fingers on the cup's top (86 N, the arm held short) and tipped it before the servo had
+    # measured anything; with approach_up_m the move ends that far above, the servo comes down
+    from types import SimpleNamespace
+
+    from actors.arm import ArmActor
+    from robocog.arm.fetch import tuck_pose
+
+    actor = ArmActor.__new__(ArmActor)
+    actor.kin = kin
+    actor.spec = SimpleNamespace(learn=False, servo=SimpleNamespace(timeout_s=30.0))
+    actor.grid = SimpleNamespace(correction_for=lambda target: None)
+    actor.counters = {"reaches": 0, "ik_misses": 0}
+    actor.plan_ms = []
+    actor._last_correction = None
+    aimed: list[np.ndarray] = []
+    actor._joint_reading = lambda ctx: kin.home
+    actor._direct = lambda q, k, **options: aimed.append(k.copy())  # no path: the reach ends
+    actor._finish = lambda ctx, ok, reason: None
+    target = tuck_pose()
+    ctx = SimpleNamespace(now=0.0)
+    for data, rise in (
+        ({"direct": True, "approach_up_m": 0.06}, 0.06),
+        ({"direct": True, "approach_up_m": 0.06, "servo": False}, 0.0),  # nothing to come down
+        ({"direct": True, "approach_up_m": 0.06, "measure": False}, 0.0),
+        ({"direct": True}, 0.0),
+    ):
+        actor._start_reach(ctx, SimpleNamespace(data=data, id="e"), target)
+        np.testing.assert_allclose(aimed[-1][2, 3] - target[2, 3], rise, atol=1e-12)
+        np.testing.assert_allclose(aimed[-1][:3, :3], target[:3, :3])
+        np.testing.assert_allclose(aimed[-1][:2, 3], target[:2, 3])
