@@ -627,10 +627,10 @@ class ArmActor(Actor):
         assert reach.servo is not None and reach.ik_q is not None
         # the hand was seen where the encoders were, which is where it was sent unless it
         # stopped short (held by a contact, or still creeping at the settle timeout)
-        short = reach.request_q is not None and (
+        stopped_short = reach.request_q is not None and (
             float(np.max(np.abs(reach.request_q - reach.ik_q))) > self.spec.settle_rad
         )
-        q_seen = reach.request_q if short else None
+        q_seen = reach.request_q if stopped_short else None
         commanded = self.kin.fk(reach.ik_q if q_seen is None else q_seen)
         if not reach.servo_on:
             errors = pose_error(reach.servo.target, seen_hand)
