@@ -22,6 +22,10 @@ many calibration draws can be compared:
 - ``--prior`` starts each reach from the correction learned on the earlier reaches of the same
   draw (the grid's corrections, nearest cell), as a robot that keeps its grid does.
 
+- a joint stops at its URDF limit as the simulated one does (the true target is clipped), so
+  an encoder off toward a limit leaves the hand short; the servo is then told the encoders'
+  reading, as the arm actor tells it when the joints stood more than ``SETTLE_RAD`` short.
+
 What it does not model: backlash (``--backlash`` adds a dead band like the simulator's) and the
 occasional missing tag (the actor then turns the hand to the camera).
 
@@ -52,6 +56,7 @@ from robocog.geometry import Array, Mat4, make_transform, rot_axis
 from robocog.scenario import bundled_scenarios_dir, load_scenario
 
 SUCCESS_M, SUCCESS_RAD = 0.005, 0.1  # judged on the truth, as the recorder does
+SETTLE_RAD = 0.002  # the arm actor's default settle_rad: joints nearer their command arrived
 
 
 @dataclass
@@ -98,16 +103,23 @@ def _servo_loop(
     rng: np.random.Generator,
     noise: tuple[float, float],
     backlash: BacklashArm,
-    measure: Callable[[Mat4, Array], ServoStep],
+    measure: Callable[[Mat4, Array, Array | None], ServoStep],
     next_solution: Callable[[Mat4, Array], IKResult | None],
 ) -> tuple[Outcome, Array]:
     """Measure the perturbed hand at ``q_sent``, let the servo decide, send its next target;
     until the servo is done (or no IK solution is left). Success is judged on the truth."""
     iterations = 0
+    offsets = calibration.offsets
     while True:
-        hand = kin.perturbed_fk(backlash.move(q_sent), calibration.offsets,
-                                calibration.displacements)
-        step = measure(noisy(hand, rng, *noise), q_sent)
+        # the real joint stops at its URDF limit (the simulator clips the true target), which
+        # an encoder off toward the limit puts inside the range the model allows; the
+        # encoders then read the stop, and the actor reports that reading (beyond SETTLE_RAD)
+        link = backlash.move(q_sent)
+        stop = np.clip(link + offsets, kin.lower, kin.upper) - offsets
+        q_read = q_sent + (stop - link)
+        stopped = float(np.max(np.abs(q_read - q_sent))) > SETTLE_RAD
+        hand = kin.perturbed_fk(stop, offsets, calibration.displacements)
+        step = measure(noisy(hand, rng, *noise), q_sent, q_read if stopped else None)
         iterations += 1
         true_m, true_rad = pose_error(hand, target)
         if step.done or step.next_k is None:
@@ -143,7 +155,7 @@ def reach(
             return Outcome(False, 0, np.inf, np.inf), q, servo
     outcome, q_end = _servo_loop(
         kin, target, solution.q, calibration, rng, noise, backlash,
-        lambda seen, sent: servo.update(seen, commanded=kin.fk(sent)),
+        lambda seen, sent, read: servo.update(seen, commanded=kin.fk(sent if read is None else read)),
         lambda k_next, sent: ik_near(kin, k_next, sent),
     )
     return outcome, q_end, servo
