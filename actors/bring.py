@@ -105,7 +105,11 @@ GRASP_FRACTION = 0.45  # the pinch at this fraction of the object's height
 PREGRASP_APPROACH_UP_M = 0.06  # the pre-grasp's open-loop move ends this far above it: its
 # 4-7 cm of error at level 3 put the open fingers on the cup's top (0.065 m below the pinch),
 # which held the arm short, and nudged or tipped the cup before the servo had measured anything
+DESCENT_APPROACH_UP_M = 0.03  # the descent's move on the pre-grasp's correction ends this far
+# above the grasp: 1-3 cm off, it put the hand's lower edge (2 cm over the counter) on it
 PLACE_LIFT_M = 0.06  # the place pose is first reached this far above the table
+PLACE_APPROACH_UP_M = 0.08  # ... and its open-loop move ends this much higher: 6-10 cm off at
+# level 3 with the cup in the hand, it put a finger on the table (draw 13)
 PLACE_GAP_M = 0.004  # the object is let go this far above the table top
 CENTRE_MIN_M = 0.003  # held farther than this off the fingers' middle, they centre before rising
 TABLE_MARGIN_M = 0.01  # the arm keeps this far above a table top on the short, servoed moves
@@ -473,7 +477,7 @@ class BringRunner:
                 yield from self._tuck(table=self.source)
                 return False
             result = yield from self._arm(poses["grasp"], self.source, direct=True, keep_correction=True,
-                                          servo=True, learn=False)
+                                          servo=True, learn=False, approach_up_m=DESCENT_APPROACH_UP_M)
             trial.servo_iterations += int(result.get("iterations", 0))
             if not str(result.get("reason", "")).startswith(BLOCKED):
                 check = yield from self._close_and_check(poses, table_z)
@@ -635,7 +639,7 @@ class BringRunner:
         above = poses["grasp"].copy()
         above[2, 3] += PLACE_LIFT_M
         result = yield from self._arm(above, self.target, direct=True, servo=True, learn=True,
-                                      use_correction=True)
+                                      use_correction=True, approach_up_m=PLACE_APPROACH_UP_M)
         trial.servo_iterations += int(result.get("iterations", 0))
         if not result.get("success"):
             trial.reason = f"above the place: {result.get('reason')}"
