@@ -24,7 +24,7 @@ ground truth: what it knows of the hand comes from the joint encoders and the he
   ``direct``: any exact IK solution with a free straight motion, for poses the grid does not
   hold; the answer a pose got is kept for this run and taken again whenever its motion is
   free, so the ready pose is on one branch every time; with ``upright``, for a held object,
-  the answer whose straight motion leans the hand least), ``measure`` (false: the reach ends once the joints have settled, no image) and
+  the answer whose straight motion leans the hand least), ``measure`` (false: the reach ends once the joints have settled, no image),
   ``approach_up_m`` (a servoed reach's first, open-loop move ends this far above the target,
   base_link z: its centimetres of error then fall short of what stands below it, the servo
   brings the hand down) and

@@ -388,11 +388,11 @@ class CalibratingServo:
         seeds = [*self.branch_seeds, *(self.kin.random_configuration(rng) for _ in range(8))]
         solved = []
         for seed in seeds:
-            candidate = self.estimate.solve_command(self._target, seed, self.limits)
-            off = _off(self.estimate, candidate, self._target)
+            candidate = self.estimate.solve_command(target, seed, self.limits)
+            off = _off(self.estimate, candidate, target)
             if off < SOLVED_M and not self.kin.in_collision(candidate):
                 solved.append(candidate)
-            elif off < _off(self.estimate, best, self._target):
+            elif off < _off(self.estimate, best, target):
                 best = candidate
         if solved:
             return min(solved, key=lambda c: float(np.max(np.abs(c - q_here))))
