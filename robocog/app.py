@@ -74,6 +74,7 @@ class RunOptions:
     foxglove_public: bool = False  # allow a non-loopback --foxglove address
     stdout: IO[str] | None = None  # where the page/token line goes (default sys.stdout)
     honesty: HonestyProbe | None = None  # record algorithm outputs; poison=True: a lying world
+    ray_threads: int | None = None  # a scan's ray threads; None: two on two cores (same hits)
 
 
 def run_info(scenario: Scenario, path: Path, data_dir: Path, evaluation: bool = True) -> Any:
@@ -131,7 +132,8 @@ async def run_loaded(scenario: Scenario, path: Path, options: RunOptions) -> Run
     build_innermodel(bb, knowledge, frames)
     async with contextlib.AsyncExitStack() as stack:
         # the simulator is given the whole scenario; the evaluator the world it judges by
-        sim = SimActor(scenario, path, frames, gui=options.gui)
+        sim = SimActor(scenario, path, frames, gui=options.gui,
+                       ray_threads=options.ray_threads)
         stack.callback(sim.close)
         evaluator = EvaluatorActor(knowledge, world)
         bring = bring_recorder(knowledge, world)  # evaluator side: world set-up, judgement

@@ -104,8 +104,9 @@ def run_one(scenario: str, seed: int, stored: Mapping[str, bytes], duration: flo
         try:
             from robocog.app import RunOptions, run_scenario
 
+            # one ray thread: a sweep keeps every core busy with a run of its own
             options = RunOptions(seed=seed, duration_s=duration, data_dir=Path(data_dir),
-                                 report_path=report_file)
+                                 report_path=report_file, ray_threads=1)
             report = asyncio.run(run_scenario(scenario, options)).report
             row = summarize(report)
         except Exception as exc:  # a crash is a failed run with its reason, not a lost sweep

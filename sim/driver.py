@@ -63,8 +63,10 @@ class SimActor(Actor):
         *,
         gui: bool = False,
         asset_dir: Path | None = None,
+        ray_threads: int | None = None,
     ):
         self.scenario = scenario
+        self.ray_threads = ray_threads  # None: the world's default (two on two cores)
         self.scenario_path = Path(scenario_path)
         self.frames = frames
         self.gui = gui
@@ -120,6 +122,7 @@ class SimActor(Actor):
                 gui=self.gui,
                 rng=ctx.rng,
                 asset_dir=self.asset_dir,
+                ray_threads=self.ray_threads,
             )
         self._camera_requests = ctx.bb.queue(["camera_request"])
         self._arm_events = ctx.bb.queue(["arm_calibration", "target_marker", "object_place"])

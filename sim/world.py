@@ -35,6 +35,7 @@ from __future__ import annotations
 import bisect
 import itertools
 import math
+import os
 import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -238,6 +239,19 @@ def wall_tag_pose(position: tuple[float, float, float], yaw: float) -> Mat4:
     return make_transform(np.column_stack([np.cross(y_axis, z_axis), y_axis, z_axis]), centre)
 
 
+def default_ray_threads() -> int:
+    """Threads for a laser scan's rays: two where this process may use two cores or more.
+
+    A sweep that runs a world per core passes 1 instead (``RunOptions.ray_threads``): there
+    the second thread only adds CPU.
+    """
+    try:
+        cores = len(os.sched_getaffinity(0))
+    except AttributeError:  # not on Linux
+        cores = os.cpu_count() or 1
+    return 2 if cores >= 2 else 1
+
+
 def camera_intrinsics(width: int, height: int, fov_deg: float) -> Array:
     """The pinhole K (3x3, pixels) of :meth:`SimWorld.render_camera` at this size and fov.
 
@@ -277,8 +291,10 @@ class SimWorld:
         gui: bool = False,
         rng: np.random.Generator,
         asset_dir: Path | None = None,
+        ray_threads: int | None = None,
     ) -> None:
         self.scenario = scenario
+        self.ray_threads = default_ray_threads() if ray_threads is None else max(1, ray_threads)
         self.robot_spec = scenario.robot
         self.rng = rng
         self.physics_dt = 1.0 / scenario.sim.physics_hz
@@ -1096,10 +1112,12 @@ class SimWorld:
         directions = self._laser_directions @ world_T_laser[:3, :3].T
         ends = origin + laser.max_range_m * directions
         starts = np.repeat(origin[None, :], len(ends), axis=0)
-        # numpy arrays go in faster than lists; one thread: bullet's pool (numThreads=0)
-        # costs ~20 % more CPU for 541 rays (0.89 vs 0.73 ms), the same hits
+        # numpy arrays go in faster than lists. Bullet's pool splits the rays over
+        # ``ray_threads`` threads: each ray is cast alone, so the hits are the same; two
+        # threads take ~45 % less wall time (apartment 2.5 -> 1.3 ms) for ~20 % more CPU
         hits = self._call(
-            pb.rayTestBatch, starts, ends, numThreads=1, collisionFilterMask=LASER_HITS
+            pb.rayTestBatch, starts, ends, numThreads=self.ray_threads,
+            collisionFilterMask=LASER_HITS,
         )
         fractions = np.array([hit[2] if hit[0] >= 0 else np.inf for hit in hits])
         ranges = fractions * laser.max_range_m

@@ -125,6 +125,21 @@ def test_the_laser_sees_unmodeled_boxes_and_people():
         assert ranges[left] < distance_to_centre
 
 
+def test_a_scan_split_over_two_ray_threads_reads_the_same_ranges_as_one():
+    world_spec = {
+        "boxes": [{"center": [4.5, 2.0], "size": [0.4, 0.4]}, {"center": [1.5, 3.0], "size": [0.3, 0.6]}],
+        "people": [{"path": [[3.0, 3.2], [3.0, 3.3]], "speed": 0.1, "radius": 0.25}],
+    }
+    spec = scenario((3.0, 2.0, 0.4), world=world_spec, laser=QUIET_LASER)
+    scans = []
+    for threads in (1, 2):
+        with SimWorld(spec, SCENARIO_PATH, rng=np.random.default_rng(0), ray_threads=threads) as world:
+            assert world.ray_threads == threads
+            scans.append(world.scan()[0])
+    assert np.isfinite(scans[0]).sum() > 300
+    np.testing.assert_array_equal(scans[0], scans[1])
+
+
 # ---- odometry ---------------------------------------------------------------------------
 
 
