@@ -27,7 +27,10 @@ ground truth: what it knows of the hand comes from the joint encoders and the he
   the answer whose straight motion leans the hand least), ``measure`` (false: the reach ends once the joints have settled, no image),
   ``approach_up_m`` (a servoed reach's first, open-loop move ends this far above the target,
   base_link z: its centimetres of error then fall short of what stands below it, the servo
-  brings the hand down) and
+  brings the hand down), ``seed_q`` (with ``direct``: 7 joint angles, rad, on another IK
+  branch, or a list of such; the move goes to the IK answer nearest the first whose straight
+  joint motion is free of ``obstacles``: how a caller takes up the ``branch_q`` of a reach
+  that ended out of reach) and
   ``obstacles`` (axis-aligned boxes ``[cx, cy, cz, sx, sy, sz]`` in base_link, metres, that the
   paths and IK solutions of this reach keep clear of: the table the object stands on); for
   the carrying pose's way in and out ``line`` (the hand along a straight line, its back up,
@@ -58,7 +61,10 @@ ground truth: what it knows of the hand comes from the joint encoders and the he
   more than ``BLOCKED_RAD`` short of its command at ``BLOCKED_SETTLES`` settle timeouts in a
   row ends the reach, ``blocked: ...``: the arm is pressing on something. A ``direct``
   reach's calibrating servo keeps every joint within ``BRANCH_SWITCH_MAX_RAD`` of where it
-  stands, and a target its estimated arm cannot reach so ends the reach. A
+  stands, and a target its estimated arm cannot reach so, after ``SHORT_MEASUREMENTS``
+  measurements in a row, ends the reach ("out of reach on this IK branch"), its answer's
+  ``branch_q`` up to ``BRANCH_OFFERS`` commands on other branches that the estimated arm
+  reaches it from, nearest first (None if none was found). A
   hand tag missing from the image is looked for once more with the hand turned to face the
   camera (:meth:`ArmActor._peek`). A blank (black) image, a camera blacked out, is not a
   miss: the arm posts ``arm_camera_blind`` once, waits ``BLIND_RETRY_S`` and asks again,
@@ -129,6 +135,11 @@ LIMIT_MARGIN_RAD = 0.15  # an ``anywhere`` answer keeps this far from the joint 
 STALL_S = 0.3  # joints still this long short of a goal near their limit count as settled
 BLOCKED_RAD = 0.03  # a joint standing still this far short of its command at the settle timeout
 BLOCKED_SETTLES = 2  # ... at this many settles in a row ends the reach: it is pressing on something
+BRANCH_OFFERS = 3  # configurations on other IK branches an out-of-reach answer offers
+SHORT_MEASUREMENTS = 2  # a direct reach the estimated arm stops short of, this many times in a
+# row, ends "out of reach on this IK branch": after the first the hand is still where the
+# open-loop move left it (``approach_up_m`` above); the second measures it where the estimate
+# says it stops, so the caller is told how far off the hand really stands
 BLOCKED = "blocked"  # how the reason of a reach ended so begins
 
 
@@ -156,6 +167,7 @@ class _Reach:
     still_steps: int = 0
     stalled_steps: int = 0  # steps without joint motion (arrived or not)
     blocked: int = 0  # settles in a row that timed out with a joint held short (BLOCKED_RAD)
+    short: int = 0  # measurements in a row after which the estimated arm stopped short
     k: Mat4 | None = None  # the IK target last sent (base_link)
     peeking: bool = False  # the motion under way turns the hand tag to the camera
     blind: bool = False  # the last image was blank: waiting to ask again
@@ -408,7 +420,14 @@ class ArmActor(Actor):
         if data.get("line"):
             path = self._line(q_now, first_k, data.get("inside_m"))
         elif data.get("direct"):
-            if data.get("anywhere") and data.get("inside_m") is not None:
+            seeds = _configurations(data.get("seed_q"))
+            if data.get("seed_q") is not None and seeds is None:
+                self._finish(ctx, False, f"seed_q must be {len(ARM_JOINTS)} finite joint angles "
+                             "(rad), or a list of such")
+                return
+            if seeds is not None:
+                path = self._branch_move(q_now, first_k, seeds)
+            elif data.get("anywhere") and data.get("inside_m") is not None:
                 path = self._compact(q_now, first_k, float(data["inside_m"]),
                                      float(data.get("max_footprint_m", data["inside_m"])))
             else:
@@ -655,11 +674,20 @@ class ArmActor(Actor):
             return
         short = getattr(reach.servo, "short", None)
         if short is not None and (short[0] > self.servo_config.tol_m or short[1] > self.servo_config.tol_rad):
+            reach.short += 1
+        else:
+            reach.short = 0
+        if reach.short >= SHORT_MEASUREMENTS:
             # a direct reach stays on its IK branch, and on it the estimated arm stops short
             # (a joint at its limit): sending it there anyway left the hand 8 cm off, measured
-            # again and again; the caller stands elsewhere instead
+            # again and again; the caller stands elsewhere, or takes the other branch
+            assert short is not None and isinstance(reach.servo, CalibratingServo)
+            if reach.learn:  # it predicted the seen hand to millimetres: worth keeping
+                self._calibration = reach.servo.estimate
+            others = reach.servo.other_branches(q)[:BRANCH_OFFERS]
             self._finish(ctx, False, f"out of reach on this IK branch: the estimated hand stops "
-                         f"{short[0] * 100:.1f} cm / {short[1]:.2f} rad from the target")
+                         f"{short[0] * 100:.1f} cm / {short[1]:.2f} rad from the target",
+                         branch_q=[[round(float(v), 6) for v in other] for other in others] or None)
             return
         assert result.next_k is not None
         self._servo_motion(ctx, reach, q, result.next_k)
@@ -867,6 +895,20 @@ class ArmActor(Actor):
             return None
         return np.vstack([q, solution.q]), solution
 
+    def _branch_move(self, q: Array, target: Mat4, seeds: Array) -> tuple[Array, IKResult] | None:
+        """A direct reach's ``seed_q``: a straight joint motion from ``q`` to the IK answer of
+        ``target`` nearest one of ``seeds`` (N, 7) (other IK branches, which the servo found
+        for the estimated arm), the first whose motion is free of the reach's obstacles all
+        the way; None when none is."""
+        for seed in seeds:
+            solution = self.kin.ik(target, q_init=self.kin.clip(seed), random_restarts=0,
+                                   collision_free=True, extra_obstacles=self._obstacles)
+            if solution.success and self.kin.motion_free(
+                q, solution.q, self.store.config.check_step_rad, self._obstacles
+            ):
+                return np.vstack([q, solution.q]), solution
+        return None
+
     def _upright(self, q: Array, target: Mat4) -> tuple[Array, IKResult] | None:
         """``anywhere`` with a held object: of the answers (the remembered one and 6 seeded
         restarts) with a free straight motion from ``q``, the one that leans the hand least
@@ -979,7 +1021,7 @@ class ArmActor(Actor):
             parent=reach.event,
         )
 
-    def _finish(self, ctx: ActorContext, success: bool, reason: str) -> None:
+    def _finish(self, ctx: ActorContext, success: bool, reason: str, **extra: Any) -> None:
         reach = self._reach
         assert reach is not None
         self._reach = None
@@ -1009,6 +1051,7 @@ class ArmActor(Actor):
             "target_markers": reach.target_markers,
             "correction_used": reach.correction is not None,
             "learned": learned,
+            **extra,
         }
         self._answer(ctx, reach.event, result)
         self._publish_state(ctx, None)
@@ -1060,6 +1103,19 @@ def _other_branch(q: Array, other: Array) -> bool:
     """Whether some joint travels farther than BRANCH_SWITCH_MAX_RAD between two
     configurations: the arm swings round onto another IK branch, not a small step."""
     return float(np.abs(q - other).max()) > BRANCH_SWITCH_MAX_RAD
+
+
+def _configurations(data: Any) -> Array | None:
+    """``seed_q`` of an ``arm_target``: 7 finite joint angles (rad) or a list of such, as
+    (N, 7); else None."""
+    if data is None:
+        return None
+    try:
+        q = np.atleast_2d(np.asarray(data, dtype=float))
+    except (TypeError, ValueError):
+        return None
+    ok = q.ndim == 2 and q.shape[0] >= 1 and q.shape[1] == len(ARM_JOINTS) and np.all(np.isfinite(q))
+    return q if ok else None
 
 
 def _boxes(data: Any) -> list[tuple[Array, Array]] | None:

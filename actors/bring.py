@@ -116,6 +116,7 @@ TABLE_MARGIN_M = 0.01  # the arm keeps this far above a table top on the short, 
 DIRECT_DROP_M = 0.12
 ELBOW_ROOM_M = 0.12
 OPEN_LOOP_MARGIN_M = 0.08  # ... and this far on the long ones, whose open-loop error is large
+CUP_MARGIN_M = 0.03  # a swing onto another IK branch keeps this far from the object's cylinder
 SWING_SPEED = 0.6  # joint motions with the object held go at this fraction of the joint speed
 INSIDE_M = 0.24  # the stow pulls the arm inside this radius of the base's axis, m
 FOOTPRINT_M = 0.28  # ... and a stowed arm reaches no farther out (the base's radius), m
@@ -143,6 +144,7 @@ class _Trial:
     replaces: int = 0
     reason: str = ""
     look_again: bool = False  # the grasp failed where a fresh look from backed off may help
+    branch_taken: bool = False  # from this base pose the pre-grasp was tried on the other IK branch
 
 
 class BringRunner:
@@ -260,6 +262,7 @@ class BringRunner:
             estimate = yield from self._timed(trial, "search", self._search(trial, seen))
             if estimate is None:
                 return False
+            trial.branch_taken = False  # one swing onto another IK branch per base pose
             held = yield from self._timed(trial, "grasp", self._grasp(trial, estimate))
             if held:
                 break
@@ -471,6 +474,8 @@ class BringRunner:
                                           servo=True, learn=True, use_correction=True,
                                           approach_up_m=PREGRASP_APPROACH_UP_M)
             trial.servo_iterations += int(result.get("iterations", 0))
+            if not result.get("success") and result.get("branch_q") is not None and not trial.branch_taken:
+                result = yield from self._other_branch(trial, poses["pregrasp"], estimate, result)
             if not result.get("success"):
                 trial.reason = f"pre-grasp: {result.get('reason')}"
                 trial.look_again = True
@@ -510,6 +515,28 @@ class BringRunner:
                 break
         yield from self._tuck(table=self.source)
         return False
+
+    def _other_branch(self, trial: _Trial, pregrasp: Mat4, estimate: ObjectEstimate,
+                      failed: dict[str, Any]) -> Wait:
+        """The pre-grasp on the IK branch the arm's answer offered (``branch_q``): on the
+        branch the arm stands on, the estimated arm stops short of it (a joint at its limit:
+        1-3 cm short on draw 3 of level 3, at both base poses). Swinging there straight,
+        beside the cup, knocked it over; so the hand first goes up to the ready pose, and the
+        swing is checked clear of the table (OPEN_LOOP_MARGIN_M above it) and of the cup
+        (CUP_MARGIN_M round it). Once per base pose; the answer of the new reach."""
+        trial.branch_taken = True
+        self._ctx.log.info("bring_other_branch", reason=failed.get("reason"))
+        yield from self._tuck(table=self.source)
+        x, y = (float(v) for v in estimate.position[:2])
+        radius, height = self.model.radius + CUP_MARGIN_M, self.model.height + 2 * CUP_MARGIN_M
+        cup = [x, y, estimate.plane_z + 0.5 * self.model.height, 2 * radius, 2 * radius, height]
+        obstacles = [self._table_box(self.source, OPEN_LOOP_MARGIN_M), cup]
+        result = yield from self._arm(pregrasp, None, direct=True, servo=True, learn=True,
+                                      use_correction=False, seed_q=failed["branch_q"],
+                                      obstacles=obstacles, speed_scale=SWING_SPEED,
+                                      approach_up_m=PREGRASP_APPROACH_UP_M)
+        trial.servo_iterations += int(result.get("iterations", 0))
+        return result
 
     def _close_and_check(self, poses: dict[str, Mat4], table_z: float) -> Wait:
         """Close on the object, lift it and look: a :class:`GraspCheck`."""

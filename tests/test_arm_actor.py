@@ -257,6 +257,8 @@ def test_a_bad_arm_target_is_answered_not_crashed_on(tmp_path):
             if not self.posted and (ctx.bb.get("arm/state", None) or {}).get("ready"):
                 ctx.bb.post("arm_target", {"x": "far", "y": 0.0, "z": 1.0})
                 ctx.bb.post("arm_target", {"x": 0.5, "y": 0.0, "z": 1.0, "frame": "world"})
+                ctx.bb.post("arm_target", {"x": 0.55, "y": -0.2, "z": 1.0, "direct": True,
+                                           "seed_q": [0.1, 0.2]})
                 ctx.bb.post("arm_home", {})
                 self.posted = True
 
@@ -266,10 +268,11 @@ def test_a_bad_arm_target_is_answered_not_crashed_on(tmp_path):
     spec = scenario({"enabled": True}, [{"kind": "drive", "commands": [{"duration_s": 3.0}]}])
     output = run(spec, tmp_path, extra_actors=[Poster()])
     assert output.report["success"]
-    assert [a.data["success"] for a in answers] == [False, False, True]
-    assert answers[2].data["reason"] == "at home"
+    assert [a.data["success"] for a in answers] == [False, False, False, True]
+    assert answers[3].data["reason"] == "at home"
     assert "bad arm_target" in answers[0].data["reason"]
     assert "frame" in answers[1].data["reason"]
+    assert "seed_q must be 7" in answers[2].data["reason"]
     assert output.report["actors"]["arm"]["restarts"] == 0
 
 

@@ -282,6 +282,39 @@ def test_a_direct_reach_servo_never_swings_round_and_says_how_far_it_stays_short
             assert servo.short is not None and servo.short[0] > 0.01
 
 
+def test_a_reach_out_of_reach_on_its_branch_is_offered_another_branch_that_gets_there():
+    """The servo of a direct reach, stopped short on its branch, names a command on another
+    (some joint beyond the bound) from which the estimated arm reaches the target; sent
+    there, the real arm's hand lands near it, and the servo finishes from there."""
+    from robocog.arm.calibration import CalibratingServo
+
+    kin, plant = _level3_arm()
+    q_start = np.array([0.3, -0.6, 0.2, 1.6, -0.1, 0.5, 0.1])[: kin.n_joints]
+    target = kin.fk(q_start + 0.05)
+    # the grid's configurations of the target's cell: IK answers on several branches
+    seeds = [kin.ik(target, random_restarts=10, rng=np.random.default_rng(i)).q for i in range(4)]
+    servo = CalibratingServo(kin, max_step_rad=0.01)
+    _, q_sent = servo.start(target, q_start, seeds)
+    servo.update(plant(q_sent), q_sent)
+    assert servo.short is not None
+    others = servo.other_branches(q_sent)
+    assert others
+    travel = [float(np.max(np.abs(other - q_sent))) for other in others]
+    assert min(travel) > 0.01 and travel == sorted(travel)
+    other = others[0]
+    assert np.all(other >= kin.lower - 1e-9) and np.all(other <= kin.upper + 1e-9)
+    trans, _ = pose_error(target, plant(other))
+    assert trans < 0.03, trans  # one measurement's estimate: nearer than the open loop's 4-7 cm
+    # the reach goes on from there (a new servo on the same estimate, as the actor's next reach)
+    again = CalibratingServo(kin, prior=servo.estimate, max_step_rad=0.5)
+    _, q_sent = again.start(target, other)
+    step = None
+    while step is None or not step.done:
+        step = again.update(plant(q_sent), q_sent)
+        q_sent = again.next_q
+    assert step.success and step.iteration <= 3, step
+
+
 def test_a_joint_that_stops_short_of_its_limit_is_not_sent_there_again():
     """An encoder off toward its limit: the real joint stops 0.06 rad before the reading the
     URDF allows, and the target needs the joint beyond that stop. Told where the arm stood,

@@ -384,16 +384,39 @@ class CalibratingServo:
             return best
         # no solution on this IK branch (a joint would pass its limit): the model predicts the
         # error on every branch, so look on others, and take the solved one that moves least
+        solved, nearest = self._branches(q_here)
+        if solved:
+            return solved[0]
+        if nearest is not None and _off(self.estimate, nearest, target) < _off(self.estimate, best, target):
+            return nearest
+        return best
+
+    def other_branches(self, q_here: Array) -> list[Array]:
+        """Commands (7,) rad on other IK branches than ``q_here``'s (some joint farther than
+        ``max_step_rad`` away) on which the estimated arm reaches the target and the nominal
+        arm is free of itself, nearest ``q_here`` first (none found: empty). What a direct
+        reach that stopped short (``short``) could go to instead, by a motion its caller
+        makes safe."""
+        solved, _ = self._branches(q_here)
+        step = self.max_step_rad if self.max_step_rad is not None else 0.0
+        return [c for c in solved if float(np.max(np.abs(c - q_here))) > step]
+
+    def _branches(self, q_here: Array) -> tuple[list[Array], Array | None]:
+        """Commands solved from the grid's seeds and from random ones (the same for the same
+        measurement count): those on which the estimated arm reaches the target, free of
+        itself, by joint travel from ``q_here``; and the nearest miss of the others."""
+        assert self._target is not None
+        target = self._target
         rng = np.random.default_rng(self.iteration)
         seeds = [*self.branch_seeds, *(self.kin.random_configuration(rng) for _ in range(8))]
-        solved = []
+        solved: list[Array] = []
+        nearest: Array | None = None
         for seed in seeds:
             candidate = self.estimate.solve_command(target, seed, self.limits)
             off = _off(self.estimate, candidate, target)
             if off < SOLVED_M and not self.kin.in_collision(candidate):
                 solved.append(candidate)
-            elif off < _off(self.estimate, best, target):
-                best = candidate
-        if solved:
-            return min(solved, key=lambda c: float(np.max(np.abs(c - q_here))))
-        return best
+            elif nearest is None or off < _off(self.estimate, nearest, target):
+                nearest = candidate
+        solved.sort(key=lambda c: float(np.max(np.abs(c - q_here))))
+        return solved, nearest
