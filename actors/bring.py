@@ -520,7 +520,7 @@ class BringRunner:
                       failed: dict[str, Any]) -> Wait:
         """The pre-grasp on the IK branch the arm's answer offered (``branch_q``): on the
         branch the arm stands on, the estimated arm stops short of it (a joint at its limit:
-        1-3 cm short on draw 3 of level 3, at both base poses). Swinging there straight,
+        0.9-2.3 cm short on draw 3 of level 3, at both base poses). Swinging there straight,
         beside the cup, knocked it over; so the hand first goes up to the ready pose, and the
         swing is checked clear of the table (OPEN_LOOP_MARGIN_M above it) and of the cup
         (CUP_MARGIN_M round it). Once per base pose; the answer of the new reach."""
