@@ -28,6 +28,7 @@ Units: metres, radians; poses are 4x4 ``base_link`` transforms of the grasp fram
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
@@ -232,6 +233,11 @@ class CalibrationEstimate:
         return q
 
 
+def _travel(q: Array, other: Array) -> float:
+    """The largest joint travel (rad) between two configurations."""
+    return float(np.max(np.abs(np.asarray(q) - np.asarray(other))))
+
+
 def _off(estimate: CalibrationEstimate, q: Array, target: Mat4) -> float:
     """Weighted distance (m) of the estimated hand at ``q`` from ``target``."""
     twist = pin.log6(pin.SE3(estimate.predicted(q)).actInv(pin.SE3(target))).vector
@@ -357,9 +363,7 @@ class CalibratingServo:
         target = self._target
 
         def allowed(candidate: Array) -> bool:
-            return self.max_step_rad is None or (
-                float(np.max(np.abs(candidate - q_here))) <= self.max_step_rad
-            )
+            return self.max_step_rad is None or _travel(candidate, q_here) <= self.max_step_rad
 
         self.short = None
         q = self.estimate.solve_command(target, q_here, self.limits)
@@ -384,10 +388,10 @@ class CalibratingServo:
             return best
         # no solution on this IK branch (a joint would pass its limit): the model predicts the
         # error on every branch, so look on others, and take the solved one that moves least
-        solved, nearest = self._branches(q_here)
+        solved, nearest, nearest_off = self._branches(q_here)
         if solved:
             return solved[0]
-        if nearest is not None and _off(self.estimate, nearest, target) < _off(self.estimate, best, target):
+        if nearest is not None and nearest_off < _off(self.estimate, best, target):
             return nearest
         return best
 
@@ -397,26 +401,28 @@ class CalibratingServo:
         arm is free of itself, nearest ``q_here`` first (none found: empty). What a direct
         reach that stopped short (``short``) could go to instead, by a motion its caller
         makes safe."""
-        solved, _ = self._branches(q_here)
+        solved, _, _ = self._branches(q_here)
         step = self.max_step_rad if self.max_step_rad is not None else 0.0
-        return [c for c in solved if float(np.max(np.abs(c - q_here))) > step]
+        return [c for c in solved if _travel(c, q_here) > step]
 
-    def _branches(self, q_here: Array) -> tuple[list[Array], Array | None]:
+    def _branches(self, q_here: Array) -> tuple[list[Array], Array | None, float]:
         """Commands solved from the grid's seeds and from random ones (the same for the same
         measurement count): those on which the estimated arm reaches the target, free of
-        itself, by joint travel from ``q_here``; and the nearest miss of the others."""
+        itself, by joint travel from ``q_here``; and the nearest miss of the others, with its
+        :func:`_off` (inf when there is none)."""
         assert self._target is not None
         target = self._target
         rng = np.random.default_rng(self.iteration)
         seeds = [*self.branch_seeds, *(self.kin.random_configuration(rng) for _ in range(8))]
         solved: list[Array] = []
         nearest: Array | None = None
+        nearest_off = math.inf
         for seed in seeds:
             candidate = self.estimate.solve_command(target, seed, self.limits)
             off = _off(self.estimate, candidate, target)
             if off < SOLVED_M and not self.kin.in_collision(candidate):
                 solved.append(candidate)
-            elif nearest is None or off < _off(self.estimate, nearest, target):
-                nearest = candidate
-        solved.sort(key=lambda c: float(np.max(np.abs(c - q_here))))
-        return solved, nearest
+            elif off < nearest_off:
+                nearest, nearest_off = candidate, off
+        solved.sort(key=lambda c: _travel(c, q_here))
+        return solved, nearest, nearest_off
